@@ -1,0 +1,242 @@
+//! Command-line parsing and the subcommands.
+
+use std::path::{Path, PathBuf};
+
+use anyhow::{bail, Context, Result};
+use clap::{Parser, Subcommand};
+use sdc_engine::eval::{self, StereoEvalConfig, StereoMatcher, StereoReport};
+use sdc_engine::io::Limits;
+use sdc_engine::report;
+use sdc_engine::scene::{self, Scene, ScenePaths, Task};
+
+/// SDC Explorer: learned dense descriptors for stereo, optical flow and scene flow.
+#[derive(Debug, Parser)]
+#[command(name = "sdc", version, about, long_about = None)]
+pub struct Cli {
+    #[command(subcommand)]
+    pub command: Option<Command>,
+}
+
+#[derive(Debug, Subcommand)]
+pub enum Command {
+    /// Describe a pair, match it and compare with the ground truth. Without a pair, runs on the
+    /// embedded sample scene (Middlebury 2003 cones).
+    Eval(EvalArgs),
+}
+
+#[derive(Debug, clap::Args)]
+pub struct EvalArgs {
+    /// stereo or flow; inferred from the ground truth when left out (.flo / KITTI flow = flow).
+    #[arg(long, value_parser = parse_task)]
+    pub task: Option<Task>,
+    /// Left (stereo) or first (flow) image.
+    #[arg(long, visible_alias = "first", requires = "right")]
+    pub left: Option<PathBuf>,
+    /// Right (stereo) or second (flow) image.
+    #[arg(long, visible_alias = "second", requires = "left")]
+    pub right: Option<PathBuf>,
+    /// Ground truth: .pfm, .flo, KITTI 16-bit PNG, or 8-bit scaled disparity PNG/PGM.
+    #[arg(long)]
+    pub gt: Option<PathBuf>,
+    /// Scale of an 8-bit disparity GT (d = value / scale); guessed for the Middlebury layouts.
+    #[arg(long)]
+    pub gt_scale: Option<f32>,
+    /// Non-occlusion mask (non-zero = not occluded): adds noc / occ metrics.
+    #[arg(long)]
+    pub mask: Option<PathBuf>,
+    /// A scene folder (layout auto-detected) or a scene .toml file.
+    #[arg(long, conflicts_with_all = ["left", "right", "gt", "data"])]
+    pub scene: Option<PathBuf>,
+    /// Every scene under this folder (stereo scenes with ground truth are evaluated).
+    #[arg(long, conflicts_with_all = ["left", "right", "gt"])]
+    pub data: Option<PathBuf>,
+    /// Largest disparity searched. Default: from the GT (next multiple of 16 above its maximum),
+    /// else the dataset's hint, else 64.
+    #[arg(long)]
+    pub max_disp: Option<usize>,
+    /// Descriptor: census.
+    #[arg(long, default_value = "census")]
+    pub descriptor: String,
+    /// Matcher: wta (stereo).
+    #[arg(long, default_value = "wta")]
+    pub matcher: String,
+    /// Outlier threshold in pixels.
+    #[arg(long, default_value_t = 3.0)]
+    pub threshold: f32,
+    /// Print exactly one JSON object (a JSON array with --data) on stdout.
+    #[arg(long)]
+    pub json: bool,
+    /// Write disparity (PFM + PNG), error map and report into this folder.
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+    /// Replace existing files in --out.
+    #[arg(long)]
+    pub overwrite: bool,
+}
+
+fn parse_task(s: &str) -> Result<Task, String> {
+    match s {
+        "stereo" => Ok(Task::Stereo),
+        "flow" => Ok(Task::Flow),
+        _ => Err(format!("`{s}` is not a task (stereo, flow)")),
+    }
+}
+
+/// Runs a parsed command line.
+pub fn run(cli: Cli) -> Result<()> {
+    match cli.command {
+        Some(Command::Eval(args)) => eval_cmd(&args),
+        None => {
+            use clap::CommandFactory;
+            Cli::command().print_help()?;
+            println!();
+            Ok(())
+        }
+    }
+}
+
+fn load_scene(args: &EvalArgs, limits: &Limits) -> Result<Scene> {
+    let scene = if let Some(s) = &args.scene {
+        if s.is_file() {
+            Scene::from_toml(s, limits)?
+        } else {
+            Scene::from_dir(s, limits)?
+        }
+    } else if let (Some(l), Some(r)) = (&args.left, &args.right) {
+        Scene::from_paths(
+            &ScenePaths {
+                task: args.task,
+                first: l.clone(),
+                second: r.clone(),
+                gt: args.gt.clone(),
+                gt_scale: args.gt_scale,
+                noc_mask: args.mask.clone(),
+                max_disp: args.max_disp,
+                ..ScenePaths::default()
+            },
+            limits,
+        )?
+    } else {
+        if args.gt.is_some() || args.mask.is_some() {
+            bail!("--gt and --mask need --left and --right");
+        }
+        crate::sample::sample_scene().context("embedded sample")?
+    };
+    if let Some(t) = args.task {
+        if t != scene.task {
+            bail!(
+                "scene `{}` is a {} scene but --task {t} was given",
+                scene.name,
+                scene.task
+            );
+        }
+    }
+    Ok(scene)
+}
+
+fn eval_config(args: &EvalArgs) -> Result<StereoEvalConfig> {
+    if !(args.threshold.is_finite() && args.threshold > 0.0) {
+        bail!("--threshold must be a positive number of pixels");
+    }
+    Ok(StereoEvalConfig {
+        max_disp: args.max_disp,
+        threshold: args.threshold,
+    })
+}
+
+fn eval_cmd(args: &EvalArgs) -> Result<()> {
+    if let Some(dir) = &args.data {
+        return eval_data(args, dir);
+    }
+    let limits = Limits::default();
+    let scene = load_scene(args, &limits)?;
+    if scene.task == Task::Flow {
+        bail!(
+            "scene `{}` is an optical-flow scene: flow matchers (CPM, FlowFields++) are not implemented yet; only --task stereo can be evaluated",
+            scene.name
+        );
+    }
+    let descriptor = eval::make_descriptor(&args.descriptor)?;
+    let matcher = StereoMatcher::from_name(&args.matcher)?;
+    let run = eval::evaluate_stereo(&scene, descriptor.as_ref(), matcher, &eval_config(args)?)?;
+    if let Some(out) = &args.out {
+        report::write_stereo_outputs(out, &scene, &run, args.overwrite)?;
+    }
+    if args.json {
+        println!("{}", serde_json::to_string(&run.report)?);
+    } else {
+        print_human(&run.report, args.out.as_deref());
+    }
+    Ok(())
+}
+
+fn fmt_opt(v: Option<f64>, digits: usize) -> String {
+    v.map_or_else(|| "-".into(), |x| format!("{x:.digits$}"))
+}
+
+fn print_human(r: &StereoReport, out: Option<&Path>) {
+    println!(
+        "{}: {} + {}, {}x{}, disparities 0..={}",
+        r.scene, r.descriptor, r.matcher, r.width, r.height, r.max_disp
+    );
+    println!(
+        "  all: EPE {} px, bad{} {} %, bad{}_all {} %, density {} %  ({} px evaluated)",
+        fmt_opt(r.epe, 3),
+        r.threshold,
+        fmt_opt(r.bad3, 2),
+        r.threshold,
+        fmt_opt(r.bad3_all, 2),
+        fmt_opt(r.density, 1),
+        r.evaluated_pixels
+    );
+    if let Some(n) = r.regions.noc {
+        println!(
+            "  noc: EPE {} px, bad{} {} %, bad{}_all {:.2} %, density {:.1} %",
+            fmt_opt(n.epe, 3),
+            r.threshold,
+            fmt_opt(n.bad, 2),
+            r.threshold,
+            n.bad_all,
+            n.density
+        );
+    }
+    println!(
+        "  time: describe {:.3} s, match {:.3} s",
+        r.seconds.describe, r.seconds.matching
+    );
+    if let Some(o) = out {
+        println!("  outputs in {}", o.display());
+    }
+}
+
+fn eval_data(args: &EvalArgs, dir: &Path) -> Result<()> {
+    let limits = Limits::default();
+    let scenes = scene::discover(dir);
+    if scenes.is_empty() {
+        bail!("{}: no scenes found", dir.display());
+    }
+    let descriptor = eval::make_descriptor(&args.descriptor)?;
+    let matcher = StereoMatcher::from_name(&args.matcher)?;
+    let config = eval_config(args)?;
+    let mut reports = Vec::new();
+    for path in scenes {
+        let scene = Scene::from_dir(&path, &limits)?;
+        if scene.task != Task::Stereo || scene.gt.is_none() {
+            continue;
+        }
+        let mut run = eval::evaluate_stereo(&scene, descriptor.as_ref(), matcher, &config)?;
+        let rel = path.strip_prefix(dir).unwrap_or(&path);
+        run.report.scene = rel.display().to_string();
+        if let Some(out) = &args.out {
+            report::write_stereo_outputs(&out.join(rel), &scene, &run, args.overwrite)?;
+        }
+        if !args.json {
+            print_human(&run.report, None);
+        }
+        reports.push(run.report);
+    }
+    if args.json {
+        println!("{}", serde_json::to_string(&reports)?);
+    }
+    Ok(())
+}

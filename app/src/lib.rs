@@ -1,0 +1,34 @@
+//! The `sdc` tool: command-line interface (and, later, the desktop explorer).
+//!
+//! `main.rs` only forwards `argv` to [`main_with_args`], so tests drive the very same code.
+
+pub mod cli;
+pub mod sample;
+
+use std::ffi::OsString;
+use std::process::ExitCode;
+
+/// Runs the tool; errors are printed as one line on stderr with a non-zero exit code.
+pub fn main_with_args<I, T>(args: I) -> ExitCode
+where
+    I: IntoIterator<Item = T>,
+    T: Into<OsString> + Clone,
+{
+    use clap::Parser;
+    let cli = match cli::Cli::try_parse_from(args) {
+        Ok(c) => c,
+        Err(e) => {
+            // clap prints help/version to stdout (exit 0) and usage errors to stderr (exit 2).
+            let _ = e.print();
+            return ExitCode::from(e.exit_code().clamp(0, 255) as u8);
+        }
+    };
+    match cli::run(cli) {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(err) => {
+            let msg = format!("{err:#}").replace('\n', " ");
+            eprintln!("error: {msg}");
+            ExitCode::FAILURE
+        }
+    }
+}

@@ -1,0 +1,115 @@
+//! Dense descriptors behind one trait, and the feature map they produce.
+//!
+//! A [`FeatureMap`] is pixel-contiguous: one pixel's vector is one slice, so matchers read it
+//! with a single bounds check. Float descriptors are compared with L1 / L2, binary ones
+//! (census, BRIEF) are packed into `u64` words and compared with the Hamming distance.
+
+pub mod census;
+
+use thiserror::Error;
+
+use crate::image::{Image, ImageError};
+
+pub use census::{Census, CensusConfig};
+
+/// Errors computing descriptors.
+#[derive(Debug, Error)]
+pub enum DescriptorError {
+    #[error(transparent)]
+    Image(#[from] ImageError),
+    #[error("{descriptor}: {message}")]
+    Failed {
+        descriptor: String,
+        message: String,
+    },
+}
+
+/// The distance a descriptor is meant to be compared with.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Distance {
+    /// Sum of absolute differences.
+    L1,
+    /// Euclidean distance.
+    L2,
+    /// Number of differing bits.
+    Hamming,
+}
+
+/// The values of a feature map.
+#[derive(Debug, Clone)]
+pub enum Features {
+    /// `dim` floats per pixel.
+    Float(Image<f32>),
+    /// `ceil(bits / 64)` words per pixel.
+    Binary { words: Image<u64>, bits: usize },
+}
+
+/// A dense descriptor image.
+#[derive(Debug, Clone)]
+pub struct FeatureMap {
+    pub features: Features,
+    pub distance: Distance,
+}
+
+impl FeatureMap {
+    pub fn width(&self) -> usize {
+        match &self.features {
+            Features::Float(i) => i.width(),
+            Features::Binary { words, .. } => words.width(),
+        }
+    }
+
+    pub fn height(&self) -> usize {
+        match &self.features {
+            Features::Float(i) => i.height(),
+            Features::Binary { words, .. } => words.height(),
+        }
+    }
+
+    /// Descriptor dimension (floats or bits).
+    pub fn dim(&self) -> usize {
+        match &self.features {
+            Features::Float(i) => i.channels(),
+            Features::Binary { bits, .. } => *bits,
+        }
+    }
+
+    /// Distance between pixel `a` of `self` and pixel `b` of `other` (same descriptor).
+    #[inline]
+    pub fn distance_to(&self, a: (usize, usize), other: &FeatureMap, b: (usize, usize)) -> f32 {
+        match (&self.features, &other.features) {
+            (Features::Float(x), Features::Float(y)) => {
+                let (p, q) = (x.pixel(a.0, a.1), y.pixel(b.0, b.1));
+                match self.distance {
+                    Distance::L1 => p.iter().zip(q).map(|(u, v)| (u - v).abs()).sum(),
+                    Distance::L2 | Distance::Hamming => p
+                        .iter()
+                        .zip(q)
+                        .map(|(u, v)| (u - v) * (u - v))
+                        .sum::<f32>()
+                        .sqrt(),
+                }
+            }
+            (Features::Binary { words: x, .. }, Features::Binary { words: y, .. }) => x
+                .pixel(a.0, a.1)
+                .iter()
+                .zip(y.pixel(b.0, b.1))
+                .map(|(u, v)| (u ^ v).count_ones())
+                .sum::<u32>() as f32,
+            _ => f32::INFINITY,
+        }
+    }
+}
+
+/// A dense descriptor: every pixel of an image gets a vector.
+pub trait Descriptor: Send + Sync {
+    /// Short name used on the command line and in reports (`census`, `sdc`, …).
+    fn name(&self) -> &str;
+    /// Dimension (floats, or bits for binary descriptors).
+    fn dim(&self) -> usize;
+    /// The distance the descriptor is meant to be compared with.
+    fn distance(&self) -> Distance;
+    /// Describes every pixel of `image` (`[0, 1]` floats, gray or RGB).
+    fn describe(&self, image: &Image<f32>) -> Result<FeatureMap, DescriptorError>;
+}

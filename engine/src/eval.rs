@@ -1,0 +1,207 @@
+//! End-to-end evaluation of a descriptor + matcher on a scene: describe both images, match,
+//! compare with the ground truth. Produces the serde report that `sdc eval --json` prints.
+
+use std::time::Instant;
+
+use thiserror::Error;
+
+use crate::descriptor::{Census, Descriptor, DescriptorError};
+use crate::image::Image;
+use crate::matching::{wta_stereo, MatchError, WtaConfig};
+use crate::metrics::{self, RegionMetrics, DEFAULT_THRESHOLD_PX};
+use crate::scene::{Scene, Task};
+
+/// Errors from an evaluation run.
+#[derive(Debug, Error)]
+pub enum EvalError {
+    #[error(transparent)]
+    Descriptor(#[from] DescriptorError),
+    #[error(transparent)]
+    Match(#[from] MatchError),
+    #[error("unknown descriptor `{0}` (available: census)")]
+    UnknownDescriptor(String),
+    #[error("unknown matcher `{0}` for {1} (available: {2})")]
+    UnknownMatcher(String, Task, &'static str),
+    #[error("{0}")]
+    Unsupported(String),
+    #[error("metrics: {0}")]
+    Metrics(#[from] crate::image::ImageError),
+}
+
+/// Descriptors by command-line name.
+pub fn make_descriptor(name: &str) -> Result<Box<dyn Descriptor>, EvalError> {
+    match name {
+        "census" => Ok(Box::new(Census::default())),
+        other => Err(EvalError::UnknownDescriptor(other.to_string())),
+    }
+}
+
+/// Stereo matchers by command-line name.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum StereoMatcher {
+    /// Winner-takes-all with left-right check ([`wta_stereo`]).
+    Wta,
+}
+
+impl StereoMatcher {
+    pub const NAMES: &'static str = "wta";
+
+    pub fn from_name(name: &str) -> Result<Self, EvalError> {
+        match name {
+            "wta" => Ok(Self::Wta),
+            other => Err(EvalError::UnknownMatcher(
+                other.to_string(),
+                Task::Stereo,
+                Self::NAMES,
+            )),
+        }
+    }
+
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Wta => "wta",
+        }
+    }
+}
+
+/// Disparity search range used when none is given: with GT, the smallest multiple of 16 above
+/// the largest GT disparity; else the dataset's hint (`ndisp`); else 64.
+pub fn default_max_disp(scene: &Scene) -> usize {
+    if let Some(gt) = &scene.gt {
+        let max = gt
+            .as_slice()
+            .iter()
+            .copied()
+            .filter(|v| v.is_finite())
+            .fold(0.0f32, f32::max);
+        if max > 0.0 {
+            let n = (max.floor() as usize + 1).div_ceil(16) * 16;
+            return n.min(scene.width().saturating_sub(1)).max(1);
+        }
+    }
+    scene
+        .max_disp_hint
+        .unwrap_or(64)
+        .min(scene.width().saturating_sub(1))
+        .max(1)
+}
+
+/// Parameters of a stereo evaluation.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct StereoEvalConfig {
+    /// Largest disparity searched; `None`: [`default_max_disp`].
+    pub max_disp: Option<usize>,
+    /// Outlier threshold in pixels (default 3).
+    pub threshold: f32,
+}
+
+impl Default for StereoEvalConfig {
+    fn default() -> Self {
+        Self {
+            max_disp: None,
+            threshold: DEFAULT_THRESHOLD_PX,
+        }
+    }
+}
+
+/// Wall-clock seconds per stage.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct StageSeconds {
+    pub describe: f64,
+    #[serde(rename = "match")]
+    pub matching: f64,
+}
+
+/// What `sdc eval --task stereo --json` prints. Top-level metrics are over all GT pixels;
+/// `regions` splits them into noc / occ where an occlusion mask exists.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct StereoReport {
+    pub task: Task,
+    pub scene: String,
+    pub descriptor: String,
+    pub matcher: String,
+    pub width: usize,
+    pub height: usize,
+    pub max_disp: usize,
+    pub epe: Option<f64>,
+    pub bad3: Option<f64>,
+    pub bad3_all: Option<f64>,
+    pub density: Option<f64>,
+    pub kitti_outliers: Option<f64>,
+    pub evaluated_pixels: usize,
+    pub threshold: f32,
+    pub regions: RegionMetrics,
+    pub seconds: StageSeconds,
+}
+
+/// A stereo run: the report and the disparity map (NaN = no estimate).
+#[derive(Debug, Clone)]
+pub struct StereoRun {
+    pub report: StereoReport,
+    pub disparity: Image<f32>,
+}
+
+/// Describes both images, matches and evaluates.
+pub fn evaluate_stereo(
+    scene: &Scene,
+    descriptor: &dyn Descriptor,
+    matcher: StereoMatcher,
+    config: &StereoEvalConfig,
+) -> Result<StereoRun, EvalError> {
+    if scene.task != Task::Stereo {
+        return Err(EvalError::Unsupported(format!(
+            "scene `{}` is a {} scene, not stereo",
+            scene.name, scene.task
+        )));
+    }
+    let max_disp = config.max_disp.unwrap_or_else(|| default_max_disp(scene));
+    let t0 = Instant::now();
+    let fl = descriptor.describe(&scene.first)?;
+    let fr = descriptor.describe(&scene.second)?;
+    let describe = t0.elapsed().as_secs_f64();
+    let t1 = Instant::now();
+    let disparity = match matcher {
+        StereoMatcher::Wta => wta_stereo(&fl, &fr, &WtaConfig::default().with_max_disp(max_disp))?,
+    };
+    let matching = t1.elapsed().as_secs_f64();
+    let regions = match &scene.gt {
+        Some(gt) => metrics::evaluate(
+            &disparity,
+            gt,
+            scene.valid.as_ref(),
+            scene.noc.as_ref(),
+            config.threshold,
+        )?,
+        None => RegionMetrics {
+            all: None,
+            noc: None,
+            occ: None,
+        },
+    };
+    let all = regions.all;
+    Ok(StereoRun {
+        report: StereoReport {
+            task: Task::Stereo,
+            scene: scene.name.clone(),
+            descriptor: descriptor.name().to_string(),
+            matcher: matcher.name().to_string(),
+            width: scene.width(),
+            height: scene.height(),
+            max_disp,
+            epe: all.and_then(|m| m.epe),
+            bad3: all.and_then(|m| m.bad),
+            bad3_all: all.map(|m| m.bad_all),
+            density: all.map(|m| m.density),
+            kitti_outliers: all.and_then(|m| m.kitti_outliers),
+            evaluated_pixels: all.map_or(0, |m| m.evaluated_pixels),
+            threshold: config.threshold,
+            regions,
+            seconds: StageSeconds {
+                describe,
+                matching,
+            },
+        },
+        disparity,
+    })
+}

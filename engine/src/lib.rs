@@ -1,0 +1,19 @@
+//! SDC Explorer engine: images and ground-truth formats, scenes, dense descriptors, matchers,
+//! metrics, colour maps and reports. No GUI dependency: the app builds on this crate, never the
+//! other way round.
+//!
+//! Conventions: stereo disparity `d` maps left pixel `(x, y)` to right pixel `(x - d, y)`;
+//! flow `(u, v)` maps pixel `(x, y)` of frame 1 to `(x + u, y + v)` in frame 2; NaN marks
+//! "no value" in every disparity map and flow field.
+
+pub mod descriptor;
+pub mod eval;
+pub mod image;
+pub mod io;
+pub mod matching;
+pub mod metrics;
+pub mod report;
+pub mod scene;
+pub mod viz;
+
+pub use image::{Image, ImageError, Mask};
