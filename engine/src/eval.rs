@@ -65,9 +65,13 @@ impl StereoMatcher {
     }
 }
 
-/// Disparity search range used when none is given: with GT, the smallest multiple of 16 above
-/// the largest GT disparity; else the dataset's hint (`ndisp`); else 64.
+/// Disparity search range used when none is given: the scene's own `max_disp` (scene TOML);
+/// else, with GT, the smallest multiple of 16 above the largest GT disparity; else the dataset's
+/// hint (`ndisp`); else 64. Always below the image width.
 pub fn default_max_disp(scene: &Scene) -> usize {
+    if let Some(n) = scene.max_disp {
+        return n.min(scene.width().saturating_sub(1)).max(1);
+    }
     if let Some(gt) = &scene.gt {
         let max = gt
             .as_slice()
@@ -197,10 +201,7 @@ pub fn evaluate_stereo(
             evaluated_pixels: all.map_or(0, |m| m.evaluated_pixels),
             threshold: config.threshold,
             regions,
-            seconds: StageSeconds {
-                describe,
-                matching,
-            },
+            seconds: StageSeconds { describe, matching },
         },
         disparity,
     })

@@ -40,7 +40,11 @@ pub fn write_stereo_outputs(
         max: run.report.max_disp as f32,
     };
     let p = dir.join(names[1]);
-    viz::write_png(&p, &viz::colorize_disparity(&run.disparity, range), overwrite)?;
+    viz::write_png(
+        &p,
+        &viz::colorize_disparity(&run.disparity, range),
+        overwrite,
+    )?;
     written.push(p);
     if let Some(gt) = &scene.gt {
         let p = dir.join(names[2]);

@@ -111,6 +111,8 @@ pub struct Scene {
     pub noc: Option<Mask>,
     /// `false` = exclude from every evaluation (e.g. Sintel's `invalid/`).
     pub valid: Option<Mask>,
+    /// Disparity range set by whoever described the scene (`max_disp` in a scene TOML).
+    pub max_disp: Option<usize>,
     /// The dataset's own disparity range hint (e.g. `ndisp` in `calib.txt`), if any.
     pub max_disp_hint: Option<usize>,
 }
@@ -362,7 +364,8 @@ impl Scene {
             gt_path: p.gt.clone(),
             noc,
             valid,
-            max_disp_hint: p.max_disp,
+            max_disp: p.max_disp,
+            max_disp_hint: None,
         })
     }
 
@@ -499,8 +502,12 @@ impl Scene {
     pub fn from_encoded(e: &EncodedScene<'_>, limits: &Limits) -> Result<Scene, SceneError> {
         let p = |f: &str| PathBuf::from(format!("<{}>/{f}", e.name));
         let fmt = |f: &str, err| SceneError::from(IoError::format(&p(f), err));
-        let first = io::decode_image(e.first, limits).map_err(|x| fmt("first", x))?.image;
-        let second = io::decode_image(e.second, limits).map_err(|x| fmt("second", x))?.image;
+        let first = io::decode_image(e.first, limits)
+            .map_err(|x| fmt("first", x))?
+            .image;
+        let second = io::decode_image(e.second, limits)
+            .map_err(|x| fmt("second", x))?
+            .image;
         if first.size() != second.size() {
             return Err(SceneError::PairSizeMismatch {
                 first: p("first"),
@@ -554,6 +561,7 @@ impl Scene {
             gt_path: e.gt.map(|_| p("gt")),
             noc,
             valid: None,
+            max_disp: None,
             max_disp_hint: None,
         })
     }
@@ -561,20 +569,44 @@ impl Scene {
 
 /// Parses scene TOML text (exposed for fuzzing).
 pub fn parse_scene_toml<T: serde::de::DeserializeOwned>(text: &str) -> Result<T, String> {
-    toml::from_str(text).map_err(|e| e.message().to_string())
+    toml::from_str(text).map_err(|e| {
+        let msg = e.message().trim().replace('\n', "; ");
+        match e.span() {
+            Some(span) => {
+                let line = text[..span.start.min(text.len())].matches('\n').count() + 1;
+                format!("line {line}: {msg}")
+            }
+            None => msg,
+        }
+    })
 }
 
 fn middlebury_2001(dir: &Path, limits: &Limits) -> Result<Scene, SceneError> {
-    stereo_with_right_gt(dir, "im2.ppm", "im6.ppm", "disp2.pgm", "disp6.pgm", 8.0, limits)
-        .map(|mut s| {
-            s.layout = Layout::Middlebury2001;
-            s
-        })
+    stereo_with_right_gt(
+        dir,
+        "im2.ppm",
+        "im6.ppm",
+        "disp2.pgm",
+        "disp6.pgm",
+        8.0,
+        limits,
+    )
+    .map(|mut s| {
+        s.layout = Layout::Middlebury2001;
+        s
+    })
 }
 
 fn middlebury_2003(dir: &Path, limits: &Limits) -> Result<Scene, SceneError> {
-    let mut s =
-        stereo_with_right_gt(dir, "im2.png", "im6.png", "disp2.png", "disp6.png", 4.0, limits)?;
+    let mut s = stereo_with_right_gt(
+        dir,
+        "im2.png",
+        "im6.png",
+        "disp2.png",
+        "disp6.png",
+        4.0,
+        limits,
+    )?;
     s.layout = Layout::Middlebury2003;
     let pandora = dir.join("occlusion_pandora.png");
     if pandora.is_file() {
@@ -670,7 +702,9 @@ fn single_file(dir: &Path, suffix: &str) -> Result<PathBuf, SceneError> {
         }),
         n => Err(SceneError::Layout {
             dir: dir.to_path_buf(),
-            message: format!("{n} `*{suffix}` files: point at a folder holding one scene or use a scene.toml"),
+            message: format!(
+                "{n} `*{suffix}` files: point at a folder holding one scene or use a scene.toml"
+            ),
         }),
     }
 }
@@ -702,7 +736,9 @@ fn kitti(dir: &Path, limits: &Limits) -> Result<Scene, SceneError> {
     let flow_occ = find_gt(&["flow_occ"]);
     let flow_noc = find_gt(&["flow_noc"]);
     let stereo = disp_occ.is_some() || disp_noc.is_some() || right_dir.is_dir();
-    let (paths, noc_gt) = if stereo && (disp_occ.is_some() || disp_noc.is_some() || flow_occ.is_none() && flow_noc.is_none()) {
+    let (paths, noc_gt) = if stereo
+        && (disp_occ.is_some() || disp_noc.is_some() || flow_occ.is_none() && flow_noc.is_none())
+    {
         (
             ScenePaths {
                 task: Some(Task::Stereo),
@@ -712,7 +748,9 @@ fn kitti(dir: &Path, limits: &Limits) -> Result<Scene, SceneError> {
                 gt_format: Some(GtFormat::KittiDisparity),
                 ..ScenePaths::default()
             },
-            disp_occ.and(disp_noc).map(|p| (p, GtFormat::KittiDisparity)),
+            disp_occ
+                .and(disp_noc)
+                .map(|p| (p, GtFormat::KittiDisparity)),
         )
     } else {
         let second = first.with_file_name(file.to_string_lossy().replace("_10.png", "_11.png"));
@@ -882,16 +920,32 @@ mod tests {
             guess_disparity_scale(Path::new("a/truedisp.row3.col3.pgm")),
             Some(16.0)
         );
-        assert_eq!(guess_disparity_scale(Path::new("venus/disp2.pgm")), Some(8.0));
-        assert_eq!(guess_disparity_scale(Path::new("cones/disp2.png")), Some(4.0));
+        assert_eq!(
+            guess_disparity_scale(Path::new("venus/disp2.pgm")),
+            Some(8.0)
+        );
+        assert_eq!(
+            guess_disparity_scale(Path::new("cones/disp2.png")),
+            Some(4.0)
+        );
         assert_eq!(guess_disparity_scale(Path::new("x/gt.png")), None);
     }
 
     #[test]
     fn left_right_check_marks_occlusions() -> Result<(), crate::image::ImageError> {
         // Foreground (d = 2) on columns 4..6 of an 8-px row, background d = 0.
-        let left = Image::from_fn(8, 1, 1, |x, _, _| if (4..6).contains(&x) { 2.0 } else { 0.0 })?;
-        let right = Image::from_fn(8, 1, 1, |x, _, _| if (2..4).contains(&x) { 2.0 } else { 0.0 })?;
+        let left = Image::from_fn(
+            8,
+            1,
+            1,
+            |x, _, _| if (4..6).contains(&x) { 2.0 } else { 0.0 },
+        )?;
+        let right = Image::from_fn(
+            8,
+            1,
+            1,
+            |x, _, _| if (2..4).contains(&x) { 2.0 } else { 0.0 },
+        )?;
         let noc = noc_from_left_right(&left, &right, 0.5);
         // Background pixels 2 and 3 of the left image are hidden behind the foreground in the
         // right view (their right pixels carry d = 2).

@@ -10,11 +10,14 @@ use crate::io::{self, write_atomic, IoError};
 pub fn turbo(t: f32) -> [u8; 3] {
     let t = f64::from(t.clamp(0.0, 1.0));
     let r = 0.13572138
-        + t * (4.61539260 + t * (-42.66032258 + t * (132.13108234 + t * (-152.94239396 + t * 59.28637943))));
+        + t * (4.61539260
+            + t * (-42.66032258 + t * (132.13108234 + t * (-152.94239396 + t * 59.28637943))));
     let g = 0.09140261
-        + t * (2.19418839 + t * (4.84296658 + t * (-14.18503333 + t * (4.27729857 + t * 2.82956604))));
+        + t * (2.19418839
+            + t * (4.84296658 + t * (-14.18503333 + t * (4.27729857 + t * 2.82956604))));
     let b = 0.10667330
-        + t * (12.64194608 + t * (-60.58204836 + t * (110.36276771 + t * (-89.90310912 + t * 27.34824973))));
+        + t * (12.64194608
+            + t * (-60.58204836 + t * (110.36276771 + t * (-89.90310912 + t * 27.34824973))));
     let q = |v: f64| (v.clamp(0.0, 1.0) * 255.0).round() as u8;
     [q(r), q(g), q(b)]
 }
@@ -24,7 +27,10 @@ pub fn turbo(t: f32) -> [u8; 3] {
 pub enum Range {
     /// `0 ..= max` of the finite values.
     Auto,
-    Fixed { min: f32, max: f32 },
+    Fixed {
+        min: f32,
+        max: f32,
+    },
 }
 
 /// Colours a disparity map with Turbo (near = warm); NaN is black.
@@ -106,8 +112,8 @@ pub fn colorize_flow(flow: &Image<f32>, max_radius: Option<f32>) -> Image<u8> {
         let k0 = (fk.floor() as usize).min(wheel.len() - 1);
         let k1 = (k0 + 1) % wheel.len();
         let f = fk - k0 as f32;
-        for c in 0..3 {
-            let col = ((1.0 - f) * wheel[k0][c] + f * wheel[k1][c]) / 255.0;
+        for (&c0, &c1) in wheel[k0].iter().zip(&wheel[k1]) {
+            let col = ((1.0 - f) * c0 + f * c1) / 255.0;
             let col = if rad <= 1.0 {
                 1.0 - rad * (1.0 - col)
             } else {

@@ -1,1 +1,100 @@
+//! Helpers for the end-to-end tests: where the `sdc` binary, the assets and `../shared/data`
+//! are, and a runner that captures a command's output.
 
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+
+/// The repository root.
+pub fn root() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+        .parent()
+        .expect("tests/ sits in the repository root")
+        .to_path_buf()
+}
+
+/// `assets/` of the repository.
+pub fn assets() -> PathBuf {
+    root().join("assets")
+}
+
+/// `tests/bad/`, the bad-file corpus.
+pub fn bad_dir() -> PathBuf {
+    root().join("tests").join("bad")
+}
+
+/// `../shared/data` if it exists; otherwise prints why the caller skips and returns `None`.
+pub fn shared_data(test: &str) -> Option<PathBuf> {
+    let p = root().join("..").join("shared").join("data");
+    if p.join("MANIFEST.md").is_file() {
+        Some(p)
+    } else {
+        eprintln!(
+            "SKIP {test}: {} is absent (real-data tests need ../shared/data)",
+            p.display()
+        );
+        None
+    }
+}
+
+/// The `sdc` binary built by the same `cargo test` run (`target/<profile>/sdc`, next to the
+/// `deps/` folder holding this test executable). `cargo test --workspace` builds it because the
+/// app crate has integration tests.
+pub fn sdc_bin() -> PathBuf {
+    let exe = std::env::current_exe().expect("test executable path");
+    let profile_dir = exe
+        .parent()
+        .and_then(Path::parent)
+        .expect("test executable lives in target/<profile>/deps");
+    let bin = profile_dir.join(format!("sdc{}", std::env::consts::EXE_SUFFIX));
+    assert!(
+        bin.is_file(),
+        "{} not found: run the tests with `cargo test --workspace` (which builds the sdc binary)",
+        bin.display()
+    );
+    bin
+}
+
+/// Result of running `sdc`.
+#[derive(Debug)]
+pub struct Run {
+    pub ok: bool,
+    pub code: Option<i32>,
+    pub stdout: String,
+    pub stderr: String,
+}
+
+impl From<Output> for Run {
+    fn from(o: Output) -> Self {
+        Run {
+            ok: o.status.success(),
+            code: o.status.code(),
+            stdout: String::from_utf8_lossy(&o.stdout).into_owned(),
+            stderr: String::from_utf8_lossy(&o.stderr).into_owned(),
+        }
+    }
+}
+
+/// Runs `sdc` with `args` in the repository root.
+pub fn sdc<I, S>(args: I) -> Run
+where
+    I: IntoIterator<Item = S>,
+    S: AsRef<std::ffi::OsStr>,
+{
+    Command::new(sdc_bin())
+        .args(args)
+        .current_dir(root())
+        .output()
+        .expect("sdc runs")
+        .into()
+}
+
+/// Parses stdout as exactly one JSON value.
+pub fn json(run: &Run) -> serde_json::Value {
+    assert!(run.ok, "sdc failed: {}", run.stderr);
+    serde_json::from_str(run.stdout.trim()).unwrap_or_else(|e| {
+        panic!(
+            "stdout is not one JSON value ({e}):\n{}",
+            run.stdout
+        )
+    })
+}

@@ -43,7 +43,7 @@ impl Census {
             descriptor: "census".into(),
             message: m.into(),
         };
-        if config.width % 2 == 0 || config.height % 2 == 0 {
+        if config.width.is_multiple_of(2) || config.height.is_multiple_of(2) {
             return Err(bad("window sides must be odd"));
         }
         if config.width * config.height > 2049 {

@@ -18,10 +18,7 @@ pub enum DescriptorError {
     #[error(transparent)]
     Image(#[from] ImageError),
     #[error("{descriptor}: {message}")]
-    Failed {
-        descriptor: String,
-        message: String,
-    },
+    Failed { descriptor: String, message: String },
 }
 
 /// The distance a descriptor is meant to be compared with.
@@ -91,12 +88,13 @@ impl FeatureMap {
                         .sqrt(),
                 }
             }
-            (Features::Binary { words: x, .. }, Features::Binary { words: y, .. }) => x
-                .pixel(a.0, a.1)
-                .iter()
-                .zip(y.pixel(b.0, b.1))
-                .map(|(u, v)| (u ^ v).count_ones())
-                .sum::<u32>() as f32,
+            (Features::Binary { words: x, .. }, Features::Binary { words: y, .. }) => {
+                x.pixel(a.0, a.1)
+                    .iter()
+                    .zip(y.pixel(b.0, b.1))
+                    .map(|(u, v)| (u ^ v).count_ones())
+                    .sum::<u32>() as f32
+            }
             _ => f32::INFINITY,
         }
     }

@@ -136,7 +136,10 @@ mod tests {
         header.extend_from_slice(&1.0f32.to_le_bytes());
         header.extend_from_slice(&2i32.to_le_bytes());
         header.extend_from_slice(&2i32.to_le_bytes());
-        assert!(matches!(decode_flo(&header, &l), Err(FormatError::Header(_))));
+        assert!(matches!(
+            decode_flo(&header, &l),
+            Err(FormatError::Header(_))
+        ));
         let mut lying = FLO_TAG.to_le_bytes().to_vec();
         lying.extend_from_slice(&100_000i32.to_le_bytes());
         lying.extend_from_slice(&100_000i32.to_le_bytes());

@@ -49,7 +49,9 @@ pub fn decode_image(bytes: &[u8], limits: &Limits) -> Result<DecodedImage, Forma
     let to_err = |e: crate::image::ImageError| FormatError::Codec(e.to_string());
     let (image, depth) = match dynamic {
         DynamicImage::ImageLuma8(b) => (
-            Image::from_vec(w, h, 1, b.into_raw()).map_err(to_err)?.to_f32(),
+            Image::from_vec(w, h, 1, b.into_raw())
+                .map_err(to_err)?
+                .to_f32(),
             BitDepth::Eight,
         ),
         DynamicImage::ImageLumaA8(_) => (
@@ -112,7 +114,11 @@ pub fn encode_png_u16(img: &Image<u16>) -> Result<Vec<u8>, FormatError> {
         c => return Err(FormatError::Unsupported(format!("{c}-channel 16-bit PNG"))),
     };
     // The image crate takes 16-bit samples in native byte order.
-    let bytes: Vec<u8> = img.as_slice().iter().flat_map(|v| v.to_ne_bytes()).collect();
+    let bytes: Vec<u8> = img
+        .as_slice()
+        .iter()
+        .flat_map(|v| v.to_ne_bytes())
+        .collect();
     encode_png_bytes(&bytes, img.width(), img.height(), color)
 }
 

@@ -85,10 +85,7 @@ mod tests {
         let l = Limits::default();
         assert_eq!(decode_mask(&bytes, MaskEncoding::NonZero, &l)?, m);
         assert_eq!(decode_mask(&bytes, MaskEncoding::Equals(255), &l)?, m);
-        assert_eq!(
-            decode_mask(&bytes, MaskEncoding::Zero, &l)?,
-            m.map(|b| !b)
-        );
+        assert_eq!(decode_mask(&bytes, MaskEncoding::Zero, &l)?, m.map(|b| !b));
         Ok(())
     }
 }

@@ -126,7 +126,8 @@ mod tests {
                 (x + 4 * y + 1) as f32 / 4.0
             }
         })?;
-        let back = decode_scaled_disparity(&encode_scaled_disparity(&d, 4.0)?, 4.0, &Limits::default())?;
+        let back =
+            decode_scaled_disparity(&encode_scaled_disparity(&d, 4.0)?, 4.0, &Limits::default())?;
         for (a, b) in d.as_slice().iter().zip(back.as_slice()) {
             assert!(a == b || (a.is_nan() && b.is_nan()), "{a} vs {b}");
         }

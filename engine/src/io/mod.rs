@@ -30,8 +30,7 @@ pub use kitti::{
 };
 pub use mask::{decode_mask, encode_mask, read_mask, write_mask, MaskEncoding};
 pub use middlebury::{
-    decode_scaled_disparity, encode_scaled_disparity, read_scaled_disparity,
-    write_scaled_disparity,
+    decode_scaled_disparity, encode_scaled_disparity, read_scaled_disparity, write_scaled_disparity,
 };
 pub use pfm::{decode_pfm, encode_pfm, read_pfm, write_pfm};
 
@@ -83,7 +82,10 @@ impl Limits {
             )));
         }
         if width > self.max_width {
-            return Err(too_large(format!("width over the limit {}", self.max_width)));
+            return Err(too_large(format!(
+                "width over the limit {}",
+                self.max_width
+            )));
         }
         if height > self.max_height {
             return Err(too_large(format!(
@@ -158,7 +160,11 @@ pub enum IoError {
     #[error("{path}: {source}")]
     Format { path: PathBuf, source: FormatError },
     #[error("{path}: file is {size} bytes, over the limit of {limit} bytes")]
-    FileTooLarge { path: PathBuf, size: u64, limit: u64 },
+    FileTooLarge {
+        path: PathBuf,
+        size: u64,
+        limit: u64,
+    },
     /// An image, mask or ground truth whose size does not match the image it belongs to.
     #[error("{path}: size {actual_width}x{actual_height} does not match the expected {expected_width}x{expected_height}")]
     SizeMismatch {

@@ -34,6 +34,13 @@ impl Default for WtaConfig {
     }
 }
 
+impl WtaConfig {
+    /// The same configuration with another `max_disp`.
+    pub fn with_max_disp(self, max_disp: usize) -> Self {
+        Self { max_disp, ..self }
+    }
+}
+
 /// Fills `costs[x * nd + d]` with the distance of left pixel `x` to right pixel `x - d`
 /// (`f32::INFINITY` where `x - d < 0`).
 fn row_costs(left: &FeatureMap, right: &FeatureMap, y: usize, nd: usize, costs: &mut [f32]) {
@@ -140,7 +147,15 @@ pub fn wta_stereo(
             .map(|x| argmin(costs[x * nd..(x + 1) * nd].iter().copied()))
             .collect();
         let right_disp: Vec<Option<usize>> = (0..w)
-            .map(|xr| argmin((0..nd).map(|d| if xr + d < w { costs[(xr + d) * nd + d] } else { f32::INFINITY })))
+            .map(|xr| {
+                argmin((0..nd).map(|d| {
+                    if xr + d < w {
+                        costs[(xr + d) * nd + d]
+                    } else {
+                        f32::INFINITY
+                    }
+                }))
+            })
             .collect();
         for x in 0..w {
             let Some(d) = left_disp[x] else { continue };
@@ -172,7 +187,8 @@ mod tests {
 
     /// A hash-based random texture (splitmix64 of the coordinates).
     fn texture(x: usize, y: usize) -> f32 {
-        let mut z = (x as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15) ^ (y as u64).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+        let mut z = (x as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15)
+            ^ (y as u64).wrapping_mul(0xBF58_476D_1CE4_E5B9);
         z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
         z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
         z ^= z >> 31;
@@ -184,7 +200,9 @@ mod tests {
         let d = 5;
         let right = Image::from_fn(60, 20, 1, |x, y, _| texture(x, y))?;
         // left(x) = right(x - d)
-        let left = Image::from_fn(60, 20, 1, |x, y, _| texture(x.wrapping_sub(d).min(10_000), y))?;
+        let left = Image::from_fn(60, 20, 1, |x, y, _| {
+            texture(x.wrapping_sub(d).min(10_000), y)
+        })?;
         let c = Census::default();
         let disp = wta_stereo(
             &c.describe(&left)?,
@@ -217,8 +235,15 @@ mod tests {
         let c = Census::default();
         let (fl, fr) = (c.describe(&left)?, c.describe(&right)?);
         let count = |lr_check| -> Result<usize, MatchError> {
-            let cfg = WtaConfig { lr_check, ..WtaConfig::default().with_max_disp(20) };
-            Ok(wta_stereo(&fl, &fr, &cfg)?.as_slice().iter().filter(|v| v.is_finite()).count())
+            let cfg = WtaConfig {
+                lr_check,
+                ..WtaConfig::default().with_max_disp(20)
+            };
+            Ok(wta_stereo(&fl, &fr, &cfg)?
+                .as_slice()
+                .iter()
+                .filter(|v| v.is_finite())
+                .count())
         };
         assert_eq!(count(false)?, 1200);
         let with_check = count(true)?;
@@ -235,12 +260,5 @@ mod tests {
             Err(MatchError::InvalidParameter { .. })
         ));
         Ok(())
-    }
-}
-
-impl WtaConfig {
-    /// The same configuration with another `max_disp`.
-    pub fn with_max_disp(self, max_disp: usize) -> Self {
-        Self { max_disp, ..self }
     }
 }

@@ -1,0 +1,232 @@
+//! End-to-end runs of `sdc eval` on the shipped assets and, when present, `../shared/data`.
+
+use sdc_tests::{assets, json, root, sdc, shared_data};
+
+fn num(v: &serde_json::Value, key: &str) -> f64 {
+    v[key]
+        .as_f64()
+        .unwrap_or_else(|| panic!("`{key}` is not a number in {v}"))
+}
+
+#[test]
+fn default_run_uses_the_embedded_sample_and_prints_one_json_object() {
+    let r = sdc(["eval", "--json"]);
+    let v = json(&r);
+    assert_eq!(v["task"], "stereo");
+    assert_eq!(v["descriptor"], "census");
+    assert_eq!(v["matcher"], "wta");
+    assert_eq!(v["width"], 450);
+    assert_eq!(v["height"], 375);
+    // Cones GT reaches 55 px: the default range is the next multiple of 16.
+    assert_eq!(v["max_disp"], 64);
+    for key in ["epe", "bad3", "bad3_all", "density"] {
+        let x = num(&v, key);
+        assert!(x.is_finite() && x >= 0.0, "{key} = {x}");
+    }
+    assert!(num(&v, "bad3_all") >= num(&v, "bad3"));
+    assert!(num(&v, "density") <= 100.0);
+    assert!(v["evaluated_pixels"].as_u64().unwrap_or(0) > 50_000);
+    assert!(v["seconds"]["describe"].as_f64().is_some());
+    assert!(v["seconds"]["match"].as_f64().is_some());
+    // The occlusion mask splits the GT pixels.
+    let all = v["regions"]["all"]["gt_pixels"].as_u64().unwrap_or(0);
+    let noc = v["regions"]["noc"]["gt_pixels"].as_u64().unwrap_or(0);
+    let occ = v["regions"]["occ"]["gt_pixels"].as_u64().unwrap_or(0);
+    assert_eq!(all, noc + occ);
+    assert!(occ > 0);
+}
+
+/// Reference metrics (tests/expected/census_wta.json) must be reproduced within a tolerance.
+#[test]
+fn sample_metrics_match_the_reference() {
+    let expected: serde_json::Value = serde_json::from_str(
+        &std::fs::read_to_string(root().join("tests/expected/census_wta.json"))
+            .expect("reference file"),
+    )
+    .expect("reference JSON");
+    let v = json(&sdc(["eval", "--json"]));
+    let e = &expected["cones_embedded"];
+    for (key, tol) in [("epe", 0.05), ("bad3", 0.5), ("bad3_all", 0.5), ("density", 0.5)] {
+        let (got, want) = (num(&v, key), num(e, key));
+        assert!((got - want).abs() <= tol, "{key}: got {got}, reference {want}");
+    }
+}
+
+#[test]
+fn explicit_paths_with_guessed_scale_and_outputs() {
+    let dir = tempfile::tempdir().expect("temp dir");
+    let out = dir.path().join("out");
+    let t = assets().join("tsukuba");
+    let args = |extra: &[&str]| {
+        let mut a: Vec<String> = vec![
+            "eval".into(),
+            "--left".into(),
+            t.join("scene1.row3.col3.ppm").display().to_string(),
+            "--right".into(),
+            t.join("scene1.row3.col4.ppm").display().to_string(),
+            "--gt".into(),
+            t.join("truedisp.row3.col3.pgm").display().to_string(),
+            "--json".into(),
+            "--out".into(),
+            out.display().to_string(),
+        ];
+        a.extend(extra.iter().map(|s| s.to_string()));
+        a
+    };
+    let v = json(&sdc(args(&[])));
+    assert_eq!(v["width"], 384);
+    // Tsukuba GT (scale 16) tops out at 14 px.
+    assert_eq!(v["max_disp"], 16);
+    assert!(num(&v, "bad3") < 40.0, "census + WTA on tsukuba: {v}");
+    for f in ["disparity.pfm", "disparity.png", "error.png", "report.json"] {
+        assert!(out.join(f).is_file(), "{f} written");
+    }
+    let written = sdc_engine::io::read_pfm(&out.join("disparity.pfm"), &Default::default())
+        .expect("our own PFM reads back");
+    assert_eq!(written.size(), (384, 288));
+
+    // A second run must not overwrite without being asked.
+    let before = std::fs::read(out.join("report.json")).expect("report");
+    let r = sdc(args(&["--max-disp", "20"]));
+    assert!(!r.ok);
+    assert!(r.stderr.contains("refusing to overwrite"), "{}", r.stderr);
+    assert_eq!(r.stderr.trim().lines().count(), 1);
+    assert_eq!(std::fs::read(out.join("report.json")).expect("report"), before);
+    let v = json(&sdc(args(&["--max-disp", "20", "--overwrite"])));
+    assert_eq!(v["max_disp"], 20);
+}
+
+#[test]
+fn scene_toml_with_relative_paths() {
+    let dir = tempfile::tempdir().expect("temp dir");
+    let t = assets().join("cones");
+    let toml = format!(
+        "name = \"cones-toml\"\ntask = \"stereo\"\nleft = \"{}\"\nright = \"{}\"\ngt = \"{}\"\ngt_scale = 4.0\nnoc_mask = \"{}\"\nmax_disp = 60\n",
+        t.join("im2.png").display(),
+        t.join("im6.png").display(),
+        t.join("disp2.png").display(),
+        t.join("occlusion_pandora.png").display()
+    );
+    let p = dir.path().join("scene.toml");
+    std::fs::write(&p, toml).expect("write toml");
+    let v = json(&sdc(["eval", "--scene", &p.display().to_string(), "--json"]));
+    assert_eq!(v["scene"], "cones-toml");
+    assert_eq!(v["max_disp"], 60);
+    assert!(v["regions"]["noc"].is_object());
+    // The same scene as a folder (layout detection) gives the same pixels evaluated.
+    let w = json(&sdc([
+        "eval",
+        "--scene",
+        &t.display().to_string(),
+        "--max-disp",
+        "60",
+        "--json",
+    ]));
+    assert_eq!(v["evaluated_pixels"], w["evaluated_pixels"]);
+    assert_eq!(v["epe"], w["epe"]);
+}
+
+#[test]
+fn bad_input_fails_with_one_line_naming_the_file() {
+    let bad = root().join("tests/bad");
+    let cases: Vec<(Vec<String>, &str)> = vec![
+        (
+            vec![
+                "--left".into(),
+                bad.join("truncated.png").display().to_string(),
+                "--right".into(),
+                bad.join("truncated.png").display().to_string(),
+            ],
+            "truncated.png",
+        ),
+        (
+            vec![
+                "--left".into(),
+                bad.join("pair_left_16x8.png").display().to_string(),
+                "--right".into(),
+                bad.join("pair_right_8x8.png").display().to_string(),
+            ],
+            "pair_right_8x8.png",
+        ),
+        (
+            vec![
+                "--left".into(),
+                assets().join("tsukuba/scene1.row3.col3.ppm").display().to_string(),
+                "--right".into(),
+                assets().join("tsukuba/scene1.row3.col4.ppm").display().to_string(),
+                "--gt".into(),
+                bad.join("gt_wrong_size.pfm").display().to_string(),
+            ],
+            "gt_wrong_size.pfm",
+        ),
+        (
+            vec![
+                "--left".into(),
+                "no/such/left.png".into(),
+                "--right".into(),
+                "no/such/right.png".into(),
+            ],
+            "left.png",
+        ),
+        (
+            vec!["--scene".into(), bad.join("scene_unknown_key.toml").display().to_string()],
+            "scene_unknown_key.toml",
+        ),
+        (
+            vec!["--descriptor".into(), "nonsense".into()],
+            "nonsense",
+        ),
+    ];
+    for (args, needle) in cases {
+        let mut a = vec!["eval".to_string(), "--json".to_string()];
+        a.extend(args);
+        let r = sdc(&a);
+        assert!(!r.ok, "{a:?} should fail");
+        assert_eq!(r.code, Some(1), "{a:?}");
+        assert!(r.stdout.is_empty(), "nothing on stdout for {a:?}");
+        assert_eq!(r.stderr.trim().lines().count(), 1, "one line: {}", r.stderr);
+        assert!(r.stderr.contains(needle), "`{needle}` named in: {}", r.stderr);
+        assert!(!r.stderr.contains("panicked"), "{}", r.stderr);
+    }
+}
+
+#[test]
+fn flow_scene_is_refused_until_flow_matchers_exist() {
+    let Some(data) = shared_data("flow_scene_is_refused_until_flow_matchers_exist") else {
+        return;
+    };
+    let r = sdc([
+        "eval",
+        "--scene",
+        &data.join("flyingchairs/0000000").display().to_string(),
+    ]);
+    assert!(!r.ok);
+    assert!(r.stderr.contains("optical-flow"), "{}", r.stderr);
+}
+
+#[test]
+fn every_stereo_scene_of_shared_data() {
+    let Some(data) = shared_data("every_stereo_scene_of_shared_data") else {
+        return;
+    };
+    let v = json(&sdc(["eval", "--data", &data.display().to_string(), "--json"]));
+    let runs = v.as_array().expect("array of reports");
+    let names: Vec<&str> = runs.iter().filter_map(|r| r["scene"].as_str()).collect();
+    for expected in [
+        "middlebury2001/tsukuba",
+        "middlebury2001/venus",
+        "middlebury2003/cones",
+        "middlebury2003/teddy",
+        "eth3d/playground",
+        "kitti2012/000000",
+    ] {
+        assert!(names.contains(&expected), "{expected} in {names:?}");
+    }
+    for r in runs {
+        let bad3 = num(r, "bad3");
+        let density = num(r, "density");
+        // Census + WTA is a weak baseline, but far better than chance on every real scene.
+        assert!(bad3 < 50.0, "{}: bad3 {bad3}", r["scene"]);
+        assert!(density > 30.0 && density <= 100.0, "{}: density {density}", r["scene"]);
+    }
+}
