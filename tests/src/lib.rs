@@ -91,10 +91,6 @@ where
 /// Parses stdout as exactly one JSON value.
 pub fn json(run: &Run) -> serde_json::Value {
     assert!(run.ok, "sdc failed: {}", run.stderr);
-    serde_json::from_str(run.stdout.trim()).unwrap_or_else(|e| {
-        panic!(
-            "stdout is not one JSON value ({e}):\n{}",
-            run.stdout
-        )
-    })
+    serde_json::from_str(run.stdout.trim())
+        .unwrap_or_else(|e| panic!("stdout is not one JSON value ({e}):\n{}", run.stdout))
 }

@@ -84,7 +84,11 @@ const TABLE: &[(&str, Reader, &str)] = &[
     ("lying_size.png", image, "refused"),
     ("kitti_disparity_8bit.png", kitti_disp, "16-bit"),
     ("kitti_flow_gray16.png", kitti_flow, "16-bit RGB"),
-    ("scaled_disparity_rgb_mixed.png", scaled, "differing channels"),
+    (
+        "scaled_disparity_rgb_mixed.png",
+        scaled,
+        "differing channels",
+    ),
     ("mask_16bit.png", mask, "8-bit"),
     ("bad_magic.pfm", pfm_gt, "magic"),
     ("truncated.pfm", pfm_gt, "truncated"),

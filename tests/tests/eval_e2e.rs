@@ -46,9 +46,17 @@ fn sample_metrics_match_the_reference() {
     .expect("reference JSON");
     let v = json(&sdc(["eval", "--json"]));
     let e = &expected["cones_embedded"];
-    for (key, tol) in [("epe", 0.05), ("bad3", 0.5), ("bad3_all", 0.5), ("density", 0.5)] {
+    for (key, tol) in [
+        ("epe", 0.05),
+        ("bad3", 0.5),
+        ("bad3_all", 0.5),
+        ("density", 0.5),
+    ] {
         let (got, want) = (num(&v, key), num(e, key));
-        assert!((got - want).abs() <= tol, "{key}: got {got}, reference {want}");
+        assert!(
+            (got - want).abs() <= tol,
+            "{key}: got {got}, reference {want}"
+        );
     }
 }
 
@@ -91,7 +99,10 @@ fn explicit_paths_with_guessed_scale_and_outputs() {
     assert!(!r.ok);
     assert!(r.stderr.contains("refusing to overwrite"), "{}", r.stderr);
     assert_eq!(r.stderr.trim().lines().count(), 1);
-    assert_eq!(std::fs::read(out.join("report.json")).expect("report"), before);
+    assert_eq!(
+        std::fs::read(out.join("report.json")).expect("report"),
+        before
+    );
     let v = json(&sdc(args(&["--max-disp", "20", "--overwrite"])));
     assert_eq!(v["max_disp"], 20);
 }
@@ -109,7 +120,12 @@ fn scene_toml_with_relative_paths() {
     );
     let p = dir.path().join("scene.toml");
     std::fs::write(&p, toml).expect("write toml");
-    let v = json(&sdc(["eval", "--scene", &p.display().to_string(), "--json"]));
+    let v = json(&sdc([
+        "eval",
+        "--scene",
+        &p.display().to_string(),
+        "--json",
+    ]));
     assert_eq!(v["scene"], "cones-toml");
     assert_eq!(v["max_disp"], 60);
     assert!(v["regions"]["noc"].is_object());
@@ -151,9 +167,15 @@ fn bad_input_fails_with_one_line_naming_the_file() {
         (
             vec![
                 "--left".into(),
-                assets().join("tsukuba/scene1.row3.col3.ppm").display().to_string(),
+                assets()
+                    .join("tsukuba/scene1.row3.col3.ppm")
+                    .display()
+                    .to_string(),
                 "--right".into(),
-                assets().join("tsukuba/scene1.row3.col4.ppm").display().to_string(),
+                assets()
+                    .join("tsukuba/scene1.row3.col4.ppm")
+                    .display()
+                    .to_string(),
                 "--gt".into(),
                 bad.join("gt_wrong_size.pfm").display().to_string(),
             ],
@@ -169,13 +191,13 @@ fn bad_input_fails_with_one_line_naming_the_file() {
             "left.png",
         ),
         (
-            vec!["--scene".into(), bad.join("scene_unknown_key.toml").display().to_string()],
+            vec![
+                "--scene".into(),
+                bad.join("scene_unknown_key.toml").display().to_string(),
+            ],
             "scene_unknown_key.toml",
         ),
-        (
-            vec!["--descriptor".into(), "nonsense".into()],
-            "nonsense",
-        ),
+        (vec!["--descriptor".into(), "nonsense".into()], "nonsense"),
     ];
     for (args, needle) in cases {
         let mut a = vec!["eval".to_string(), "--json".to_string()];
@@ -185,7 +207,11 @@ fn bad_input_fails_with_one_line_naming_the_file() {
         assert_eq!(r.code, Some(1), "{a:?}");
         assert!(r.stdout.is_empty(), "nothing on stdout for {a:?}");
         assert_eq!(r.stderr.trim().lines().count(), 1, "one line: {}", r.stderr);
-        assert!(r.stderr.contains(needle), "`{needle}` named in: {}", r.stderr);
+        assert!(
+            r.stderr.contains(needle),
+            "`{needle}` named in: {}",
+            r.stderr
+        );
         assert!(!r.stderr.contains("panicked"), "{}", r.stderr);
     }
 }
@@ -209,7 +235,12 @@ fn every_stereo_scene_of_shared_data() {
     let Some(data) = shared_data("every_stereo_scene_of_shared_data") else {
         return;
     };
-    let v = json(&sdc(["eval", "--data", &data.display().to_string(), "--json"]));
+    let v = json(&sdc([
+        "eval",
+        "--data",
+        &data.display().to_string(),
+        "--json",
+    ]));
     let runs = v.as_array().expect("array of reports");
     let names: Vec<&str> = runs.iter().filter_map(|r| r["scene"].as_str()).collect();
     for expected in [
@@ -227,6 +258,10 @@ fn every_stereo_scene_of_shared_data() {
         let density = num(r, "density");
         // Census + WTA is a weak baseline, but far better than chance on every real scene.
         assert!(bad3 < 50.0, "{}: bad3 {bad3}", r["scene"]);
-        assert!(density > 30.0 && density <= 100.0, "{}: density {density}", r["scene"]);
+        assert!(
+            density > 30.0 && density <= 100.0,
+            "{}: density {density}",
+            r["scene"]
+        );
     }
 }

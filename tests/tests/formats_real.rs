@@ -20,7 +20,12 @@ fn cones_from_assets() {
     assert_eq!(s.layout, Layout::Middlebury2003);
     assert_eq!((s.width(), s.height()), (450, 375));
     let gt = s.gt.as_ref().expect("GT");
-    let finite: Vec<f32> = gt.as_slice().iter().copied().filter(|v| v.is_finite()).collect();
+    let finite: Vec<f32> = gt
+        .as_slice()
+        .iter()
+        .copied()
+        .filter(|v| v.is_finite())
+        .collect();
     let (lo, hi) = finite
         .iter()
         .fold((f32::MAX, f32::MIN), |(a, b), &v| (a.min(v), b.max(v)));
@@ -44,20 +49,33 @@ fn round_trips_of_real_ground_truth() {
     // KITTI disparity PNG (quarter-pixel GT is exact in 1/256 steps)
     let p = dir.path().join("gt_kitti.png");
     io::write_kitti_disparity(&p, &gt, false).expect("write kitti");
-    assert!(same(&io::read_kitti_disparity(&p, &l).expect("read kitti"), &gt));
+    assert!(same(
+        &io::read_kitti_disparity(&p, &l).expect("read kitti"),
+        &gt
+    ));
     // Scaled 8-bit PNG at the dataset's own scale
     let p = dir.path().join("gt_scaled.png");
     io::write_scaled_disparity(&p, &gt, 4.0, false).expect("write scaled");
-    assert!(same(&io::read_scaled_disparity(&p, 4.0, &l).expect("read scaled"), &gt));
+    assert!(same(
+        &io::read_scaled_disparity(&p, 4.0, &l).expect("read scaled"),
+        &gt
+    ));
     // The file on disk equals the original encoding's values
     let orig = io::read_scaled_disparity(&assets().join("cones/disp2.png"), 4.0, &l).expect("orig");
     assert!(same(&orig, &gt));
     // Mask
-    let noc = io::read_mask(&assets().join("cones/occlusion_pandora.png"), MaskEncoding::NonZero, &l)
-        .expect("mask");
+    let noc = io::read_mask(
+        &assets().join("cones/occlusion_pandora.png"),
+        MaskEncoding::NonZero,
+        &l,
+    )
+    .expect("mask");
     let p = dir.path().join("noc.png");
     io::write_mask(&p, &noc, false).expect("write mask");
-    assert_eq!(io::read_mask(&p, MaskEncoding::NonZero, &l).expect("read mask"), noc);
+    assert_eq!(
+        io::read_mask(&p, MaskEncoding::NonZero, &l).expect("read mask"),
+        noc
+    );
 }
 
 #[test]
@@ -65,7 +83,12 @@ fn tsukuba_from_assets() {
     let s = Scene::from_dir(&assets().join("tsukuba"), &Limits::default()).expect("loads");
     assert_eq!((s.width(), s.height()), (384, 288));
     let gt = s.gt.expect("GT");
-    let finite: Vec<f32> = gt.as_slice().iter().copied().filter(|v| v.is_finite()).collect();
+    let finite: Vec<f32> = gt
+        .as_slice()
+        .iter()
+        .copied()
+        .filter(|v| v.is_finite())
+        .collect();
     let max = finite.iter().copied().fold(0.0, f32::max);
     let min = finite.iter().copied().fold(f32::MAX, f32::min);
     // MANIFEST: tsukuba d 5 .. 14 at scale 16, 79.3 % valid (18 px border = 0).
@@ -82,15 +105,69 @@ fn every_shared_scene_loads_with_its_layout() {
     };
     let l = Limits::default();
     let cases = [
-        ("middlebury2001/venus", Layout::Middlebury2001, Task::Stereo, (434, 383), 1.0),
-        ("middlebury2001/tsukuba", Layout::Middlebury2001, Task::Stereo, (384, 288), 0.793),
-        ("middlebury2003/teddy", Layout::Middlebury2003, Task::Stereo, (450, 375), 0.98),
-        ("eth3d/playground", Layout::Middlebury2014, Task::Stereo, (941, 490), 0.496),
-        ("kitti2012/000000", Layout::Kitti, Task::Stereo, (1226, 370), 0.351),
-        ("kitti2012/000100", Layout::Kitti, Task::Stereo, (1226, 370), 0.299),
-        ("sintel/alley_1", Layout::Sintel, Task::Flow, (1024, 436), 0.9998),
-        ("sintel/cave_2", Layout::Sintel, Task::Flow, (1024, 436), 0.9998),
-        ("flyingchairs/0000000", Layout::FlyingChairs, Task::Flow, (512, 384), 1.0),
+        (
+            "middlebury2001/venus",
+            Layout::Middlebury2001,
+            Task::Stereo,
+            (434, 383),
+            1.0,
+        ),
+        (
+            "middlebury2001/tsukuba",
+            Layout::Middlebury2001,
+            Task::Stereo,
+            (384, 288),
+            0.793,
+        ),
+        (
+            "middlebury2003/teddy",
+            Layout::Middlebury2003,
+            Task::Stereo,
+            (450, 375),
+            0.98,
+        ),
+        (
+            "eth3d/playground",
+            Layout::Middlebury2014,
+            Task::Stereo,
+            (941, 490),
+            0.496,
+        ),
+        (
+            "kitti2012/000000",
+            Layout::Kitti,
+            Task::Stereo,
+            (1226, 370),
+            0.351,
+        ),
+        (
+            "kitti2012/000100",
+            Layout::Kitti,
+            Task::Stereo,
+            (1226, 370),
+            0.299,
+        ),
+        (
+            "sintel/alley_1",
+            Layout::Sintel,
+            Task::Flow,
+            (1024, 436),
+            0.9998,
+        ),
+        (
+            "sintel/cave_2",
+            Layout::Sintel,
+            Task::Flow,
+            (1024, 436),
+            0.9998,
+        ),
+        (
+            "flyingchairs/0000000",
+            Layout::FlyingChairs,
+            Task::Flow,
+            (512, 384),
+            1.0,
+        ),
     ];
     for (dir, layout, task, size, valid) in cases {
         let s = Scene::from_dir(&data.join(dir), &l).unwrap_or_else(|e| panic!("{dir}: {e}"));
@@ -106,7 +183,10 @@ fn every_shared_scene_loads_with_its_layout() {
             .filter(|p| p.iter().all(|v| v.is_finite()))
             .count();
         let frac = n_valid as f64 / gt.len_pixels() as f64;
-        assert!((frac - valid).abs() < 0.01, "{dir}: valid fraction {frac}, MANIFEST {valid}");
+        assert!(
+            (frac - valid).abs() < 0.01,
+            "{dir}: valid fraction {frac}, MANIFEST {valid}"
+        );
     }
 }
 
