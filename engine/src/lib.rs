@@ -12,6 +12,7 @@ pub mod image;
 pub mod io;
 pub mod matching;
 pub mod metrics;
+pub mod nn;
 pub mod report;
 pub mod scene;
 pub mod viz;

@@ -5,12 +5,14 @@
 //! (census, BRIEF) are packed into `u64` words and compared with the Hamming distance.
 
 pub mod census;
+pub mod sdc;
 
 use thiserror::Error;
 
 use crate::image::{Image, ImageError};
 
 pub use census::{Census, CensusConfig};
+pub use sdc::SdcDescriptor;
 
 /// Errors computing descriptors.
 #[derive(Debug, Error)]

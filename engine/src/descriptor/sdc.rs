@@ -1,0 +1,45 @@
+//! SDC and Tiny as [`Descriptor`]s: dense inference of the [`crate::nn`] network, compared with
+//! the L2 distance (the network's outputs are unit vectors, so L2 lies in `[0, 2]`).
+
+use super::{Descriptor, DescriptorError, Distance, FeatureMap, Features};
+use crate::image::Image;
+use crate::nn::DenseSdc;
+
+/// A trained (or seeded random) SDC network as a dense descriptor.
+#[derive(Debug, Clone)]
+pub struct SdcDescriptor {
+    pub dense: DenseSdc,
+}
+
+impl SdcDescriptor {
+    pub fn new(dense: DenseSdc) -> Self {
+        Self { dense }
+    }
+}
+
+impl Descriptor for SdcDescriptor {
+    fn name(&self) -> &str {
+        &self.dense.config.name
+    }
+
+    fn dim(&self) -> usize {
+        self.dense.config.dim()
+    }
+
+    fn distance(&self) -> Distance {
+        Distance::L2
+    }
+
+    fn describe(&self, image: &Image<f32>) -> Result<FeatureMap, DescriptorError> {
+        if image.width() == 0 || image.height() == 0 {
+            return Err(DescriptorError::Failed {
+                descriptor: self.name().to_string(),
+                message: "empty image".into(),
+            });
+        }
+        Ok(FeatureMap {
+            features: Features::Float(self.dense.describe(image)),
+            distance: Distance::L2,
+        })
+    }
+}

@@ -1,0 +1,159 @@
+//! Tests of the network: sizes, dense = patch-wise, tiled = untiled, fast = burn, weights I/O.
+
+use super::dense::{prepare_input, DenseSdc, InferenceBackend};
+use super::model::SdcNetConfig;
+use super::{default_device, load_weights, random_weights, save_weights, NnError};
+use crate::image::Image;
+use burn::module::Module;
+
+fn texture(w: usize, h: usize) -> Image<f32> {
+    Image::from_fn(w, h, 3, |x, y, c| {
+        let v = ((x * 37 + y * 91 + c * 17) ^ (x * y + 3 * c)) % 101;
+        v as f32 / 100.0
+    })
+    .expect("valid size")
+}
+
+fn max_abs_diff(a: &[f32], b: &[f32]) -> f32 {
+    a.iter()
+        .zip(b)
+        .map(|(x, y)| (x - y).abs())
+        .fold(0.0, f32::max)
+}
+
+#[test]
+fn presets_have_the_papers_sizes() {
+    let sdc = SdcNetConfig::sdc();
+    assert_eq!(sdc.receptive_field(), 81);
+    assert_eq!(sdc.num_params(), 1_951_040);
+    assert_eq!(sdc.dim(), 128);
+    let tiny = SdcNetConfig::tiny();
+    assert_eq!(tiny.receptive_field(), 25);
+    assert_eq!(tiny.num_params(), 123_264);
+    assert_eq!(tiny.dim(), 120);
+    // The modules agree with the configuration's count.
+    let device = default_device();
+    assert_eq!(sdc.init(&device).num_params(), 1_951_040);
+    assert_eq!(tiny.init(&device).num_params(), 123_264);
+}
+
+#[test]
+fn invalid_configs_are_rejected() {
+    let mut c = SdcNetConfig::tiny();
+    c.blocks[1].in_channels = 7;
+    assert!(c.validate().is_err());
+    let mut c = SdcNetConfig::tiny();
+    c.blocks[0].kernel_size = 4;
+    assert!(c.validate().is_err());
+}
+
+#[test]
+fn tiny_dense_equals_patchwise_and_fast_equals_burn() -> Result<(), NnError> {
+    let device = default_device();
+    let config = SdcNetConfig::tiny();
+    let net = random_weights(&config, 7, &device)?;
+    let img = texture(37, 29);
+    let fast = DenseSdc::new(config.clone(), net.clone(), device.clone());
+    let burn = fast.clone().with_backend(InferenceBackend::Burn);
+    let dense_fast = fast.describe(&img);
+    let dense_burn = burn.describe(&img);
+    assert_eq!(dense_fast.size(), (37, 29));
+    assert_eq!(dense_fast.channels(), 120);
+    let d = max_abs_diff(dense_fast.as_slice(), dense_burn.as_slice());
+    assert!(d <= 1e-4, "fast vs burn: {d}");
+    // Unit vectors.
+    let n: f32 = dense_fast.pixel(5, 5).iter().map(|v| v * v).sum();
+    assert!((n - 1.0).abs() < 1e-4);
+    // Patch-wise (burn) at a few pixels, borders included.
+    for &(x, y) in &[(0, 0), (36, 28), (18, 3), (1, 27), (20, 14)] {
+        let patch = burn.describe_patch(&img, x, y);
+        let d = max_abs_diff(&patch, dense_fast.pixel(x, y));
+        assert!(d <= 1e-4, "pixel ({x}, {y}): {d}");
+    }
+    // Tiled = untiled.
+    let tiled = fast.clone().with_tile(8).describe(&img);
+    assert!(max_abs_diff(tiled.as_slice(), dense_fast.as_slice()) <= 1e-5);
+    Ok(())
+}
+
+#[test]
+fn sdc_dense_equals_patchwise_and_tiles() -> Result<(), NnError> {
+    let device = default_device();
+    let config = SdcNetConfig::sdc();
+    let net = random_weights(&config, 3, &device)?;
+    let img = texture(23, 19);
+    let fast = DenseSdc::new(config, net, device);
+    let dense = fast.describe(&img);
+    let burn = fast.clone().with_backend(InferenceBackend::Burn);
+    for &(x, y) in &[(0, 0), (22, 18), (11, 9)] {
+        let patch = burn.describe_patch(&img, x, y);
+        let d = max_abs_diff(&patch, dense.pixel(x, y));
+        assert!(d <= 1e-4, "pixel ({x}, {y}): {d}");
+    }
+    let tiled = fast.with_tile(10).describe(&img);
+    assert!(max_abs_diff(tiled.as_slice(), dense.as_slice()) <= 1e-5);
+    Ok(())
+}
+
+#[test]
+fn gray_input_is_replicated() {
+    let config = SdcNetConfig::tiny();
+    let gray = Image::from_fn(6, 5, 1, |x, y, _| (x + y) as f32 / 10.0).expect("size");
+    let a = prepare_input(&gray, &config, 2);
+    let b = prepare_input(&gray.to_rgb(), &config, 2);
+    for c in 0..3 {
+        for y in 0..a.rows {
+            for x in 0..a.width {
+                assert_eq!(a.get(c, x, y), b.get(c, x, y));
+            }
+        }
+    }
+}
+
+#[test]
+fn weights_round_trip_and_bad_files() -> Result<(), Box<dyn std::error::Error>> {
+    let device = default_device();
+    let config = SdcNetConfig::tiny();
+    let net = random_weights(&config, 11, &device)?;
+    let dir = tempfile::tempdir()?;
+    let w = dir.path().join("w");
+    save_weights(&w, &net, &config, false)?;
+    assert!(
+        save_weights(&w, &net, &config, false).is_err(),
+        "no silent overwrite"
+    );
+    let (loaded, c2) = load_weights(&w, None, &device)?;
+    assert_eq!(c2, config);
+    let img = texture(20, 16);
+    let a = DenseSdc::new(config.clone(), net, device.clone()).describe(&img);
+    let b = DenseSdc::new(config.clone(), loaded, device.clone()).describe(&img);
+    assert_eq!(a.as_slice(), b.as_slice());
+
+    // Truncated weights.
+    let bytes = std::fs::read(w.join("model.bpk"))?;
+    let t = dir.path().join("t");
+    std::fs::create_dir(&t)?;
+    std::fs::copy(w.join("config.json"), t.join("config.json"))?;
+    std::fs::write(t.join("model.bpk"), &bytes[..bytes.len() / 2])?;
+    let e = load_weights(&t, None, &device).expect_err("truncated");
+    assert!(e.to_string().contains("model.bpk"), "{e}");
+    // Garbage.
+    std::fs::write(t.join("model.bpk"), b"not a burnpack file at all")?;
+    assert!(load_weights(&t, None, &device).is_err());
+    // Mismatched architecture: tiny weights with the sdc config.
+    std::fs::write(t.join("model.bpk"), &bytes)?;
+    std::fs::write(
+        t.join("config.json"),
+        serde_json::to_vec(&SdcNetConfig::sdc())?,
+    )?;
+    let e = load_weights(&t, None, &device).expect_err("mismatch");
+    assert!(e.to_string().contains("model.bpk"), "{e}");
+    // Corrupt config.
+    std::fs::write(t.join("config.json"), b"{ nope")?;
+    let e = load_weights(&t, None, &device).expect_err("bad config");
+    assert!(e.to_string().contains("config.json"), "{e}");
+    // Requested preset differs from the folder's config.
+    let e = load_weights(&w, Some(&SdcNetConfig::sdc()), &device).expect_err("preset mismatch");
+    assert!(e.to_string().contains("not the requested"), "{e}");
+    Ok(())
+}

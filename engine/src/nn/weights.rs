@@ -1,0 +1,191 @@
+//! Weights in and out.
+//!
+//! A weights folder holds `model.bpk` (burn's native burnpack record of the [`SdcNet`]) and
+//! `config.json` (the [`SdcNetConfig`] it was built from). `--weights` also accepts a `.bpk`
+//! file with `config.json` beside it, and PyTorch (`.pt` / `.pth` state_dict) or `.safetensors`
+//! files whose tensor names follow our module paths (`blocks.{i}.convs.{j}.weight|bias`, see
+//! `tests/torch/make_state_dict.py`); their architecture comes from a `config.json` beside them
+//! or from the preset the caller names. Every tensor must be present with the right shape and no
+//! extra tensor may be left over: a corrupt, truncated or mismatched file is an error.
+
+use std::path::{Path, PathBuf};
+
+use burn::store::{BurnpackStore, ModuleSnapshot, PytorchStore, SafetensorsStore};
+use burn::tensor::Device;
+use thiserror::Error;
+
+use super::model::{SdcNet, SdcNetConfig};
+use crate::io;
+
+/// Errors loading or saving weights; each names the file.
+#[derive(Debug, Error)]
+pub enum NnError {
+    #[error("{path}: {message}")]
+    Weights { path: PathBuf, message: String },
+    #[error("{path}: bad network config: {message}")]
+    Config { path: PathBuf, message: String },
+    #[error("invalid network config: {0}")]
+    InvalidConfig(String),
+    #[error(transparent)]
+    Io(#[from] io::IoError),
+}
+
+fn weights_err(path: &Path, message: impl Into<String>) -> NnError {
+    NnError::Weights {
+        path: path.to_path_buf(),
+        message: message.into(),
+    }
+}
+
+/// A network with weights drawn from burn's initialisers under a fixed seed.
+pub fn random_weights(
+    config: &SdcNetConfig,
+    seed: u64,
+    device: &Device,
+) -> Result<SdcNet, NnError> {
+    config.validate().map_err(NnError::InvalidConfig)?;
+    device.seed(seed);
+    Ok(config.init(device))
+}
+
+/// Writes `config.json` and `model.bpk` into `dir` (created if needed), atomically per file.
+pub fn save_weights(
+    dir: &Path,
+    net: &SdcNet,
+    config: &SdcNetConfig,
+    overwrite: bool,
+) -> Result<(), NnError> {
+    std::fs::create_dir_all(dir).map_err(|source| io::IoError::Write {
+        path: dir.to_path_buf(),
+        source,
+    })?;
+    let model = dir.join("model.bpk");
+    let cfg = dir.join("config.json");
+    if !overwrite {
+        for p in [&model, &cfg] {
+            if p.exists() {
+                return Err(io::IoError::Exists { path: p.clone() }.into());
+            }
+        }
+    }
+    let mut store = BurnpackStore::from_bytes(None);
+    net.save_into(&mut store)
+        .map_err(|e| weights_err(&model, format!("cannot serialise: {e}")))?;
+    let bytes = store
+        .get_bytes()
+        .map_err(|e| weights_err(&model, format!("cannot serialise: {e}")))?;
+    io::write_atomic(&model, &bytes, overwrite)?;
+    let json = serde_json::to_vec_pretty(config)
+        .map_err(|e| weights_err(&cfg, format!("cannot serialise: {e}")))?;
+    io::write_atomic(&cfg, &json, overwrite)?;
+    Ok(())
+}
+
+/// Reads an [`SdcNetConfig`] from a `config.json`.
+pub fn read_config(path: &Path) -> Result<SdcNetConfig, NnError> {
+    let bytes = io::read_bytes(path, &io::Limits::default())?;
+    let config: SdcNetConfig = serde_json::from_slice(&bytes).map_err(|e| NnError::Config {
+        path: path.to_path_buf(),
+        message: e.to_string(),
+    })?;
+    config.validate().map_err(|message| NnError::Config {
+        path: path.to_path_buf(),
+        message,
+    })?;
+    Ok(config)
+}
+
+/// Loads weights (see the module docs for the accepted forms). `preset` gives the architecture
+/// for files without a `config.json` beside them; when both exist they must agree.
+pub fn load_weights(
+    path: &Path,
+    preset: Option<&SdcNetConfig>,
+    device: &Device,
+) -> Result<(SdcNet, SdcNetConfig), NnError> {
+    let (file, config_path) = if path.is_dir() {
+        (path.join("model.bpk"), path.join("config.json"))
+    } else {
+        (path.to_path_buf(), path.with_file_name("config.json"))
+    };
+    if !file.is_file() {
+        return Err(weights_err(&file, "no such weights file"));
+    }
+    let config = if config_path.is_file() {
+        let c = read_config(&config_path)?;
+        if let Some(p) = preset {
+            if p.blocks != c.blocks {
+                return Err(NnError::Config {
+                    path: config_path,
+                    message: format!(
+                        "describes network `{}`, which is not the requested `{}`",
+                        c.name, p.name
+                    ),
+                });
+            }
+        }
+        c
+    } else {
+        preset.cloned().ok_or_else(|| {
+            weights_err(
+                &file,
+                "no config.json beside the weights: name the architecture (--descriptor sdc|tiny)",
+            )
+        })?
+    };
+    config.validate().map_err(NnError::InvalidConfig)?;
+    let mut net = config.init(device);
+    // Refuse before reading an absurd file into memory.
+    let size = std::fs::metadata(&file)
+        .map_err(|source| io::IoError::Read {
+            path: file.clone(),
+            source,
+        })?
+        .len();
+    let limit = (config.num_params() as u64) * 8 + (64 << 20);
+    if size > limit {
+        return Err(weights_err(
+            &file,
+            format!(
+                "{size} bytes is far more than a {}-parameter network needs",
+                config.num_params()
+            ),
+        ));
+    }
+    let result = match io::extension(&file).as_str() {
+        "bpk" => {
+            let bytes = io::read_bytes(&file, &io::Limits::default())?;
+            let mut store = BurnpackStore::from_bytes(Some(burn::tensor::Bytes::from_bytes_vec(bytes)));
+            net.load_from(&mut store).map_err(|e| weights_err(&file, e.to_string()))?
+        }
+        "safetensors" => {
+            let bytes = io::read_bytes(&file, &io::Limits::default())?;
+            let mut store = SafetensorsStore::from_bytes(Some(bytes));
+            net.load_from(&mut store).map_err(|e| weights_err(&file, e.to_string()))?
+        }
+        "pt" | "pth" => {
+            let mut store = PytorchStore::from_file(&file);
+            net.load_from(&mut store).map_err(|e| weights_err(&file, e.to_string()))?
+        }
+        other => {
+            return Err(weights_err(
+                &file,
+                format!("unknown weights format `.{other}` (expected .bpk, .safetensors, .pt, .pth or a folder)"),
+            ))
+        }
+    };
+    if !result.errors.is_empty() || !result.missing.is_empty() || !result.unused.is_empty() {
+        let mut parts = Vec::new();
+        if !result.missing.is_empty() {
+            let names: Vec<&str> = result.missing.iter().map(|(p, _)| p.as_str()).collect();
+            parts.push(format!("missing tensors {names:?}"));
+        }
+        if !result.unused.is_empty() {
+            parts.push(format!("unexpected tensors {:?}", result.unused));
+        }
+        for e in &result.errors {
+            parts.push(e.to_string());
+        }
+        return Err(weights_err(&file, parts.join("; ").replace('\n', " ")));
+    }
+    Ok((net, config))
+}
