@@ -4,8 +4,10 @@ use std::path::{Path, PathBuf};
 
 use anyhow::{bail, Context, Result};
 use clap::{Parser, Subcommand};
-use sdc_engine::eval::{self, StereoEvalConfig, StereoMatcher, StereoReport};
+use sdc_engine::descriptor::Descriptor;
+use sdc_engine::eval::{self, DescriptorOptions, StereoEvalConfig, StereoMatcher, StereoReport};
 use sdc_engine::io::Limits;
+use sdc_engine::nn::InferenceBackend;
 use sdc_engine::report;
 use sdc_engine::scene::{self, Scene, ScenePaths, Task};
 
@@ -22,6 +24,86 @@ pub enum Command {
     /// Describe a pair, match it and compare with the ground truth. Without a pair, runs on the
     /// embedded sample scene (Middlebury 2003 cones).
     Eval(EvalArgs),
+    /// Benchmarks (speed is measured here, not in tests).
+    #[command(subcommand)]
+    Bench(BenchCommand),
+}
+
+#[derive(Debug, Subcommand)]
+pub enum BenchCommand {
+    /// Time dense description of a synthetic image: median of --repeat runs.
+    Descriptor(BenchDescriptorArgs),
+}
+
+/// Options that build a descriptor.
+#[derive(Debug, Clone, clap::Args)]
+pub struct DescriptorArgs {
+    /// Descriptor: census, sdc, tiny.
+    #[arg(long, default_value = "census")]
+    pub descriptor: String,
+    /// Weights of sdc / tiny: a folder (model.bpk + config.json), a .bpk, or a PyTorch
+    /// .pt/.pth / .safetensors state_dict. Without it the network has untrained random weights.
+    #[arg(long)]
+    pub weights: Option<PathBuf>,
+    /// Seed of the random weights used without --weights.
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Inference implementation: fast (dedicated CPU path) or burn (burn's forward).
+    #[arg(long, default_value = "fast", value_parser = parse_backend)]
+    pub backend: InferenceBackend,
+    /// Output pixels per tile of dense inference (bounds memory; results do not depend on it).
+    #[arg(long, default_value_t = sdc_engine::nn::dense::DEFAULT_TILE)]
+    pub tile_pixels: usize,
+}
+
+impl DescriptorArgs {
+    fn build(&self) -> Result<(Box<dyn Descriptor>, Option<String>)> {
+        if self.tile_pixels == 0 {
+            bail!("--tile-pixels must be positive");
+        }
+        let (d, weights) = eval::make_descriptor(
+            &self.descriptor,
+            &DescriptorOptions {
+                weights: self.weights.clone(),
+                seed: self.seed,
+                backend: self.backend,
+                tile: self.tile_pixels,
+            },
+        )?;
+        if let Some(w) = &weights {
+            if self.weights.is_none() {
+                eprintln!(
+                    "warning: {} has {w} weights; pass --weights for a trained network",
+                    d.name()
+                );
+            }
+        }
+        Ok((d, weights))
+    }
+}
+
+fn parse_backend(s: &str) -> Result<InferenceBackend, String> {
+    match s {
+        "fast" => Ok(InferenceBackend::Fast),
+        "burn" => Ok(InferenceBackend::Burn),
+        _ => Err(format!("`{s}` is not a backend (fast, burn)")),
+    }
+}
+
+#[derive(Debug, clap::Args)]
+pub struct BenchDescriptorArgs {
+    #[command(flatten)]
+    pub descriptor: DescriptorArgs,
+    #[arg(long, default_value_t = 620)]
+    pub width: usize,
+    #[arg(long, default_value_t = 375)]
+    pub height: usize,
+    /// Timed runs (after one warm-up run).
+    #[arg(long, default_value_t = 3)]
+    pub repeat: usize,
+    /// Print one JSON object.
+    #[arg(long)]
+    pub json: bool,
 }
 
 #[derive(Debug, clap::Args)]
@@ -54,9 +136,8 @@ pub struct EvalArgs {
     /// else the dataset's hint, else 64.
     #[arg(long)]
     pub max_disp: Option<usize>,
-    /// Descriptor: census.
-    #[arg(long, default_value = "census")]
-    pub descriptor: String,
+    #[command(flatten)]
+    pub descriptor: DescriptorArgs,
     /// Matcher: wta (stereo).
     #[arg(long, default_value = "wta")]
     pub matcher: String,
@@ -86,6 +167,7 @@ fn parse_task(s: &str) -> Result<Task, String> {
 pub fn run(cli: Cli) -> Result<()> {
     match cli.command {
         Some(Command::Eval(args)) => eval_cmd(&args),
+        Some(Command::Bench(BenchCommand::Descriptor(args))) => bench_descriptor(&args),
         None => {
             use clap::CommandFactory;
             Cli::command().print_help()?;
@@ -156,9 +238,11 @@ fn eval_cmd(args: &EvalArgs) -> Result<()> {
             scene.name
         );
     }
-    let descriptor = eval::make_descriptor(&args.descriptor)?;
     let matcher = StereoMatcher::from_name(&args.matcher)?;
-    let run = eval::evaluate_stereo(&scene, descriptor.as_ref(), matcher, &eval_config(args)?)?;
+    let config = eval_config(args)?;
+    let (descriptor, weights) = args.descriptor.build()?;
+    let mut run = eval::evaluate_stereo(&scene, descriptor.as_ref(), matcher, &config)?;
+    run.report.weights = weights;
     if let Some(out) = &args.out {
         report::write_stereo_outputs(out, &scene, &run, args.overwrite)?;
     }
@@ -215,9 +299,9 @@ fn eval_data(args: &EvalArgs, dir: &Path) -> Result<()> {
     if scenes.is_empty() {
         bail!("{}: no scenes found", dir.display());
     }
-    let descriptor = eval::make_descriptor(&args.descriptor)?;
     let matcher = StereoMatcher::from_name(&args.matcher)?;
     let config = eval_config(args)?;
+    let (descriptor, weights) = args.descriptor.build()?;
     let mut reports = Vec::new();
     for path in scenes {
         let scene = Scene::from_dir(&path, &limits)?;
@@ -227,6 +311,7 @@ fn eval_data(args: &EvalArgs, dir: &Path) -> Result<()> {
         let mut run = eval::evaluate_stereo(&scene, descriptor.as_ref(), matcher, &config)?;
         let rel = path.strip_prefix(dir).unwrap_or(&path);
         run.report.scene = rel.display().to_string();
+        run.report.weights.clone_from(&weights);
         if let Some(out) = &args.out {
             report::write_stereo_outputs(&out.join(rel), &scene, &run, args.overwrite)?;
         }
@@ -237,6 +322,76 @@ fn eval_data(args: &EvalArgs, dir: &Path) -> Result<()> {
     }
     if args.json {
         println!("{}", serde_json::to_string(&reports)?);
+    }
+    Ok(())
+}
+
+/// What `sdc bench descriptor --json` prints.
+#[derive(Debug, serde::Serialize)]
+struct BenchReport {
+    descriptor: String,
+    backend: String,
+    width: usize,
+    height: usize,
+    threads: usize,
+    /// Median over the timed runs.
+    seconds: f64,
+    all_seconds: Vec<f64>,
+    /// Work per image: 2 x multiply-accumulates x pixels (learned descriptors only).
+    gflop: Option<f64>,
+    /// Rate: `gflop / seconds`.
+    gflops: Option<f64>,
+}
+
+fn bench_descriptor(args: &BenchDescriptorArgs) -> Result<()> {
+    if args.width == 0 || args.height == 0 || args.repeat == 0 {
+        bail!("--width, --height and --repeat must be positive");
+    }
+    let (descriptor, _) = args.descriptor.build()?;
+    // A deterministic textured RGB image.
+    let img = sdc_engine::Image::from_fn(args.width, args.height, 3, |x, y, c| {
+        (((x * 37 + y * 91 + c * 17) ^ (x * y)) % 251) as f32 / 250.0
+    })?;
+    descriptor.describe(&img)?;
+    let mut times = Vec::with_capacity(args.repeat);
+    for _ in 0..args.repeat {
+        let t = std::time::Instant::now();
+        let f = descriptor.describe(&img)?;
+        times.push(t.elapsed().as_secs_f64());
+        std::hint::black_box(f);
+    }
+    let mut sorted = times.clone();
+    sorted.sort_by(f64::total_cmp);
+    let median = sorted[sorted.len() / 2];
+    let macs = sdc_engine::nn::SdcNetConfig::preset(&args.descriptor.descriptor)
+        .map(|c| c.macs_per_pixel());
+    let gflop = macs.map(|m| 2.0 * m as f64 * (args.width * args.height) as f64 / 1e9);
+    let report = BenchReport {
+        descriptor: descriptor.name().to_string(),
+        backend: format!("{:?}", args.descriptor.backend).to_lowercase(),
+        width: args.width,
+        height: args.height,
+        threads: std::thread::available_parallelism().map_or(1, |n| n.get()),
+        seconds: median,
+        all_seconds: times,
+        gflop,
+        gflops: gflop.map(|g| g / median),
+    };
+    if args.json {
+        println!("{}", serde_json::to_string(&report)?);
+    } else {
+        println!(
+            "{} ({}) {}x{}: {:.3} s median of {}{}",
+            report.descriptor,
+            report.backend,
+            report.width,
+            report.height,
+            report.seconds,
+            args.repeat,
+            report
+                .gflops
+                .map_or(String::new(), |g| format!(", {g:.1} GFLOP/s"))
+        );
     }
     Ok(())
 }

@@ -5,10 +5,11 @@ use std::time::Instant;
 
 use thiserror::Error;
 
-use crate::descriptor::{Census, Descriptor, DescriptorError};
+use crate::descriptor::{Census, Descriptor, DescriptorError, SdcDescriptor};
 use crate::image::Image;
 use crate::matching::{wta_stereo, MatchError, WtaConfig};
 use crate::metrics::{self, RegionMetrics, DEFAULT_THRESHOLD_PX};
+use crate::nn::{self, DenseSdc, InferenceBackend, NnError, SdcNetConfig};
 use crate::scene::{Scene, Task};
 
 /// Errors from an evaluation run.
@@ -18,8 +19,10 @@ pub enum EvalError {
     Descriptor(#[from] DescriptorError),
     #[error(transparent)]
     Match(#[from] MatchError),
-    #[error("unknown descriptor `{0}` (available: census)")]
+    #[error("unknown descriptor `{0}` (available: census, sdc, tiny)")]
     UnknownDescriptor(String),
+    #[error(transparent)]
+    Nn(#[from] NnError),
     #[error("unknown matcher `{0}` for {1} (available: {2})")]
     UnknownMatcher(String, Task, &'static str),
     #[error("{0}")]
@@ -28,10 +31,59 @@ pub enum EvalError {
     Metrics(#[from] crate::image::ImageError),
 }
 
-/// Descriptors by command-line name.
-pub fn make_descriptor(name: &str) -> Result<Box<dyn Descriptor>, EvalError> {
+/// How to build a learned descriptor.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct DescriptorOptions {
+    /// Weights (folder, `.bpk`, `.pt`/`.pth`, `.safetensors`); `None`: seeded random weights.
+    pub weights: Option<std::path::PathBuf>,
+    /// Seed of the random weights used without `weights`.
+    pub seed: u64,
+    pub backend: InferenceBackend,
+    /// Output pixels per tile of dense inference.
+    pub tile: usize,
+}
+
+impl Default for DescriptorOptions {
+    fn default() -> Self {
+        Self {
+            weights: None,
+            seed: 0,
+            backend: InferenceBackend::Fast,
+            tile: nn::dense::DEFAULT_TILE,
+        }
+    }
+}
+
+/// Names accepted by [`make_descriptor`].
+pub const DESCRIPTOR_NAMES: &str = "census, sdc, tiny";
+
+/// Descriptors by command-line name. Returns the descriptor and a description of its weights
+/// (`None` for hand-made descriptors).
+pub fn make_descriptor(
+    name: &str,
+    options: &DescriptorOptions,
+) -> Result<(Box<dyn Descriptor>, Option<String>), EvalError> {
     match name {
-        "census" => Ok(Box::new(Census::default())),
+        "census" => Ok((Box::new(Census::default()), None)),
+        "sdc" | "tiny" => {
+            let preset = SdcNetConfig::preset(name).expect("known preset");
+            let device = nn::default_device();
+            let (net, config, weights) = match &options.weights {
+                Some(path) => {
+                    let (net, config) = nn::load_weights(path, Some(&preset), &device)?;
+                    (net, config, path.display().to_string())
+                }
+                None => (
+                    nn::random_weights(&preset, options.seed, &device)?,
+                    preset,
+                    format!("untrained (random, seed {})", options.seed),
+                ),
+            };
+            let dense = DenseSdc::new(config, net, device)
+                .with_backend(options.backend)
+                .with_tile(options.tile);
+            Ok((Box::new(SdcDescriptor::new(dense)), Some(weights)))
+        }
         other => Err(EvalError::UnknownDescriptor(other.to_string())),
     }
 }
@@ -124,6 +176,9 @@ pub struct StereoReport {
     pub task: Task,
     pub scene: String,
     pub descriptor: String,
+    /// Weights of a learned descriptor (path, or "untrained …").
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub weights: Option<String>,
     pub matcher: String,
     pub width: usize,
     pub height: usize,
@@ -189,6 +244,7 @@ pub fn evaluate_stereo(
             task: Task::Stereo,
             scene: scene.name.clone(),
             descriptor: descriptor.name().to_string(),
+            weights: None,
             matcher: matcher.name().to_string(),
             width: scene.width(),
             height: scene.height(),

@@ -2,11 +2,14 @@
 //! patch centred on it.
 //!
 //! The normalised image is padded by `M = (rf - 1) / 2` pixels with reflection (`dcb|abcd|cba`),
-//! then cut into output tiles of `tile x tile` pixels, each read with its `M`-pixel halo. The
-//! network uses valid convolutions only, so a tile's output depends on its halo'd input alone:
-//! the tiled result is identical to the untiled one and to patch-wise evaluation, while peak
-//! memory is bounded by the tile size (about `4 * 256 * (tile + 2M)^2` bytes for SDC's widest
-//! activation: 0.35 GB at the default tile of 512).
+//! then cut into output tiles of at most `tile_pixels` pixels (at most [`MAX_TILE_WIDTH`] wide,
+//! split evenly), each read with its `M`-pixel halo. The network uses valid convolutions only,
+//! so a tile's output depends on its halo'd input alone: the tiled result is identical to the
+//! untiled one and to patch-wise evaluation, while peak memory is bounded by the tile size
+//! (SDC's widest activation, 256 channels, needs two buffers of about `4 * 256 * tile_pixels`
+//! bytes: about 0.6 GB at the default of 256 K pixels; a 620x375 image is a single tile).
+//! The output feature map itself is `4 * dim` bytes per pixel (3 GB for a 6 MP image at 128-d):
+//! callers that cannot hold it describe regions (see [`DenseSdc::describe_region`]).
 
 use burn::tensor::{Device, Tensor, TensorData};
 
@@ -24,8 +27,23 @@ pub enum InferenceBackend {
     Burn,
 }
 
-/// Default output tile side in pixels.
-pub const DEFAULT_TILE: usize = 512;
+/// Default output pixels per tile.
+pub const DEFAULT_TILE: usize = 256 * 1024;
+
+/// Widest tile, in output pixels.
+pub const MAX_TILE_WIDTH: usize = 1024;
+
+/// Tile width and height for a `w x h` output and a budget of `tile_pixels`: the width split
+/// evenly into pieces of at most [`MAX_TILE_WIDTH`], the height into pieces that keep each tile
+/// within the budget.
+pub fn tile_shape(w: usize, h: usize, tile_pixels: usize) -> (usize, usize) {
+    let budget = tile_pixels.max(1);
+    let ntx = w.div_ceil(MAX_TILE_WIDTH.min(budget));
+    let tw = w.div_ceil(ntx.max(1)).max(1);
+    let th = (budget / tw).clamp(1, h.max(1));
+    let nty = h.div_ceil(th);
+    (tw, h.div_ceil(nty.max(1)).max(1))
+}
 
 /// Mirror index for reflection padding (period `2n - 2`, the edge pixel not repeated).
 pub fn reflect(i: isize, n: usize) -> usize {
@@ -41,34 +59,31 @@ pub fn reflect(i: isize, n: usize) -> usize {
 }
 
 /// Normalises an image (gray replicated to RGB) with `mean` / `std` and pads it by `pad` pixels
-/// with reflection, returned channel-major (`3 x (h + 2 pad) x (w + 2 pad)`).
+/// with reflection, returned pixel-major (`(h + 2 pad) x (w + 2 pad) x 3`).
 pub fn prepare_input(image: &Image<f32>, config: &SdcNetConfig, pad: usize) -> Activation {
     let rgb = image.to_rgb();
     let (w, h) = rgb.size();
     let (pw, ph) = (w + 2 * pad, h + 2 * pad);
-    let mut data = vec![0f32; 3 * pw * ph];
-    for c in 0..3 {
-        let (mean, std) = (config.mean[c], config.std[c]);
-        for y in 0..ph {
-            let sy = reflect(y as isize - pad as isize, h);
-            let row = &mut data[(c * ph + y) * pw..(c * ph + y + 1) * pw];
-            for (x, v) in row.iter_mut().enumerate() {
-                let sx = reflect(x as isize - pad as isize, w);
-                *v = (rgb.get(sx, sy, c) - mean) / std;
+    let mut data = Vec::with_capacity(3 * pw * ph);
+    for y in 0..ph {
+        let sy = reflect(y as isize - pad as isize, h);
+        for x in 0..pw {
+            let sx = reflect(x as isize - pad as isize, w);
+            let p = rgb.pixel(sx, sy);
+            for ((v, mean), std) in p.iter().zip(config.mean).zip(config.std) {
+                data.push((v - mean) / std);
             }
         }
     }
     Activation::new(3, ph, pw, data)
 }
 
-/// Cuts `rows x cols` starting at `(x0, y0)` out of a channel-major activation.
+/// Cuts `rows x cols` pixels starting at `(x0, y0)` out of an activation.
 fn crop(a: &Activation, x0: usize, y0: usize, cols: usize, rows: usize) -> Activation {
     let mut data = Vec::with_capacity(a.channels * rows * cols);
-    for c in 0..a.channels {
-        for y in y0..y0 + rows {
-            for x in x0..x0 + cols {
-                data.push(a.get(c, x, y));
-            }
+    for y in y0..y0 + rows {
+        for x in x0..x0 + cols {
+            data.extend_from_slice(a.pixel(x, y));
         }
     }
     Activation::new(a.channels, rows, cols, data)
@@ -88,8 +103,9 @@ fn burn_forward(net: &SdcNet, device: &Device, tile: &Activation) -> Activation 
         TensorData::new(data, [1, tile.channels, tile.rows, tile.width]),
         device,
     );
-    let out = net.forward(input);
-    let [_, c, h, w] = out.dims();
+    // NCHW -> pixel-major.
+    let out = net.forward(input).permute([0, 2, 3, 1]);
+    let [_, h, w, c] = out.dims();
     let values = out
         .into_data()
         .convert::<f32>()
@@ -106,7 +122,7 @@ pub struct DenseSdc {
     pub device: Device,
     fast: FastSdc,
     pub backend: InferenceBackend,
-    /// Output tile side in pixels.
+    /// Output pixels per tile.
     pub tile: usize,
 }
 
@@ -148,29 +164,42 @@ impl DenseSdc {
 
     /// The descriptor of every pixel: a `width x height x dim` image (pixel-contiguous).
     pub fn describe(&self, image: &Image<f32>) -> Image<f32> {
+        self.describe_region(image, 0, 0, image.width(), image.height())
+    }
+
+    /// The descriptors of the `w x h` region at `(x0, y0)` of `image` (each pixel still sees its
+    /// full receptive field, reflected at the image border): identical to the same pixels of
+    /// [`Self::describe`], for callers that process big images piece by piece.
+    pub fn describe_region(
+        &self,
+        image: &Image<f32>,
+        x0: usize,
+        y0: usize,
+        w: usize,
+        h: usize,
+    ) -> Image<f32> {
         let m = self.margin();
         let padded = prepare_input(image, &self.config, m);
-        let (w, h) = image.size();
+        let w = w.min(image.width().saturating_sub(x0));
+        let h = h.min(image.height().saturating_sub(y0));
         let dim = self.config.dim();
         let mut out = vec![0f32; w * h * dim];
-        let t = self.tile;
-        for ty in (0..h).step_by(t) {
-            for tx in (0..w).step_by(t) {
-                let (tw, th) = (t.min(w - tx), t.min(h - ty));
-                let tile = crop(&padded, tx, ty, tw + 2 * m, th + 2 * m);
+        let (tw0, th0) = tile_shape(w, h, self.tile);
+        for ty in (0..h).step_by(th0) {
+            for tx in (0..w).step_by(tw0) {
+                let (tw, th) = (tw0.min(w - tx), th0.min(h - ty));
+                let tile = crop(&padded, x0 + tx, y0 + ty, tw + 2 * m, th + 2 * m);
                 let y = self.forward_activation(&tile);
                 debug_assert_eq!((y.width, y.rows, y.channels), (tw, th, dim));
                 for yy in 0..th {
+                    let o = ((ty + yy) * w + tx) * dim;
                     for xx in 0..tw {
-                        let o = ((ty + yy) * w + tx + xx) * dim;
-                        for (c, v) in out[o..o + dim].iter_mut().enumerate() {
-                            *v = y.get(c, xx, yy);
-                        }
+                        out[o + xx * dim..o + (xx + 1) * dim].copy_from_slice(y.pixel(xx, yy));
                     }
                 }
             }
         }
-        Image::from_vec(w, h, dim, out).expect("sized from the image")
+        Image::from_vec(w, h, dim, out).expect("sized from the region")
     }
 
     /// The descriptor of one `rf x rf` patch centred on `(x, y)` of the padded image — the
@@ -180,14 +209,23 @@ impl DenseSdc {
         let padded = prepare_input(image, &self.config, m);
         let rf = 2 * m + 1;
         let patch = crop(&padded, x, y, rf, rf);
-        let out = self.forward_activation(&patch);
-        (0..out.channels).map(|c| out.get(c, 0, 0)).collect()
+        self.forward_activation(&patch).pixel(0, 0).to_vec()
     }
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn tile_shapes_stay_within_budget() {
+        assert_eq!(tile_shape(620, 375, DEFAULT_TILE), (620, 375));
+        assert_eq!(tile_shape(1242, 375, DEFAULT_TILE), (621, 375));
+        let (tw, th) = tile_shape(2964, 1988, DEFAULT_TILE);
+        assert!(tw <= MAX_TILE_WIDTH && tw * th <= DEFAULT_TILE, "{tw}x{th}");
+        assert_eq!(tile_shape(37, 29, 64), (37, 1));
+        assert_eq!(tile_shape(10, 10, 1), (1, 1));
+    }
 
     #[test]
     fn reflection_indices() {

@@ -1,13 +1,14 @@
 //! A dedicated CPU inference path for [`SdcNet`](super::SdcNet): each dilated convolution is a
-//! sum over its `k x k` taps of one GEMM on a shifted view of the input, with no im2col buffer.
+//! sum over its `k x k` taps of GEMMs on shifted views of the input, with no im2col buffer.
 //!
-//! Activations are channel-major (`[c][row][col]`) with a row stride equal to the current valid
-//! width. For a tap `(ky, kx)` of a branch with dilation `d`, the input shifted by
-//! `(o + ky d) * stride + o + kx d` is, read as a `channels x (rows_out * stride)` matrix, exactly
-//! the tap's input for every output pixel — plus `2m` garbage columns per row (reads that wrap
-//! into the next row), which are dropped when the block's output is compacted. So one block is
-//! `branches * k * k` GEMMs of `branch_channels x in_channels x rows_out * stride`, run by the
-//! `gemm` crate (multithreaded with rayon), followed by bias + ELU + compaction.
+//! Activations are pixel-major (`[row][col][channel]`, as the final feature map). For a tap
+//! `(ky, kx)` of a branch with dilation `d`, the input shifted by `(o + ky d) * width + o + kx d`
+//! pixels is, read as a `(rows_out * width) x in_channels` matrix, exactly the tap's input for
+//! every output pixel — plus `2m` garbage pixels per row (reads that wrap into the next row),
+//! which are dropped when the block's output is compacted. The output is cut into chunks of
+//! [`CHUNK`] pixels processed in parallel (rayon); per chunk, every branch and tap is one
+//! `CHUNK x in_channels x branch_channels` GEMM (the `gemm` crate, single-threaded) accumulated
+//! into the chunk's slice of the output, which stays in cache. Then bias + ELU + compaction.
 //!
 //! It reads the weights of a burn [`SdcNet`](super::SdcNet) and is tested against burn's forward.
 
@@ -15,9 +16,13 @@ use rayon::prelude::*;
 
 use super::model::{SdcNet, SdcNetConfig, ELU_ALPHA, NORM_EPS};
 
-/// Extra zeroed values after every activation buffer, covering the wrap-around reads of the
-/// last row (at most `2 * margin` values; margins here are at most 16).
-const TAIL: usize = 256;
+/// Extra zeroed pixels after every activation buffer, covering the wrap-around reads of the
+/// last row (at most `2 * margin` pixels).
+const TAIL_PIXELS: usize = 64;
+
+/// Output pixels per GEMM (one rayon task each). Measured on 2 cores at 620x375 (SDC, median
+/// of single runs): 128 px 5.36 s, 256 px 5.24 s, 512 px 5.09 s, 1024 px 5.12 s, 4096 px 6.24 s.
+pub const CHUNK: usize = 512;
 
 #[derive(Debug, Clone)]
 struct FastBlock {
@@ -25,8 +30,9 @@ struct FastBlock {
     branch_channels: usize,
     kernel: usize,
     dilations: Vec<usize>,
-    /// One `[branch_channels][in_channels][k][k]` weight tensor per convolution (one if shared).
-    weights: Vec<Vec<f32>>,
+    /// Per convolution (one if shared), per tap `ky * k + kx`, the `in_channels x
+    /// branch_channels` matrix (row-major) of that tap.
+    weights: Vec<Vec<Vec<f32>>>,
     biases: Vec<Vec<f32>>,
     activation: bool,
 }
@@ -41,7 +47,7 @@ impl FastBlock {
     }
 }
 
-/// A channel-major activation: `channels x rows x width`, row stride `width`, plus a zero tail.
+/// A pixel-major activation: `rows x width x channels`, plus a zero tail.
 #[derive(Debug, Clone)]
 pub struct Activation {
     pub channels: usize,
@@ -58,7 +64,7 @@ impl Activation {
             channels * rows * width,
             "activation buffer size"
         );
-        data.resize(channels * rows * width + TAIL, 0.0);
+        data.resize((rows * width + TAIL_PIXELS) * channels, 0.0);
         Self {
             channels,
             rows,
@@ -68,8 +74,22 @@ impl Activation {
     }
 
     /// Value of channel `c` at `(x, y)`.
+    #[inline]
     pub fn get(&self, c: usize, x: usize, y: usize) -> f32 {
-        self.data[(c * self.rows + y) * self.width + x]
+        self.data[(y * self.width + x) * self.channels + c]
+    }
+
+    /// The `channels` values of pixel `(x, y)`.
+    #[inline]
+    pub fn pixel(&self, x: usize, y: usize) -> &[f32] {
+        let i = (y * self.width + x) * self.channels;
+        &self.data[i..i + self.channels]
+    }
+
+    /// The values without the tail (`rows x width x channels`).
+    pub fn into_vec(mut self) -> Vec<f32> {
+        self.data.truncate(self.rows * self.width * self.channels);
+        self.data
     }
 }
 
@@ -101,7 +121,22 @@ impl FastSdc {
                 weights: b
                     .convs
                     .iter()
-                    .map(|conv| to_vec(conv.weight.val().flatten(0, 3)))
+                    .map(|conv| {
+                        // burn's [cout][cin][ky][kx] -> per tap a [cin][cout] matrix.
+                        let w = to_vec(conv.weight.val().flatten(0, 3));
+                        let (co, ci, k) = (c.branch_channels, c.in_channels, c.kernel_size);
+                        (0..k * k)
+                            .map(|t| {
+                                let mut m = vec![0f32; ci * co];
+                                for o in 0..co {
+                                    for i in 0..ci {
+                                        m[i * co + o] = w[(o * ci + i) * k * k + t];
+                                    }
+                                }
+                                m
+                            })
+                            .collect()
+                    })
                     .collect(),
                 biases: b
                     .convs
@@ -143,78 +178,82 @@ fn block_forward(b: &FastBlock, x: &Activation) -> Activation {
     assert_eq!(x.channels, b.in_channels, "input channels");
     let m = b.margin();
     assert!(
-        2 * m <= TAIL && x.rows > 2 * m && x.width > 2 * m,
+        2 * m <= TAIL_PIXELS && x.rows > 2 * m && x.width > 2 * m,
         "input too small"
     );
     let k = b.kernel;
+    let cin = b.in_channels;
+    let cb = b.branch_channels;
+    let cout = b.out_channels();
     let rows_out = x.rows - 2 * m;
     let width_out = x.width - 2 * m;
-    // Wide output: rows_out rows of the *input* stride; the last 2m columns of each row are
+    // Wide output: rows_out rows of the *input* width; the last 2m pixels of each row are
     // garbage (wrap-around reads) and are dropped by the compaction below.
     let n = rows_out * x.width;
-    let cb = b.branch_channels;
-    let mut wide = vec![0f32; b.out_channels() * n];
-    let rhs_rs = (x.rows * x.width) as isize;
-    for (j, &d) in b.dilations.iter().enumerate() {
-        let w = &b.weights[j.min(b.weights.len() - 1)];
-        let o = m - (k - 1) / 2 * d;
-        let dst = &mut wide[j * cb * n..(j + 1) * cb * n];
-        for ky in 0..k {
-            for kx in 0..k {
-                let shift = (o + ky * d) * x.width + o + kx * d;
-                let first = ky == 0 && kx == 0;
-                // Bounds: the largest rhs index read is
-                // (cin - 1) * rows * width + shift + n - 1
-                //   <= cin * rows * width + 2m - 1 < x.data.len() (2m <= TAIL),
-                // the largest lhs index (cb - 1) * cin * k * k + (cin - 1) * k * k + ky * k + kx
-                //   < w.len() = cb * cin * k * k, and dst is exactly cb x n.
-                debug_assert!((b.in_channels - 1) * x.rows * x.width + shift + n <= x.data.len());
-                debug_assert_eq!(w.len(), cb * b.in_channels * k * k);
-                #[allow(unsafe_code)] // gemm's API is raw pointers; bounds are checked above.
-                // SAFETY: every index gemm touches is in bounds (see the comment above); dst
-                // does not alias lhs or rhs.
-                unsafe {
-                    gemm::gemm(
-                        cb,
-                        n,
-                        b.in_channels,
-                        dst.as_mut_ptr(),
-                        1,
-                        n as isize,
-                        !first,
-                        w.as_ptr().add(ky * k + kx),
-                        (k * k) as isize,
-                        (b.in_channels * k * k) as isize,
-                        x.data.as_ptr().add(shift),
-                        1,
-                        rhs_rs,
-                        1.0,
-                        1.0,
-                        false,
-                        false,
-                        false,
-                        gemm::Parallelism::Rayon(0),
-                    );
+    let mut wide = vec![0f32; n * cout];
+    wide.par_chunks_mut(CHUNK * cout)
+        .enumerate()
+        .for_each(|(chunk, dst)| {
+            let p0 = chunk * CHUNK;
+            let pixels = dst.len() / cout;
+            for (j, &d) in b.dilations.iter().enumerate() {
+                let taps = &b.weights[j.min(b.weights.len() - 1)];
+                let o = m - (k - 1) / 2 * d;
+                for ky in 0..k {
+                    for kx in 0..k {
+                        let shift = (o + ky * d) * x.width + o + kx * d;
+                        let w = &taps[ky * k + kx];
+                        let first = ky == 0 && kx == 0;
+                        let a_start = (p0 + shift) * cin;
+                        // In bounds: p0 + pixels <= n = rows_out * width and
+                        // shift <= 2m * width + 2m, so the slice ends at or before
+                        // (rows * width + 2m) * cin <= x.data.len() (the tail holds 2m pixels).
+                        let a = &x.data[a_start..a_start + pixels * cin];
+                        assert_eq!(w.len(), cin * cb);
+                        #[allow(unsafe_code)] // gemm's API is raw pointers; the slices bound it.
+                        // SAFETY: `a` holds `pixels x cin` values (row stride cin), `w` holds
+                        // `cin x cb` (row stride cb), and the destination is `pixels` rows of
+                        // stride `cout` starting at column `j * cb` with `j * cb + cb <= cout`,
+                        // all inside `dst` (`pixels * cout` values). No operand aliases `dst`.
+                        unsafe {
+                            gemm::gemm(
+                                pixels,
+                                cb,
+                                cin,
+                                dst.as_mut_ptr().add(j * cb),
+                                1,
+                                cout as isize,
+                                !first,
+                                a.as_ptr(),
+                                1,
+                                cin as isize,
+                                w.as_ptr(),
+                                1,
+                                cb as isize,
+                                1.0,
+                                1.0,
+                                false,
+                                false,
+                                false,
+                                gemm::Parallelism::None,
+                            );
+                        }
+                    }
                 }
             }
-        }
-    }
-    // Bias, ELU, and compaction to the new stride.
-    let plane = rows_out * width_out;
-    let mut out = vec![0f32; b.out_channels() * plane + TAIL];
-    out[..b.out_channels() * plane]
-        .par_chunks_mut(plane)
-        .enumerate()
-        .for_each(|(c, dst)| {
-            let (j, cj) = (c / cb, c % cb);
-            let bias = b.biases[j.min(b.biases.len() - 1)][cj];
-            let src = &wide[c * n..(c + 1) * n];
-            for (dr, sr) in dst
-                .chunks_exact_mut(width_out)
-                .zip(src.chunks_exact(x.width))
-            {
-                for (o, &v) in dr.iter_mut().zip(sr) {
-                    let v = v + bias;
+        });
+    // Bias, ELU, and compaction to the new width.
+    let bias: Vec<f32> = (0..cout)
+        .map(|c| b.biases[(c / cb).min(b.biases.len() - 1)][c % cb])
+        .collect();
+    let mut out = vec![0f32; (rows_out * width_out + TAIL_PIXELS) * cout];
+    out[..rows_out * width_out * cout]
+        .par_chunks_mut(width_out * cout)
+        .zip(wide.par_chunks(x.width * cout))
+        .for_each(|(dst, src)| {
+            for (dp, sp) in dst.chunks_exact_mut(cout).zip(src.chunks_exact(cout)) {
+                for ((o, &v), &bb) in dp.iter_mut().zip(sp).zip(&bias) {
+                    let v = v + bb;
                     *o = if b.activation && v <= 0.0 {
                         (ELU_ALPHA as f32) * v.exp_m1()
                     } else {
@@ -224,7 +263,7 @@ fn block_forward(b: &FastBlock, x: &Activation) -> Activation {
             }
         });
     Activation {
-        channels: b.out_channels(),
+        channels: cout,
         rows: rows_out,
         width: width_out,
         data: out,
@@ -232,21 +271,15 @@ fn block_forward(b: &FastBlock, x: &Activation) -> Activation {
 }
 
 fn normalize(x: &mut Activation) {
-    let plane = x.rows * x.width;
-    let mut norm = vec![NORM_EPS; plane];
-    for c in 0..x.channels {
-        for (n, v) in norm.iter_mut().zip(&x.data[c * plane..(c + 1) * plane]) {
-            *n += v * v;
-        }
-    }
-    for n in &mut norm {
-        *n = 1.0 / n.sqrt();
-    }
-    x.data[..x.channels * plane]
-        .par_chunks_mut(plane)
-        .for_each(|ch| {
-            for (v, n) in ch.iter_mut().zip(&norm) {
-                *v *= n;
+    let c = x.channels;
+    x.data[..x.rows * x.width * c]
+        .par_chunks_mut(c * 1024)
+        .for_each(|chunk| {
+            for px in chunk.chunks_exact_mut(c) {
+                let n = 1.0 / (px.iter().map(|v| v * v).sum::<f32>() + NORM_EPS).sqrt();
+                for v in px {
+                    *v *= n;
+                }
             }
         });
 }

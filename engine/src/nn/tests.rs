@@ -71,7 +71,14 @@ fn tiny_dense_equals_patchwise_and_fast_equals_burn() -> Result<(), NnError> {
         assert!(d <= 1e-4, "pixel ({x}, {y}): {d}");
     }
     // Tiled = untiled.
-    let tiled = fast.clone().with_tile(8).describe(&img);
+    let tiled = fast.clone().with_tile(64).describe(&img);
+    // A region equals the same pixels of the whole map.
+    let region = fast.describe_region(&img, 5, 7, 10, 6);
+    for y in 0..6 {
+        for x in 0..10 {
+            assert!(max_abs_diff(region.pixel(x, y), dense_fast.pixel(x + 5, y + 7)) <= 1e-5);
+        }
+    }
     assert!(max_abs_diff(tiled.as_slice(), dense_fast.as_slice()) <= 1e-5);
     Ok(())
 }
@@ -90,7 +97,7 @@ fn sdc_dense_equals_patchwise_and_tiles() -> Result<(), NnError> {
         let d = max_abs_diff(&patch, dense.pixel(x, y));
         assert!(d <= 1e-4, "pixel ({x}, {y}): {d}");
     }
-    let tiled = fast.with_tile(10).describe(&img);
+    let tiled = fast.with_tile(100).describe(&img);
     assert!(max_abs_diff(tiled.as_slice(), dense.as_slice()) <= 1e-5);
     Ok(())
 }
