@@ -265,3 +265,77 @@ fn every_stereo_scene_of_shared_data() {
         );
     }
 }
+
+#[test]
+fn learned_descriptors_from_the_cli() {
+    // Weights saved by the engine (burnpack + config.json) load through --weights.
+    let dir = tempfile::tempdir().expect("temp dir");
+    let device = sdc_engine::nn::default_device();
+    let config = sdc_engine::nn::SdcNetConfig::sdc();
+    let net = sdc_engine::nn::random_weights(&config, 5, &device).expect("init");
+    let w = dir.path().join("sdc-weights");
+    sdc_engine::nn::save_weights(&w, &net, &config, false).expect("save");
+    let t = assets().join("tsukuba");
+    let r = sdc([
+        "eval",
+        "--left",
+        &t.join("scene1.row3.col3.ppm").display().to_string(),
+        "--right",
+        &t.join("scene1.row3.col4.ppm").display().to_string(),
+        "--gt",
+        &t.join("truedisp.row3.col3.pgm").display().to_string(),
+        "--descriptor",
+        "sdc",
+        "--weights",
+        &w.display().to_string(),
+        "--json",
+    ]);
+    let v = json(&r);
+    assert_eq!(v["descriptor"], "sdc");
+    assert_eq!(v["weights"], w.display().to_string());
+    assert!(r.stderr.is_empty(), "no warning with weights: {}", r.stderr);
+    // Without weights: a seeded random network, said so on stderr and in the report.
+    let r = sdc(["eval", "--descriptor", "tiny", "--json"]);
+    let v = json(&r);
+    assert!(v["weights"].as_str().unwrap_or("").contains("untrained"));
+    assert!(r.stderr.contains("untrained"), "{}", r.stderr);
+    // A weights folder for the other architecture is refused.
+    let r = sdc([
+        "eval",
+        "--descriptor",
+        "tiny",
+        "--weights",
+        &w.display().to_string(),
+    ]);
+    assert!(!r.ok);
+    assert!(r.stderr.contains("config.json"), "{}", r.stderr);
+}
+
+#[test]
+fn bench_descriptor_prints_one_json_object() {
+    for d in ["census", "tiny"] {
+        let v = json(&sdc([
+            "bench",
+            "descriptor",
+            "--descriptor",
+            d,
+            "--width",
+            "40",
+            "--height",
+            "30",
+            "--repeat",
+            "1",
+            "--json",
+        ]));
+        assert_eq!(v["descriptor"], d);
+        assert_eq!(v["width"], 40);
+        assert!(v["seconds"].as_f64().is_some_and(|s| s > 0.0));
+        if d == "tiny" {
+            // 2 x 369,360 MACs x 1200 pixels.
+            let g = v["gflop"].as_f64().expect("gflop");
+            assert!((g - 2.0 * 369_360.0 * 1200.0 / 1e9).abs() < 1e-9, "{g}");
+        } else {
+            assert!(v["gflop"].is_null());
+        }
+    }
+}
