@@ -24,6 +24,9 @@ pub enum Command {
     /// Describe a pair, match it and compare with the ground truth. Without a pair, runs on the
     /// embedded sample scene (Middlebury 2003 cones).
     Eval(EvalArgs),
+    /// Evaluate descriptors on triplets sampled from the ground truth: accuracy, ROC (AUC,
+    /// FPR at 95 % TPR) and robustness curves (the paper's Table 1 and Figure 5).
+    Triplets(TripletsArgs),
     /// Benchmarks (speed is measured here, not in tests).
     #[command(subcommand)]
     Bench(BenchCommand),
@@ -106,8 +109,9 @@ pub struct BenchDescriptorArgs {
     pub json: bool,
 }
 
-#[derive(Debug, clap::Args)]
-pub struct EvalArgs {
+/// Where the scene(s) come from; shared by `eval` and `triplets`.
+#[derive(Debug, Clone, clap::Args)]
+pub struct SceneArgs {
     /// stereo or flow; inferred from the ground truth when left out (.flo / KITTI flow = flow).
     #[arg(long, value_parser = parse_task)]
     pub task: Option<Task>,
@@ -129,9 +133,15 @@ pub struct EvalArgs {
     /// A scene folder (layout auto-detected) or a scene .toml file.
     #[arg(long, conflicts_with_all = ["left", "right", "gt", "data"])]
     pub scene: Option<PathBuf>,
-    /// Every scene under this folder (stereo scenes with ground truth are evaluated).
+    /// Every scene under this folder (those with ground truth are used).
     #[arg(long, conflicts_with_all = ["left", "right", "gt"])]
     pub data: Option<PathBuf>,
+}
+
+#[derive(Debug, clap::Args)]
+pub struct EvalArgs {
+    #[command(flatten)]
+    pub source: SceneArgs,
     /// Largest disparity searched. Default: from the GT (next multiple of 16 above its maximum),
     /// else the dataset's hint, else 64.
     #[arg(long)]
@@ -155,6 +165,43 @@ pub struct EvalArgs {
     pub overwrite: bool,
 }
 
+#[derive(Debug, clap::Args)]
+pub struct TripletsArgs {
+    #[command(flatten)]
+    pub source: SceneArgs,
+    /// Triplets over all scenes.
+    #[arg(long, default_value_t = 2000)]
+    pub count: usize,
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Comma-separated descriptors.
+    #[arg(
+        long,
+        default_value = "census,brief,sift,daisy,sobel",
+        value_delimiter = ','
+    )]
+    pub descriptors: Vec<String>,
+    /// Weights for the learned descriptors: `PATH` (when one of sdc/tiny is listed) or
+    /// `sdc=PATH` / `tiny=PATH`; repeatable. Without weights they are untrained.
+    #[arg(long)]
+    pub weights: Vec<String>,
+    /// Inference implementation of sdc / tiny.
+    #[arg(long, default_value = "fast", value_parser = parse_backend)]
+    pub backend: InferenceBackend,
+    /// Largest robustness radius in pixels.
+    #[arg(long, default_value_t = 100)]
+    pub max_radius: usize,
+    /// Print exactly one JSON object.
+    #[arg(long)]
+    pub json: bool,
+    /// Write ROC and robustness plots (PNG), their CSV and report.json into this folder.
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+    /// Replace existing files in --out.
+    #[arg(long)]
+    pub overwrite: bool,
+}
+
 fn parse_task(s: &str) -> Result<Task, String> {
     match s {
         "stereo" => Ok(Task::Stereo),
@@ -167,6 +214,7 @@ fn parse_task(s: &str) -> Result<Task, String> {
 pub fn run(cli: Cli) -> Result<()> {
     match cli.command {
         Some(Command::Eval(args)) => eval_cmd(&args),
+        Some(Command::Triplets(args)) => crate::triplets_cmd::run(&args),
         Some(Command::Bench(BenchCommand::Descriptor(args))) => bench_descriptor(&args),
         None => {
             use clap::CommandFactory;
@@ -177,7 +225,11 @@ pub fn run(cli: Cli) -> Result<()> {
     }
 }
 
-fn load_scene(args: &EvalArgs, limits: &Limits) -> Result<Scene> {
+pub(crate) fn load_scene(
+    args: &SceneArgs,
+    max_disp: Option<usize>,
+    limits: &Limits,
+) -> Result<Scene> {
     let scene = if let Some(s) = &args.scene {
         if s.is_file() {
             Scene::from_toml(s, limits)?
@@ -193,7 +245,7 @@ fn load_scene(args: &EvalArgs, limits: &Limits) -> Result<Scene> {
                 gt: args.gt.clone(),
                 gt_scale: args.gt_scale,
                 noc_mask: args.mask.clone(),
-                max_disp: args.max_disp,
+                max_disp,
                 ..ScenePaths::default()
             },
             limits,
@@ -227,11 +279,11 @@ fn eval_config(args: &EvalArgs) -> Result<StereoEvalConfig> {
 }
 
 fn eval_cmd(args: &EvalArgs) -> Result<()> {
-    if let Some(dir) = &args.data {
+    if let Some(dir) = &args.source.data {
         return eval_data(args, dir);
     }
     let limits = Limits::default();
-    let scene = load_scene(args, &limits)?;
+    let scene = load_scene(&args.source, args.max_disp, &limits)?;
     if scene.task == Task::Flow {
         bail!(
             "scene `{}` is an optical-flow scene: flow matchers (CPM, FlowFields++) are not implemented yet; only --task stereo can be evaluated",

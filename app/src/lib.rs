@@ -4,6 +4,7 @@
 
 pub mod cli;
 pub mod sample;
+mod triplets_cmd;
 
 use std::ffi::OsString;
 use std::process::ExitCode;

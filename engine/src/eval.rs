@@ -5,7 +5,9 @@ use std::time::Instant;
 
 use thiserror::Error;
 
-use crate::descriptor::{Census, Descriptor, DescriptorError, SdcDescriptor};
+use crate::descriptor::{
+    Brief, Census, Daisy, DenseSift, Descriptor, DescriptorError, SdcDescriptor, SobelElas,
+};
 use crate::image::Image;
 use crate::matching::{wta_stereo, MatchError, WtaConfig};
 use crate::metrics::{self, RegionMetrics, DEFAULT_THRESHOLD_PX};
@@ -19,7 +21,7 @@ pub enum EvalError {
     Descriptor(#[from] DescriptorError),
     #[error(transparent)]
     Match(#[from] MatchError),
-    #[error("unknown descriptor `{0}` (available: census, sdc, tiny)")]
+    #[error("unknown descriptor `{0}` (available: census, brief, sift, daisy, sobel, sdc, tiny)")]
     UnknownDescriptor(String),
     #[error(transparent)]
     Nn(#[from] NnError),
@@ -55,7 +57,7 @@ impl Default for DescriptorOptions {
 }
 
 /// Names accepted by [`make_descriptor`].
-pub const DESCRIPTOR_NAMES: &str = "census, sdc, tiny";
+pub const DESCRIPTOR_NAMES: &str = "census, brief, sift, daisy, sobel, sdc, tiny";
 
 /// Descriptors by command-line name. Returns the descriptor and a description of its weights
 /// (`None` for hand-made descriptors).
@@ -65,6 +67,10 @@ pub fn make_descriptor(
 ) -> Result<(Box<dyn Descriptor>, Option<String>), EvalError> {
     match name {
         "census" => Ok((Box::new(Census::default()), None)),
+        "brief" => Ok((Box::new(Brief::default()), None)),
+        "sift" => Ok((Box::new(DenseSift::default()), None)),
+        "daisy" => Ok((Box::new(Daisy::default()), None)),
+        "sobel" => Ok((Box::new(SobelElas), None)),
         "sdc" | "tiny" => {
             let preset = SdcNetConfig::preset(name).expect("known preset");
             let device = nn::default_device();

@@ -7,14 +7,18 @@
 //! "no value" in every disparity map and flow field.
 
 pub mod descriptor;
+pub mod descriptor_eval;
 pub mod eval;
 pub mod image;
+pub mod imgproc;
 pub mod io;
 pub mod matching;
 pub mod metrics;
 pub mod nn;
+pub mod plot;
 pub mod report;
 pub mod scene;
+pub mod triplets;
 pub mod viz;
 
 pub use image::{Image, ImageError, Mask};

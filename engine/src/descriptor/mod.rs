@@ -4,15 +4,23 @@
 //! with a single bounds check. Float descriptors are compared with L1 / L2, binary ones
 //! (census, BRIEF) are packed into `u64` words and compared with the Hamming distance.
 
+pub mod brief;
 pub mod census;
+pub mod daisy;
 pub mod sdc;
+pub mod sift;
+pub mod sobel;
 
 use thiserror::Error;
 
 use crate::image::{Image, ImageError};
 
+pub use brief::{Brief, BriefConfig};
 pub use census::{Census, CensusConfig};
+pub use daisy::{Daisy, DaisyConfig};
 pub use sdc::SdcDescriptor;
+pub use sift::{DenseSift, DenseSiftConfig};
+pub use sobel::SobelElas;
 
 /// Errors computing descriptors.
 #[derive(Debug, Error)]

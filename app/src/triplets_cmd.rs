@@ -1,0 +1,275 @@
+//! `sdc triplets`: descriptor accuracy, ROC and robustness on ground-truth triplets.
+
+use std::collections::BTreeMap;
+use std::path::PathBuf;
+
+use anyhow::{bail, Context, Result};
+use sdc_engine::descriptor::Descriptor;
+use sdc_engine::descriptor_eval::{evaluate_descriptors, DescriptorEvalConfig, DescriptorReport};
+use sdc_engine::eval::{self, DescriptorOptions};
+use sdc_engine::io::{self, Limits};
+use sdc_engine::plot::{LinePlot, Series};
+use sdc_engine::scene::{self, Scene};
+use sdc_engine::triplets::TripletConfig;
+use sdc_engine::viz;
+
+use crate::cli::{load_scene, TripletsArgs};
+
+/// What `--json` prints.
+#[derive(Debug, serde::Serialize)]
+struct Report<'a> {
+    count: usize,
+    seed: u64,
+    scenes: Vec<String>,
+    weights: BTreeMap<String, String>,
+    descriptors: BTreeMap<&'a str, &'a DescriptorReport>,
+}
+
+fn weights_for(args: &TripletsArgs) -> Result<BTreeMap<String, PathBuf>> {
+    let learned: Vec<&String> = args
+        .descriptors
+        .iter()
+        .filter(|d| *d == "sdc" || *d == "tiny")
+        .collect();
+    let mut out = BTreeMap::new();
+    for w in &args.weights {
+        match w.split_once('=') {
+            Some((name, path)) if name == "sdc" || name == "tiny" => {
+                out.insert(name.to_string(), PathBuf::from(path));
+            }
+            _ if learned.len() == 1 => {
+                out.insert(learned[0].clone(), PathBuf::from(w));
+            }
+            _ => bail!(
+                "--weights {w}: say which network it is for (sdc=PATH or tiny=PATH) when not exactly one of sdc/tiny is listed"
+            ),
+        }
+    }
+    Ok(out)
+}
+
+fn scenes(args: &TripletsArgs) -> Result<Vec<Scene>> {
+    let limits = Limits::default();
+    let src = &args.source;
+    let list = match &src.data {
+        Some(dir) => {
+            let mut v = Vec::new();
+            for p in scene::discover(dir) {
+                let s = Scene::from_dir(&p, &limits)?;
+                if s.gt.is_none() || src.task.is_some_and(|t| t != s.task) {
+                    continue;
+                }
+                let mut s = s;
+                s.name = p.strip_prefix(dir).unwrap_or(&p).display().to_string();
+                v.push(s);
+            }
+            v
+        }
+        None => vec![load_scene(src, None, &limits)?],
+    };
+    if list.is_empty() {
+        bail!("no scene with ground truth to sample triplets from");
+    }
+    if let Some(s) = list.iter().find(|s| s.gt.is_none()) {
+        bail!("scene `{}` has no ground truth: triplets need it", s.name);
+    }
+    Ok(list)
+}
+
+pub fn run(args: &TripletsArgs) -> Result<()> {
+    if args.count == 0 || args.max_radius == 0 {
+        bail!("--count and --max-radius must be positive");
+    }
+    let weights = weights_for(args)?;
+    let scenes = scenes(args)?;
+    let mut built: Vec<Box<dyn Descriptor>> = Vec::new();
+    let mut weight_notes = BTreeMap::new();
+    for name in &args.descriptors {
+        let (d, w) = eval::make_descriptor(
+            name,
+            &DescriptorOptions {
+                weights: weights.get(name).cloned(),
+                backend: args.backend,
+                ..DescriptorOptions::default()
+            },
+        )?;
+        if let Some(w) = w {
+            if !weights.contains_key(name) {
+                eprintln!("warning: {name} has {w} weights; pass --weights for a trained network");
+            }
+            weight_notes.insert(name.clone(), w);
+        }
+        built.push(d);
+    }
+    let refs: Vec<&dyn Descriptor> = built.iter().map(|d| d.as_ref()).collect();
+    let config = DescriptorEvalConfig {
+        triplets: TripletConfig {
+            count: args.count,
+            seed: args.seed,
+            ..TripletConfig::default()
+        },
+        max_radius: args.max_radius,
+        ..DescriptorEvalConfig::default()
+    };
+    let results = evaluate_descriptors(&scenes, &refs, &config)?;
+    let report = Report {
+        count: results.first().map_or(0, |(_, r)| r.triplets),
+        seed: args.seed,
+        scenes: scenes.iter().map(|s| s.name.clone()).collect(),
+        weights: weight_notes,
+        descriptors: results.iter().map(|(n, r)| (n.as_str(), r)).collect(),
+    };
+    if let Some(dir) = &args.out {
+        write_outputs(dir, &report, &results, args.overwrite)
+            .with_context(|| format!("writing {}", dir.display()))?;
+    }
+    if args.json {
+        println!("{}", serde_json::to_string(&report)?);
+    } else {
+        println!(
+            "{} triplets from {} scene(s): {}",
+            report.count,
+            report.scenes.len(),
+            report.scenes.join(", ")
+        );
+        println!(
+            "{:<10} {:>10} {:>8} {:>8} {:>10} {:>10} {:>10}",
+            "descriptor", "accuracy%", "AUC", "FPR95", "within10%", "at10%", "at50%"
+        );
+        for (name, r) in &results {
+            let get = |v: &[(usize, f64)], k: usize| {
+                v.get(k.min(args.max_radius) - 1).map_or(f64::NAN, |p| p.1)
+            };
+            println!(
+                "{name:<10} {:>10.2} {:>8.4} {:>8.4} {:>10.2} {:>10.2} {:>10.2}",
+                r.accuracy,
+                r.auc,
+                r.fpr95,
+                get(&r.robustness, 10),
+                get(&r.robustness_at, 10),
+                get(&r.robustness_at, 50)
+            );
+        }
+    }
+    Ok(())
+}
+
+fn write_outputs(
+    dir: &std::path::Path,
+    report: &Report<'_>,
+    results: &[(String, DescriptorReport)],
+    overwrite: bool,
+) -> Result<()> {
+    std::fs::create_dir_all(dir)?;
+    let names = [
+        "roc.png",
+        "robustness.png",
+        "roc.csv",
+        "robustness.csv",
+        "report.json",
+        "robustness_at.png",
+    ];
+    if !overwrite {
+        for n in names {
+            if dir.join(n).exists() {
+                bail!(
+                    "{}: refusing to overwrite an existing file (pass --overwrite)",
+                    dir.join(n).display()
+                );
+            }
+        }
+    }
+    let roc_series: Vec<Series> = results
+        .iter()
+        .map(|(n, r)| Series {
+            name: format!("{n} (AUC {:.3})", r.auc),
+            points: r.roc.clone(),
+        })
+        .collect();
+    let rob_series: Vec<Series> = results
+        .iter()
+        .map(|(n, r)| Series {
+            name: n.clone(),
+            points: r.robustness.iter().map(|&(x, y)| (x as f64, y)).collect(),
+        })
+        .collect();
+    let rob_at_series: Vec<Series> = results
+        .iter()
+        .map(|(n, r)| Series {
+            name: n.clone(),
+            points: r
+                .robustness_at
+                .iter()
+                .map(|&(x, y)| (x as f64, y))
+                .collect(),
+        })
+        .collect();
+    let max_r = results
+        .first()
+        .map_or(100, |(_, r)| r.robustness.len())
+        .max(2) as f64;
+    let roc_png = LinePlot {
+        title: "ROC on ground-truth triplets".into(),
+        x_label: "false positive rate".into(),
+        y_label: "true positive rate".into(),
+        x_range: (0.0, 1.0),
+        y_range: (0.0, 1.0),
+        width: 640,
+        height: 480,
+    }
+    .render(&roc_series)?;
+    let rob_at_png = LinePlot {
+        title: "Robustness against candidates at distance r".into(),
+        x_label: "distance to the correct match (px)".into(),
+        y_label: "robustness (%)".into(),
+        x_range: (1.0, max_r),
+        y_range: (0.0, 100.0),
+        width: 640,
+        height: 480,
+    }
+    .render(&rob_at_series)?;
+    viz::write_png(&dir.join(names[5]), &rob_at_png, overwrite)?;
+    let rob_png = LinePlot {
+        title: "Robustness against candidates within r".into(),
+        x_label: "distance to the correct match (px)".into(),
+        y_label: "robustness (%)".into(),
+        x_range: (1.0, max_r),
+        y_range: (0.0, 100.0),
+        width: 640,
+        height: 480,
+    }
+    .render(&rob_series)?;
+    viz::write_png(&dir.join(names[0]), &roc_png, overwrite)?;
+    viz::write_png(&dir.join(names[1]), &rob_png, overwrite)?;
+    let mut csv = String::from("descriptor,fpr,tpr\n");
+    for (n, r) in results {
+        for (f, t) in &r.roc {
+            csv.push_str(&format!("{n},{f},{t}\n"));
+        }
+    }
+    io::write_atomic(&dir.join(names[2]), csv.as_bytes(), overwrite)?;
+    let mut csv = String::from("radius");
+    for (n, _) in results {
+        csv.push_str(&format!(",{n}_within,{n}_at"));
+    }
+    csv.push('\n');
+    for i in 0..max_r as usize {
+        csv.push_str(&(i + 1).to_string());
+        for (_, r) in results {
+            let get = |v: &[(usize, f64)]| v.get(i).map_or(f64::NAN, |p| p.1);
+            csv.push_str(&format!(
+                ",{},{}",
+                get(&r.robustness),
+                get(&r.robustness_at)
+            ));
+        }
+        csv.push('\n');
+    }
+    io::write_atomic(&dir.join(names[3]), csv.as_bytes(), overwrite)?;
+    io::write_atomic(
+        &dir.join(names[4]),
+        &serde_json::to_vec_pretty(report)?,
+        overwrite,
+    )?;
+    Ok(())
+}

@@ -1,0 +1,492 @@
+//! Descriptor evaluation on triplets, as the paper's Table 1 and Figure 5:
+//!
+//! * **accuracy**: % of triplets with `d(ref, pos) < d(ref, neg)`;
+//! * **ROC**: every triplet split into a positive and a negative pair, TPR over FPR for all
+//!   thresholds ("match" if the distance is at most the threshold), with the area under the
+//!   curve (ties counted half) and the FPR at 95 % TPR;
+//! * **robustness** (Bailer et al. 2017): for each positive pair, every candidate within
+//!   distance `r` of the correct match competes with it — along the epipolar line for stereo,
+//!   in the disc for flow; robustness(r) = % of references whose correct match is strictly
+//!   closer than all of them (falls with r). **robustness_at(r)** uses only the candidates *at*
+//!   distance r (rounded: `r - 1 < |o| <= r`), which is the curve that rises with the distance
+//!   as in the paper's Figure 5.
+//!
+//! Float descriptors are sampled bilinearly at sub-pixel positions; binary ones at the nearest
+//! pixel. Robustness works on the pixel grid: the positive rounded to the nearest pixel and
+//! candidates at integer offsets from it.
+
+use crate::descriptor::{Distance, FeatureMap, Features};
+use crate::scene::Task;
+use crate::triplets::Triplet;
+
+/// A descriptor vector read from a feature map.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Vector {
+    Float(Vec<f32>),
+    Binary(Vec<u64>),
+}
+
+/// The descriptor at a sub-pixel position (clamped into the image).
+pub fn vector_at(f: &FeatureMap, p: (f32, f32)) -> Vector {
+    let (w, h) = (f.width(), f.height());
+    let x = p.0.clamp(0.0, (w - 1) as f32);
+    let y = p.1.clamp(0.0, (h - 1) as f32);
+    match &f.features {
+        Features::Float(img) => {
+            let (x0, y0) = (x.floor() as usize, y.floor() as usize);
+            let (x1, y1) = ((x0 + 1).min(w - 1), (y0 + 1).min(h - 1));
+            let (fx, fy) = (x - x0 as f32, y - y0 as f32);
+            let mut v = vec![0f32; img.channels()];
+            for (px, wt) in [
+                (img.pixel(x0, y0), (1.0 - fx) * (1.0 - fy)),
+                (img.pixel(x1, y0), fx * (1.0 - fy)),
+                (img.pixel(x0, y1), (1.0 - fx) * fy),
+                (img.pixel(x1, y1), fx * fy),
+            ] {
+                if wt != 0.0 {
+                    for (a, b) in v.iter_mut().zip(px) {
+                        *a += wt * b;
+                    }
+                }
+            }
+            Vector::Float(v)
+        }
+        Features::Binary { words, .. } => {
+            Vector::Binary(words.pixel(x.round() as usize, y.round() as usize).to_vec())
+        }
+    }
+}
+
+/// Distance between two vectors of the same descriptor.
+pub fn distance(a: &Vector, b: &Vector, metric: Distance) -> f32 {
+    match (a, b) {
+        (Vector::Float(p), Vector::Float(q)) => match metric {
+            Distance::L1 => p.iter().zip(q).map(|(x, y)| (x - y).abs()).sum(),
+            _ => p
+                .iter()
+                .zip(q)
+                .map(|(x, y)| (x - y) * (x - y))
+                .sum::<f32>()
+                .sqrt(),
+        },
+        (Vector::Binary(p), Vector::Binary(q)) => p
+            .iter()
+            .zip(q)
+            .map(|(x, y)| (x ^ y).count_ones())
+            .sum::<u32>() as f32,
+        _ => f32::INFINITY,
+    }
+}
+
+/// Positive and negative pair distances of triplets.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct PairDistances {
+    pub positive: Vec<f32>,
+    pub negative: Vec<f32>,
+}
+
+impl PairDistances {
+    /// Distances of `triplets` between feature maps of the first and second image.
+    pub fn from_triplets(first: &FeatureMap, second: &FeatureMap, triplets: &[Triplet]) -> Self {
+        let mut out = Self::default();
+        for t in triplets {
+            let r = vector_at(first, t.reference);
+            out.positive
+                .push(distance(&r, &vector_at(second, t.positive), first.distance));
+            out.negative
+                .push(distance(&r, &vector_at(second, t.negative), first.distance));
+        }
+        out
+    }
+
+    pub fn extend(&mut self, other: PairDistances) {
+        self.positive.extend(other.positive);
+        self.negative.extend(other.negative);
+    }
+
+    /// % of triplets whose positive is strictly closer than their negative.
+    pub fn accuracy(&self) -> f64 {
+        if self.positive.is_empty() {
+            return 0.0;
+        }
+        let ok = self
+            .positive
+            .iter()
+            .zip(&self.negative)
+            .filter(|(p, n)| p < n)
+            .count();
+        100.0 * ok as f64 / self.positive.len() as f64
+    }
+}
+
+/// ROC curve of pair distances.
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+pub struct Roc {
+    /// `(fpr, tpr)` from (0, 0) to (1, 1), at most ~`max_points` points.
+    pub points: Vec<(f64, f64)>,
+    pub auc: f64,
+    /// FPR at the smallest threshold reaching 95 % TPR.
+    pub fpr95: f64,
+}
+
+/// ROC of `positive` (should be small) against `negative` distances.
+pub fn roc(positive: &[f32], negative: &[f32], max_points: usize) -> Roc {
+    let (np, nn) = (positive.len(), negative.len());
+    if np == 0 || nn == 0 {
+        return Roc {
+            points: vec![(0.0, 0.0), (1.0, 1.0)],
+            auc: 0.5,
+            fpr95: 1.0,
+        };
+    }
+    let mut all: Vec<(f32, bool)> = positive
+        .iter()
+        .map(|&d| (d, true))
+        .chain(negative.iter().map(|&d| (d, false)))
+        .collect();
+    all.sort_by(|a, b| a.0.total_cmp(&b.0));
+    let mut points = vec![(0.0, 0.0)];
+    let (mut tp, mut fp) = (0usize, 0usize);
+    let mut auc = 0.0;
+    let mut fpr95 = 1.0;
+    let mut found95 = false;
+    let mut i = 0;
+    let step = (all.len() / max_points.max(2)).max(1);
+    let mut since = 0;
+    while i < all.len() {
+        // All pairs at the same distance switch at the same threshold.
+        let d = all[i].0;
+        let (mut dtp, mut dfp) = (0, 0);
+        while i < all.len() && all[i].0 == d {
+            if all[i].1 {
+                dtp += 1;
+            } else {
+                dfp += 1;
+            }
+            i += 1;
+        }
+        let (tpr0, fpr0) = (tp as f64 / np as f64, fp as f64 / nn as f64);
+        tp += dtp;
+        fp += dfp;
+        let (tpr, fpr) = (tp as f64 / np as f64, fp as f64 / nn as f64);
+        auc += (fpr - fpr0) * (tpr + tpr0) / 2.0;
+        if !found95 && tpr >= 0.95 {
+            fpr95 = fpr;
+            found95 = true;
+        }
+        since += dtp + dfp;
+        if since >= step || i == all.len() {
+            points.push((fpr, tpr));
+            since = 0;
+        }
+    }
+    Roc { points, auc, fpr95 }
+}
+
+/// Integer offsets `o` with `r - 1 < |o| <= r` (flow) or `(±r, 0)` (stereo).
+fn ring(task: Task, r: usize) -> Vec<(isize, isize)> {
+    let r = r as isize;
+    match task {
+        Task::Stereo => vec![(-r, 0), (r, 0)],
+        Task::Flow => {
+            let mut v = Vec::new();
+            for dy in -r..=r {
+                for dx in -r..=r {
+                    let q = dx * dx + dy * dy;
+                    if q > (r - 1) * (r - 1) && q <= r * r {
+                        v.push((dx, dy));
+                    }
+                }
+            }
+            v
+        }
+    }
+}
+
+/// Robustness counts for radii `1..=max_radius`: `robust[r - 1]` references of `total` whose
+/// correct match beats every candidate within `r`, `robust_at[r - 1]` those beating every
+/// candidate at distance `r`.
+#[derive(Debug, Clone, PartialEq)]
+pub struct RobustnessCounts {
+    pub robust: Vec<usize>,
+    pub robust_at: Vec<usize>,
+    pub total: usize,
+}
+
+fn percent_curve(counts: &[usize], total: usize) -> Vec<(usize, f64)> {
+    counts
+        .iter()
+        .enumerate()
+        .map(|(i, &n)| {
+            let p = if total == 0 {
+                0.0
+            } else {
+                100.0 * n as f64 / total as f64
+            };
+            (i + 1, p)
+        })
+        .collect()
+}
+
+impl RobustnessCounts {
+    pub fn new(max_radius: usize) -> Self {
+        Self {
+            robust: vec![0; max_radius],
+            robust_at: vec![0; max_radius],
+            total: 0,
+        }
+    }
+
+    pub fn add(&mut self, other: &RobustnessCounts) {
+        for (a, b) in self.robust.iter_mut().zip(&other.robust) {
+            *a += b;
+        }
+        for (a, b) in self.robust_at.iter_mut().zip(&other.robust_at) {
+            *a += b;
+        }
+        self.total += other.total;
+    }
+
+    /// `(r, percent)` for r = 1 ..= max_radius, candidates within `r`.
+    pub fn curve(&self) -> Vec<(usize, f64)> {
+        percent_curve(&self.robust, self.total)
+    }
+
+    /// `(r, percent)` for r = 1 ..= max_radius, candidates at distance `r`.
+    pub fn curve_at(&self) -> Vec<(usize, f64)> {
+        percent_curve(&self.robust_at, self.total)
+    }
+}
+
+/// Robustness of the positive pairs of `triplets` (see the module docs).
+pub fn robustness(
+    first: &FeatureMap,
+    second: &FeatureMap,
+    triplets: &[Triplet],
+    task: Task,
+    max_radius: usize,
+) -> RobustnessCounts {
+    use rayon::prelude::*;
+    let rings: Vec<Vec<(isize, isize)>> = (1..=max_radius).map(|r| ring(task, r)).collect();
+    let (w, h) = (second.width() as isize, second.height() as isize);
+    let per: Vec<Vec<bool>> = triplets
+        .par_iter()
+        .map(|t| {
+            let r = vector_at(first, t.reference);
+            let (px, py) = (t.positive.0.round() as isize, t.positive.1.round() as isize);
+            let d0 = distance(
+                &r,
+                &vector_at(second, (px as f32, py as f32)),
+                first.distance,
+            );
+            // ring_ok[i]: the correct match beats every candidate at distance i + 1.
+            rings
+                .iter()
+                .map(|offs| {
+                    !offs.iter().any(|&(dx, dy)| {
+                        let (x, y) = (px + dx, py + dy);
+                        x >= 0
+                            && y >= 0
+                            && x < w
+                            && y < h
+                            && distance(
+                                &r,
+                                &vector_at(second, (x as f32, y as f32)),
+                                first.distance,
+                            ) <= d0
+                    })
+                })
+                .collect::<Vec<bool>>()
+        })
+        .collect();
+    let mut counts = RobustnessCounts::new(max_radius);
+    counts.total = per.len();
+    for ring_ok in per {
+        let mut all_so_far = true;
+        for (i, ok) in ring_ok.into_iter().enumerate() {
+            all_so_far &= ok;
+            counts.robust[i] += usize::from(all_so_far);
+            counts.robust_at[i] += usize::from(ok);
+        }
+    }
+    counts
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::image::Image;
+
+    #[test]
+    fn roc_of_separable_and_identical_sets() {
+        let r = roc(&[0.1, 0.2, 0.3], &[0.5, 0.6, 0.7], 100);
+        assert!((r.auc - 1.0).abs() < 1e-12);
+        assert_eq!(r.fpr95, 0.0);
+        // Identical distributions: AUC 0.5 (ties counted half), FPR95 = 1.
+        let r = roc(&[1.0, 1.0], &[1.0, 1.0], 100);
+        assert!((r.auc - 0.5).abs() < 1e-12);
+        assert_eq!(r.fpr95, 1.0);
+        // Reversed: AUC 0.
+        let r = roc(&[0.9, 0.8], &[0.1, 0.2], 100);
+        assert!(r.auc.abs() < 1e-12);
+        assert_eq!(r.points.last(), Some(&(1.0, 1.0)));
+    }
+
+    #[test]
+    fn roc_known_partial_case() {
+        // pos {1, 3}, neg {2, 4}: P(neg > pos) = 3/4.
+        let r = roc(&[1.0, 3.0], &[2.0, 4.0], 100);
+        assert!((r.auc - 0.75).abs() < 1e-12, "{}", r.auc);
+        // 95 % TPR needs threshold 3: one of two negatives is below -> 0.5.
+        assert_eq!(r.fpr95, 0.5);
+    }
+
+    #[test]
+    fn accuracy_counts_strict_wins() {
+        let d = PairDistances {
+            positive: vec![1.0, 2.0, 3.0, 1.0],
+            negative: vec![2.0, 2.0, 1.0, 5.0],
+        };
+        assert_eq!(d.accuracy(), 50.0);
+    }
+
+    #[test]
+    fn robustness_on_a_hand_made_map() {
+        // 1-D float "descriptor" equal to x: along a row, the correct match is unique, so every
+        // reference is robust at every radius; with a periodic descriptor (period 4) the
+        // candidate 4 px away ties, so robustness drops to 0 from r = 4.
+        let ramp = Image::from_fn(64, 3, 1, |x, _, _| x as f32).expect("size");
+        let periodic = Image::from_fn(64, 3, 1, |x, _, _| (x % 4) as f32).expect("size");
+        let fm = |img: Image<f32>| FeatureMap {
+            features: Features::Float(img),
+            distance: Distance::L2,
+        };
+        let t: Vec<Triplet> = (20..40)
+            .map(|x| Triplet {
+                reference: (x as f32, 1.0),
+                positive: (x as f32, 1.0),
+                negative: (x as f32 + 5.0, 1.0),
+            })
+            .collect();
+        let a = fm(ramp);
+        let c = robustness(&a, &a, &t, Task::Stereo, 10);
+        assert_eq!(c.total, 20);
+        assert!(c.robust.iter().all(|&n| n == 20));
+        let p = fm(periodic);
+        let c = robustness(&p, &p, &t, Task::Stereo, 10);
+        assert_eq!(&c.robust[..3], &[20, 20, 20]);
+        assert!(c.robust[3..].iter().all(|&n| n == 0));
+        // At distance r only multiples of 4 tie.
+        for (i, &n) in c.robust_at.iter().enumerate() {
+            assert_eq!(n, if (i + 1) % 4 == 0 { 0 } else { 20 }, "r = {}", i + 1);
+        }
+        let curve = c.curve();
+        assert_eq!(curve[0], (1, 100.0));
+        assert_eq!(curve[9], (10, 0.0));
+    }
+
+    #[test]
+    fn flow_rings_partition_the_disc() {
+        let n: usize = (1..=10).map(|r| ring(Task::Flow, r).len()).sum();
+        let disc = (-10isize..=10)
+            .flat_map(|y| (-10isize..=10).map(move |x| (x, y)))
+            .filter(|&(x, y)| x * x + y * y <= 100 && (x, y) != (0, 0))
+            .count();
+        assert_eq!(n, disc);
+    }
+}
+
+/// Results of one descriptor over a set of scenes (what `sdc triplets --json` prints for it).
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+pub struct DescriptorReport {
+    /// % of triplets with the positive closer than the negative.
+    pub accuracy: f64,
+    pub auc: f64,
+    pub fpr95: f64,
+    /// `[r, percent]` for r = 1 ..= max radius: candidates within r (falls with r).
+    pub robustness: Vec<(usize, f64)>,
+    /// `[r, percent]`: candidates at distance r (rises with r, the paper's Figure 5).
+    pub robustness_at: Vec<(usize, f64)>,
+    pub triplets: usize,
+    /// Seconds spent describing the images.
+    pub describe_seconds: f64,
+    #[serde(skip)]
+    pub roc: Vec<(f64, f64)>,
+}
+
+/// Settings of [`evaluate_descriptors`].
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct DescriptorEvalConfig {
+    /// Triplets over all scenes (split evenly, at least one scene's share each).
+    pub triplets: crate::triplets::TripletConfig,
+    /// Largest robustness radius. Default 100.
+    pub max_radius: usize,
+    /// Triplets per scene used for robustness (the most expensive part). Default 500.
+    pub robustness_triplets: usize,
+}
+
+impl Default for DescriptorEvalConfig {
+    fn default() -> Self {
+        Self {
+            triplets: crate::triplets::TripletConfig::default(),
+            max_radius: 100,
+            robustness_triplets: 500,
+        }
+    }
+}
+
+/// Samples the same triplets for every descriptor on every scene with ground truth and
+/// evaluates them. Scenes without usable ground truth are skipped.
+pub fn evaluate_descriptors(
+    scenes: &[crate::scene::Scene],
+    descriptors: &[&dyn crate::descriptor::Descriptor],
+    config: &DescriptorEvalConfig,
+) -> Result<Vec<(String, DescriptorReport)>, crate::descriptor::DescriptorError> {
+    let usable: Vec<&crate::scene::Scene> = scenes.iter().filter(|s| s.gt.is_some()).collect();
+    let per_scene = config.triplets.count.div_ceil(usable.len().max(1));
+    let sampled: Vec<Vec<Triplet>> = usable
+        .iter()
+        .enumerate()
+        .map(|(i, s)| {
+            let c = crate::triplets::TripletConfig {
+                count: per_scene,
+                seed: config.triplets.seed.wrapping_add(i as u64),
+                ..config.triplets
+            };
+            crate::triplets::sample_triplets(s, &c)
+        })
+        .collect();
+    let mut out = Vec::new();
+    for d in descriptors {
+        let mut dist = PairDistances::default();
+        let mut rob = RobustnessCounts::new(config.max_radius);
+        let mut secs = 0.0;
+        for (s, t) in usable.iter().zip(&sampled) {
+            if t.is_empty() {
+                continue;
+            }
+            let t0 = std::time::Instant::now();
+            let f1 = d.describe(&s.first)?;
+            let f2 = d.describe(&s.second)?;
+            secs += t0.elapsed().as_secs_f64();
+            dist.extend(PairDistances::from_triplets(&f1, &f2, t));
+            let n = t.len().min(config.robustness_triplets);
+            rob.add(&robustness(&f1, &f2, &t[..n], s.task, config.max_radius));
+        }
+        let r = roc(&dist.positive, &dist.negative, 200);
+        out.push((
+            d.name().to_string(),
+            DescriptorReport {
+                accuracy: dist.accuracy(),
+                auc: r.auc,
+                fpr95: r.fpr95,
+                robustness: rob.curve(),
+                robustness_at: rob.curve_at(),
+                triplets: dist.positive.len(),
+                describe_seconds: secs,
+                roc: r.points,
+            },
+        ));
+    }
+    Ok(out)
+}
