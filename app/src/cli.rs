@@ -54,6 +54,9 @@ pub struct DescriptorArgs {
     /// Inference implementation: fast (dedicated CPU path) or burn (burn's forward).
     #[arg(long, default_value = "fast", value_parser = parse_backend)]
     pub backend: InferenceBackend,
+    /// burn device for --backend burn: flex (CPU) or wgpu (needs the `wgpu` cargo feature).
+    #[arg(long, default_value = "flex")]
+    pub device: String,
     /// Output pixels per tile of dense inference (bounds memory; results do not depend on it).
     #[arg(long, default_value_t = sdc_engine::nn::dense::DEFAULT_TILE)]
     pub tile_pixels: usize,
@@ -71,6 +74,7 @@ impl DescriptorArgs {
                 seed: self.seed,
                 backend: self.backend,
                 tile: self.tile_pixels,
+                device: self.device.clone(),
             },
         )?;
         if let Some(w) = &weights {

@@ -78,6 +78,31 @@ pub fn distance(a: &Vector, b: &Vector, metric: Distance) -> f32 {
     }
 }
 
+/// Distance between a vector and the descriptor at integer pixel `(x, y)` of `f`, without
+/// allocating (the robustness inner loop).
+fn distance_to_pixel(a: &Vector, f: &FeatureMap, x: usize, y: usize) -> f32 {
+    match (a, &f.features) {
+        (Vector::Float(p), Features::Float(img)) => {
+            let q = img.pixel(x, y);
+            match f.distance {
+                Distance::L1 => p.iter().zip(q).map(|(u, v)| (u - v).abs()).sum(),
+                _ => p
+                    .iter()
+                    .zip(q)
+                    .map(|(u, v)| (u - v) * (u - v))
+                    .sum::<f32>()
+                    .sqrt(),
+            }
+        }
+        (Vector::Binary(p), Features::Binary { words, .. }) => p
+            .iter()
+            .zip(words.pixel(x, y))
+            .map(|(u, v)| (u ^ v).count_ones())
+            .sum::<u32>() as f32,
+        _ => f32::INFINITY,
+    }
+}
+
 /// Positive and negative pair distances of triplets.
 #[derive(Debug, Clone, Default, PartialEq)]
 pub struct PairDistances {
@@ -289,11 +314,7 @@ pub fn robustness(
                             && y >= 0
                             && x < w
                             && y < h
-                            && distance(
-                                &r,
-                                &vector_at(second, (x as f32, y as f32)),
-                                first.distance,
-                            ) <= d0
+                            && distance_to_pixel(&r, second, x as usize, y as usize) <= d0
                     })
                 })
                 .collect::<Vec<bool>>()

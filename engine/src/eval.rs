@@ -43,6 +43,8 @@ pub struct DescriptorOptions {
     pub backend: InferenceBackend,
     /// Output pixels per tile of dense inference.
     pub tile: usize,
+    /// burn device for the `burn` backend: `flex` (CPU) or `wgpu` (with that feature).
+    pub device: String,
 }
 
 impl Default for DescriptorOptions {
@@ -52,6 +54,7 @@ impl Default for DescriptorOptions {
             seed: 0,
             backend: InferenceBackend::Fast,
             tile: nn::dense::DEFAULT_TILE,
+            device: "flex".into(),
         }
     }
 }
@@ -73,7 +76,13 @@ pub fn make_descriptor(
         "sobel" => Ok((Box::new(SobelElas), None)),
         "sdc" | "tiny" => {
             let preset = SdcNetConfig::preset(name).expect("known preset");
-            let device = nn::default_device();
+            let device = nn::device_by_name(&options.device)?;
+            if options.device != "flex" && options.backend == InferenceBackend::Fast {
+                return Err(EvalError::Unsupported(format!(
+                    "the fast path runs on the CPU: use --backend burn with --device {}",
+                    options.device
+                )));
+            }
             let (net, config, weights) = match &options.weights {
                 Some(path) => {
                     let (net, config) = nn::load_weights(path, Some(&preset), &device)?;

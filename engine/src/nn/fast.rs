@@ -20,6 +20,9 @@ use super::model::{SdcNet, SdcNetConfig, ELU_ALPHA, NORM_EPS};
 /// last row (at most `2 * margin` pixels).
 const TAIL_PIXELS: usize = 64;
 
+/// Blocks whose `k * k * in_channels` is at most this use one gathered (im2col) GEMM per branch.
+const IM2COL_MAX_K: usize = 256;
+
 /// Output pixels per GEMM (one rayon task each). Measured on 2 cores at 620x375 (SDC, median
 /// of single runs): 128 px 5.36 s, 256 px 5.24 s, 512 px 5.09 s, 1024 px 5.12 s, 4096 px 6.24 s.
 pub const CHUNK: usize = 512;
@@ -33,6 +36,9 @@ struct FastBlock {
     /// Per convolution (one if shared), per tap `ky * k + kx`, the `in_channels x
     /// branch_channels` matrix (row-major) of that tap.
     weights: Vec<Vec<Vec<f32>>>,
+    /// The same per convolution stacked over taps: a `(k k in_channels) x branch_channels`
+    /// matrix, row `(ky k + kx) in_channels + ci` (for the im2col path).
+    stacked: Vec<Vec<f32>>,
     biases: Vec<Vec<f32>>,
     activation: bool,
 }
@@ -138,6 +144,7 @@ impl FastSdc {
                             .collect()
                     })
                     .collect(),
+                stacked: Vec::new(),
                 biases: b
                     .convs
                     .iter()
@@ -147,6 +154,13 @@ impl FastSdc {
                     })
                     .collect(),
                 activation: c.activation,
+            })
+            .collect::<Vec<FastBlock>>();
+        let blocks = blocks
+            .into_iter()
+            .map(|mut b| {
+                b.stacked = b.weights.iter().map(|taps| taps.concat()).collect();
+                b
             })
             .collect();
         Self { blocks }
@@ -196,6 +210,54 @@ fn block_forward(b: &FastBlock, x: &Activation) -> Activation {
         .for_each(|(chunk, dst)| {
             let p0 = chunk * CHUNK;
             let pixels = dst.len() / cout;
+            if cin * k * k <= IM2COL_MAX_K {
+                // Few input channels (the first block): one GEMM per branch on a gathered
+                // `pixels x (k k cin)` matrix beats k*k GEMMs with an inner dimension of 3.
+                let kk = k * k * cin;
+                let mut cols = vec![0f32; pixels * kk];
+                for (j, &d) in b.dilations.iter().enumerate() {
+                    let o = m - (k - 1) / 2 * d;
+                    for (p, row) in cols.chunks_exact_mut(kk).enumerate() {
+                        for ky in 0..k {
+                            for kx in 0..k {
+                                let src = (p0 + p + (o + ky * d) * x.width + o + kx * d) * cin;
+                                let t = (ky * k + kx) * cin;
+                                row[t..t + cin].copy_from_slice(&x.data[src..src + cin]);
+                            }
+                        }
+                    }
+                    let w = &b.stacked[j.min(b.stacked.len() - 1)];
+                    assert_eq!(w.len(), kk * cb);
+                    #[allow(unsafe_code)] // gemm's API is raw pointers; the slices bound it.
+                    // SAFETY: `cols` is `pixels x kk` (row stride kk), `w` is `kk x cb` (row
+                    // stride cb), the destination `pixels` rows of stride `cout` from column
+                    // `j * cb`, inside `dst`. No operand aliases `dst`.
+                    unsafe {
+                        gemm::gemm(
+                            pixels,
+                            cb,
+                            kk,
+                            dst.as_mut_ptr().add(j * cb),
+                            1,
+                            cout as isize,
+                            false,
+                            cols.as_ptr(),
+                            1,
+                            kk as isize,
+                            w.as_ptr(),
+                            1,
+                            cb as isize,
+                            1.0,
+                            1.0,
+                            false,
+                            false,
+                            false,
+                            gemm::Parallelism::None,
+                        );
+                    }
+                }
+                return;
+            }
             for (j, &d) in b.dilations.iter().enumerate() {
                 let taps = &b.weights[j.min(b.weights.len() - 1)];
                 let o = m - (k - 1) / 2 * d;
@@ -251,14 +313,12 @@ fn block_forward(b: &FastBlock, x: &Activation) -> Activation {
         .par_chunks_mut(width_out * cout)
         .zip(wide.par_chunks(x.width * cout))
         .for_each(|(dst, src)| {
+            let alpha = ELU_ALPHA as f32;
             for (dp, sp) in dst.chunks_exact_mut(cout).zip(src.chunks_exact(cout)) {
                 for ((o, &v), &bb) in dp.iter_mut().zip(sp).zip(&bias) {
                     let v = v + bb;
-                    *o = if b.activation && v <= 0.0 {
-                        (ELU_ALPHA as f32) * v.exp_m1()
-                    } else {
-                        v
-                    };
+                    let neg = alpha * exp_m1_neg(v);
+                    *o = if b.activation && v <= 0.0 { neg } else { v };
                 }
             }
         });
@@ -268,6 +328,24 @@ fn block_forward(b: &FastBlock, x: &Activation) -> Activation {
         width: width_out,
         data: out,
     }
+}
+
+/// `exp(x) - 1` for ELU's negative branch, branch-free so the epilogue loop vectorises:
+/// `x = n ln2 + r` with `|r| <= ln2 / 2`, `exp(r)` by its degree-6 Taylor polynomial (relative
+/// error below 2e-7), `2^n` assembled in the exponent bits. Inputs are clamped to `[-87, 0]`.
+#[inline(always)]
+fn exp_m1_neg(x: f32) -> f32 {
+    const LN2_HI: f32 = 0.693_359_4;
+    const LN2_LO: f32 = -2.121_944_4e-4;
+    let x = x.clamp(-87.0, 0.0);
+    let n = (x * std::f32::consts::LOG2_E + 0.5).floor();
+    let r = x - n * LN2_HI - n * LN2_LO;
+    let p = 1.0
+        + r * (1.0
+            + r * (0.5
+                + r * (1.0 / 6.0 + r * (1.0 / 24.0 + r * (1.0 / 120.0 + r * (1.0 / 720.0))))));
+    let scale = f32::from_bits(((n as i32 + 127) as u32) << 23);
+    p * scale - 1.0
 }
 
 fn normalize(x: &mut Activation) {
@@ -282,4 +360,22 @@ fn normalize(x: &mut Activation) {
                 }
             }
         });
+}
+
+#[cfg(test)]
+mod tests {
+    use super::exp_m1_neg;
+
+    #[test]
+    fn fast_exp_m1_matches_std() {
+        let mut worst = 0f32;
+        let mut x = -90.0f32;
+        while x <= 0.0 {
+            let (a, b) = (exp_m1_neg(x), x.exp_m1());
+            worst = worst.max((a - b).abs());
+            x += 0.001;
+        }
+        assert!(worst < 3e-7, "max abs error {worst}");
+        assert_eq!(exp_m1_neg(0.0), 0.0);
+    }
 }

@@ -15,5 +15,22 @@ pub fn default_device() -> burn::tensor::Device {
     burn::tensor::Device::flex()
 }
 
+/// Devices by name: `flex` (CPU, the default) and, with the `wgpu` cargo feature, `wgpu`
+/// (burn's wgpu backend on the adapter wgpu prefers, e.g. a discrete GPU).
+pub fn device_by_name(name: &str) -> Result<burn::tensor::Device, NnError> {
+    match name {
+        "flex" | "cpu" => Ok(default_device()),
+        #[cfg(feature = "wgpu")]
+        "wgpu" => Ok(burn::tensor::Device::wgpu(burn::tensor::DeviceKind::DefaultDevice)),
+        #[cfg(not(feature = "wgpu"))]
+        "wgpu" => Err(NnError::InvalidConfig(
+            "device `wgpu` needs a build with the `wgpu` cargo feature (cargo build --release --features wgpu)".into(),
+        )),
+        other => Err(NnError::InvalidConfig(format!(
+            "unknown device `{other}` (flex, wgpu)"
+        ))),
+    }
+}
+
 #[cfg(test)]
 mod tests;
