@@ -186,24 +186,17 @@ fn write_outputs(
             points: r.roc.clone(),
         })
         .collect();
-    let rob_series: Vec<Series> = results
-        .iter()
-        .map(|(n, r)| Series {
-            name: n.clone(),
-            points: r.robustness.iter().map(|&(x, y)| (x as f64, y)).collect(),
-        })
-        .collect();
-    let rob_at_series: Vec<Series> = results
-        .iter()
-        .map(|(n, r)| Series {
-            name: n.clone(),
-            points: r
-                .robustness_at
-                .iter()
-                .map(|&(x, y)| (x as f64, y))
-                .collect(),
-        })
-        .collect();
+    let curve_series = |pick: fn(&DescriptorReport) -> &Vec<(usize, f64)>| -> Vec<Series> {
+        results
+            .iter()
+            .map(|(n, r)| Series {
+                name: n.clone(),
+                points: pick(r).iter().map(|&(x, y)| (x as f64, y)).collect(),
+            })
+            .collect()
+    };
+    let rob_series = curve_series(|r| &r.robustness);
+    let rob_at_series = curve_series(|r| &r.robustness_at);
     let max_r = results
         .first()
         .map_or(100, |(_, r)| r.robustness.len())
@@ -218,27 +211,24 @@ fn write_outputs(
         height: 480,
     }
     .render(&roc_series)?;
-    let rob_at_png = LinePlot {
-        title: "Robustness against candidates at distance r".into(),
-        x_label: "distance to the correct match (px)".into(),
-        y_label: "robustness (%)".into(),
-        x_range: (1.0, max_r),
-        y_range: (0.0, 100.0),
-        width: 640,
-        height: 480,
-    }
-    .render(&rob_at_series)?;
+    let robustness_plot = |title: &str, series: &[Series]| {
+        LinePlot {
+            title: title.into(),
+            x_label: "distance to the correct match (px)".into(),
+            y_label: "robustness (%)".into(),
+            x_range: (1.0, max_r),
+            y_range: (0.0, 100.0),
+            width: 640,
+            height: 480,
+        }
+        .render(series)
+    };
+    let rob_at_png = robustness_plot(
+        "Robustness against candidates at distance r",
+        &rob_at_series,
+    )?;
     viz::write_png(&dir.join(names[5]), &rob_at_png, overwrite)?;
-    let rob_png = LinePlot {
-        title: "Robustness against candidates within r".into(),
-        x_label: "distance to the correct match (px)".into(),
-        y_label: "robustness (%)".into(),
-        x_range: (1.0, max_r),
-        y_range: (0.0, 100.0),
-        width: 640,
-        height: 480,
-    }
-    .render(&rob_series)?;
+    let rob_png = robustness_plot("Robustness against candidates within r", &rob_series)?;
     viz::write_png(&dir.join(names[0]), &roc_png, overwrite)?;
     viz::write_png(&dir.join(names[1]), &rob_png, overwrite)?;
     let mut csv = String::from("descriptor,fpr,tpr\n");

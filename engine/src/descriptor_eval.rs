@@ -15,7 +15,7 @@
 //! pixel. Robustness works on the pixel grid: the positive rounded to the nearest pixel and
 //! candidates at integer offsets from it.
 
-use crate::descriptor::{Distance, FeatureMap, Features};
+use crate::descriptor::{float_distance, hamming, Distance, FeatureMap, Features};
 use crate::scene::Task;
 use crate::triplets::Triplet;
 
@@ -60,20 +60,8 @@ pub fn vector_at(f: &FeatureMap, p: (f32, f32)) -> Vector {
 /// Distance between two vectors of the same descriptor.
 pub fn distance(a: &Vector, b: &Vector, metric: Distance) -> f32 {
     match (a, b) {
-        (Vector::Float(p), Vector::Float(q)) => match metric {
-            Distance::L1 => p.iter().zip(q).map(|(x, y)| (x - y).abs()).sum(),
-            _ => p
-                .iter()
-                .zip(q)
-                .map(|(x, y)| (x - y) * (x - y))
-                .sum::<f32>()
-                .sqrt(),
-        },
-        (Vector::Binary(p), Vector::Binary(q)) => p
-            .iter()
-            .zip(q)
-            .map(|(x, y)| (x ^ y).count_ones())
-            .sum::<u32>() as f32,
+        (Vector::Float(p), Vector::Float(q)) => float_distance(p, q, metric),
+        (Vector::Binary(p), Vector::Binary(q)) => hamming(p, q),
         _ => f32::INFINITY,
     }
 }
@@ -82,23 +70,8 @@ pub fn distance(a: &Vector, b: &Vector, metric: Distance) -> f32 {
 /// allocating (the robustness inner loop).
 fn distance_to_pixel(a: &Vector, f: &FeatureMap, x: usize, y: usize) -> f32 {
     match (a, &f.features) {
-        (Vector::Float(p), Features::Float(img)) => {
-            let q = img.pixel(x, y);
-            match f.distance {
-                Distance::L1 => p.iter().zip(q).map(|(u, v)| (u - v).abs()).sum(),
-                _ => p
-                    .iter()
-                    .zip(q)
-                    .map(|(u, v)| (u - v) * (u - v))
-                    .sum::<f32>()
-                    .sqrt(),
-            }
-        }
-        (Vector::Binary(p), Features::Binary { words, .. }) => p
-            .iter()
-            .zip(words.pixel(x, y))
-            .map(|(u, v)| (u ^ v).count_ones())
-            .sum::<u32>() as f32,
+        (Vector::Float(p), Features::Float(img)) => float_distance(p, img.pixel(x, y), f.distance),
+        (Vector::Binary(p), Features::Binary { words, .. }) => hamming(p, words.pixel(x, y)),
         _ => f32::INFINITY,
     }
 }

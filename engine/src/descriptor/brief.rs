@@ -8,7 +8,7 @@
 //! [`BriefConfig::pattern_seed`] (OpenCV ships a table drawn the same way, not the same draw).
 //! Dense: every pixel gets a code; samples outside the image use the nearest edge pixel.
 
-use super::{Descriptor, DescriptorError, Distance, FeatureMap, Features};
+use super::{binary_feature_map, Descriptor, DescriptorError, Distance, FeatureMap};
 use crate::image::Image;
 use crate::imgproc::{gaussian_blur, Rng};
 
@@ -90,35 +90,15 @@ impl Descriptor for Brief {
     }
 
     fn describe(&self, image: &Image<f32>) -> Result<FeatureMap, DescriptorError> {
-        use rayon::prelude::*;
         let smooth = gaussian_blur(&image.to_gray(), self.config.sigma);
         let (w, h) = smooth.size();
-        let words = self.config.bits.div_ceil(64);
         let src = smooth.as_slice();
         let at = |x: isize, y: isize| {
             src[y.clamp(0, h as isize - 1) as usize * w + x.clamp(0, w as isize - 1) as usize]
         };
-        let mut out = vec![0u64; w * h * words];
-        out.par_chunks_mut(w * words)
-            .enumerate()
-            .for_each(|(y, row)| {
-                let y = y as isize;
-                for x in 0..w {
-                    let xi = x as isize;
-                    let code = &mut row[x * words..(x + 1) * words];
-                    for (k, [(ax, ay), (bx, by)]) in self.pairs.iter().enumerate() {
-                        if at(xi + ax, y + ay) < at(xi + bx, y + by) {
-                            code[k / 64] |= 1 << (k % 64);
-                        }
-                    }
-                }
-            });
-        Ok(FeatureMap {
-            features: Features::Binary {
-                words: Image::from_vec(w, h, words, out)?,
-                bits: self.config.bits,
-            },
-            distance: Distance::Hamming,
+        binary_feature_map(w, h, self.config.bits, |x, y, k| {
+            let [(ax, ay), (bx, by)] = self.pairs[k];
+            at(x + ax, y + ay) < at(x + bx, y + by)
         })
     }
 }

@@ -6,7 +6,7 @@
 //! the centre row. Unlike the reference, which leaves a border of 4/3 pixels at zero, the image is
 //! extended by edge replication so every pixel gets a code.
 
-use super::{Descriptor, DescriptorError, Distance, FeatureMap, Features};
+use super::{binary_feature_map, Descriptor, DescriptorError, Distance, FeatureMap};
 use crate::image::Image;
 
 /// Parameters of [`Census`].
@@ -92,37 +92,15 @@ impl Descriptor for Census {
     }
 
     fn describe(&self, image: &Image<f32>) -> Result<FeatureMap, DescriptorError> {
-        use rayon::prelude::*;
         let gray = image.to_gray_u8();
         let (w, h) = gray.size();
-        let words = self.bits().div_ceil(64);
         let src = gray.as_slice();
         let at = |x: isize, y: isize| -> u8 {
-            let x = x.clamp(0, w as isize - 1) as usize;
-            let y = y.clamp(0, h as isize - 1) as usize;
-            src[y * w + x]
+            src[y.clamp(0, h as isize - 1) as usize * w + x.clamp(0, w as isize - 1) as usize]
         };
-        let mut out = vec![0u64; w * h * words];
-        out.par_chunks_mut(w * words)
-            .enumerate()
-            .for_each(|(y, row)| {
-                let y = y as isize;
-                for x in 0..w {
-                    let xi = x as isize;
-                    let code = &mut row[x * words..(x + 1) * words];
-                    for (k, &(du, dv)) in self.pairs.iter().enumerate() {
-                        if at(xi + du, y + dv) > at(xi - du, y - dv) {
-                            code[k / 64] |= 1 << (k % 64);
-                        }
-                    }
-                }
-            });
-        Ok(FeatureMap {
-            features: Features::Binary {
-                words: Image::from_vec(w, h, words, out)?,
-                bits: self.bits(),
-            },
-            distance: Distance::Hamming,
+        binary_feature_map(w, h, self.bits(), |x, y, k| {
+            let (du, dv) = self.pairs[k];
+            at(x + du, y + dv) > at(x - du, y - dv)
         })
     }
 }

@@ -43,6 +43,61 @@ pub enum Distance {
     Hamming,
 }
 
+/// Distance between two float vectors under `metric` (Hamming is not defined on floats and
+/// falls back to L2).
+#[inline]
+pub fn float_distance(p: &[f32], q: &[f32], metric: Distance) -> f32 {
+    match metric {
+        Distance::L1 => p.iter().zip(q).map(|(u, v)| (u - v).abs()).sum(),
+        Distance::L2 | Distance::Hamming => p
+            .iter()
+            .zip(q)
+            .map(|(u, v)| (u - v) * (u - v))
+            .sum::<f32>()
+            .sqrt(),
+    }
+}
+
+/// Number of differing bits of two packed binary codes.
+#[inline]
+pub fn hamming(p: &[u64], q: &[u64]) -> f32 {
+    p.iter()
+        .zip(q)
+        .map(|(u, v)| (u ^ v).count_ones())
+        .sum::<u32>() as f32
+}
+
+/// A dense binary descriptor: bit `k` of pixel `(x, y)` is `test(x, y, k)`; rows in parallel.
+pub(crate) fn binary_feature_map(
+    width: usize,
+    height: usize,
+    bits: usize,
+    test: impl Fn(isize, isize, usize) -> bool + Sync,
+) -> Result<FeatureMap, DescriptorError> {
+    use rayon::prelude::*;
+    let words = bits.div_ceil(64);
+    let mut out = vec![0u64; width * height * words];
+    out.par_chunks_mut(width * words)
+        .enumerate()
+        .for_each(|(y, row)| {
+            for x in 0..width {
+                let code = &mut row[x * words..(x + 1) * words];
+                for k in 0..bits {
+                    if test(x as isize, y as isize, k) {
+                        code[k / 64] |= 1 << (k % 64);
+                    }
+                }
+            }
+        });
+    Ok(FeatureMap {
+        features: Features::Binary {
+            words: Image::from_vec(width, height, words, out)?,
+            bits,
+        },
+        distance: Distance::Hamming,
+    })
+}
+
 /// The values of a feature map.
 #[derive(Debug, Clone)]
 pub enum Features {

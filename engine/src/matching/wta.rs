@@ -6,7 +6,7 @@
 use rayon::prelude::*;
 
 use super::MatchError;
-use crate::descriptor::{Distance, FeatureMap, Features};
+use crate::descriptor::{float_distance, hamming, FeatureMap, Features};
 use crate::image::Image;
 
 /// Parameters of [`wta_stereo`].
@@ -55,16 +55,7 @@ fn row_costs(left: &FeatureMap, right: &FeatureMap, y: usize, nd: usize, costs: 
                     costs[x * nd + d] = if d > x {
                         f32::INFINITY
                     } else {
-                        let q = &rr[(x - d) * c..(x - d + 1) * c];
-                        match left.distance {
-                            Distance::L1 => p.iter().zip(q).map(|(a, b)| (a - b).abs()).sum(),
-                            _ => p
-                                .iter()
-                                .zip(q)
-                                .map(|(a, b)| (a - b) * (a - b))
-                                .sum::<f32>()
-                                .sqrt(),
-                        }
+                        float_distance(p, &rr[(x - d) * c..(x - d + 1) * c], left.distance)
                     };
                 }
             }
@@ -78,11 +69,7 @@ fn row_costs(left: &FeatureMap, right: &FeatureMap, y: usize, nd: usize, costs: 
                     costs[x * nd + d] = if d > x {
                         f32::INFINITY
                     } else {
-                        let q = &rr[(x - d) * c..(x - d + 1) * c];
-                        p.iter()
-                            .zip(q)
-                            .map(|(a, b)| (a ^ b).count_ones())
-                            .sum::<u32>() as f32
+                        hamming(p, &rr[(x - d) * c..(x - d + 1) * c])
                     };
                 }
             }

@@ -188,6 +188,64 @@ impl FastSdc {
     }
 }
 
+/// `dst[i * dst_stride + dst_col + j] (+)= sum_k a[i * a_stride + k] * b[k * n + j]` for
+/// `i < m`, `j < n`, `k < kdim` (accumulating when `accumulate`). The one call of the gemm
+/// crate's raw-pointer API; every bound it relies on is asserted first.
+#[allow(clippy::too_many_arguments)] // a GEMM call has this many dimensions and strides
+fn gemm_rows(
+    m: usize,
+    n: usize,
+    kdim: usize,
+    dst: &mut [f32],
+    dst_col: usize,
+    dst_stride: usize,
+    accumulate: bool,
+    a: &[f32],
+    a_stride: usize,
+    b: &[f32],
+) {
+    if m == 0 || n == 0 {
+        return;
+    }
+    assert!(dst_col + n <= dst_stride, "destination columns");
+    assert!(
+        (m - 1) * dst_stride + dst_col + n <= dst.len(),
+        "destination rows"
+    );
+    assert!(
+        kdim <= a_stride && (m - 1) * a_stride + kdim <= a.len(),
+        "lhs bounds"
+    );
+    assert!(kdim * n <= b.len(), "rhs bounds");
+    #[allow(unsafe_code)] // gemm's API takes raw pointers and strides.
+    // SAFETY: the asserts above keep every element gemm reads (a: rows of stride a_stride,
+    // kdim wide; b: kdim x n contiguous) or writes (dst: m rows of stride dst_stride, n wide
+    // from dst_col) inside its slice; dst is a unique borrow, so it aliases neither operand.
+    unsafe {
+        gemm::gemm(
+            m,
+            n,
+            kdim,
+            dst.as_mut_ptr().add(dst_col),
+            1,
+            dst_stride as isize,
+            accumulate,
+            a.as_ptr(),
+            1,
+            a_stride as isize,
+            b.as_ptr(),
+            1,
+            n as isize,
+            1.0,
+            1.0,
+            false,
+            false,
+            false,
+            gemm::Parallelism::None,
+        );
+    }
+}
+
 fn block_forward(b: &FastBlock, x: &Activation) -> Activation {
     assert_eq!(x.channels, b.in_channels, "input channels");
     let m = b.margin();
@@ -227,34 +285,7 @@ fn block_forward(b: &FastBlock, x: &Activation) -> Activation {
                         }
                     }
                     let w = &b.stacked[j.min(b.stacked.len() - 1)];
-                    assert_eq!(w.len(), kk * cb);
-                    #[allow(unsafe_code)] // gemm's API is raw pointers; the slices bound it.
-                    // SAFETY: `cols` is `pixels x kk` (row stride kk), `w` is `kk x cb` (row
-                    // stride cb), the destination `pixels` rows of stride `cout` from column
-                    // `j * cb`, inside `dst`. No operand aliases `dst`.
-                    unsafe {
-                        gemm::gemm(
-                            pixels,
-                            cb,
-                            kk,
-                            dst.as_mut_ptr().add(j * cb),
-                            1,
-                            cout as isize,
-                            false,
-                            cols.as_ptr(),
-                            1,
-                            kk as isize,
-                            w.as_ptr(),
-                            1,
-                            cb as isize,
-                            1.0,
-                            1.0,
-                            false,
-                            false,
-                            false,
-                            gemm::Parallelism::None,
-                        );
-                    }
+                    gemm_rows(pixels, cb, kk, dst, j * cb, cout, false, &cols, kk, w);
                 }
                 return;
             }
@@ -271,35 +302,7 @@ fn block_forward(b: &FastBlock, x: &Activation) -> Activation {
                         // shift <= 2m * width + 2m, so the slice ends at or before
                         // (rows * width + 2m) * cin <= x.data.len() (the tail holds 2m pixels).
                         let a = &x.data[a_start..a_start + pixels * cin];
-                        assert_eq!(w.len(), cin * cb);
-                        #[allow(unsafe_code)] // gemm's API is raw pointers; the slices bound it.
-                        // SAFETY: `a` holds `pixels x cin` values (row stride cin), `w` holds
-                        // `cin x cb` (row stride cb), and the destination is `pixels` rows of
-                        // stride `cout` starting at column `j * cb` with `j * cb + cb <= cout`,
-                        // all inside `dst` (`pixels * cout` values). No operand aliases `dst`.
-                        unsafe {
-                            gemm::gemm(
-                                pixels,
-                                cb,
-                                cin,
-                                dst.as_mut_ptr().add(j * cb),
-                                1,
-                                cout as isize,
-                                !first,
-                                a.as_ptr(),
-                                1,
-                                cin as isize,
-                                w.as_ptr(),
-                                1,
-                                cb as isize,
-                                1.0,
-                                1.0,
-                                false,
-                                false,
-                                false,
-                                gemm::Parallelism::None,
-                            );
-                        }
+                        gemm_rows(pixels, cb, cin, dst, j * cb, cout, !first, a, cin, w);
                     }
                 }
             }
