@@ -152,7 +152,7 @@ pub struct EvalArgs {
     pub max_disp: Option<usize>,
     #[command(flatten)]
     pub descriptor: DescriptorArgs,
-    /// Matcher: wta (stereo).
+    /// Matcher: wta or sgm (stereo).
     #[arg(long, default_value = "wta")]
     pub matcher: String,
     /// Outlier threshold in pixels.

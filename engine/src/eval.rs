@@ -9,7 +9,7 @@ use crate::descriptor::{
     Brief, Census, Daisy, DenseSift, Descriptor, DescriptorError, SdcDescriptor, SobelElas,
 };
 use crate::image::Image;
-use crate::matching::{wta_stereo, MatchError, WtaConfig};
+use crate::matching::{sgm_stereo, wta_stereo, MatchError, SgmConfig, WtaConfig};
 use crate::metrics::{self, RegionMetrics, DEFAULT_THRESHOLD_PX};
 use crate::nn::{self, DenseSdc, InferenceBackend, NnError, SdcNetConfig};
 use crate::scene::{Scene, Task};
@@ -109,14 +109,17 @@ pub fn make_descriptor(
 pub enum StereoMatcher {
     /// Winner-takes-all with left-right check ([`wta_stereo`]).
     Wta,
+    /// Semi-global matching with the reference implementation's defaults ([`sgm_stereo`]).
+    Sgm,
 }
 
 impl StereoMatcher {
-    pub const NAMES: &'static str = "wta";
+    pub const NAMES: &'static str = "wta, sgm";
 
     pub fn from_name(name: &str) -> Result<Self, EvalError> {
         match name {
             "wta" => Ok(Self::Wta),
+            "sgm" => Ok(Self::Sgm),
             other => Err(EvalError::UnknownMatcher(
                 other.to_string(),
                 Task::Stereo,
@@ -128,6 +131,7 @@ impl StereoMatcher {
     pub fn name(self) -> &'static str {
         match self {
             Self::Wta => "wta",
+            Self::Sgm => "sgm",
         }
     }
 }
@@ -237,6 +241,14 @@ pub fn evaluate_stereo(
     let t1 = Instant::now();
     let disparity = match matcher {
         StereoMatcher::Wta => wta_stereo(&fl, &fr, &WtaConfig::default().with_max_disp(max_disp))?,
+        StereoMatcher::Sgm => sgm_stereo(
+            &fl,
+            &fr,
+            &SgmConfig {
+                max_disp,
+                ..SgmConfig::default()
+            },
+        )?,
     };
     let matching = t1.elapsed().as_secs_f64();
     let regions = match &scene.gt {

@@ -339,3 +339,13 @@ fn bench_descriptor_prints_one_json_object() {
         }
     }
 }
+
+#[test]
+fn sgm_beats_wta_on_the_sample() {
+    let wta = json(&sdc(["eval", "--json"]));
+    let sgm = json(&sdc(["eval", "--matcher", "sgm", "--json"]));
+    assert_eq!(sgm["matcher"], "sgm");
+    let (w, s) = (num(&wta, "bad3_all"), num(&sgm, "bad3_all"));
+    assert!(s < w, "SGM bad3_all {s} vs WTA {w}");
+    assert!(num(&sgm, "density") > num(&wta, "density"));
+}

@@ -1,0 +1,467 @@
+//! Semi-global matching (Hirschmüller, PAMI 2008) on the costs of any descriptor, following
+//! the reference implementation the paper used (gishi523/semi-global-matching): 8 (or 4)
+//! aggregation paths with penalties P1 / P2, winner-takes-all on the summed costs, uniqueness
+//! ratio, left-right check, 3x3 median, parabola sub-pixel refinement; invalid pixels are NaN.
+//!
+//! Costs are `u16`. Hamming distances of binary descriptors are used as they are (the census
+//! of the reference has 31 bits, the range P1 = 10 / P2 = 120 were tuned for). Float distances
+//! are mapped linearly so that the 95th percentile of a sample of matching costs lands on 31,
+//! the same range ([`CostMapping::Auto`]); a fixed scale can be given instead.
+//!
+//! Memory: the cost volume and the aggregated volume, `2 * 2 * width * height * (max_disp + 1)`
+//! bytes (1242x375 at 128 disparities: 240 MB), plus one row of path costs per path direction.
+//! A request over [`SgmConfig::max_memory_bytes`] is refused with an error, never attempted.
+
+use rayon::prelude::*;
+
+use super::MatchError;
+use crate::descriptor::{float_distance, hamming, FeatureMap, Features};
+use crate::image::Image;
+
+/// How descriptor distances become integer costs.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum CostMapping {
+    /// Binary descriptors: the Hamming distance. Float descriptors: scaled so the 95th
+    /// percentile of sampled costs is 31 (the census range of the reference).
+    Auto,
+    /// `cost = round(distance * scale)`.
+    Scale(f32),
+}
+
+/// Parameters of [`sgm_stereo`]. Defaults are the reference implementation's.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct SgmConfig {
+    /// Largest disparity searched (inclusive). Default 64.
+    pub max_disp: usize,
+    /// Penalty for disparity changes of 1 between neighbours. Default 10.
+    pub p1: u16,
+    /// Penalty for larger changes. Default 120.
+    pub p2: u16,
+    /// 8 paths (default) or 4 (horizontal and vertical only).
+    pub paths: usize,
+    /// The best aggregated cost must be below this fraction of the best cost at a disparity
+    /// more than 1 away. Default 0.95.
+    pub uniqueness_ratio: f32,
+    /// Largest left-right disparity difference accepted; `None` disables the check. Default 5.
+    pub lr_max_diff: Option<usize>,
+    /// Median filter side (0 or 1: none). Default 3.
+    pub median: usize,
+    /// Parabola sub-pixel refinement. Default on.
+    pub subpixel: bool,
+    pub cost_mapping: CostMapping,
+    /// Refuse requests whose volumes exceed this. Default 2 GiB.
+    pub max_memory_bytes: u64,
+}
+
+impl Default for SgmConfig {
+    fn default() -> Self {
+        Self {
+            max_disp: 64,
+            p1: 10,
+            p2: 120,
+            paths: 8,
+            uniqueness_ratio: 0.95,
+            lr_max_diff: Some(5),
+            median: 3,
+            subpixel: true,
+            cost_mapping: CostMapping::Auto,
+            max_memory_bytes: 2 << 30,
+        }
+    }
+}
+
+impl SgmConfig {
+    /// Rejects invalid parameters instead of silently replacing them.
+    pub fn validate(&self, width: usize) -> Result<(), MatchError> {
+        let bad =
+            |name: &'static str, message: String| MatchError::InvalidParameter { name, message };
+        if self.max_disp >= width {
+            return Err(bad(
+                "max_disp",
+                format!("{} must be below the image width {width}", self.max_disp),
+            ));
+        }
+        if self.p2 < self.p1 {
+            return Err(bad(
+                "p2",
+                format!("P2 ({}) must be at least P1 ({})", self.p2, self.p1),
+            ));
+        }
+        if self.paths != 4 && self.paths != 8 {
+            return Err(bad("paths", format!("{} is not 4 or 8", self.paths)));
+        }
+        if !(self.uniqueness_ratio > 0.0 && self.uniqueness_ratio <= 1.0) {
+            return Err(bad(
+                "uniqueness_ratio",
+                format!("{} is not in (0, 1]", self.uniqueness_ratio),
+            ));
+        }
+        if let CostMapping::Scale(s) = self.cost_mapping {
+            if !(s.is_finite() && s > 0.0) {
+                return Err(bad("cost_mapping", format!("scale {s} must be positive")));
+            }
+        }
+        Ok(())
+    }
+}
+
+/// Largest cost a pixel may get, so that 8 paths of `cost + P2` fit in `u16`.
+const MAX_COST: u16 = 4000;
+
+fn cost_scale(left: &FeatureMap, right: &FeatureMap, nd: usize, mapping: CostMapping) -> f32 {
+    match (mapping, &left.features) {
+        (CostMapping::Scale(s), _) => s,
+        (CostMapping::Auto, Features::Binary { .. }) => 1.0,
+        (CostMapping::Auto, Features::Float(_)) => {
+            // Sample costs on a sparse grid of pixels and disparities.
+            let (w, h) = (left.width(), left.height());
+            let mut sample = Vec::new();
+            for y in (0..h).step_by((h / 32).max(1)) {
+                for x in (0..w).step_by((w / 32).max(1)) {
+                    for d in (0..nd.min(x + 1)).step_by((nd / 8).max(1)) {
+                        sample.push(left.distance_to((x, y), right, (x - d, y)));
+                    }
+                }
+            }
+            sample.sort_by(f32::total_cmp);
+            let p95 = sample.get(sample.len() * 95 / 100).copied().unwrap_or(1.0);
+            if p95 > 0.0 {
+                31.0 / p95
+            } else {
+                1.0
+            }
+        }
+    }
+}
+
+/// `costs[(y * w + x) * nd + d]`; `MAX_COST` where `x - d < 0`.
+fn cost_volume(left: &FeatureMap, right: &FeatureMap, nd: usize, scale: f32) -> Vec<u16> {
+    let (w, h) = (left.width(), left.height());
+    let mut c = vec![MAX_COST; w * h * nd];
+    c.par_chunks_mut(w * nd).enumerate().for_each(|(y, row)| {
+        for x in 0..w {
+            for d in 0..nd.min(x + 1) {
+                let dist = match (&left.features, &right.features) {
+                    (Features::Float(l), Features::Float(r)) => {
+                        float_distance(l.pixel(x, y), r.pixel(x - d, y), left.distance)
+                    }
+                    (Features::Binary { words: l, .. }, Features::Binary { words: r, .. }) => {
+                        hamming(l.pixel(x, y), r.pixel(x - d, y))
+                    }
+                    _ => f32::INFINITY,
+                };
+                row[x * nd + d] = (dist * scale).round().clamp(0.0, f32::from(MAX_COST)) as u16;
+            }
+        }
+    });
+    c
+}
+
+/// One path step: `out[d] = c[d] + min(prev[d], prev[d±1] + p1, min(prev) + p2) - min(prev)`.
+#[inline]
+fn step(c: &[u16], prev: &[u16], out: &mut [u16], p1: u16, p2: u16) {
+    let nd = c.len();
+    let mn = prev.iter().copied().min().unwrap_or(0);
+    let jump = mn.saturating_add(p2);
+    for d in 0..nd {
+        let mut v = prev[d].min(jump);
+        if d > 0 {
+            v = v.min(prev[d - 1].saturating_add(p1));
+        }
+        if d + 1 < nd {
+            v = v.min(prev[d + 1].saturating_add(p1));
+        }
+        out[d] = c[d].saturating_add(v - mn);
+    }
+}
+
+/// Aggregates along direction `(dx, dy)` and adds the path costs into `sum` (u32 to be safe).
+#[allow(clippy::too_many_arguments)] // volume, its three sizes, a direction and two penalties
+fn aggregate(
+    c: &[u16],
+    sum: &mut [u32],
+    w: usize,
+    h: usize,
+    nd: usize,
+    dir: (isize, isize),
+    p1: u16,
+    p2: u16,
+) {
+    let (dx, dy) = dir;
+    // Scan order so that p - dir is processed before p.
+    let ys: Vec<usize> = if dy >= 0 {
+        (0..h).collect()
+    } else {
+        (0..h).rev().collect()
+    };
+    let xs: Vec<usize> = if dx >= 0 {
+        (0..w).collect()
+    } else {
+        (0..w).rev().collect()
+    };
+    if dy == 0 {
+        // Rows are independent: in parallel.
+        sum.par_chunks_mut(w * nd)
+            .enumerate()
+            .for_each(|(y, srow)| {
+                let mut prev = vec![0u16; nd];
+                let mut cur = vec![0u16; nd];
+                for (i, &x) in xs.iter().enumerate() {
+                    let cc = &c[(y * w + x) * nd..(y * w + x + 1) * nd];
+                    if i == 0 {
+                        cur.copy_from_slice(cc);
+                    } else {
+                        step(cc, &prev, &mut cur, p1, p2);
+                    }
+                    for (s, &v) in srow[x * nd..(x + 1) * nd].iter_mut().zip(&cur) {
+                        *s += u32::from(v);
+                    }
+                    std::mem::swap(&mut prev, &mut cur);
+                }
+            });
+        return;
+    }
+    // Vertical / diagonal: the previous row's path costs, then the current row's.
+    let mut prev_row = vec![0u16; w * nd];
+    let mut cur_row = vec![0u16; w * nd];
+    for (i, &y) in ys.iter().enumerate() {
+        cur_row.par_chunks_mut(nd).enumerate().for_each(|(x, cur)| {
+            let cc = &c[(y * w + x) * nd..(y * w + x + 1) * nd];
+            let px = x as isize - dx;
+            if i == 0 || px < 0 || px >= w as isize {
+                cur.copy_from_slice(cc);
+            } else {
+                let px = px as usize;
+                step(cc, &prev_row[px * nd..(px + 1) * nd], cur, p1, p2);
+            }
+        });
+        for (s, &v) in sum[y * w * nd..(y + 1) * w * nd].iter_mut().zip(&cur_row) {
+            *s += u32::from(v);
+        }
+        std::mem::swap(&mut prev_row, &mut cur_row);
+    }
+}
+
+fn median3(img: &Image<f32>) -> Image<f32> {
+    let (w, h) = img.size();
+    Image::from_fn(w, h, 1, |x, y, _| {
+        let c = img.get(x, y, 0);
+        if !c.is_finite() {
+            return c;
+        }
+        let mut v: Vec<f32> = Vec::with_capacity(9);
+        for dy in -1isize..=1 {
+            for dx in -1isize..=1 {
+                let (xx, yy) = (x as isize + dx, y as isize + dy);
+                if xx >= 0 && yy >= 0 && (xx as usize) < w && (yy as usize) < h {
+                    let s = img.get(xx as usize, yy as usize, 0);
+                    if s.is_finite() {
+                        v.push(s);
+                    }
+                }
+            }
+        }
+        v.sort_by(f32::total_cmp);
+        v[v.len() / 2]
+    })
+    .expect("same size")
+}
+
+/// Semi-global matching of the left image (`x_right = x_left - d`); NaN = no estimate.
+pub fn sgm_stereo(
+    left: &FeatureMap,
+    right: &FeatureMap,
+    config: &SgmConfig,
+) -> Result<Image<f32>, MatchError> {
+    if left.width() != right.width() || left.height() != right.height() {
+        return Err(MatchError::Incompatible("image sizes".into()));
+    }
+    let (w, h) = (left.width(), left.height());
+    config.validate(w)?;
+    let nd = config.max_disp + 1;
+    let bytes = (w * h * nd) as u64 * (2 + 4);
+    if bytes > config.max_memory_bytes {
+        return Err(MatchError::InvalidParameter {
+            name: "max_disp",
+            message: format!(
+                "{w}x{h} at {nd} disparities needs {} MB, over the budget of {} MB",
+                bytes >> 20,
+                config.max_memory_bytes >> 20
+            ),
+        });
+    }
+    let scale = cost_scale(left, right, nd, config.cost_mapping);
+    let c = cost_volume(left, right, nd, scale);
+    let mut sum = vec![0u32; w * h * nd];
+    let mut dirs = vec![(1, 0), (-1, 0), (0, 1), (0, -1)];
+    if config.paths == 8 {
+        dirs.extend([(1, 1), (-1, 1), (1, -1), (-1, -1)]);
+    }
+    for d in dirs {
+        aggregate(&c, &mut sum, w, h, nd, d, config.p1, config.p2);
+    }
+    drop(c);
+    // Winner-takes-all with uniqueness, left and right.
+    let at = |x: usize, y: usize, d: usize| sum[(y * w + x) * nd + d];
+    let mut disp = vec![f32::NAN; w * h];
+    let mut right_disp = vec![usize::MAX; w * h];
+    for y in 0..h {
+        for xr in 0..w {
+            let mut best = (u32::MAX, usize::MAX);
+            for d in 0..nd.min(w - xr) {
+                let v = at(xr + d, y, d);
+                if v < best.0 {
+                    best = (v, d);
+                }
+            }
+            right_disp[y * w + xr] = best.1;
+        }
+        for x in 0..w {
+            let n = nd.min(x + 1);
+            let s = &sum[(y * w + x) * nd..(y * w + x) * nd + n];
+            let (mut bd, mut bv) = (0, u32::MAX);
+            for (d, &v) in s.iter().enumerate() {
+                if v < bv {
+                    bv = v;
+                    bd = d;
+                }
+            }
+            let second = s
+                .iter()
+                .enumerate()
+                .filter(|(d, _)| d.abs_diff(bd) > 1)
+                .map(|(_, &v)| v)
+                .min()
+                .unwrap_or(u32::MAX);
+            if second != u32::MAX && bv as f32 > config.uniqueness_ratio * second as f32 {
+                continue;
+            }
+            if let Some(maxd) = config.lr_max_diff {
+                let dr = right_disp[y * w + x - bd];
+                if dr == usize::MAX || dr.abs_diff(bd) > maxd {
+                    continue;
+                }
+            }
+            let mut v = bd as f32;
+            if config.subpixel && bd > 0 && bd + 1 < n {
+                let (a, b, e) = (s[bd - 1] as f32, s[bd] as f32, s[bd + 1] as f32);
+                let denom = a - 2.0 * b + e;
+                if denom > 0.0 {
+                    v += ((a - e) / (2.0 * denom)).clamp(-0.5, 0.5);
+                }
+            }
+            disp[y * w + x] = v;
+        }
+    }
+    let out =
+        Image::from_vec(w, h, 1, disp).map_err(|e| MatchError::Incompatible(e.to_string()))?;
+    Ok(if config.median >= 3 {
+        median3(&out)
+    } else {
+        out
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::descriptor::{Census, Descriptor};
+
+    fn texture(x: usize, y: usize) -> f32 {
+        let mut z = (x as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15)
+            ^ (y as u64).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+        z ^= z >> 31;
+        (z % 251) as f32 / 251.0
+    }
+
+    #[test]
+    fn recovers_a_planar_scene_better_than_wta() -> Result<(), Box<dyn std::error::Error>> {
+        // Two fronto-parallel planes: d = 4 left of x = 40, d = 9 right of it. Noise added to
+        // the right image makes WTA err where SGM's smoothness prior does not.
+        let (w, h) = (90, 40);
+        let d_of = |x: usize| if x < 40 { 4 } else { 9 };
+        let right = Image::from_fn(w, h, 1, |x, y, _| texture(x, y))?;
+        let left = Image::from_fn(w, h, 1, |x, y, _| {
+            let xs = x.saturating_sub(d_of(x));
+            (texture(xs, y) + 0.25 * (texture(x + 500, y + 300) - 0.5)).clamp(0.0, 1.0)
+        })?;
+        let c = Census::default();
+        let (fl, fr) = (c.describe(&left)?, c.describe(&right)?);
+        let cfg = SgmConfig {
+            max_disp: 16,
+            ..SgmConfig::default()
+        };
+        let sgm = sgm_stereo(&fl, &fr, &cfg)?;
+        let wta = crate::matching::wta_stereo(
+            &fl,
+            &fr,
+            &crate::matching::WtaConfig::default().with_max_disp(16),
+        )?;
+        let score = |d: &Image<f32>| {
+            let mut ok = 0;
+            for y in 4..h - 4 {
+                for x in 20..w - 4 {
+                    if (d.get(x, y, 0) - d_of(x) as f32).abs() <= 1.0 {
+                        ok += 1;
+                    }
+                }
+            }
+            ok
+        };
+        let (s, t) = (score(&sgm), score(&wta));
+        let total = (h - 8) * (w - 24);
+        assert!(s * 100 >= total * 85, "SGM correct {s}/{total}");
+        assert!(s > t, "SGM {s} vs WTA {t}");
+        Ok(())
+    }
+
+    #[test]
+    fn invalid_parameters_and_budget_are_errors() -> Result<(), Box<dyn std::error::Error>> {
+        let img = Image::from_fn(30, 10, 1, |x, y, _| texture(x, y))?;
+        let f = Census::default().describe(&img)?;
+        let base = SgmConfig {
+            max_disp: 8,
+            ..SgmConfig::default()
+        };
+        assert!(sgm_stereo(&f, &f, &base).is_ok());
+        for cfg in [
+            SgmConfig { p1: 200, ..base },
+            SgmConfig { paths: 5, ..base },
+            SgmConfig {
+                uniqueness_ratio: 0.0,
+                ..base
+            },
+            SgmConfig {
+                max_disp: 40,
+                ..base
+            },
+            SgmConfig {
+                cost_mapping: CostMapping::Scale(-1.0),
+                ..base
+            },
+        ] {
+            assert!(
+                matches!(
+                    sgm_stereo(&f, &f, &cfg),
+                    Err(MatchError::InvalidParameter { .. })
+                ),
+                "{cfg:?}"
+            );
+        }
+        let tight = SgmConfig {
+            max_disp: 8,
+            max_memory_bytes: 100,
+            ..SgmConfig::default()
+        };
+        assert!(matches!(
+            sgm_stereo(&f, &f, &tight),
+            Err(MatchError::InvalidParameter {
+                name: "max_disp",
+                ..
+            })
+        ));
+        Ok(())
+    }
+}
