@@ -155,6 +155,12 @@ pub struct EvalArgs {
     /// Matcher: wta or sgm (stereo).
     #[arg(long, default_value = "wta")]
     pub matcher: String,
+    /// With --data: comma-separated matchers for a matcher x descriptor table.
+    #[arg(long, value_delimiter = ',', requires = "data")]
+    pub matchers: Vec<String>,
+    /// With --data: comma-separated descriptors for a matcher x descriptor table.
+    #[arg(long, value_delimiter = ',', requires = "data")]
+    pub descriptors: Vec<String>,
     /// Outlier threshold in pixels.
     #[arg(long, default_value_t = 3.0)]
     pub threshold: f32,
@@ -355,31 +361,105 @@ fn eval_data(args: &EvalArgs, dir: &Path) -> Result<()> {
     if scenes.is_empty() {
         bail!("{}: no scenes found", dir.display());
     }
-    let matcher = StereoMatcher::from_name(&args.matcher)?;
     let config = eval_config(args)?;
-    let (descriptor, weights) = args.descriptor.build()?;
+    // The grid: --matchers x --descriptors when given, else the single --matcher/--descriptor.
+    let matchers: Vec<StereoMatcher> = if args.matchers.is_empty() {
+        vec![StereoMatcher::from_name(&args.matcher)?]
+    } else {
+        args.matchers
+            .iter()
+            .map(|m| StereoMatcher::from_name(m))
+            .collect::<Result<_, _>>()?
+    };
+    let names = if args.descriptors.is_empty() {
+        vec![args.descriptor.descriptor.clone()]
+    } else {
+        args.descriptors.clone()
+    };
+    let mut descriptors = Vec::new();
+    for n in &names {
+        let d = DescriptorArgs {
+            descriptor: n.clone(),
+            ..args.descriptor.clone()
+        };
+        descriptors.push(d.build()?);
+    }
+    let grid = matchers.len() * descriptors.len() > 1;
     let mut reports = Vec::new();
     for path in scenes {
         let scene = Scene::from_dir(&path, &limits)?;
         if scene.task != Task::Stereo || scene.gt.is_none() {
             continue;
         }
-        let mut run = eval::evaluate_stereo(&scene, descriptor.as_ref(), matcher, &config)?;
         let rel = path.strip_prefix(dir).unwrap_or(&path);
-        run.report.scene = rel.display().to_string();
-        run.report.weights.clone_from(&weights);
-        if let Some(out) = &args.out {
-            report::write_stereo_outputs(&out.join(rel), &scene, &run, args.overwrite)?;
+        for &matcher in &matchers {
+            for (descriptor, weights) in &descriptors {
+                let mut run = eval::evaluate_stereo(&scene, descriptor.as_ref(), matcher, &config)?;
+                run.report.scene = rel.display().to_string();
+                run.report.weights.clone_from(weights);
+                if let Some(out) = &args.out {
+                    let sub = if grid {
+                        out.join(rel)
+                            .join(format!("{}-{}", matcher.name(), descriptor.name()))
+                    } else {
+                        out.join(rel)
+                    };
+                    report::write_stereo_outputs(&sub, &scene, &run, args.overwrite)?;
+                }
+                if !args.json && !grid {
+                    print_human(&run.report, None);
+                }
+                reports.push(run.report);
+            }
         }
-        if !args.json {
-            print_human(&run.report, None);
-        }
-        reports.push(run.report);
     }
     if args.json {
         println!("{}", serde_json::to_string(&reports)?);
+    } else if grid {
+        print_table(&reports);
     }
     Ok(())
+}
+
+/// The paper's Table 2 layout: one row per scene, per matcher x descriptor the bad-3 % over
+/// non-occluded / all GT pixels (pixels without an estimate count as outliers) and the EPE.
+fn print_table(reports: &[StereoReport]) {
+    let mut cols: Vec<(String, String)> = Vec::new();
+    for r in reports {
+        let c = (r.matcher.clone(), r.descriptor.clone());
+        if !cols.contains(&c) {
+            cols.push(c);
+        }
+    }
+    print!("{:<26}", "scene (bad3_all noc/all %, EPE)");
+    for (m, d) in &cols {
+        print!(" {:>22}", format!("{m}+{d}"));
+    }
+    println!();
+    let mut scenes: Vec<&str> = Vec::new();
+    for r in reports {
+        if !scenes.contains(&r.scene.as_str()) {
+            scenes.push(&r.scene);
+        }
+    }
+    for s in scenes {
+        print!("{s:<26}");
+        for (m, d) in &cols {
+            let cell = reports
+                .iter()
+                .find(|r| r.scene == s && &r.matcher == m && &r.descriptor == d)
+                .map(|r| {
+                    let noc = r
+                        .regions
+                        .noc
+                        .map_or_else(|| "-".to_string(), |n| format!("{:.1}", n.bad_all));
+                    format!("{noc}/{} {}", fmt_opt(r.bad3_all, 1), fmt_opt(r.epe, 2))
+                })
+                .unwrap_or_default();
+            print!(" {cell:>22}");
+        }
+        println!();
+    }
 }
 
 /// What `sdc bench descriptor --json` prints.
