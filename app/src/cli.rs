@@ -36,6 +36,24 @@ pub enum Command {
 pub enum BenchCommand {
     /// Time dense description of a synthetic image: median of --repeat runs.
     Descriptor(BenchDescriptorArgs),
+    /// Time one triplet training step (forward + backward + Adam) on the embedded sample.
+    TrainStep(BenchTrainArgs),
+}
+
+#[derive(Debug, clap::Args)]
+pub struct BenchTrainArgs {
+    /// Network: sdc or tiny.
+    #[arg(long, default_value = "tiny")]
+    pub preset: String,
+    /// Triplets per step.
+    #[arg(long, default_value_t = 32)]
+    pub batch: usize,
+    /// Timed steps (after one warm-up step).
+    #[arg(long, default_value_t = 3)]
+    pub repeat: usize,
+    /// Print one JSON object.
+    #[arg(long)]
+    pub json: bool,
 }
 
 /// Options that build a descriptor.
@@ -226,6 +244,7 @@ pub fn run(cli: Cli) -> Result<()> {
         Some(Command::Eval(args)) => eval_cmd(&args),
         Some(Command::Triplets(args)) => crate::triplets_cmd::run(&args),
         Some(Command::Bench(BenchCommand::Descriptor(args))) => bench_descriptor(&args),
+        Some(Command::Bench(BenchCommand::TrainStep(args))) => bench_train_step(&args),
         None => {
             use clap::CommandFactory;
             Cli::command().print_help()?;
@@ -527,6 +546,56 @@ fn bench_descriptor(args: &BenchDescriptorArgs) -> Result<()> {
             report
                 .gflops
                 .map_or(String::new(), |g| format!(", {g:.1} GFLOP/s"))
+        );
+    }
+    Ok(())
+}
+
+fn bench_train_step(args: &BenchTrainArgs) -> Result<()> {
+    use sdc_engine::train::{scene_patches, TrainConfig, Trainer};
+    use sdc_engine::triplets::{sample_triplets, TripletConfig};
+    let Some(net) = sdc_engine::nn::SdcNetConfig::preset(&args.preset) else {
+        bail!("unknown preset `{}` (sdc, tiny)", args.preset);
+    };
+    if args.batch == 0 || args.repeat == 0 {
+        bail!("--batch and --repeat must be positive");
+    }
+    let scene = crate::sample::sample_scene()?;
+    let triplets = sample_triplets(
+        &scene,
+        &TripletConfig {
+            count: args.batch,
+            ..TripletConfig::default()
+        },
+    );
+    let patches = scene_patches(&scene, &net, &triplets);
+    let mut config = TrainConfig::new(net.clone(), 1000);
+    config.batch = args.batch;
+    let mut trainer = Trainer::new(config, &sdc_engine::nn::default_device())?;
+    trainer.train_step(&patches);
+    let mut times = Vec::new();
+    for _ in 0..args.repeat {
+        let t = std::time::Instant::now();
+        trainer.train_step(&patches);
+        times.push(t.elapsed().as_secs_f64());
+    }
+    let mut sorted = times.clone();
+    sorted.sort_by(f64::total_cmp);
+    let median = sorted[sorted.len() / 2];
+    let report = serde_json::json!({
+        "preset": args.preset, "batch": args.batch, "backend": "burn-flex-autodiff",
+        "patch": net.receptive_field(), "seconds": median, "all_seconds": times,
+    });
+    if args.json {
+        println!("{report}");
+    } else {
+        println!(
+            "{} training step, batch {} ({}x{} patches): {median:.3} s median of {}",
+            args.preset,
+            args.batch,
+            net.receptive_field(),
+            net.receptive_field(),
+            args.repeat
         );
     }
     Ok(())

@@ -18,6 +18,7 @@ pub mod nn;
 pub mod plot;
 pub mod report;
 pub mod scene;
+pub mod train;
 pub mod triplets;
 pub mod viz;
 

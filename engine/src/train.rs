@@ -1,0 +1,338 @@
+//! Triplet training of the SDC networks (paper section 3.3): patches cut to the receptive field
+//! around each triplet's points, the thresholded hinge embedding loss of Bailer et al. 2017,
+//! Adam with an exponentially decaying learning rate.
+//!
+//! `L = max(0, |f(r) - f(p)|² - tau) + max(0, m + tau - |f(r) - f(n)|²)`, averaged over the
+//! batch. The paper does not give tau and m; the defaults (tau = 0.3, m = 2.0) are Bailer et
+//! al.'s values as used for unit-length descriptors, whose squared distances lie in [0, 4].
+//!
+//! This is the training *step* and its data path; the `sdc train` command (data mixing,
+//! validation, checkpoints, resume) builds on it.
+
+use burn::module::Module;
+use burn::optim::{AdamConfig, GradientsParams, ModuleOptimizer};
+use burn::tensor::{Device, Tensor, TensorData};
+
+use crate::nn::dense::prepare_input;
+use crate::nn::fast::Activation;
+use crate::nn::{NnError, SdcNet, SdcNetConfig};
+use crate::scene::Scene;
+use crate::triplets::Triplet;
+
+/// Parameters of a [`Trainer`].
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct TrainConfig {
+    pub net: SdcNetConfig,
+    /// Triplets per step. Default 32 (the paper's batch).
+    pub batch: usize,
+    /// Initial learning rate. Default 0.01 (the paper's).
+    pub learning_rate: f64,
+    /// Multiply the learning rate by `decay` every `decay_every` steps, continuously
+    /// (`lr * decay^(step / decay_every)`). Paper: 0.7 every 100 k of 1 M steps.
+    pub decay: f64,
+    pub decay_every: f64,
+    /// Hinge threshold tau. Default 0.3.
+    pub tau: f32,
+    /// Hinge margin m. Default 2.0.
+    pub margin: f32,
+    pub seed: u64,
+}
+
+impl TrainConfig {
+    /// Defaults for `net`, with the decay period scaled to `steps` (the paper's 100 k of 1 M).
+    pub fn new(net: SdcNetConfig, steps: usize) -> Self {
+        Self {
+            net,
+            batch: 32,
+            learning_rate: 0.01,
+            decay: 0.7,
+            decay_every: (steps as f64 / 10.0).max(1.0),
+            tau: 0.3,
+            margin: 2.0,
+            seed: 0,
+        }
+    }
+
+    /// Learning rate at `step`.
+    pub fn learning_rate_at(&self, step: usize) -> f64 {
+        self.learning_rate * self.decay.powf(step as f64 / self.decay_every)
+    }
+}
+
+/// The three patches of a triplet, each `3 x rf x rf` (channel-major), normalised.
+#[derive(Debug, Clone)]
+pub struct PatchTriplet {
+    pub reference: Vec<f32>,
+    pub positive: Vec<f32>,
+    pub negative: Vec<f32>,
+}
+
+/// Cuts the `rf x rf` patch centred on `(x, y)` (sub-pixel: bilinear) out of a normalised
+/// image padded by at least `rf / 2` (from [`prepare_input`]; `pad` is its padding).
+pub fn cut_patch(padded: &Activation, pad: usize, rf: usize, center: (f32, f32)) -> Vec<f32> {
+    let half = (rf / 2) as f32;
+    let mut out = vec![0f32; 3 * rf * rf];
+    let max_x = (padded.width - 1) as f32;
+    let max_y = (padded.rows - 1) as f32;
+    for py in 0..rf {
+        for px in 0..rf {
+            let x = (center.0 + px as f32 - half + pad as f32).clamp(0.0, max_x);
+            let y = (center.1 + py as f32 - half + pad as f32).clamp(0.0, max_y);
+            let (x0, y0) = (x.floor() as usize, y.floor() as usize);
+            let (x1, y1) = (
+                (x0 + 1).min(padded.width - 1),
+                (y0 + 1).min(padded.rows - 1),
+            );
+            let (fx, fy) = (x - x0 as f32, y - y0 as f32);
+            for c in 0..3 {
+                let v = (1.0 - fx) * (1.0 - fy) * padded.get(c, x0, y0)
+                    + fx * (1.0 - fy) * padded.get(c, x1, y0)
+                    + (1.0 - fx) * fy * padded.get(c, x0, y1)
+                    + fx * fy * padded.get(c, x1, y1);
+                out[(c * rf + py) * rf + px] = v;
+            }
+        }
+    }
+    out
+}
+
+/// Patches for `triplets` of `scene` under `net`'s normalisation and receptive field.
+pub fn scene_patches(scene: &Scene, net: &SdcNetConfig, triplets: &[Triplet]) -> Vec<PatchTriplet> {
+    let rf = net.receptive_field();
+    let pad = rf / 2 + 1;
+    let a = prepare_input(&scene.first, net, pad);
+    let b = prepare_input(&scene.second, net, pad);
+    triplets
+        .iter()
+        .map(|t| PatchTriplet {
+            reference: cut_patch(&a, pad, rf, t.reference),
+            positive: cut_patch(&b, pad, rf, t.positive),
+            negative: cut_patch(&b, pad, rf, t.negative),
+        })
+        .collect()
+}
+
+/// Network + optimizer state.
+pub struct Trainer {
+    pub config: TrainConfig,
+    /// On the autodiff device.
+    pub net: SdcNet,
+    optim: ModuleOptimizer,
+    pub step: usize,
+    device: Device,
+}
+
+impl std::fmt::Debug for Trainer {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Trainer")
+            .field("net", &self.config.net.name)
+            .field("step", &self.step)
+            .finish_non_exhaustive()
+    }
+}
+
+impl Trainer {
+    /// A seeded random network on `device` (made an autodiff device).
+    pub fn new(config: TrainConfig, device: &Device) -> Result<Self, NnError> {
+        config.net.validate().map_err(NnError::InvalidConfig)?;
+        let positive = |v: f64| v.is_finite() && v > 0.0;
+        if config.batch == 0 || !positive(config.learning_rate) || !positive(config.decay) {
+            return Err(NnError::InvalidConfig(
+                "batch, learning rate and decay must be positive".into(),
+            ));
+        }
+        let device = device.clone().autodiff();
+        device.seed(config.seed);
+        let net = config.net.init(&device);
+        Ok(Self {
+            optim: AdamConfig::new().init(),
+            net,
+            step: 0,
+            device,
+            config,
+        })
+    }
+
+    /// The loss of a batch (no update), and its per-triplet `(d_pos², d_neg²)`.
+    fn loss(&self, batch: &[PatchTriplet]) -> (Tensor<1>, Tensor<1>, Tensor<1>) {
+        let rf = self.config.net.receptive_field();
+        let n = batch.len();
+        let mut data = Vec::with_capacity(3 * n * 3 * rf * rf);
+        for t in batch {
+            data.extend_from_slice(&t.reference);
+        }
+        for t in batch {
+            data.extend_from_slice(&t.positive);
+        }
+        for t in batch {
+            data.extend_from_slice(&t.negative);
+        }
+        let x = Tensor::<4>::from_data(TensorData::new(data, [3 * n, 3, rf, rf]), &self.device);
+        let f = self.net.forward(x).flatten::<2>(1, 3); // [3n, dim]
+        let dims = f.dims();
+        let r = f.clone().slice([0..n, 0..dims[1]]);
+        let p = f.clone().slice([n..2 * n, 0..dims[1]]);
+        let q = f.slice([2 * n..3 * n, 0..dims[1]]);
+        let dp = (r.clone() - p).powi_scalar(2).sum_dim(1).flatten::<1>(0, 1);
+        let dn = (r - q).powi_scalar(2).sum_dim(1).flatten::<1>(0, 1);
+        let tau = self.config.tau;
+        let loss = burn::tensor::activation::relu(dp.clone().sub_scalar(tau))
+            + burn::tensor::activation::relu(dn.clone().neg().add_scalar(self.config.margin + tau));
+        (loss.mean(), dp, dn)
+    }
+
+    /// One optimisation step on `batch`; returns the batch's mean loss before the update.
+    pub fn train_step(&mut self, batch: &[PatchTriplet]) -> f32 {
+        let (loss, _, _) = self.loss(batch);
+        let value = scalar(&loss);
+        let grads = GradientsParams::from_grads(loss.backward(), &self.net);
+        let lr = self.config.learning_rate_at(self.step);
+        self.net = self.optim.step(lr, self.net.clone(), grads);
+        self.step += 1;
+        value
+    }
+
+    /// Mean loss and triplet accuracy (% with `d_pos < d_neg`) of `batch`, no update.
+    pub fn evaluate(&self, batch: &[PatchTriplet]) -> (f32, f64) {
+        let (loss, dp, dn) = self.loss(batch);
+        let dp: Vec<f32> = dp
+            .into_data()
+            .convert::<f32>()
+            .try_to_vec::<f32>()
+            .unwrap_or_default();
+        let dn: Vec<f32> = dn
+            .into_data()
+            .convert::<f32>()
+            .try_to_vec::<f32>()
+            .unwrap_or_default();
+        let ok = dp.iter().zip(&dn).filter(|(a, b)| a < b).count();
+        (scalar(&loss), 100.0 * ok as f64 / batch.len().max(1) as f64)
+    }
+
+    /// The network without autodiff, for inference or saving.
+    pub fn inference_net(&self) -> SdcNet {
+        self.net.valid()
+    }
+}
+
+fn scalar(t: &Tensor<1>) -> f32 {
+    t.clone()
+        .into_data()
+        .convert::<f32>()
+        .try_to_vec::<f32>()
+        .ok()
+        .and_then(|v| v.first().copied())
+        .unwrap_or(f32::NAN)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::image::Image;
+    use crate::nn::SdcBlockConfig;
+    use crate::scene::{Layout, Task};
+    use crate::triplets::{sample_triplets, TripletConfig};
+
+    fn texture(x: usize, y: usize, c: usize) -> f32 {
+        let mut z = (x as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15)
+            ^ (y as u64).wrapping_mul(0xBF58_476D_1CE4_E5B9)
+            ^ (c as u64).wrapping_mul(0x94D0_49BB_1331_11EB);
+        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+        z ^= z >> 31;
+        (z % 251) as f32 / 251.0
+    }
+
+    /// A stereo pair with constant disparity 3 over random texture.
+    fn scene() -> Scene {
+        let (w, h) = (48, 32);
+        let right = Image::from_fn(w, h, 3, |x, y, c| texture(x / 2, y / 2, c)).expect("size");
+        let left = Image::from_fn(w, h, 3, |x, y, c| {
+            texture(x.saturating_sub(3) / 2, y / 2, c)
+        })
+        .expect("size");
+        let gt = Image::filled(w, h, 1, 3.0f32).expect("size");
+        Scene {
+            name: "synthetic".into(),
+            task: Task::Stereo,
+            layout: Layout::Explicit,
+            first: left,
+            second: right,
+            first_path: "l".into(),
+            second_path: "r".into(),
+            gt: Some(gt),
+            gt_path: None,
+            noc: None,
+            valid: None,
+            max_disp: None,
+            max_disp_hint: None,
+        }
+    }
+
+    #[test]
+    fn learning_rate_decays_continuously() {
+        let c = TrainConfig::new(SdcNetConfig::tiny(), 1000);
+        assert_eq!(c.learning_rate_at(0), 0.01);
+        assert!((c.learning_rate_at(100) - 0.007).abs() < 1e-12);
+        assert!(c.learning_rate_at(50) < 0.01 && c.learning_rate_at(50) > 0.007);
+    }
+
+    #[test]
+    fn patches_are_centred_and_bilinear() {
+        let s = scene();
+        let cfg = SdcNetConfig::tiny();
+        let rf = cfg.receptive_field();
+        let pad = rf / 2 + 1;
+        let a = prepare_input(&s.first, &cfg, pad);
+        let p = cut_patch(&a, pad, rf, (10.0, 12.0));
+        // The patch centre is the (normalised) pixel itself.
+        let c = rf / 2;
+        let want = (s.first.get(10, 12, 1) - cfg.mean[1]) / cfg.std[1];
+        assert!((p[(rf + c) * rf + c] - want).abs() < 1e-6);
+        // Half-way between two pixels: their mean.
+        let h = cut_patch(&a, pad, rf, (10.5, 12.0));
+        let next = (s.first.get(11, 12, 1) - cfg.mean[1]) / cfg.std[1];
+        assert!((h[(rf + c) * rf + c] - (want + next) / 2.0).abs() < 1e-5);
+    }
+
+    #[test]
+    fn training_reduces_the_loss_on_a_synthetic_pair() -> Result<(), NnError> {
+        // A small network keeps the test fast; the step is the same for every preset.
+        let net = SdcNetConfig::new(
+            "test".into(),
+            vec![
+                SdcBlockConfig::new(3, 4, 3, vec![1, 2]),
+                SdcBlockConfig::new(8, 4, 3, vec![1, 2]),
+            ],
+        );
+        let s = scene();
+        let triplets = sample_triplets(
+            &s,
+            &TripletConfig {
+                count: 64,
+                seed: 5,
+                ..TripletConfig::default()
+            },
+        );
+        let patches = scene_patches(&s, &net, &triplets);
+        let mut cfg = TrainConfig::new(net, 60);
+        cfg.batch = 64;
+        cfg.learning_rate = 0.01;
+        let mut t = Trainer::new(cfg, &crate::nn::default_device())?;
+        let (before, _) = t.evaluate(&patches);
+        for _ in 0..30 {
+            t.train_step(&patches);
+        }
+        let (after, acc) = t.evaluate(&patches);
+        assert!(after < before * 0.8, "loss {before} -> {after}");
+        assert!(acc > 70.0, "accuracy {acc}");
+        assert_eq!(t.step, 30);
+        // The trained weights work for dense inference.
+        let dense = crate::nn::DenseSdc::new(
+            t.config.net.clone(),
+            t.inference_net(),
+            crate::nn::default_device(),
+        );
+        assert_eq!(dense.describe(&s.first).channels(), 8);
+        Ok(())
+    }
+}
