@@ -142,8 +142,7 @@ impl Trainer {
             ));
         }
         let device = device.clone().autodiff();
-        device.seed(config.seed);
-        let net = config.net.init(&device);
+        let net = config.net.init_seeded(&device, config.seed);
         Ok(Self {
             optim: AdamConfig::new().init(),
             net,
@@ -268,6 +267,71 @@ mod tests {
         }
     }
 
+    fn small_net() -> SdcNetConfig {
+        SdcNetConfig::new(
+            "test".into(),
+            vec![
+                SdcBlockConfig::new(3, 4, 3, vec![1, 2]),
+                SdcBlockConfig::new(8, 4, 3, vec![1, 2]),
+            ],
+        )
+    }
+
+    fn run_config() -> RunConfig {
+        let mut train = TrainConfig::new(small_net(), 8);
+        train.batch = 8;
+        RunConfig {
+            train,
+            steps: 8,
+            triplets_per_image: 20,
+            chunk_batches: 2,
+            val_every: 4,
+            val_triplets: 40,
+        }
+    }
+
+    #[test]
+    fn resumed_run_continues_exactly() -> Result<(), Box<dyn std::error::Error>> {
+        let device = crate::nn::default_device();
+        let img = scene().first;
+        let describe = |r: &TrainingRun| {
+            crate::nn::DenseSdc::new(small_net(), r.trainer.inference_net(), device.clone())
+                .describe(&img)
+        };
+        // Straight through: 4 steps (two chunks).
+        let mut a = TrainingRun::new(run_config(), vec![scene()], &[scene()], &device)?;
+
+        for _ in 0..4 {
+            a.step();
+        }
+        // Two steps, checkpoint at the chunk boundary, resume in a new run, two more.
+        let dir = tempfile::tempdir()?;
+        let mut b = TrainingRun::new(run_config(), vec![scene()], &[scene()], &device)?;
+
+        b.step();
+        b.step();
+        assert!(b.at_chunk_boundary());
+        b.checkpoint(dir.path())?;
+        let mut c = TrainingRun::new(run_config(), vec![scene()], &[scene()], &device)?;
+        c.resume(dir.path())?;
+        assert_eq!(c.state.step, 2);
+
+        c.step();
+        c.step();
+        let (da, dc) = (describe(&a), describe(&c));
+        let diff = da
+            .as_slice()
+            .iter()
+            .zip(dc.as_slice())
+            .map(|(x, y)| (x - y).abs())
+            .fold(0.0f32, f32::max);
+        assert!(diff < 1e-5, "resumed run differs by {diff}");
+        assert!(a
+            .validate()
+            .is_some_and(|(l, acc)| l.is_finite() && (0.0..=100.0).contains(&acc)));
+        Ok(())
+    }
+
     #[test]
     fn learning_rate_decays_continuously() {
         let c = TrainConfig::new(SdcNetConfig::tiny(), 1000);
@@ -333,6 +397,238 @@ mod tests {
             crate::nn::default_device(),
         );
         assert_eq!(dense.describe(&s.first).channels(), 8);
+        Ok(())
+    }
+}
+
+/// Where training pairs come from and how the run is scheduled.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct RunConfig {
+    pub train: TrainConfig,
+    pub steps: usize,
+    /// Triplets sampled per image pair (the paper's 100).
+    pub triplets_per_image: usize,
+    /// Batches per shuffled chunk (the paper's 3200 triplets = 100 batches of 32).
+    pub chunk_batches: usize,
+    /// Validation every this many steps (and at the end).
+    pub val_every: usize,
+    /// Validation triplets (fixed for the run).
+    pub val_triplets: usize,
+}
+
+/// Serializable progress, saved with every checkpoint so a resumed run continues exactly.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct RunState {
+    pub step: usize,
+    /// RNG state at the start of the next chunk.
+    pub rng: u64,
+}
+
+/// A training run over scenes: chunked, shuffled triplet sampling and validation.
+#[derive(Debug)]
+pub struct TrainingRun {
+    pub config: RunConfig,
+    pub trainer: Trainer,
+    train_scenes: Vec<(Scene, Activation, Activation)>,
+    validation: Vec<PatchTriplet>,
+    pub state: RunState,
+    chunk: Vec<(usize, Triplet)>,
+}
+
+impl TrainingRun {
+    /// Prepares a run; `validation_scenes` are never trained on.
+    pub fn new(
+        config: RunConfig,
+        train_scenes: Vec<Scene>,
+        validation_scenes: &[Scene],
+        device: &Device,
+    ) -> Result<Self, NnError> {
+        if train_scenes.is_empty() {
+            return Err(NnError::InvalidConfig(
+                "no training scene with ground truth".into(),
+            ));
+        }
+        let net = config.train.net.clone();
+        let pad = net.receptive_field() / 2 + 1;
+        let train_scenes = train_scenes
+            .into_iter()
+            .map(|s| {
+                let a = prepare_input(&s.first, &net, pad);
+                let b = prepare_input(&s.second, &net, pad);
+                (s, a, b)
+            })
+            .collect();
+        let mut validation = Vec::new();
+        let per = config.val_triplets.div_ceil(validation_scenes.len().max(1));
+        for (i, s) in validation_scenes.iter().enumerate() {
+            let t = crate::triplets::sample_triplets(
+                s,
+                &crate::triplets::TripletConfig {
+                    count: per,
+                    seed: 0x5EED + i as u64,
+                    ..Default::default()
+                },
+            );
+            validation.extend(scene_patches(s, &net, &t));
+        }
+        let trainer = Trainer::new(config.train.clone(), device)?;
+        let state = RunState {
+            step: 0,
+            rng: config.train.seed ^ 0x7121_9E7E,
+        };
+        Ok(Self {
+            config,
+            trainer,
+            train_scenes,
+            validation,
+            state,
+            chunk: Vec::new(),
+        })
+    }
+
+    /// Samples the next chunk: images uniformly at random, `triplets_per_image` each, shuffled.
+    fn refill(&mut self) {
+        let mut rng = crate::imgproc::Rng::new(self.state.rng);
+        let need = self.config.chunk_batches * self.config.train.batch;
+        let mut chunk = Vec::with_capacity(need);
+        while chunk.len() < need {
+            let i = rng.below(self.train_scenes.len());
+            let t = crate::triplets::sample_triplets(
+                &self.train_scenes[i].0,
+                &crate::triplets::TripletConfig {
+                    count: self.config.triplets_per_image,
+                    seed: rng.next_u64(),
+                    ..Default::default()
+                },
+            );
+            chunk.extend(t.into_iter().map(|t| (i, t)));
+        }
+        chunk.truncate(need);
+        for k in (1..chunk.len()).rev() {
+            chunk.swap(k, rng.below(k + 1));
+        }
+        chunk.reverse(); // consumed from the back
+        self.state.rng = rng.next_u64();
+        self.chunk = chunk;
+    }
+
+    /// One step; returns the batch loss.
+    pub fn step(&mut self) -> f32 {
+        if self.chunk.len() < self.config.train.batch {
+            self.refill();
+        }
+        let rf = self.config.train.net.receptive_field();
+        let pad = rf / 2 + 1;
+        let batch: Vec<PatchTriplet> = (0..self.config.train.batch)
+            .filter_map(|_| self.chunk.pop())
+            .map(|(i, t)| {
+                let (_, a, b) = &self.train_scenes[i];
+                PatchTriplet {
+                    reference: cut_patch(a, pad, rf, t.reference),
+                    positive: cut_patch(b, pad, rf, t.positive),
+                    negative: cut_patch(b, pad, rf, t.negative),
+                }
+            })
+            .collect();
+        let loss = self.trainer.train_step(&batch);
+        self.state.step += 1;
+        loss
+    }
+
+    /// Validation loss and accuracy (`None` without validation scenes).
+    pub fn validate(&self) -> Option<(f32, f64)> {
+        if self.validation.is_empty() {
+            return None;
+        }
+        let (mut loss, mut correct, mut n) = (0.0f64, 0.0f64, 0usize);
+        for b in self.validation.chunks(64) {
+            let (l, acc) = self.trainer.evaluate(b);
+            loss += f64::from(l) * b.len() as f64;
+            correct += acc * b.len() as f64 / 100.0;
+            n += b.len();
+        }
+        Some(((loss / n as f64) as f32, 100.0 * correct / n as f64))
+    }
+
+    /// Whether the run is at a chunk boundary (checkpoints are taken there, so resuming
+    /// replays exactly the same batches).
+    pub fn at_chunk_boundary(&self) -> bool {
+        self.chunk.len() < self.config.train.batch
+    }
+
+    /// Saves weights (`model.bpk` + `config.json`, loadable with `--weights`), the training
+    /// record (`train_state.bpk`, with the parameter ids the optimizer state refers to), the
+    /// optimizer and the run state into `dir`.
+    pub fn checkpoint(&self, dir: &std::path::Path) -> Result<(), NnError> {
+        crate::nn::save_weights(
+            dir,
+            &self.trainer.inference_net(),
+            &self.config.train.net,
+            true,
+        )?;
+        let rec = dir.join("train_state.bpk");
+        let tmp = dir.join(".train_state.bpk.tmp");
+        self.trainer
+            .net
+            .clone()
+            .into_record()
+            .save(&tmp)
+            .map_err(|e| NnError::Weights {
+                path: rec.clone(),
+                message: e.to_string(),
+            })?;
+        std::fs::rename(&tmp, &rec).map_err(|source| crate::io::IoError::Write {
+            path: rec.clone(),
+            source,
+        })?;
+        let optim = dir.join("optimizer.bpk");
+        self.trainer
+            .optim
+            .save(&optim)
+            .map_err(|e| NnError::Weights {
+                path: optim.clone(),
+                message: e.to_string(),
+            })?;
+        let state = dir.join("state.json");
+        let json = serde_json::to_vec_pretty(&self.state).map_err(|e| NnError::Weights {
+            path: state.clone(),
+            message: e.to_string(),
+        })?;
+        crate::io::write_atomic(&state, &json, true)?;
+        Ok(())
+    }
+
+    /// Restores a checkpoint written by [`Self::checkpoint`].
+    pub fn resume(&mut self, dir: &std::path::Path) -> Result<(), NnError> {
+        // The config must be this run's architecture.
+        let config = crate::nn::weights::read_config(&dir.join("config.json"))?;
+        if config.blocks != self.config.train.net.blocks {
+            return Err(NnError::Config {
+                path: dir.join("config.json"),
+                message: "the checkpoint is for another architecture".into(),
+            });
+        }
+        let rec_path = dir.join("train_state.bpk");
+        let record = burn::store::ModuleRecord::load(&rec_path).map_err(|e| NnError::Weights {
+            path: rec_path.clone(),
+            message: e.to_string(),
+        })?;
+        let net = self.trainer.net.clone().load_record(record);
+        let state_path = dir.join("state.json");
+        let bytes = crate::io::read_bytes(&state_path, &crate::io::Limits::default())?;
+        self.state = serde_json::from_slice(&bytes).map_err(|e| NnError::Config {
+            path: state_path.clone(),
+            message: e.to_string(),
+        })?;
+        let optim_path = dir.join("optimizer.bpk");
+        let optim = std::mem::replace(&mut self.trainer.optim, AdamConfig::new().init());
+        self.trainer.optim = optim.load(&optim_path).map_err(|e| NnError::Weights {
+            path: optim_path.clone(),
+            message: e.to_string(),
+        })?;
+        self.trainer.net = net;
+        self.trainer.step = self.state.step;
+        self.chunk.clear();
         Ok(())
     }
 }

@@ -264,12 +264,34 @@ impl SdcNetConfig {
         Ok(())
     }
 
+    /// A network with burn's default initialisers (drawn from burn's global RNG).
     pub fn init(&self, device: &Device) -> SdcNet {
+        let _guard = INIT_LOCK
+            .lock()
+            .unwrap_or_else(std::sync::PoisonError::into_inner);
+        self.init_unlocked(device)
+    }
+
+    /// The same, from a fixed seed: the seeding and the draws happen under one lock, so
+    /// concurrent initialisations (parallel tests, a UI and a worker) cannot interleave with
+    /// them and the result depends on `seed` alone.
+    pub fn init_seeded(&self, device: &Device, seed: u64) -> SdcNet {
+        let _guard = INIT_LOCK
+            .lock()
+            .unwrap_or_else(std::sync::PoisonError::into_inner);
+        device.seed(seed);
+        self.init_unlocked(device)
+    }
+
+    fn init_unlocked(&self, device: &Device) -> SdcNet {
         SdcNet {
             blocks: self.blocks.iter().map(|b| b.init(device)).collect(),
         }
     }
 }
+
+/// Serialises network initialisation, which draws from burn's global RNG.
+static INIT_LOCK: std::sync::Mutex<()> = std::sync::Mutex::new(());
 
 /// See [`SdcNetConfig`].
 #[derive(Module, Debug)]

@@ -44,8 +44,7 @@ pub fn random_weights(
     device: &Device,
 ) -> Result<SdcNet, NnError> {
     config.validate().map_err(NnError::InvalidConfig)?;
-    device.seed(seed);
-    Ok(config.init(device))
+    Ok(config.init_seeded(device, seed))
 }
 
 /// Writes `config.json` and `model.bpk` into `dir` (created if needed), atomically per file.
