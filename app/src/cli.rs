@@ -27,6 +27,8 @@ pub enum Command {
     /// Evaluate descriptors on triplets sampled from the ground truth: accuracy, ROC (AUC,
     /// FPR at 95 % TPR) and robustness curves (the paper's Table 1 and Figure 5).
     Triplets(TripletsArgs),
+    /// Train SDC or Tiny on triplets from scenes with ground truth.
+    Train(crate::train_cmd::TrainArgs),
     /// Benchmarks (speed is measured here, not in tests).
     #[command(subcommand)]
     Bench(BenchCommand),
@@ -243,6 +245,7 @@ pub fn run(cli: Cli) -> Result<()> {
     match cli.command {
         Some(Command::Eval(args)) => eval_cmd(&args),
         Some(Command::Triplets(args)) => crate::triplets_cmd::run(&args),
+        Some(Command::Train(args)) => crate::train_cmd::run(&args),
         Some(Command::Bench(BenchCommand::Descriptor(args))) => bench_descriptor(&args),
         Some(Command::Bench(BenchCommand::TrainStep(args))) => bench_train_step(&args),
         None => {

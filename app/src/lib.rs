@@ -4,6 +4,7 @@
 
 pub mod cli;
 pub mod sample;
+mod train_cmd;
 mod triplets_cmd;
 
 use std::ffi::OsString;

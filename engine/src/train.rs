@@ -267,6 +267,17 @@ mod tests {
         }
     }
 
+    /// Training tests run one at a time: with two autodiff graphs stepping concurrently in one
+    /// process we saw the resume comparison differ in about one run of four (burn 0.22; to be
+    /// investigated), while each run alone is bit-for-bit deterministic.
+    static SERIAL: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
+    fn serial() -> std::sync::MutexGuard<'static, ()> {
+        SERIAL
+            .lock()
+            .unwrap_or_else(std::sync::PoisonError::into_inner)
+    }
+
     fn small_net() -> SdcNetConfig {
         SdcNetConfig::new(
             "test".into(),
@@ -292,6 +303,7 @@ mod tests {
 
     #[test]
     fn resumed_run_continues_exactly() -> Result<(), Box<dyn std::error::Error>> {
+        let _serial = serial();
         let device = crate::nn::default_device();
         let img = scene().first;
         let describe = |r: &TrainingRun| {
@@ -300,23 +312,19 @@ mod tests {
         };
         // Straight through: 4 steps (two chunks).
         let mut a = TrainingRun::new(run_config(), vec![scene()], &[scene()], &device)?;
-
         for _ in 0..4 {
             a.step();
         }
-        // Two steps, checkpoint at the chunk boundary, resume in a new run, two more.
+        // Three steps (mid-chunk), checkpoint, resume in a new run, one more.
         let dir = tempfile::tempdir()?;
         let mut b = TrainingRun::new(run_config(), vec![scene()], &[scene()], &device)?;
-
         b.step();
         b.step();
-        assert!(b.at_chunk_boundary());
+        b.step();
         b.checkpoint(dir.path())?;
         let mut c = TrainingRun::new(run_config(), vec![scene()], &[scene()], &device)?;
         c.resume(dir.path())?;
-        assert_eq!(c.state.step, 2);
-
-        c.step();
+        assert_eq!(c.state.step, 3);
         c.step();
         let (da, dc) = (describe(&a), describe(&c));
         let diff = da
@@ -360,6 +368,7 @@ mod tests {
 
     #[test]
     fn training_reduces_the_loss_on_a_synthetic_pair() -> Result<(), NnError> {
+        let _serial = serial();
         // A small network keeps the test fast; the step is the same for every preset.
         let net = SdcNetConfig::new(
             "test".into(),
@@ -422,6 +431,8 @@ pub struct RunState {
     pub step: usize,
     /// RNG state at the start of the next chunk.
     pub rng: u64,
+    /// The triplets left in the current chunk (scene index, triplet), consumed from the back.
+    pub chunk: Vec<(usize, Triplet)>,
 }
 
 /// A training run over scenes: chunked, shuffled triplet sampling and validation.
@@ -432,7 +443,6 @@ pub struct TrainingRun {
     train_scenes: Vec<(Scene, Activation, Activation)>,
     validation: Vec<PatchTriplet>,
     pub state: RunState,
-    chunk: Vec<(usize, Triplet)>,
 }
 
 impl TrainingRun {
@@ -475,6 +485,7 @@ impl TrainingRun {
         let state = RunState {
             step: 0,
             rng: config.train.seed ^ 0x7121_9E7E,
+            chunk: Vec::new(),
         };
         Ok(Self {
             config,
@@ -482,7 +493,6 @@ impl TrainingRun {
             train_scenes,
             validation,
             state,
-            chunk: Vec::new(),
         })
     }
 
@@ -509,18 +519,18 @@ impl TrainingRun {
         }
         chunk.reverse(); // consumed from the back
         self.state.rng = rng.next_u64();
-        self.chunk = chunk;
+        self.state.chunk = chunk;
     }
 
     /// One step; returns the batch loss.
     pub fn step(&mut self) -> f32 {
-        if self.chunk.len() < self.config.train.batch {
+        if self.state.chunk.len() < self.config.train.batch {
             self.refill();
         }
         let rf = self.config.train.net.receptive_field();
         let pad = rf / 2 + 1;
         let batch: Vec<PatchTriplet> = (0..self.config.train.batch)
-            .filter_map(|_| self.chunk.pop())
+            .filter_map(|_| self.state.chunk.pop())
             .map(|(i, t)| {
                 let (_, a, b) = &self.train_scenes[i];
                 PatchTriplet {
@@ -548,12 +558,6 @@ impl TrainingRun {
             n += b.len();
         }
         Some(((loss / n as f64) as f32, 100.0 * correct / n as f64))
-    }
-
-    /// Whether the run is at a chunk boundary (checkpoints are taken there, so resuming
-    /// replays exactly the same batches).
-    pub fn at_chunk_boundary(&self) -> bool {
-        self.chunk.len() < self.config.train.batch
     }
 
     /// Saves weights (`model.bpk` + `config.json`, loadable with `--weights`), the training
@@ -628,7 +632,6 @@ impl TrainingRun {
         })?;
         self.trainer.net = net;
         self.trainer.step = self.state.step;
-        self.chunk.clear();
         Ok(())
     }
 }

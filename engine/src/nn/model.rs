@@ -137,11 +137,24 @@ impl SdcBlock {
             .collect();
         let y = Tensor::cat(outs, 1);
         if self.activation {
-            burn::tensor::activation::elu(y, ELU_ALPHA)
+            elu(y)
         } else {
             y
         }
     }
+}
+
+/// ELU as `relu(x) + alpha (exp(min(x, 0)) - 1)`: the same values as burn's `elu`, but the
+/// exponential never sees large positive inputs, so it cannot overflow to `inf` and turn the
+/// backward pass into NaN (burn's version computes `exp(x)` everywhere and masks afterwards).
+fn elu(x: Tensor<4>) -> Tensor<4> {
+    let neg = x
+        .clone()
+        .clamp_max(0.0)
+        .exp()
+        .sub_scalar(1.0)
+        .mul_scalar(ELU_ALPHA);
+    burn::tensor::activation::relu(x) + neg
 }
 
 /// The whole descriptor network.
