@@ -87,6 +87,18 @@ pub fn gradients(gray: &Image<f32>) -> (Image<f32>, Image<f32>) {
     (dx, dy)
 }
 
+/// Deterministic white-noise texture in `[0, 1)` (SplitMix64 of the coordinates): the same
+/// value for the same `(x, y, c)` everywhere, for synthetic test scenes.
+pub fn noise(x: usize, y: usize, c: usize) -> f32 {
+    let mut z = (x as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15)
+        ^ (y as u64).wrapping_mul(0xBF58_476D_1CE4_E5B9)
+        ^ (c as u64).wrapping_mul(0x94D0_49BB_1331_11EB);
+    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+    z ^= z >> 31;
+    (z % 251) as f32 / 251.0
+}
+
 /// A small deterministic RNG (SplitMix64): same seed, same sequence, on every platform.
 #[derive(Debug, Clone)]
 pub struct Rng(u64);

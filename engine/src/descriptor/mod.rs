@@ -142,23 +142,10 @@ impl FeatureMap {
     pub fn distance_to(&self, a: (usize, usize), other: &FeatureMap, b: (usize, usize)) -> f32 {
         match (&self.features, &other.features) {
             (Features::Float(x), Features::Float(y)) => {
-                let (p, q) = (x.pixel(a.0, a.1), y.pixel(b.0, b.1));
-                match self.distance {
-                    Distance::L1 => p.iter().zip(q).map(|(u, v)| (u - v).abs()).sum(),
-                    Distance::L2 | Distance::Hamming => p
-                        .iter()
-                        .zip(q)
-                        .map(|(u, v)| (u - v) * (u - v))
-                        .sum::<f32>()
-                        .sqrt(),
-                }
+                float_distance(x.pixel(a.0, a.1), y.pixel(b.0, b.1), self.distance)
             }
             (Features::Binary { words: x, .. }, Features::Binary { words: y, .. }) => {
-                x.pixel(a.0, a.1)
-                    .iter()
-                    .zip(y.pixel(b.0, b.1))
-                    .map(|(u, v)| (u ^ v).count_ones())
-                    .sum::<u32>() as f32
+                hamming(x.pixel(a.0, a.1), y.pixel(b.0, b.1))
             }
             _ => f32::INFINITY,
         }

@@ -369,11 +369,7 @@ mod tests {
     use crate::descriptor::{Census, Descriptor};
 
     fn texture(x: usize, y: usize) -> f32 {
-        let mut z = (x as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15)
-            ^ (y as u64).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-        z ^= z >> 31;
-        (z % 251) as f32 / 251.0
+        crate::imgproc::noise(x, y, 0)
     }
 
     #[test]
