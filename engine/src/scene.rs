@@ -226,6 +226,16 @@ pub fn detect_gt_format(
     scale: Option<f32>,
     limits: &Limits,
 ) -> Result<GtFormat, SceneError> {
+    let bytes = io::read_bytes(path, limits)?;
+    detect_gt_format_in(path, &bytes, scale)
+}
+
+/// [`detect_gt_format`] on bytes already read (`path` names the file and gives its extension).
+fn detect_gt_format_in(
+    path: &Path,
+    bytes: &[u8],
+    scale: Option<f32>,
+) -> Result<GtFormat, SceneError> {
     let ext = io::extension(path);
     match ext.as_str() {
         "pfm" => return Ok(GtFormat::Pfm),
@@ -240,8 +250,7 @@ pub fn detect_gt_format(
             })
         }
     }
-    let bytes = io::read_bytes(path, limits)?;
-    let reader = image::ImageReader::new(std::io::Cursor::new(&bytes))
+    let reader = image::ImageReader::new(std::io::Cursor::new(bytes))
         .with_guessed_format()
         .map_err(|e| IoError::format(path, io::FormatError::Codec(e.to_string())))?;
     let decoder = reader
@@ -261,35 +270,43 @@ pub fn detect_gt_format(
     }
 }
 
-/// Reads ground truth in the given (or detected) format.
+/// Decodes ground truth in `format`: a disparity map (1 channel) or a flow field (2).
+pub fn decode_ground_truth(
+    bytes: &[u8],
+    format: GtFormat,
+    limits: &Limits,
+) -> Result<Image<f32>, io::FormatError> {
+    match format {
+        GtFormat::Pfm => {
+            let img = io::decode_pfm(bytes, limits)?;
+            if img.channels() != 1 {
+                return Err(io::FormatError::Unsupported(
+                    "a disparity PFM must have one channel (Pf), this one has three".into(),
+                ));
+            }
+            Ok(img)
+        }
+        GtFormat::Scaled(s) => io::decode_scaled_disparity(bytes, s, limits),
+        GtFormat::KittiDisparity => io::decode_kitti_disparity(bytes, limits),
+        GtFormat::KittiFlow => io::decode_kitti_flow(bytes, limits),
+        GtFormat::Flo => io::decode_flo(bytes, limits),
+    }
+}
+
+/// Reads ground truth in the given (or detected) format; the file is read once.
 pub fn read_ground_truth(
     path: &Path,
     format: Option<GtFormat>,
     scale: Option<f32>,
     limits: &Limits,
 ) -> Result<(Image<f32>, GtFormat), SceneError> {
+    let bytes = io::read_bytes(path, limits)?;
     let format = match format {
         Some(GtFormat::Scaled(s)) => GtFormat::Scaled(scale.unwrap_or(s)),
         Some(f) => f,
-        None => detect_gt_format(path, scale, limits)?,
+        None => detect_gt_format_in(path, &bytes, scale)?,
     };
-    let img = match format {
-        GtFormat::Pfm => {
-            let img = io::read_pfm(path, limits)?;
-            if img.channels() != 1 {
-                return Err(SceneError::GroundTruth {
-                    path: path.to_path_buf(),
-                    message: "a disparity PFM must have one channel (Pf), this one has three"
-                        .into(),
-                });
-            }
-            img
-        }
-        GtFormat::Scaled(s) => io::read_scaled_disparity(path, s, limits)?,
-        GtFormat::KittiDisparity => io::read_kitti_disparity(path, limits)?,
-        GtFormat::KittiFlow => io::read_kitti_flow(path, limits)?,
-        GtFormat::Flo => io::read_flo(path, limits)?,
-    };
+    let img = decode_ground_truth(&bytes, format, limits).map_err(|e| IoError::format(path, e))?;
     Ok((img, format))
 }
 
@@ -528,14 +545,7 @@ impl Scene {
         let gt = match e.gt {
             Some((bytes, format)) => {
                 task = format.task();
-                let img = match format {
-                    GtFormat::Pfm => io::decode_pfm(bytes, limits),
-                    GtFormat::Scaled(s) => io::decode_scaled_disparity(bytes, s, limits),
-                    GtFormat::KittiDisparity => io::decode_kitti_disparity(bytes, limits),
-                    GtFormat::KittiFlow => io::decode_kitti_flow(bytes, limits),
-                    GtFormat::Flo => io::decode_flo(bytes, limits),
-                }
-                .map_err(|x| fmt("gt", x))?;
+                let img = decode_ground_truth(bytes, format, limits).map_err(|x| fmt("gt", x))?;
                 check_size(&p("gt"), &img, w, h)?;
                 Some(img)
             }
