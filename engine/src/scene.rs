@@ -118,6 +118,31 @@ pub struct Scene {
 }
 
 impl Scene {
+    /// A scene from images already in memory (no masks; paths shown as `<name>/first|second`).
+    pub fn from_images(
+        name: &str,
+        task: Task,
+        first: Image<f32>,
+        second: Image<f32>,
+        gt: Option<Image<f32>>,
+    ) -> Scene {
+        Scene {
+            name: name.to_string(),
+            task,
+            layout: Layout::Explicit,
+            first,
+            second,
+            first_path: PathBuf::from(format!("<{name}>/first")),
+            second_path: PathBuf::from(format!("<{name}>/second")),
+            gt_path: gt.as_ref().map(|_| PathBuf::from(format!("<{name}>/gt"))),
+            gt,
+            noc: None,
+            valid: None,
+            max_disp: None,
+            max_disp_hint: None,
+        }
+    }
+
     pub fn width(&self) -> usize {
         self.first.width()
     }
@@ -559,21 +584,9 @@ impl Scene {
             }
             None => None,
         };
-        Ok(Scene {
-            name: e.name.to_string(),
-            task,
-            layout: Layout::Explicit,
-            first,
-            second,
-            first_path: p("first"),
-            second_path: p("second"),
-            gt,
-            gt_path: e.gt.map(|_| p("gt")),
-            noc,
-            valid: None,
-            max_disp: None,
-            max_disp_hint: None,
-        })
+        let mut scene = Scene::from_images(e.name, task, first, second, gt);
+        scene.noc = noc;
+        Ok(scene)
     }
 }
 

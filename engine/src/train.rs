@@ -229,7 +229,7 @@ mod tests {
     use super::*;
     use crate::image::Image;
     use crate::nn::SdcBlockConfig;
-    use crate::scene::{Layout, Task};
+    use crate::scene::Task;
     use crate::triplets::{sample_triplets, TripletConfig};
 
     fn texture(x: usize, y: usize, c: usize) -> f32 {
@@ -245,21 +245,7 @@ mod tests {
         })
         .expect("size");
         let gt = Image::filled(w, h, 1, 3.0f32).expect("size");
-        Scene {
-            name: "synthetic".into(),
-            task: Task::Stereo,
-            layout: Layout::Explicit,
-            first: left,
-            second: right,
-            first_path: "l".into(),
-            second_path: "r".into(),
-            gt: Some(gt),
-            gt_path: None,
-            noc: None,
-            valid: None,
-            max_disp: None,
-            max_disp_hint: None,
-        }
+        Scene::from_images("synthetic", Task::Stereo, left, right, Some(gt))
     }
 
     /// Training tests run one at a time: with two autodiff graphs stepping concurrently in one

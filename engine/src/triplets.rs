@@ -150,7 +150,6 @@ pub fn sample_triplets(scene: &Scene, config: &TripletConfig) -> Vec<Triplet> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::scene::Layout;
 
     fn scene(task: Task, w: usize, h: usize) -> Scene {
         let c = if task == Task::Flow { 2 } else { 1 };
@@ -167,21 +166,9 @@ mod tests {
         let img = Image::filled(w, h, 1, 0.5f32).expect("size");
         // Occlude the right half of the rows 0..5.
         let noc = Image::from_fn(w, h, 1, |x, y, _| !(y < 5 && x > w / 2)).expect("size");
-        Scene {
-            name: "synthetic".into(),
-            task,
-            layout: Layout::Explicit,
-            first: img.clone(),
-            second: img,
-            first_path: "a".into(),
-            second_path: "b".into(),
-            gt: Some(gt),
-            gt_path: None,
-            noc: Some(noc),
-            valid: None,
-            max_disp: None,
-            max_disp_hint: None,
-        }
+        let mut s = Scene::from_images("synthetic", task, img.clone(), img, Some(gt));
+        s.noc = Some(noc);
+        s
     }
 
     #[test]
