@@ -36,8 +36,14 @@ pub struct TrainArgs {
     #[arg(long, default_value_t = 32)]
     pub batch: usize,
     /// Initial learning rate (decays by 0.7 every tenth of --steps).
-    #[arg(long, default_value_t = 0.01)]
+    #[arg(long, default_value_t = 0.001)]
     pub lr: f64,
+    /// Hinge threshold tau on squared distances (default: TrainConfig's).
+    #[arg(long)]
+    pub tau: Option<f32>,
+    /// Hinge margin m on squared distances (default: TrainConfig's).
+    #[arg(long)]
+    pub margin: Option<f32>,
     /// Validation (and checkpoint) every this many steps.
     #[arg(long, default_value_t = 100)]
     pub val_every: usize,
@@ -101,6 +107,12 @@ pub fn run(args: &TrainArgs) -> Result<()> {
     train_cfg.batch = args.batch;
     train_cfg.learning_rate = args.lr;
     train_cfg.seed = args.seed;
+    if let Some(t) = args.tau {
+        train_cfg.tau = t;
+    }
+    if let Some(m) = args.margin {
+        train_cfg.margin = m;
+    }
     let config = RunConfig {
         train: train_cfg,
         steps: args.steps,
