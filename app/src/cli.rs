@@ -12,11 +12,70 @@ use sdc_engine::report;
 use sdc_engine::scene::{self, Scene, ScenePaths, Task};
 
 /// SDC Explorer: learned dense descriptors for stereo, optical flow and scene flow.
+///
+/// Without a subcommand `sdc` opens the explorer window (on the embedded sample, a scene folder,
+/// or --left/--right); `sdc --headless --out DIR` renders the same app offscreen.
 #[derive(Debug, Parser)]
-#[command(name = "sdc", version, about, long_about = None)]
+#[command(name = "sdc", version, about, long_about = None, args_conflicts_with_subcommands = true)]
 pub struct Cli {
     #[command(subcommand)]
     pub command: Option<Command>,
+    #[command(flatten)]
+    pub gui: GuiArgs,
+}
+
+/// Options of the explorer (window or --headless).
+#[derive(Debug, Clone, clap::Args)]
+pub struct GuiArgs {
+    /// A scene folder (layout auto-detected) or scene .toml to open.
+    #[arg(value_name = "SCENE_DIR", conflicts_with_all = ["left", "right"])]
+    pub scene_dir: Option<PathBuf>,
+    /// Left (stereo) or first (flow) image.
+    #[arg(long, visible_alias = "first", requires = "right")]
+    pub left: Option<PathBuf>,
+    /// Right (stereo) or second (flow) image.
+    #[arg(long, visible_alias = "second", requires = "left")]
+    pub right: Option<PathBuf>,
+    /// Ground truth of the pair (optional).
+    #[arg(long, requires = "left")]
+    pub gt: Option<PathBuf>,
+    /// Comma-separated descriptors ticked at start.
+    #[arg(long, value_delimiter = ',', default_value = "census,tiny")]
+    pub descriptors: Vec<String>,
+    /// Comma-separated matchers ticked at start.
+    #[arg(long, value_delimiter = ',', default_value = "wta,sgm")]
+    pub matchers: Vec<String>,
+    /// Weights of a learned descriptor, `sdc=PATH` or `tiny=PATH`; repeatable.
+    #[arg(long)]
+    pub weights: Vec<String>,
+    /// Render offscreen and write screenshots, maps, metrics.json and report.html into --out.
+    #[arg(long, requires = "out")]
+    pub headless: bool,
+    /// Output folder of --headless.
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+    /// Replace existing files in --out.
+    #[arg(long)]
+    pub overwrite: bool,
+    /// Comma-separated views to screenshot with --headless.
+    #[arg(
+        long,
+        value_delimiter = ',',
+        default_value = "images,features,costs,matchers,curves"
+    )]
+    pub views: Vec<String>,
+    /// Pixel `X,Y` selected in the cost view (default: the image centre).
+    #[arg(long, value_delimiter = ',', num_args = 2)]
+    pub pixel: Vec<usize>,
+    /// Window / screenshot size `WxH` in points for --headless.
+    #[arg(long, default_value = "1400x1000")]
+    pub size: String,
+    /// Triplets sampled for the curves.
+    #[arg(long, default_value_t = 1000)]
+    pub curve_triplets: usize,
+    /// Give up --headless after this many seconds.
+    #[arg(long, default_value_t = 3600)]
+    pub timeout: u64,
 }
 
 #[derive(Debug, Subcommand)]
@@ -248,13 +307,95 @@ pub fn run(cli: Cli) -> Result<()> {
         Some(Command::Train(args)) => crate::train_cmd::run(&args),
         Some(Command::Bench(BenchCommand::Descriptor(args))) => bench_descriptor(&args),
         Some(Command::Bench(BenchCommand::TrainStep(args))) => bench_train_step(&args),
-        None => {
-            use clap::CommandFactory;
-            Cli::command().print_help()?;
-            println!();
-            Ok(())
+        None => gui_cmd(&cli.gui),
+    }
+}
+
+fn gui_cmd(args: &GuiArgs) -> Result<()> {
+    use crate::gui::{compute::SceneSource, AppConfig, View, DESCRIPTORS, STEREO_MATCHERS};
+    let source = match (&args.scene_dir, &args.left, &args.right) {
+        (Some(d), _, _) => SceneSource::Dir(d.clone()),
+        (None, Some(l), Some(r)) => SceneSource::Files {
+            first: l.clone(),
+            second: r.clone(),
+            gt: args.gt.clone(),
+        },
+        _ => SceneSource::Sample,
+    };
+    for d in &args.descriptors {
+        if !DESCRIPTORS.contains(&d.as_str()) {
+            bail!(
+                "unknown descriptor `{d}` (known: {})",
+                DESCRIPTORS.join(", ")
+            );
         }
     }
+    for m in &args.matchers {
+        if !STEREO_MATCHERS.contains(&m.as_str()) {
+            bail!(
+                "unknown matcher `{m}` (known: {})",
+                STEREO_MATCHERS.join(", ")
+            );
+        }
+    }
+    let mut weights = std::collections::BTreeMap::new();
+    for w in &args.weights {
+        let Some((k, v)) = w.split_once('=') else {
+            bail!("--weights {w}: expected sdc=PATH or tiny=PATH");
+        };
+        if k != "sdc" && k != "tiny" {
+            bail!("--weights {w}: only sdc and tiny take weights");
+        }
+        weights.insert(k.to_string(), PathBuf::from(v));
+    }
+    let pixel = match args.pixel.as_slice() {
+        [] => None,
+        [x, y] => Some((*x, *y)),
+        _ => bail!("--pixel takes X,Y"),
+    };
+    let config = AppConfig {
+        source,
+        descriptors: args.descriptors.clone(),
+        matchers: args.matchers.clone(),
+        weights,
+        compute_on_start: false,
+        pixel,
+        curve_triplets: args.curve_triplets.max(10),
+    };
+    if !args.headless {
+        return crate::gui::run_native(config);
+    }
+    let mut views = Vec::new();
+    for v in &args.views {
+        views.push(View::from_name(v).with_context(|| {
+            format!(
+                "unknown view `{v}` (known: {})",
+                View::ALL.map(|v| v.name()).join(", ")
+            )
+        })?);
+    }
+    let size = args
+        .size
+        .split_once('x')
+        .and_then(|(w, h)| Some((w.parse::<f32>().ok()?, h.parse::<f32>().ok()?)))
+        .filter(|(w, h)| (200.0..=8192.0).contains(w) && (200.0..=8192.0).contains(h))
+        .with_context(|| format!("--size {}: expected WxH between 200 and 8192", args.size))?;
+    let out = args.out.clone().context("--headless needs --out")?;
+    let written = crate::headless::run(&crate::headless::HeadlessConfig {
+        app: config,
+        views,
+        out: out.clone(),
+        size,
+        overwrite: args.overwrite,
+        timeout: std::time::Duration::from_secs(args.timeout),
+    })?;
+    println!(
+        "wrote {} screenshots, {} maps, metrics.json and report.html to {}",
+        written.screenshots.len(),
+        written.maps.len(),
+        out.display()
+    );
+    Ok(())
 }
 
 pub(crate) fn load_scene(

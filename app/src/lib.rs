@@ -1,8 +1,10 @@
-//! The `sdc` tool: command-line interface (and, later, the desktop explorer).
+//! The `sdc` tool: command-line interface and the desktop explorer ([`gui`]).
 //!
 //! `main.rs` only forwards `argv` to [`main_with_args`], so tests drive the very same code.
 
 pub mod cli;
+pub mod gui;
+pub mod headless;
 pub mod sample;
 mod train_cmd;
 mod triplets_cmd;

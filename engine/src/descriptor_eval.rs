@@ -452,9 +452,7 @@ pub fn evaluate_descriptors(
         .collect();
     let mut out = Vec::new();
     for d in descriptors {
-        let mut dist = PairDistances::default();
-        let mut rob = RobustnessCounts::new(config.max_radius);
-        let mut secs = 0.0;
+        let mut acc = Accumulator::new(config);
         for (s, t) in usable.iter().zip(&sampled) {
             if t.is_empty() {
                 continue;
@@ -462,25 +460,71 @@ pub fn evaluate_descriptors(
             let t0 = std::time::Instant::now();
             let f1 = d.describe(&s.first)?;
             let f2 = d.describe(&s.second)?;
-            secs += t0.elapsed().as_secs_f64();
-            dist.extend(PairDistances::from_triplets(&f1, &f2, t));
-            let n = t.len().min(config.robustness_triplets);
-            rob.add(&robustness(&f1, &f2, &t[..n], s.task, config.max_radius));
+            acc.seconds += t0.elapsed().as_secs_f64();
+            acc.add(&f1, &f2, t, s.task);
         }
-        let r = roc(&dist.positive, &dist.negative, 200);
-        out.push((
-            d.name().to_string(),
-            DescriptorReport {
-                accuracy: dist.accuracy(),
-                auc: r.auc,
-                fpr95: r.fpr95,
-                robustness: rob.curve(),
-                robustness_at: rob.curve_at(),
-                triplets: dist.positive.len(),
-                describe_seconds: secs,
-                roc: r.points,
-            },
-        ));
+        out.push((d.name().to_string(), acc.finish()));
     }
     Ok(out)
+}
+
+/// Distances and robustness counts gathered over scenes, turned into a [`DescriptorReport`].
+struct Accumulator {
+    dist: PairDistances,
+    rob: RobustnessCounts,
+    seconds: f64,
+    robustness_triplets: usize,
+    max_radius: usize,
+}
+
+impl Accumulator {
+    fn new(config: &DescriptorEvalConfig) -> Self {
+        Self {
+            dist: PairDistances::default(),
+            rob: RobustnessCounts::new(config.max_radius),
+            seconds: 0.0,
+            robustness_triplets: config.robustness_triplets,
+            max_radius: config.max_radius,
+        }
+    }
+
+    fn add(&mut self, f1: &FeatureMap, f2: &FeatureMap, t: &[Triplet], task: crate::scene::Task) {
+        self.dist.extend(PairDistances::from_triplets(f1, f2, t));
+        let n = t.len().min(self.robustness_triplets);
+        self.rob
+            .add(&robustness(f1, f2, &t[..n], task, self.max_radius));
+    }
+
+    fn finish(self) -> DescriptorReport {
+        let r = roc(&self.dist.positive, &self.dist.negative, 200);
+        DescriptorReport {
+            accuracy: self.dist.accuracy(),
+            auc: r.auc,
+            fpr95: r.fpr95,
+            robustness: self.rob.curve(),
+            robustness_at: self.rob.curve_at(),
+            triplets: self.dist.positive.len(),
+            describe_seconds: self.seconds,
+            roc: r.points,
+        }
+    }
+}
+
+/// [`evaluate_descriptors`] on one scene whose feature maps are already computed (the
+/// explorer's curves): `maps` are `(name, first-image map, second-image map)`.
+pub fn evaluate_feature_maps(
+    scene: &crate::scene::Scene,
+    maps: &[(&str, &FeatureMap, &FeatureMap)],
+    config: &DescriptorEvalConfig,
+) -> Vec<(String, DescriptorReport)> {
+    let triplets = crate::triplets::sample_triplets(scene, &config.triplets);
+    maps.iter()
+        .map(|(name, f1, f2)| {
+            let mut acc = Accumulator::new(config);
+            if !triplets.is_empty() {
+                acc.add(f1, f2, &triplets, scene.task);
+            }
+            (name.to_string(), acc.finish())
+        })
+        .collect()
 }

@@ -6,7 +6,8 @@ use std::time::Instant;
 use thiserror::Error;
 
 use crate::descriptor::{
-    Brief, Census, Daisy, DenseSift, Descriptor, DescriptorError, SdcDescriptor, SobelElas,
+    Brief, Census, Daisy, DenseSift, Descriptor, DescriptorError, FeatureMap, SdcDescriptor,
+    SobelElas,
 };
 use crate::image::Image;
 use crate::matching::{sgm_stereo, wta_stereo, MatchError, SgmConfig, WtaConfig};
@@ -220,6 +221,51 @@ pub struct StereoRun {
     pub disparity: Image<f32>,
 }
 
+/// Runs `matcher` on two feature maps of the same descriptor (disparities `0 ..= max_disp`).
+pub fn match_stereo(
+    left: &FeatureMap,
+    right: &FeatureMap,
+    matcher: StereoMatcher,
+    max_disp: usize,
+) -> Result<Image<f32>, EvalError> {
+    Ok(match matcher {
+        StereoMatcher::Wta => {
+            wta_stereo(left, right, &WtaConfig::default().with_max_disp(max_disp))?
+        }
+        StereoMatcher::Sgm => sgm_stereo(
+            left,
+            right,
+            &SgmConfig {
+                max_disp,
+                ..SgmConfig::default()
+            },
+        )?,
+    })
+}
+
+/// Metrics of a disparity map against the scene's ground truth (all / noc / occ); empty
+/// without ground truth.
+pub fn stereo_regions(
+    scene: &Scene,
+    disparity: &Image<f32>,
+    threshold: f32,
+) -> Result<RegionMetrics, EvalError> {
+    Ok(match &scene.gt {
+        Some(gt) => metrics::evaluate(
+            disparity,
+            gt,
+            scene.valid.as_ref(),
+            scene.noc.as_ref(),
+            threshold,
+        )?,
+        None => RegionMetrics {
+            all: None,
+            noc: None,
+            occ: None,
+        },
+    })
+}
+
 /// Describes both images, matches and evaluates.
 pub fn evaluate_stereo(
     scene: &Scene,
@@ -239,32 +285,9 @@ pub fn evaluate_stereo(
     let fr = descriptor.describe(&scene.second)?;
     let describe = t0.elapsed().as_secs_f64();
     let t1 = Instant::now();
-    let disparity = match matcher {
-        StereoMatcher::Wta => wta_stereo(&fl, &fr, &WtaConfig::default().with_max_disp(max_disp))?,
-        StereoMatcher::Sgm => sgm_stereo(
-            &fl,
-            &fr,
-            &SgmConfig {
-                max_disp,
-                ..SgmConfig::default()
-            },
-        )?,
-    };
+    let disparity = match_stereo(&fl, &fr, matcher, max_disp)?;
     let matching = t1.elapsed().as_secs_f64();
-    let regions = match &scene.gt {
-        Some(gt) => metrics::evaluate(
-            &disparity,
-            gt,
-            scene.valid.as_ref(),
-            scene.noc.as_ref(),
-            config.threshold,
-        )?,
-        None => RegionMetrics {
-            all: None,
-            noc: None,
-            occ: None,
-        },
-    };
+    let regions = stereo_regions(scene, &disparity, config.threshold)?;
     let all = regions.all;
     Ok(StereoRun {
         report: StereoReport {

@@ -6,6 +6,7 @@
 //! flow `(u, v)` maps pixel `(x, y)` of frame 1 to `(x + u, y + v)` in frame 2; NaN marks
 //! "no value" in every disparity map and flow field.
 
+pub mod analysis;
 pub mod descriptor;
 pub mod descriptor_eval;
 pub mod eval;

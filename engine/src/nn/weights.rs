@@ -153,8 +153,7 @@ pub fn load_weights(
     let result = match io::extension(&file).as_str() {
         "bpk" => {
             let bytes = io::read_bytes(&file, &io::Limits::default())?;
-            let mut store = BurnpackStore::from_bytes(Some(burn::tensor::Bytes::from_bytes_vec(bytes)));
-            net.load_from(&mut store).map_err(|e| weights_err(&file, e.to_string()))?
+            return load_burnpack_bytes(bytes, &config, &file, device).map(|n| (n, config));
         }
         "safetensors" => {
             let bytes = io::read_bytes(&file, &io::Limits::default())?;
@@ -172,6 +171,11 @@ pub fn load_weights(
             ))
         }
     };
+    check_applied(&result, &file)?;
+    Ok((net, config))
+}
+
+fn check_applied(result: &burn::store::ApplyResult, file: &Path) -> Result<(), NnError> {
     if !result.errors.is_empty() || !result.missing.is_empty() || !result.unused.is_empty() {
         let mut parts = Vec::new();
         if !result.missing.is_empty() {
@@ -184,7 +188,25 @@ pub fn load_weights(
         for e in &result.errors {
             parts.push(e.to_string());
         }
-        return Err(weights_err(&file, parts.join("; ").replace('\n', " ")));
+        return Err(weights_err(file, parts.join("; ").replace('\n', " ")));
     }
-    Ok((net, config))
+    Ok(())
+}
+
+/// A network of architecture `config` with weights from burnpack `bytes` (`label` names their
+/// origin in errors).
+pub fn load_burnpack_bytes(
+    bytes: Vec<u8>,
+    config: &SdcNetConfig,
+    label: &Path,
+    device: &Device,
+) -> Result<SdcNet, NnError> {
+    config.validate().map_err(NnError::InvalidConfig)?;
+    let mut net = config.init(device);
+    let mut store = BurnpackStore::from_bytes(Some(burn::tensor::Bytes::from_bytes_vec(bytes)));
+    let result = net
+        .load_from(&mut store)
+        .map_err(|e| weights_err(label, e.to_string()))?;
+    check_applied(&result, label)?;
+    Ok(net)
 }

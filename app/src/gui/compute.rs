@@ -1,0 +1,209 @@
+//! The explorer's computations, as plain functions run inside [`super::jobs::Job`]s: loading a
+//! scene, describing it with one descriptor (plus its PCA view), running one matcher on cached
+//! feature maps, and the triplet curves. No egui here.
+
+use std::path::PathBuf;
+use std::sync::Arc;
+use std::time::Instant;
+
+use sdc_engine::analysis::Pca;
+use sdc_engine::descriptor::FeatureMap;
+use sdc_engine::descriptor_eval::{evaluate_feature_maps, DescriptorEvalConfig, DescriptorReport};
+use sdc_engine::eval::{self, DescriptorOptions, StereoMatcher};
+use sdc_engine::image::Image;
+use sdc_engine::io::Limits;
+use sdc_engine::metrics::{RegionMetrics, DEFAULT_THRESHOLD_PX};
+use sdc_engine::scene::{Scene, ScenePaths, Task};
+use sdc_engine::viz;
+
+use super::jobs::Progress;
+
+/// Where a scene comes from.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+pub enum SceneSource {
+    /// The embedded sample (Middlebury 2003 cones).
+    Sample,
+    /// A folder with a known layout, or a scene `.toml`.
+    Dir(PathBuf),
+    /// Explicit files.
+    Files {
+        first: PathBuf,
+        second: PathBuf,
+        gt: Option<PathBuf>,
+    },
+}
+
+impl SceneSource {
+    /// Short text for menus.
+    pub fn label(&self) -> String {
+        match self {
+            SceneSource::Sample => crate::sample::SAMPLE_NAME.to_string(),
+            SceneSource::Dir(p) => p.display().to_string(),
+            SceneSource::Files { first, second, .. } => {
+                format!("{} + {}", first.display(), second.display())
+            }
+        }
+    }
+}
+
+/// Loads a scene (runs in a job: large images take a while to decode).
+pub fn load(source: &SceneSource) -> Result<Scene, String> {
+    let limits = Limits::default();
+    let r = match source {
+        SceneSource::Sample => crate::sample::sample_scene(),
+        SceneSource::Dir(p) if p.is_file() => Scene::from_toml(p, &limits),
+        SceneSource::Dir(p) => Scene::from_dir(p, &limits),
+        SceneSource::Files { first, second, gt } => Scene::from_paths(
+            &ScenePaths {
+                first: first.clone(),
+                second: second.clone(),
+                gt: gt.clone(),
+                ..ScenePaths::default()
+            },
+            &limits,
+        ),
+    };
+    r.map_err(|e| e.to_string())
+}
+
+/// One descriptor computed on both images of a scene.
+#[derive(Debug)]
+pub struct Described {
+    pub name: String,
+    /// Weights of a learned descriptor (path, "shipped …", "untrained …").
+    pub weights: Option<String>,
+    pub first: Arc<FeatureMap>,
+    pub second: Arc<FeatureMap>,
+    /// Both images projected with one PCA fitted on both (RGB).
+    pub pca: [Image<u8>; 2],
+    pub seconds: f64,
+}
+
+/// Describes both images with descriptor `name`, then fits the shared PCA.
+pub fn describe(
+    scene: &Scene,
+    name: &str,
+    options: &DescriptorOptions,
+    p: &Progress,
+) -> Result<Described, String> {
+    p.set(0.0, "building descriptor");
+    let (d, weights) = eval::make_descriptor(name, options).map_err(|e| e.to_string())?;
+    p.check()?;
+    let t0 = Instant::now();
+    p.set(0.05, "describing first image");
+    let first = d.describe(&scene.first).map_err(|e| e.to_string())?;
+    p.check()?;
+    p.set(0.5, "describing second image");
+    let second = d.describe(&scene.second).map_err(|e| e.to_string())?;
+    let seconds = t0.elapsed().as_secs_f64();
+    p.check()?;
+    p.set(0.95, "PCA");
+    let pca = Pca::fit(&[&first, &second], 4000, 0)
+        .ok_or_else(|| format!("{name}: empty feature map"))?;
+    let pca = [pca.to_rgb(&first), pca.to_rgb(&second)];
+    p.set(1.0, "done");
+    Ok(Described {
+        name: name.to_string(),
+        weights,
+        first: Arc::new(first),
+        second: Arc::new(second),
+        pca,
+        seconds,
+    })
+}
+
+/// One matcher's result on one descriptor.
+#[derive(Debug)]
+pub struct Matched {
+    pub descriptor: String,
+    pub matcher: String,
+    /// Disparity (1 channel); NaN = no estimate.
+    pub map: Arc<Image<f32>>,
+    pub colour: Image<u8>,
+    /// KITTI error map (with GT).
+    pub error: Option<Image<u8>>,
+    pub regions: RegionMetrics,
+    pub max_disp: usize,
+    pub seconds: f64,
+}
+
+/// Runs a stereo matcher on cached feature maps.
+pub fn run_matcher(
+    scene: &Scene,
+    d: &Described,
+    matcher: &str,
+    max_disp: usize,
+    p: &Progress,
+) -> Result<Matched, String> {
+    if scene.task != Task::Stereo {
+        return Err(format!(
+            "{matcher}: flow matchers (CPM, FlowFields++) are not implemented yet; `{}` is a flow scene",
+            scene.name
+        ));
+    }
+    let m = StereoMatcher::from_name(matcher).map_err(|e| e.to_string())?;
+    p.set(0.1, "matching");
+    let t0 = Instant::now();
+    let map = eval::match_stereo(&d.first, &d.second, m, max_disp).map_err(|e| e.to_string())?;
+    let seconds = t0.elapsed().as_secs_f64();
+    p.check()?;
+    let regions =
+        eval::stereo_regions(scene, &map, DEFAULT_THRESHOLD_PX).map_err(|e| e.to_string())?;
+    let colour = viz::colorize_disparity(
+        &map,
+        viz::Range::Fixed {
+            min: 0.0,
+            max: max_disp as f32,
+        },
+    );
+    let error = scene
+        .gt
+        .as_ref()
+        .map(|gt| viz::kitti_error_map(&map, gt, scene.noc.as_ref()));
+    p.set(1.0, "done");
+    Ok(Matched {
+        descriptor: d.name.clone(),
+        matcher: matcher.to_string(),
+        map: Arc::new(map),
+        colour,
+        error,
+        regions,
+        max_disp,
+        seconds,
+    })
+}
+
+/// Triplet accuracy, ROC and robustness of every given descriptor on this scene.
+pub fn curves(
+    scene: &Scene,
+    described: &[Arc<Described>],
+    count: usize,
+    p: &Progress,
+) -> Result<Vec<(String, DescriptorReport)>, String> {
+    if scene.gt.is_none() {
+        return Err(format!(
+            "`{}` has no ground truth: curves need it",
+            scene.name
+        ));
+    }
+    p.set(0.1, "sampling triplets and scoring");
+    let maps: Vec<(&str, &FeatureMap, &FeatureMap)> = described
+        .iter()
+        .map(|d| (d.name.as_str(), d.first.as_ref(), d.second.as_ref()))
+        .collect();
+    let mut config = DescriptorEvalConfig::default();
+    config.triplets.count = count;
+    let out = evaluate_feature_maps(scene, &maps, &config);
+    p.set(1.0, "done");
+    Ok(out)
+}
+
+/// The GT correspondence of first-image pixel `(x, y)`: disparity (stereo) or flow.
+pub fn gt_at(scene: &Scene, x: usize, y: usize) -> Option<Vec<f32>> {
+    let gt = scene.gt.as_ref()?;
+    if x >= gt.width() || y >= gt.height() {
+        return None;
+    }
+    let v = gt.pixel(x, y).to_vec();
+    v.iter().all(|a| a.is_finite()).then_some(v)
+}

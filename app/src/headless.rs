@@ -1,0 +1,323 @@
+//! `sdc --headless`: runs the real [`ExplorerApp`] offscreen (egui_kittest with its wgpu
+//! renderer; software rendering through Mesa's lavapipe where there is no GPU), waits for its
+//! jobs, and writes screenshots of the requested views, every map as PNG, `metrics.json` and a
+//! self-contained `report.html`.
+
+use std::path::{Path, PathBuf};
+use std::time::{Duration, Instant};
+
+use anyhow::{bail, Context, Result};
+use egui_kittest::Harness;
+use sdc_engine::image::Image;
+use sdc_engine::io::write_atomic;
+use sdc_engine::viz;
+
+use crate::gui::{AppConfig, ExplorerApp, View};
+
+/// What a headless run writes.
+#[derive(Debug, Clone)]
+pub struct HeadlessConfig {
+    pub app: AppConfig,
+    pub views: Vec<View>,
+    pub out: PathBuf,
+    pub size: (f32, f32),
+    pub overwrite: bool,
+    /// Give up waiting for the computations after this long.
+    pub timeout: Duration,
+}
+
+/// Files written, relative to `out`.
+#[derive(Debug, Default, Clone)]
+pub struct HeadlessOutput {
+    pub screenshots: Vec<String>,
+    pub maps: Vec<String>,
+}
+
+fn png_bytes(img: &image::RgbaImage) -> Result<Vec<u8>> {
+    let mut buf = std::io::Cursor::new(Vec::new());
+    img.write_to(&mut buf, image::ImageFormat::Png)
+        .context("encoding PNG")?;
+    Ok(buf.into_inner())
+}
+
+fn engine_png(img: &Image<u8>) -> Result<Vec<u8>> {
+    let (w, h) = (img.width() as u32, img.height() as u32);
+    let buf = match img.channels() {
+        3 => image::DynamicImage::ImageRgb8(
+            image::RgbImage::from_raw(w, h, img.as_slice().to_vec()).context("RGB buffer")?,
+        ),
+        1 => image::DynamicImage::ImageLuma8(
+            image::GrayImage::from_raw(w, h, img.as_slice().to_vec()).context("gray buffer")?,
+        ),
+        c => bail!("cannot write a {c}-channel image as PNG"),
+    };
+    let mut out = std::io::Cursor::new(Vec::new());
+    buf.write_to(&mut out, image::ImageFormat::Png)
+        .context("encoding PNG")?;
+    Ok(out.into_inner())
+}
+
+/// Runs the app offscreen and writes everything into `config.out`.
+pub fn run(config: &HeadlessConfig) -> Result<HeadlessOutput> {
+    if config.out.is_file() {
+        bail!("{}: is a file, not a folder", config.out.display());
+    }
+    std::fs::create_dir_all(&config.out)
+        .with_context(|| format!("creating {}", config.out.display()))?;
+    let app_config = AppConfig {
+        compute_on_start: true,
+        ..config.app.clone()
+    };
+    let mut harness = Harness::builder()
+        .with_size(egui::Vec2::new(config.size.0, config.size.1))
+        .wgpu()
+        .build_eframe(|cc| ExplorerApp::new(cc, app_config));
+    let t0 = Instant::now();
+    loop {
+        harness.step();
+        if !harness.state().busy() {
+            break;
+        }
+        if t0.elapsed() > config.timeout {
+            bail!(
+                "the computations did not finish within {} s",
+                config.timeout.as_secs()
+            );
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    let app = harness.state();
+    if app.scene().is_none() {
+        bail!(
+            "no scene loaded: {}",
+            app.errors.last().cloned().unwrap_or_default()
+        );
+    }
+    for e in &app.errors {
+        eprintln!("warning: {e}");
+    }
+    let mut out = HeadlessOutput::default();
+    let write = |name: &str, bytes: &[u8]| -> Result<()> {
+        write_atomic(&config.out.join(name), bytes, config.overwrite)
+            .map_err(|e| anyhow::anyhow!("{e}"))
+    };
+    for view in &config.views {
+        harness.state_mut().view = *view;
+        // A few frames: layout settles, textures upload, plots fit their bounds.
+        for _ in 0..4 {
+            harness.step();
+        }
+        let shot = harness
+            .render()
+            .map_err(|e| anyhow::anyhow!("rendering the {} view: {e}", view.name()))?;
+        let name = format!("view_{}.png", view.name());
+        write(&name, &png_bytes(&shot)?)?;
+        out.screenshots.push(name);
+    }
+    let app = harness.state();
+    let scene = app.scene().context("scene")?;
+    for (name, d) in app.described() {
+        for (i, img) in d.pca.iter().enumerate() {
+            let f = format!("pca_{name}_{}.png", i + 1);
+            write(&f, &engine_png(img)?)?;
+            out.maps.push(f);
+        }
+    }
+    for ((d, m), r) in app.matched() {
+        let f = format!("disparity_{d}_{m}.png");
+        write(&f, &engine_png(&r.colour)?)?;
+        out.maps.push(f);
+        if let Some(e) = &r.error {
+            let f = format!("error_{d}_{m}.png");
+            write(&f, &engine_png(e)?)?;
+            out.maps.push(f);
+        }
+    }
+    if let Some(gt) = &scene.gt {
+        let img = match scene.task {
+            sdc_engine::scene::Task::Stereo => viz::colorize_disparity(
+                gt,
+                viz::Range::Fixed {
+                    min: 0.0,
+                    max: sdc_engine::eval::default_max_disp(scene) as f32,
+                },
+            ),
+            sdc_engine::scene::Task::Flow => viz::colorize_flow(gt, None),
+        };
+        write("ground_truth.png", &engine_png(&img)?)?;
+        out.maps.push("ground_truth.png".into());
+    }
+    let metrics = metrics_json(app);
+    write(
+        "metrics.json",
+        &serde_json::to_vec_pretty(&metrics).context("metrics")?,
+    )?;
+    let html = report_html(&config.out, app, &metrics, &out)?;
+    write("report.html", html.as_bytes())?;
+    Ok(out)
+}
+
+fn metrics_json(app: &ExplorerApp) -> serde_json::Value {
+    let scene = app.scene();
+    let matchers: Vec<serde_json::Value> = app
+        .matched()
+        .iter()
+        .map(|((d, m), r)| {
+            serde_json::json!({
+                "descriptor": d, "matcher": m, "max_disp": r.max_disp,
+                "all": r.regions.all, "noc": r.regions.noc, "occ": r.regions.occ,
+                "seconds": r.seconds,
+            })
+        })
+        .collect();
+    let descriptors: Vec<serde_json::Value> = app
+        .described()
+        .iter()
+        .map(|(n, d)| {
+            serde_json::json!({"descriptor": n, "dim": d.first.dim(), "weights": d.weights, "seconds": d.seconds})
+        })
+        .collect();
+    let curves: Vec<serde_json::Value> = app
+        .curves()
+        .map(|c| {
+            c.iter()
+                .map(|(n, r)| {
+                    serde_json::json!({"descriptor": n, "accuracy": r.accuracy, "auc": r.auc,
+                        "fpr95": r.fpr95, "triplets": r.triplets, "robustness_at": r.robustness_at})
+                })
+                .collect()
+        })
+        .unwrap_or_default();
+    serde_json::json!({
+        "scene": scene.map(|s| s.name.clone()),
+        "task": scene.map(|s| s.task),
+        "width": scene.map(|s| s.width()),
+        "height": scene.map(|s| s.height()),
+        "descriptors": descriptors,
+        "matchers": matchers,
+        "triplets": curves,
+        "errors": app.errors,
+    })
+}
+
+/// Standard base64 (RFC 4648) for data URIs.
+pub fn base64(bytes: &[u8]) -> String {
+    const T: &[u8; 64] = b"ABCDEFGHIJKLMNOPQRSTUVWXYZabcdefghijklmnopqrstuvwxyz0123456789+/";
+    let mut s = String::with_capacity(bytes.len().div_ceil(3) * 4);
+    for c in bytes.chunks(3) {
+        let n = (u32::from(c[0]) << 16)
+            | (u32::from(*c.get(1).unwrap_or(&0)) << 8)
+            | u32::from(*c.get(2).unwrap_or(&0));
+        for (i, shift) in [18, 12, 6, 0].into_iter().enumerate() {
+            if i <= c.len() {
+                s.push(T[((n >> shift) & 63) as usize] as char);
+            } else {
+                s.push('=');
+            }
+        }
+    }
+    s
+}
+
+fn esc(s: &str) -> String {
+    s.replace('&', "&amp;")
+        .replace('<', "&lt;")
+        .replace('>', "&gt;")
+        .replace('"', "&quot;")
+}
+
+fn img_tag(dir: &Path, file: &str) -> Result<String> {
+    let bytes = std::fs::read(dir.join(file)).with_context(|| format!("reading {file}"))?;
+    Ok(format!(
+        "<figure><img src=\"data:image/png;base64,{}\" alt=\"{}\"><figcaption>{}</figcaption></figure>",
+        base64(&bytes),
+        esc(file),
+        esc(file)
+    ))
+}
+
+fn report_html(
+    dir: &Path,
+    app: &ExplorerApp,
+    metrics: &serde_json::Value,
+    out: &HeadlessOutput,
+) -> Result<String> {
+    let scene = app.scene().context("scene")?;
+    let mut h = String::new();
+    h.push_str("<!doctype html><html><head><meta charset=\"utf-8\"><title>SDC Explorer report</title><style>body{font-family:sans-serif;margin:2em;background:#181818;color:#ddd}table{border-collapse:collapse}td,th{border:1px solid #555;padding:4px 8px;text-align:right}th{background:#2a2a2a}img{max-width:100%}figure{display:inline-block;margin:6px;max-width:48%}figcaption{font-size:80%;color:#999}</style></head><body>");
+    h.push_str(&format!(
+        "<h1>SDC Explorer report</h1><p>Scene <b>{}</b> ({}, {}×{}, {})</p>",
+        esc(&scene.name),
+        scene.task,
+        scene.width(),
+        scene.height(),
+        if scene.gt.is_some() {
+            "with ground truth"
+        } else {
+            "no ground truth"
+        }
+    ));
+    h.push_str("<h2>Matchers (3 px threshold)</h2><table><tr><th>descriptor</th><th>matcher</th><th>EPE all</th><th>bad3 all %</th><th>bad3 noc %</th><th>density %</th><th>seconds</th></tr>");
+    let f = |v: Option<f64>, d: usize| v.map_or("-".to_string(), |v| format!("{v:.d$}"));
+    for ((d, m), r) in app.matched() {
+        let all = r.regions.all.as_ref();
+        h.push_str(&format!(
+            "<tr><td>{}</td><td>{}</td><td>{}</td><td>{}</td><td>{}</td><td>{}</td><td>{:.2}</td></tr>",
+            esc(d),
+            esc(m),
+            f(all.and_then(|a| a.epe), 3),
+            f(all.map(|a| a.bad_all), 2),
+            f(r.regions.noc.as_ref().map(|a| a.bad_all), 2),
+            f(all.map(|a| a.density), 1),
+            r.seconds
+        ));
+    }
+    h.push_str("</table>");
+    if let Some(c) = app.curves() {
+        h.push_str("<h2>Triplets on this scene</h2><table><tr><th>descriptor</th><th>accuracy %</th><th>AUC</th><th>FPR@95</th><th>triplets</th></tr>");
+        for (n, r) in c {
+            h.push_str(&format!(
+                "<tr><td>{}</td><td>{:.2}</td><td>{:.4}</td><td>{:.4}</td><td>{}</td></tr>",
+                esc(n),
+                r.accuracy,
+                r.auc,
+                r.fpr95,
+                r.triplets
+            ));
+        }
+        h.push_str("</table>");
+    }
+    h.push_str("<h2>Views</h2>");
+    for s in &out.screenshots {
+        h.push_str(&img_tag(dir, s)?);
+    }
+    h.push_str("<h2>Maps</h2>");
+    for s in &out.maps {
+        h.push_str(&img_tag(dir, s)?);
+    }
+    h.push_str(&format!(
+        "<h2>metrics.json</h2><pre>{}</pre></body></html>",
+        esc(&serde_json::to_string_pretty(metrics).unwrap_or_default())
+    ));
+    Ok(h)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::base64;
+
+    #[test]
+    fn base64_matches_rfc4648_vectors() {
+        for (i, o) in [
+            ("", ""),
+            ("f", "Zg=="),
+            ("fo", "Zm8="),
+            ("foo", "Zm9v"),
+            ("foob", "Zm9vYg=="),
+            ("fooba", "Zm9vYmE="),
+            ("foobar", "Zm9vYmFy"),
+        ] {
+            assert_eq!(base64(i.as_bytes()), o);
+        }
+    }
+}

@@ -1,0 +1,164 @@
+//! The explorer driven through egui_kittest (wgpu renderer; software rendering on Mesa's
+//! lavapipe where there is no GPU): load the sample scene, compute a descriptor, click a pixel,
+//! open the side-by-side view; snapshots of the main views with a tolerance.
+
+use std::time::{Duration, Instant};
+
+use egui_kittest::kittest::Queryable;
+use egui_kittest::{Harness, SnapshotOptions};
+use sdc_app::gui::{AppConfig, ExplorerApp, View};
+
+fn harness(config: AppConfig) -> Harness<'static, ExplorerApp> {
+    Harness::builder()
+        .with_size(egui::Vec2::new(1280.0, 900.0))
+        .wgpu()
+        .build_eframe(|cc| ExplorerApp::new(cc, config))
+}
+
+/// Steps frames until the app has nothing running.
+fn settle(h: &mut Harness<'static, ExplorerApp>) {
+    let t0 = Instant::now();
+    loop {
+        h.step();
+        if !h.state().busy() {
+            break;
+        }
+        assert!(
+            t0.elapsed() < Duration::from_secs(300),
+            "jobs did not finish"
+        );
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    for _ in 0..3 {
+        h.step();
+    }
+}
+
+fn snapshot_options() -> SnapshotOptions {
+    // Software rendering differs slightly between Mesa versions: tolerate small colour
+    // differences and a few hundred changed pixels, not a different layout.
+    SnapshotOptions::new()
+        .threshold(2.0)
+        .failed_pixel_count_threshold(600)
+}
+
+#[test]
+fn explorer_loads_computes_clicks_and_compares() {
+    let mut h = harness(AppConfig {
+        descriptors: vec!["census".into()],
+        matchers: vec!["wta".into(), "sgm".into()],
+        pixel: Some((10, 10)),
+        ..AppConfig::default()
+    });
+    settle(&mut h);
+    let scene = h.state().scene().expect("the sample loads");
+    assert_eq!((scene.width(), scene.height()), (450, 375));
+    assert!(
+        h.state().described().is_empty(),
+        "nothing computed before asked"
+    );
+    h.get_by_label("first image");
+    h.snapshot_options("view_images", &snapshot_options());
+
+    h.get_by_label("Compute").click();
+    settle(&mut h);
+    assert!(h.state().errors.is_empty(), "{:?}", h.state().errors);
+    let census = &h.state().described()["census"];
+    assert_eq!(census.first.dim(), 31, "9x7 centre-symmetric census");
+    assert_eq!(h.state().matched().len(), 2, "census x (wta, sgm)");
+
+    h.get_by_label("Feature PCA").click();
+    settle(&mut h);
+    h.get_by_label("census PCA first");
+    h.snapshot_options("view_features", &snapshot_options());
+
+    // Click the middle of the first image: the selected pixel follows, the cost plot appears.
+    h.get_by_label("Match costs").click();
+    settle(&mut h);
+    let img = h.get_by_label("first image").rect();
+    h.get_by_label("first image").click();
+    settle(&mut h);
+    let (x, y) = h.state().pixel.expect("a pixel is selected");
+    assert!(
+        (200..250).contains(&x) && (165..210).contains(&y),
+        "clicked ({x}, {y}) in {img:?}"
+    );
+    assert!(h
+        .query_by_label_contains(&format!("pixel ({x}, {y})"))
+        .is_some());
+    h.snapshot_options("view_costs", &snapshot_options());
+
+    h.get_by_label("Matchers").click();
+    settle(&mut h);
+    h.get_by_label("census sgm disparity");
+    h.get_by_label("census wta error");
+    assert!(
+        h.query_by_label_contains("B fixed").is_some(),
+        "difference view shown"
+    );
+    h.snapshot_options("view_matchers", &snapshot_options());
+    // SGM beats WTA on cones with census (measured: 17 % vs 43 % bad3_all).
+    let m = h.state().matched();
+    let bad = |k: &str| {
+        m[&("census".to_string(), k.to_string())]
+            .regions
+            .all
+            .expect("GT")
+            .bad_all
+    };
+    assert!(
+        bad("sgm") < bad("wta"),
+        "sgm {} vs wta {}",
+        bad("sgm"),
+        bad("wta")
+    );
+}
+
+#[test]
+fn curves_view_scores_the_ticked_descriptors() {
+    let mut h = harness(AppConfig {
+        descriptors: vec!["census".into(), "sobel".into()],
+        matchers: vec![],
+        curve_triplets: 300,
+        ..AppConfig::default()
+    });
+    settle(&mut h);
+    h.get_by_label("Curves").click();
+    settle(&mut h);
+    assert_eq!(h.state().view, View::Curves);
+    let curves = h.state().curves().expect("curves computed");
+    assert_eq!(curves.len(), 2);
+    for (name, r) in curves {
+        assert!(r.triplets > 250, "{name}: {} triplets", r.triplets);
+        assert!(
+            r.accuracy > 60.0 && r.auc > 0.6,
+            "{name}: {} / {}",
+            r.accuracy,
+            r.auc
+        );
+    }
+    h.get_by_label("ROC");
+}
+
+#[test]
+fn a_broken_scene_shows_an_error_instead_of_crashing() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let left = dir.path().join("left.png");
+    std::fs::write(&left, b"not a png").expect("write");
+    let mut h = harness(AppConfig {
+        source: sdc_app::gui::compute::SceneSource::Files {
+            first: left.clone(),
+            second: left,
+            gt: None,
+        },
+        ..AppConfig::default()
+    });
+    settle(&mut h);
+    assert!(h.state().scene().is_none());
+    let e = h.state().errors.join(" ");
+    assert!(e.contains("left.png"), "{e}");
+    assert!(
+        h.query_by_label_contains("left.png").is_some(),
+        "error shown in the UI"
+    );
+}
