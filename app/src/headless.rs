@@ -64,6 +64,16 @@ pub fn run(config: &HeadlessConfig) -> Result<HeadlessOutput> {
     }
     std::fs::create_dir_all(&config.out)
         .with_context(|| format!("creating {}", config.out.display()))?;
+    // Fail before computing anything when a previous report is in the way.
+    for f in ["report.html", "metrics.json"] {
+        let p = config.out.join(f);
+        if p.exists() && !config.overwrite {
+            bail!(
+                "{}: exists (pass --overwrite to replace this report)",
+                p.display()
+            );
+        }
+    }
     let app_config = AppConfig {
         compute_on_start: true,
         ..config.app.clone()

@@ -39,7 +39,7 @@ fn snapshot_options() -> SnapshotOptions {
     // differences and a few hundred changed pixels, not a different layout.
     SnapshotOptions::new()
         .threshold(2.0)
-        .failed_pixel_count_threshold(600)
+        .max_failed_pixels(600)
 }
 
 #[test]
@@ -93,7 +93,7 @@ fn explorer_loads_computes_clicks_and_compares() {
     h.get_by_label("census sgm disparity");
     h.get_by_label("census wta error");
     assert!(
-        h.query_by_label_contains("B fixed").is_some(),
+        h.query_by_label_contains("px, broke").is_some(),
         "difference view shown"
     );
     h.snapshot_options("view_matchers", &snapshot_options());
@@ -123,7 +123,7 @@ fn curves_view_scores_the_ticked_descriptors() {
         ..AppConfig::default()
     });
     settle(&mut h);
-    h.get_by_label("Curves").click();
+    h.get_by_label("Compute curves").click();
     settle(&mut h);
     assert_eq!(h.state().view, View::Curves);
     let curves = h.state().curves().expect("curves computed");

@@ -63,7 +63,8 @@ fn headless_writes_screenshots_maps_metrics_and_a_self_contained_report() {
     // A second run refuses to overwrite without --overwrite.
     let again = sdc(args);
     assert!(!again.ok);
-    assert!(again.stderr.contains("exists"), "{}", again.stderr);
+    assert!(again.stderr.contains("report.html"), "{}", again.stderr);
+    assert!(again.stderr.contains("overwrite"), "{}", again.stderr);
 }
 
 #[test]

@@ -696,7 +696,7 @@ impl ExplorerApp {
             }
         }
         ui.separator();
-        ui.strong("Matchers");
+        ui.strong("Matchers to run");
         for m in STEREO_MATCHERS {
             let mut on = self.selected_matchers.contains(*m);
             if ui.checkbox(&mut on, *m).changed() {
@@ -718,7 +718,7 @@ impl ExplorerApp {
                 self.request_compute();
             }
             if ui
-                .add_enabled(enabled, egui::Button::new("Curves"))
+                .add_enabled(enabled, egui::Button::new("Compute curves"))
                 .clicked()
             {
                 self.request_curves();
@@ -1267,7 +1267,7 @@ impl ExplorerApp {
                     ui.label("computing triplet curves…");
                 });
             } else {
-                ui.label("Press Curves to sample triplets from the ground truth and score the ticked descriptors.");
+                ui.label("Press Compute curves to sample triplets from the ground truth and score the ticked descriptors.");
             }
             return;
         };
