@@ -124,12 +124,17 @@ pub struct DescriptorArgs {
     #[arg(long, default_value = "census")]
     pub descriptor: String,
     /// Weights of sdc / tiny: a folder (model.bpk + config.json), a .bpk, or a PyTorch
-    /// .pt/.pth / .safetensors state_dict. Without it the network has untrained random weights.
+    /// .pt/.pth / .safetensors state_dict. Without it: the shipped weights (tiny), else untrained
+    /// random weights (sdc, with a warning).
     #[arg(long)]
     pub weights: Option<PathBuf>,
-    /// Seed of the random weights used without --weights.
+    /// Seed of the random weights (with --untrained, or for a preset without shipped weights).
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
+    /// Use seeded random weights even where trained weights ship (`tiny` ships trained weights;
+    /// `sdc` does not yet).
+    #[arg(long, conflicts_with = "weights")]
+    pub untrained: bool,
     /// Inference implementation: fast (dedicated CPU path) or burn (burn's forward).
     #[arg(long, default_value = "fast", value_parser = parse_backend)]
     pub backend: InferenceBackend,
@@ -154,10 +159,11 @@ impl DescriptorArgs {
                 backend: self.backend,
                 tile: self.tile_pixels,
                 device: self.device.clone(),
+                untrained: self.untrained,
             },
         )?;
         if let Some(w) = &weights {
-            if self.weights.is_none() {
+            if w.starts_with("untrained") {
                 eprintln!(
                     "warning: {} has {w} weights; pass --weights for a trained network",
                     d.name()

@@ -94,7 +94,7 @@ pub fn run(args: &TripletsArgs) -> Result<()> {
             },
         )?;
         if let Some(w) = w {
-            if !weights.contains_key(name) {
+            if w.starts_with("untrained") {
                 eprintln!("warning: {name} has {w} weights; pass --weights for a trained network");
             }
             weight_notes.insert(name.clone(), w);

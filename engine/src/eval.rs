@@ -37,8 +37,11 @@ pub enum EvalError {
 /// How to build a learned descriptor.
 #[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct DescriptorOptions {
-    /// Weights (folder, `.bpk`, `.pt`/`.pth`, `.safetensors`); `None`: seeded random weights.
+    /// Weights (folder, `.bpk`, `.pt`/`.pth`, `.safetensors`); `None`: the shipped weights of
+    /// the preset where they exist, else seeded random weights.
     pub weights: Option<std::path::PathBuf>,
+    /// Use seeded random weights even where trained weights ship (ablations).
+    pub untrained: bool,
     /// Seed of the random weights used without `weights`.
     pub seed: u64,
     pub backend: InferenceBackend,
@@ -52,6 +55,7 @@ impl Default for DescriptorOptions {
     fn default() -> Self {
         Self {
             weights: None,
+            untrained: false,
             seed: 0,
             backend: InferenceBackend::Fast,
             tile: nn::dense::DEFAULT_TILE,
@@ -89,11 +93,14 @@ pub fn make_descriptor(
                     let (net, config) = nn::load_weights(path, Some(&preset), &device)?;
                     (net, config, path.display().to_string())
                 }
-                None => (
-                    nn::random_weights(&preset, options.seed, &device)?,
-                    preset,
-                    format!("untrained (random, seed {})", options.seed),
-                ),
+                None => match nn::shipped_weights(name, &device).filter(|_| !options.untrained) {
+                    Some(shipped) => shipped?,
+                    None => (
+                        nn::random_weights(&preset, options.seed, &device)?,
+                        preset,
+                        format!("untrained (random, seed {})", options.seed),
+                    ),
+                },
             };
             let dense = DenseSdc::new(config, net, device)
                 .with_backend(options.backend)

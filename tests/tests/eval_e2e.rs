@@ -294,11 +294,23 @@ fn learned_descriptors_from_the_cli() {
     assert_eq!(v["descriptor"], "sdc");
     assert_eq!(v["weights"], w.display().to_string());
     assert!(r.stderr.is_empty(), "no warning with weights: {}", r.stderr);
-    // Without weights: a seeded random network, said so on stderr and in the report.
+    // Without weights: tiny uses the shipped weights; sdc (none shipped) and --untrained a
+    // seeded random network, said so on stderr and in the report.
     let r = sdc(["eval", "--descriptor", "tiny", "--json"]);
+    let v = json(&r);
+    assert!(
+        v["weights"].as_str().unwrap_or("").contains("shipped"),
+        "{v}"
+    );
+    assert!(r.stderr.is_empty(), "{}", r.stderr);
+    let shipped_bad3 = num(&v, "bad3_all");
+    let r = sdc(["eval", "--descriptor", "tiny", "--untrained", "--json"]);
     let v = json(&r);
     assert!(v["weights"].as_str().unwrap_or("").contains("untrained"));
     assert!(r.stderr.contains("untrained"), "{}", r.stderr);
+    // Training helps inside WTA stereo on the sample (cones was a training scene; the held-out
+    // comparison is in assets/weights/tiny/TRAINING.md).
+    assert!(shipped_bad3 < num(&v, "bad3_all"), "{shipped_bad3} vs {v}");
     // A weights folder for the other architecture is refused.
     let r = sdc([
         "eval",

@@ -37,9 +37,7 @@ fn settle(h: &mut Harness<'static, ExplorerApp>) {
 fn snapshot_options() -> SnapshotOptions {
     // Software rendering differs slightly between Mesa versions: tolerate small colour
     // differences and a few hundred changed pixels, not a different layout.
-    SnapshotOptions::new()
-        .threshold(2.0)
-        .max_failed_pixels(600)
+    SnapshotOptions::new().threshold(2.0).max_failed_pixels(600)
 }
 
 #[test]

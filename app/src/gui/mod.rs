@@ -686,7 +686,7 @@ impl ExplorerApp {
                     let text = self.weights_text.entry(d.to_string()).or_default();
                     let r = ui.add(
                         egui::TextEdit::singleline(text)
-                            .hint_text("shipped / untrained")
+                            .hint_text(if *d == "tiny" { "shipped" } else { "untrained" })
                             .desired_width(120.0),
                     );
                     if r.lost_focus() {

@@ -4,10 +4,12 @@
 pub mod dense;
 pub mod fast;
 pub mod model;
+pub mod shipped;
 pub mod weights;
 
 pub use dense::{DenseSdc, InferenceBackend};
 pub use model::{SdcBlock, SdcBlockConfig, SdcNet, SdcNetConfig};
+pub use shipped::shipped_weights;
 pub use weights::{load_weights, random_weights, save_weights, NnError};
 
 /// The CPU device used by default (burn's `flex` backend).
