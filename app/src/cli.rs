@@ -24,6 +24,52 @@ pub struct Cli {
     pub gui: GuiArgs,
 }
 
+/// Where a Rerun recording goes.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum RerunTarget {
+    /// Spawn a viewer (the `rerun` binary) and stream to it.
+    Spawn,
+    /// Save to an `.rrd` file.
+    Save(PathBuf),
+    /// Stream to a running viewer, e.g. `rerun+http://127.0.0.1:9876/proxy`.
+    Connect(String),
+}
+
+/// Streaming to the Rerun viewer (needs the `rerun` cargo feature, on by default).
+#[derive(Debug, Clone, Default, clap::Args)]
+pub struct RerunArgs {
+    /// Stream results to a Rerun viewer spawned for it (`rerun` on the PATH: `pip install
+    /// rerun-sdk==0.36.3`).
+    #[arg(long, conflicts_with_all = ["rerun_save", "rerun_connect"])]
+    pub rerun: bool,
+    /// Save a Rerun recording (.rrd).
+    #[arg(long, value_name = "FILE.rrd", conflicts_with = "rerun_connect")]
+    pub rerun_save: Option<PathBuf>,
+    /// Stream to a running Rerun viewer, e.g. rerun+http://127.0.0.1:9876/proxy.
+    #[arg(long, value_name = "URL")]
+    pub rerun_connect: Option<String>,
+}
+
+impl RerunArgs {
+    /// The chosen target; refuses to replace an existing recording unless `overwrite`.
+    pub fn target(&self, overwrite: bool) -> Result<Option<RerunTarget>> {
+        let t = if self.rerun {
+            Some(RerunTarget::Spawn)
+        } else if let Some(p) = &self.rerun_save {
+            if p.exists() && !overwrite {
+                bail!("{}: exists (pass --overwrite to replace it)", p.display());
+            }
+            Some(RerunTarget::Save(p.clone()))
+        } else {
+            self.rerun_connect.clone().map(RerunTarget::Connect)
+        };
+        if t.is_some() && !cfg!(feature = "rerun") {
+            bail!("this sdc was built without the `rerun` feature (cargo build --features rerun)");
+        }
+        Ok(t)
+    }
+}
+
 /// Options of the explorer (window or --headless).
 #[derive(Debug, Clone, clap::Args)]
 pub struct GuiArgs {
@@ -76,6 +122,8 @@ pub struct GuiArgs {
     /// Give up --headless after this many seconds.
     #[arg(long, default_value_t = 3600)]
     pub timeout: u64,
+    #[command(flatten)]
+    pub rerun: RerunArgs,
 }
 
 #[derive(Debug, Subcommand)]
@@ -367,6 +415,7 @@ fn gui_cmd(args: &GuiArgs) -> Result<()> {
         compute_on_start: false,
         pixel,
         curve_triplets: args.curve_triplets.max(10),
+        rerun: args.rerun.target(args.overwrite)?,
     };
     if !args.headless {
         return crate::gui::run_native(config);

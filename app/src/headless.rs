@@ -164,6 +164,7 @@ pub fn run(config: &HeadlessConfig) -> Result<HeadlessOutput> {
     )?;
     let html = report_html(&config.out, app, &metrics, &out)?;
     write("report.html", html.as_bytes())?;
+    app.flush_rerun();
     Ok(out)
 }
 

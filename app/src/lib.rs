@@ -5,6 +5,8 @@
 pub mod cli;
 pub mod gui;
 pub mod headless;
+#[cfg(feature = "rerun")]
+pub mod rerun_out;
 pub mod sample;
 mod train_cmd;
 mod triplets_cmd;

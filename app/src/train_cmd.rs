@@ -38,6 +38,19 @@ pub struct TrainArgs {
     /// Initial learning rate (decays by 0.7 every tenth of --steps).
     #[arg(long, default_value_t = 0.001)]
     pub lr: f64,
+    /// Synthetic pairs (half stereo, half flow) warped from the training images and the
+    /// scenes without ground truth, added to the training set.
+    #[arg(long, default_value_t = 0)]
+    pub synthetic: usize,
+    /// Sampling weight per dataset, `NAME=W` comma-separated (dataset = first folder of a scene
+    /// name, `synthetic` for synthetic pairs); each dataset is drawn with probability
+    /// proportional to its weight, its scenes uniformly. Unlisted datasets weigh 1.
+    #[arg(long, value_delimiter = ',')]
+    pub dataset_weights: Vec<String>,
+    /// Photometric augmentation (random gain / bias / gamma of each second image). Off by
+    /// default: the paper found it hurt.
+    #[arg(long)]
+    pub photometric: bool,
     /// Hinge threshold tau on squared distances (default: TrainConfig's).
     #[arg(long)]
     pub tau: Option<f32>,
@@ -53,22 +66,69 @@ pub struct TrainArgs {
     /// Replace an existing --out (without --resume).
     #[arg(long)]
     pub overwrite: bool,
+    /// Stream the loss and validation accuracy to Rerun.
+    #[command(flatten)]
+    pub rerun: crate::cli::RerunArgs,
 }
 
-fn load_scenes(dirs: &[PathBuf]) -> Result<Vec<Scene>> {
+/// Scenes under `dirs`: those with ground truth, and the others (image sources for synthetic
+/// pairs).
+fn load_scenes(dirs: &[PathBuf]) -> Result<(Vec<Scene>, Vec<Scene>)> {
     let limits = Limits::default();
-    let mut out = Vec::new();
+    let (mut with, mut without) = (Vec::new(), Vec::new());
     for dir in dirs {
         for p in scene::discover(dir) {
             let mut s = Scene::from_dir(&p, &limits)?;
-            if s.gt.is_none() {
-                continue;
-            }
             s.name = p.strip_prefix(dir).unwrap_or(&p).display().to_string();
-            out.push(s);
+            if s.gt.is_none() {
+                without.push(s);
+            } else {
+                with.push(s);
+            }
         }
     }
-    Ok(out)
+    Ok((with, without))
+}
+
+/// The dataset a scene belongs to: the first component of its name (`kitti2012/000000` →
+/// `kitti2012`; synthetic pairs → `synthetic`).
+fn dataset_of(name: &str) -> &str {
+    name.split('/').next().unwrap_or(name)
+}
+
+/// `n` synthetic pairs (alternating stereo / flow) warped from `sources`' images.
+fn synthetic_scenes(sources: &[&sdc_engine::Image<f32>], n: usize, seed: u64) -> Vec<Scene> {
+    use sdc_engine::scene::Task;
+    use sdc_engine::synthetic::{synthetic_scene, SyntheticConfig};
+    if sources.is_empty() {
+        return Vec::new();
+    }
+    (0..n)
+        .map(|i| {
+            let img = sources[i % sources.len()];
+            let fg = sources[(i * 7 + 3) % sources.len()];
+            let task = if i % 2 == 0 { Task::Stereo } else { Task::Flow };
+            synthetic_scene(
+                &format!("synthetic/{i:04}"),
+                task,
+                img,
+                Some(fg),
+                &SyntheticConfig::default(),
+                seed.wrapping_mul(1_000_003).wrapping_add(i as u64),
+            )
+        })
+        .collect()
+}
+
+/// Random gain, bias and gamma on the second image of a pair (seeded), once at load time.
+fn photometric(scene: &mut Scene, seed: u64) {
+    let mut rng = sdc_engine::imgproc::Rng::new(seed ^ 0xF0_70);
+    let gain = 0.8 + 0.4 * rng.uniform() as f32;
+    let bias = (rng.uniform() as f32 - 0.5) * 0.1;
+    let gamma = 0.8 + 0.4 * rng.uniform() as f32;
+    scene.second = scene
+        .second
+        .map(|v| ((v * gain + bias).clamp(0.0, 1.0)).powf(gamma));
 }
 
 pub fn run(args: &TrainArgs) -> Result<()> {
@@ -89,7 +149,7 @@ pub fn run(args: &TrainArgs) -> Result<()> {
             args.out.display()
         );
     }
-    let all = load_scenes(&args.data)?;
+    let (all, no_gt) = load_scenes(&args.data)?;
     let wanted: Vec<String> = if args.validation.is_empty() {
         DEFAULT_VALIDATION.iter().map(|s| s.to_string()).collect()
     } else {
@@ -103,6 +163,49 @@ pub fn run(args: &TrainArgs) -> Result<()> {
     if train.is_empty() {
         bail!("no training scene with ground truth under {:?}", args.data);
     }
+    if args.synthetic > 0 {
+        let mut sources: Vec<&sdc_engine::Image<f32>> = train.iter().map(|s| &s.first).collect();
+        sources.extend(no_gt.iter().flat_map(|s| [&s.first, &s.second]));
+        let syn = synthetic_scenes(&sources, args.synthetic, args.seed);
+        train.extend(syn);
+    }
+    if args.photometric {
+        for (i, s) in train.iter_mut().enumerate() {
+            photometric(s, args.seed.wrapping_add(i as u64));
+        }
+    }
+    let mut dataset_weight = std::collections::BTreeMap::new();
+    for w in &args.dataset_weights {
+        let parsed = w
+            .split_once('=')
+            .and_then(|(k, v)| Some((k.to_string(), v.parse::<f64>().ok()?)))
+            .filter(|(_, v)| v.is_finite() && *v >= 0.0);
+        let Some((k, v)) = parsed else {
+            bail!("--dataset-weights {w}: expected NAME=WEIGHT with a weight >= 0");
+        };
+        dataset_weight.insert(k, v);
+    }
+    let mut per_dataset = std::collections::BTreeMap::new();
+    for s in &train {
+        *per_dataset
+            .entry(dataset_of(&s.name).to_string())
+            .or_insert(0usize) += 1;
+    }
+    for k in dataset_weight.keys() {
+        if !per_dataset.contains_key(k) {
+            bail!(
+                "--dataset-weights: no training dataset `{k}` (have: {})",
+                per_dataset.keys().cloned().collect::<Vec<_>>().join(", ")
+            );
+        }
+    }
+    let scene_weights: Vec<f64> = train
+        .iter()
+        .map(|s| {
+            let d = dataset_of(&s.name);
+            dataset_weight.get(d).copied().unwrap_or(1.0) / per_dataset[d] as f64
+        })
+        .collect();
     let mut train_cfg = TrainConfig::new(net.clone(), args.steps);
     train_cfg.batch = args.batch;
     train_cfg.learning_rate = args.lr;
@@ -120,6 +223,7 @@ pub fn run(args: &TrainArgs) -> Result<()> {
         chunk_batches: (3200 / args.batch).max(1),
         val_every: args.val_every,
         val_triplets: 500,
+        scene_weights,
     };
     let names = |v: &[Scene]| v.iter().map(|s| s.name.clone()).collect::<Vec<_>>();
     let (train_names, val_names) = (names(&train), names(&val));
@@ -134,6 +238,7 @@ pub fn run(args: &TrainArgs) -> Result<()> {
     } else {
         let info = serde_json::json!({
             "run": config, "data": args.data, "train_scenes": train_names, "validation_scenes": val_names,
+            "synthetic": args.synthetic, "photometric": args.photometric, "dataset_weights": args.dataset_weights,
             "command": std::env::args().collect::<Vec<_>>(),
         });
         sdc_engine::io::write_atomic(
@@ -149,16 +254,40 @@ pub fn run(args: &TrainArgs) -> Result<()> {
     let mut log = std::fs::OpenOptions::new()
         .append(true)
         .open(args.out.join("log.csv"))?;
+    let rerun_target = args.rerun.target(args.overwrite)?;
+    #[cfg(feature = "rerun")]
+    let rerun = rerun_target
+        .as_ref()
+        .map(|t| crate::rerun_out::RerunLog::open("sdc_train", t))
+        .transpose()?;
+    #[cfg(not(feature = "rerun"))]
+    let _ = rerun_target;
     let t0 = std::time::Instant::now();
     let mut recent = Vec::new();
     while run.state.step < args.steps {
-        recent.push(run.step());
+        let loss = run.step();
+        recent.push(loss);
         let step = run.state.step;
+        #[cfg(feature = "rerun")]
+        if let Some(r) = &rerun {
+            r.train_step(step, &[("loss", f64::from(loss))]);
+        }
         if step % args.val_every == 0 || step == args.steps {
             let mean = recent.iter().sum::<f32>() / recent.len().max(1) as f32;
             recent.clear();
             let (vl, va) = run.validate().map_or((f32::NAN, f64::NAN), |(l, a)| (l, a));
             let lr = config.train.learning_rate_at(step);
+            #[cfg(feature = "rerun")]
+            if let Some(r) = &rerun {
+                r.train_step(
+                    step,
+                    &[
+                        ("val_loss", f64::from(vl)),
+                        ("val_accuracy", va),
+                        ("learning_rate", lr),
+                    ],
+                );
+            }
             writeln!(
                 log,
                 "{step},{lr},{mean},{vl},{va},{:.1}",
@@ -171,6 +300,10 @@ pub fn run(args: &TrainArgs) -> Result<()> {
             );
             run.checkpoint(&ckpt)?;
         }
+    }
+    #[cfg(feature = "rerun")]
+    if let Some(r) = &rerun {
+        r.flush();
     }
     nn::save_weights(&args.out, &run.trainer.inference_net(), &net, true)?;
     write_done(&args.out, &val_names)?;

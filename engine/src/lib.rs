@@ -19,6 +19,7 @@ pub mod nn;
 pub mod plot;
 pub mod report;
 pub mod scene;
+pub mod synthetic;
 pub mod train;
 pub mod triplets;
 pub mod viz;

@@ -287,6 +287,7 @@ mod tests {
             chunk_batches: 2,
             val_every: 4,
             val_triplets: 40,
+            scene_weights: Vec::new(),
         }
     }
 
@@ -412,6 +413,9 @@ pub struct RunConfig {
     pub val_every: usize,
     /// Validation triplets (fixed for the run).
     pub val_triplets: usize,
+    /// Sampling weight of each training scene (same order); empty = uniform.
+    #[serde(default)]
+    pub scene_weights: Vec<f64>,
 }
 
 /// Serializable progress, saved with every checkpoint so a resumed run continues exactly.
@@ -485,13 +489,38 @@ impl TrainingRun {
         })
     }
 
-    /// Samples the next chunk: images uniformly at random, `triplets_per_image` each, shuffled.
+    /// Index of a training scene drawn with the configured weights (uniform without).
+    fn pick_scene(&self, rng: &mut crate::imgproc::Rng) -> usize {
+        let w = &self.config.scene_weights;
+        let n = self.train_scenes.len();
+        let total: f64 = w
+            .iter()
+            .take(n)
+            .filter(|v| v.is_finite() && **v > 0.0)
+            .sum();
+        if w.len() != n || total <= 0.0 {
+            return rng.below(n);
+        }
+        let mut t = rng.uniform() * total;
+        for (i, v) in w.iter().enumerate() {
+            if v.is_finite() && *v > 0.0 {
+                if t < *v {
+                    return i;
+                }
+                t -= v;
+            }
+        }
+        n - 1
+    }
+
+    /// Samples the next chunk: images at random (with `scene_weights`), `triplets_per_image`
+    /// each, shuffled.
     fn refill(&mut self) {
         let mut rng = crate::imgproc::Rng::new(self.state.rng);
         let need = self.config.chunk_batches * self.config.train.batch;
         let mut chunk = Vec::with_capacity(need);
         while chunk.len() < need {
-            let i = rng.below(self.train_scenes.len());
+            let i = self.pick_scene(&mut rng);
             let t = crate::triplets::sample_triplets(
                 &self.train_scenes[i].0,
                 &crate::triplets::TripletConfig {

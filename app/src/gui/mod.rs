@@ -101,6 +101,8 @@ pub struct AppConfig {
     pub pixel: Option<(usize, usize)>,
     /// Triplets for the curves.
     pub curve_triplets: usize,
+    /// Stream results to Rerun.
+    pub rerun: Option<crate::cli::RerunTarget>,
 }
 
 impl Default for AppConfig {
@@ -113,6 +115,7 @@ impl Default for AppConfig {
             compute_on_start: false,
             pixel: None,
             curve_triplets: 1000,
+            rerun: None,
         }
     }
 }
@@ -151,6 +154,11 @@ pub struct ExplorerApp {
     diff: (Option<MatchKey>, Option<MatchKey>),
     diff_cache: Option<(MatchKey, MatchKey, Image<u8>, analysis::DifferenceCounts)>,
     flow_radius: usize,
+    #[cfg(feature = "rerun")]
+    rerun: Option<crate::rerun_out::RerunLog>,
+    /// Pixel whose cost curves were last streamed to Rerun.
+    #[cfg(feature = "rerun")]
+    rerun_pixel: Option<(usize, usize)>,
 }
 
 impl std::fmt::Debug for ExplorerApp {
@@ -212,8 +220,23 @@ impl ExplorerApp {
             diff: (None, None),
             diff_cache: None,
             flow_radius: 24,
+            #[cfg(feature = "rerun")]
+            rerun: None,
+            #[cfg(feature = "rerun")]
+            rerun_pixel: None,
             config,
         };
+        if let Some(target) = &app.config.rerun {
+            #[cfg(feature = "rerun")]
+            match crate::rerun_out::RerunLog::open("sdc_explorer", target) {
+                Ok(r) => app.rerun = Some(r),
+                Err(e) => app.errors.push(format!("Rerun: {e:#}")),
+            }
+            #[cfg(not(feature = "rerun"))]
+            app.errors.push(format!(
+                "Rerun ({target:?}): built without the `rerun` feature"
+            ));
+        }
         app.load(app.source.clone());
         if app.config.compute_on_start {
             app.request_compute();
@@ -346,6 +369,10 @@ impl ExplorerApp {
                         {
                             self.pixel = Some((scene.width() / 2, scene.height() / 2));
                         }
+                        #[cfg(feature = "rerun")]
+                        if let Some(r) = &self.rerun {
+                            r.scene(&scene);
+                        }
                         self.scene = Some(Arc::new(scene));
                         let s = self.source.clone();
                         self.recent.retain(|r| *r != s);
@@ -380,6 +407,11 @@ impl ExplorerApp {
             self.describing.remove(&k);
             match r {
                 Ok(d) => {
+                    #[cfg(feature = "rerun")]
+                    if let Some(r) = &self.rerun {
+                        r.described(&d);
+                        self.rerun_pixel = None;
+                    }
                     self.described.insert(k, Arc::new(d));
                 }
                 Err(e) => {
@@ -400,6 +432,10 @@ impl ExplorerApp {
             self.matching.remove(&k);
             match r {
                 Ok(m) => {
+                    #[cfg(feature = "rerun")]
+                    if let Some(r) = &self.rerun {
+                        r.matched(&m);
+                    }
                     self.matched.insert(k, Arc::new(m));
                 }
                 Err(e) => {
@@ -421,6 +457,39 @@ impl ExplorerApp {
             }
         }
         self.schedule();
+        #[cfg(feature = "rerun")]
+        self.stream_costs();
+    }
+
+    /// Streams the selected pixel's cost curves (stereo) when the pixel or the descriptors change.
+    #[cfg(feature = "rerun")]
+    fn stream_costs(&mut self) {
+        let (Some(r), Some(scene), Some((x, y))) = (&self.rerun, &self.scene, self.pixel) else {
+            return;
+        };
+        if self.rerun_pixel == Some((x, y))
+            || scene.task != Task::Stereo
+            || self.described.is_empty()
+        {
+            return;
+        }
+        let max_disp = eval::default_max_disp(scene);
+        for (name, d) in &self.described {
+            r.cost_curve(
+                name,
+                (x, y),
+                &analysis::stereo_cost_curve(&d.first, &d.second, x, y, max_disp),
+            );
+        }
+        self.rerun_pixel = Some((x, y));
+    }
+
+    /// Writes out what was streamed to Rerun (headless runs end with this).
+    pub fn flush_rerun(&self) {
+        #[cfg(feature = "rerun")]
+        if let Some(r) = &self.rerun {
+            r.flush();
+        }
     }
 
     fn schedule(&mut self) {

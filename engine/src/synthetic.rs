@@ -1,0 +1,402 @@
+//! Synthetic training pairs with exact ground truth: a real image warped by a random smooth
+//! motion (a near-identity homography for flow, a horizontal affine map for stereo), with a
+//! foreground piece cut from another image pasted on top and moving independently
+//! (FlyingChairs-style). Pixels whose correspondence leaves the image or is hidden by the
+//! foreground in the second frame have no ground truth (NaN), so they are never sampled.
+
+use crate::image::Image;
+use crate::imgproc::Rng;
+use crate::scene::{Scene, Task};
+
+/// Ranges of the random motions.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct SyntheticConfig {
+    /// Largest background translation (flow) in pixels. Default 24.
+    pub max_translation: f32,
+    /// Largest rotation in degrees (flow). Default 6.
+    pub max_rotation_deg: f32,
+    /// Largest relative scale change (flow; stereo: the disparity slope). Default 0.08.
+    pub max_scale: f32,
+    /// Largest projective term (flow), per pixel. Default 2e-5.
+    pub max_perspective: f32,
+    /// Stereo background disparity range (at the image centre). Default 4 ..= 40.
+    pub disparity: (f32, f32),
+    /// Paste a moving foreground piece. Default true.
+    pub foreground: bool,
+}
+
+impl Default for SyntheticConfig {
+    fn default() -> Self {
+        Self {
+            max_translation: 24.0,
+            max_rotation_deg: 6.0,
+            max_scale: 0.08,
+            max_perspective: 2e-5,
+            disparity: (4.0, 40.0),
+            foreground: true,
+        }
+    }
+}
+
+fn sym(rng: &mut Rng, a: f32) -> f32 {
+    ((rng.uniform() * 2.0 - 1.0) as f32) * a
+}
+
+/// Bilinear sample of all channels at `(x, y)`; `None` outside the image.
+fn bilinear(img: &Image<f32>, x: f32, y: f32, out: &mut [f32]) -> bool {
+    let (w, h) = (img.width() as f32, img.height() as f32);
+    if !(x >= 0.0 && y >= 0.0 && x <= w - 1.0 && y <= h - 1.0) {
+        return false;
+    }
+    let (x0, y0) = (x.floor() as usize, y.floor() as usize);
+    let (x1, y1) = (
+        (x0 + 1).min(img.width() - 1),
+        (y0 + 1).min(img.height() - 1),
+    );
+    let (fx, fy) = (x - x0 as f32, y - y0 as f32);
+    for (c, o) in out.iter_mut().enumerate() {
+        let a = img.get(x0, y0, c) * (1.0 - fx) + img.get(x1, y0, c) * fx;
+        let b = img.get(x0, y1, c) * (1.0 - fx) + img.get(x1, y1, c) * fx;
+        *o = a * (1.0 - fy) + b * fy;
+    }
+    true
+}
+
+/// A 3×3 projective map.
+#[derive(Debug, Clone, Copy)]
+struct Homography([f64; 9]);
+
+impl Homography {
+    fn apply(&self, x: f32, y: f32) -> Option<(f32, f32)> {
+        let m = &self.0;
+        let (x, y) = (f64::from(x), f64::from(y));
+        let w = m[6] * x + m[7] * y + m[8];
+        (w.abs() > 1e-9).then(|| {
+            (
+                ((m[0] * x + m[1] * y + m[2]) / w) as f32,
+                ((m[3] * x + m[4] * y + m[5]) / w) as f32,
+            )
+        })
+    }
+
+    fn inverse(&self) -> Option<Homography> {
+        let m = &self.0;
+        let det = m[0] * (m[4] * m[8] - m[5] * m[7]) - m[1] * (m[3] * m[8] - m[5] * m[6])
+            + m[2] * (m[3] * m[7] - m[4] * m[6]);
+        if det.abs() < 1e-12 {
+            return None;
+        }
+        let inv = [
+            (m[4] * m[8] - m[5] * m[7]) / det,
+            (m[2] * m[7] - m[1] * m[8]) / det,
+            (m[1] * m[5] - m[2] * m[4]) / det,
+            (m[5] * m[6] - m[3] * m[8]) / det,
+            (m[0] * m[8] - m[2] * m[6]) / det,
+            (m[2] * m[3] - m[0] * m[5]) / det,
+            (m[3] * m[7] - m[4] * m[6]) / det,
+            (m[1] * m[6] - m[0] * m[7]) / det,
+            (m[0] * m[4] - m[1] * m[3]) / det,
+        ];
+        Some(Homography(inv))
+    }
+}
+
+/// The background motion: first-frame point → second-frame point, and its inverse.
+fn background_motion(
+    task: Task,
+    w: usize,
+    h: usize,
+    cfg: &SyntheticConfig,
+    rng: &mut Rng,
+) -> (Homography, Homography) {
+    let (cx, cy) = (w as f64 / 2.0, h as f64 / 2.0);
+    let m = match task {
+        Task::Flow => {
+            let s = 1.0 + f64::from(sym(rng, cfg.max_scale));
+            let t = f64::from(sym(rng, cfg.max_rotation_deg)).to_radians();
+            let (tx, ty) = (
+                f64::from(sym(rng, cfg.max_translation)),
+                f64::from(sym(rng, cfg.max_translation)),
+            );
+            let (p, q) = (
+                f64::from(sym(rng, cfg.max_perspective)),
+                f64::from(sym(rng, cfg.max_perspective)),
+            );
+            let (a, b, c, d) = (s * t.cos(), -s * t.sin(), s * t.sin(), s * t.cos());
+            // Rotate / scale about the centre, then translate; a small projective row.
+            [
+                a,
+                b,
+                cx - a * cx - b * cy + tx,
+                c,
+                d,
+                cy - c * cx - d * cy + ty,
+                p,
+                q,
+                1.0 - p * cx - q * cy,
+            ]
+        }
+        Task::Stereo => {
+            // x' = x - d(x, y), d = d0 + gx (x - cx) + gy (y - cy): a slanted plane, d >= 0.
+            let d0 = f64::from(cfg.disparity.0)
+                + rng.uniform() * f64::from(cfg.disparity.1 - cfg.disparity.0);
+            let gx = f64::from(sym(rng, cfg.max_scale)) * d0 / cx.max(1.0);
+            let gy = f64::from(sym(rng, cfg.max_scale)) * d0 / cy.max(1.0);
+            [
+                1.0 - gx,
+                -gy,
+                -(d0 - gx * cx - gy * cy),
+                0.0,
+                1.0,
+                0.0,
+                0.0,
+                0.0,
+                1.0,
+            ]
+        }
+    };
+    let fwd = Homography(m);
+    let inv = fwd
+        .inverse()
+        .unwrap_or(Homography([1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0]));
+    (fwd, inv)
+}
+
+/// A foreground piece: an ellipse cut from `source`, placed at `centre1` in the first frame
+/// and moved by `motion` in the second.
+#[derive(Debug, Clone, Copy)]
+struct Piece {
+    src_centre: (f32, f32),
+    centre1: (f32, f32),
+    radii: (f32, f32),
+    motion: (f32, f32),
+}
+
+impl Piece {
+    fn inside(&self, x: f32, y: f32, frame: usize) -> bool {
+        let (cx, cy) = if frame == 0 {
+            self.centre1
+        } else {
+            (
+                self.centre1.0 + self.motion.0,
+                self.centre1.1 + self.motion.1,
+            )
+        };
+        let (u, v) = ((x - cx) / self.radii.0, (y - cy) / self.radii.1);
+        u * u + v * v <= 1.0
+    }
+
+    /// Source coordinates of frame pixel `(x, y)`.
+    fn source(&self, x: f32, y: f32, frame: usize) -> (f32, f32) {
+        let (cx, cy) = if frame == 0 {
+            self.centre1
+        } else {
+            (
+                self.centre1.0 + self.motion.0,
+                self.centre1.1 + self.motion.1,
+            )
+        };
+        (self.src_centre.0 + x - cx, self.src_centre.1 + y - cy)
+    }
+}
+
+/// A synthetic pair from `image` (and, for the foreground, `source`; `image` itself when
+/// `None`). Deterministic for `seed`. Stereo GT is a disparity (1 channel), flow GT 2 channels.
+pub fn synthetic_scene(
+    name: &str,
+    task: Task,
+    image: &Image<f32>,
+    source: Option<&Image<f32>>,
+    config: &SyntheticConfig,
+    seed: u64,
+) -> Scene {
+    let mut rng = Rng::new(seed ^ 0x5F1E_C7A1);
+    let (w, h, ch) = (image.width(), image.height(), image.channels());
+    let src = source.filter(|s| s.channels() == ch).unwrap_or(image);
+    let (fwd, inv) = background_motion(task, w, h, config, &mut rng);
+    let piece = (config.foreground && w > 40 && h > 40).then(|| {
+        let radii = (
+            (0.08 + 0.12 * rng.uniform() as f32) * w as f32,
+            (0.08 + 0.12 * rng.uniform() as f32) * h as f32,
+        );
+        let pick = |rng: &mut Rng, n: usize, r: f32| {
+            r + (rng.uniform() as f32) * (n as f32 - 2.0 * r).max(1.0)
+        };
+        let motion = match task {
+            // Closer than the background: more disparity.
+            Task::Stereo => (
+                -(config.disparity.1 + 4.0 + 16.0 * rng.uniform() as f32),
+                0.0,
+            ),
+            Task::Flow => (
+                sym(&mut rng, config.max_translation * 1.5),
+                sym(&mut rng, config.max_translation * 1.5),
+            ),
+        };
+        Piece {
+            src_centre: (
+                pick(&mut rng, src.width(), radii.0),
+                pick(&mut rng, src.height(), radii.1),
+            ),
+            centre1: (pick(&mut rng, w, radii.0), pick(&mut rng, h, radii.1)),
+            radii,
+            motion,
+        }
+    });
+    let mut px = vec![0f32; ch];
+    let mut frame = |k: usize| {
+        Image::from_fn(w, h, ch, |x, y, c| {
+            let (xf, yf) = (x as f32, y as f32);
+            if let Some(p) = piece.filter(|p| p.inside(xf, yf, k)) {
+                let (sx, sy) = p.source(xf, yf, k);
+                if c == 0 && !bilinear(src, sx, sy, &mut px) {
+                    px.iter_mut().for_each(|v| *v = 0.5);
+                }
+                return px[c];
+            }
+            if k == 0 {
+                return image.get(x, y, c);
+            }
+            if c == 0 {
+                let ok = inv
+                    .apply(xf, yf)
+                    .is_some_and(|(u, v)| bilinear(image, u, v, &mut px));
+                if !ok {
+                    px.iter_mut().for_each(|v| *v = 0.0);
+                }
+            }
+            px[c]
+        })
+        .expect("same size as the input")
+    };
+    let first = frame(0);
+    let second = frame(1);
+    let gc = match task {
+        Task::Stereo => 1,
+        Task::Flow => 2,
+    };
+    let inside_image =
+        |x: f32, y: f32| x >= 0.0 && y >= 0.0 && x <= (w - 1) as f32 && y <= (h - 1) as f32;
+    let gt = Image::from_fn(w, h, gc, |x, y, c| {
+        let (xf, yf) = (x as f32, y as f32);
+        let (u, v) = match piece.filter(|p| p.inside(xf, yf, 0)) {
+            Some(p) => (xf + p.motion.0, yf + p.motion.1),
+            None => match fwd.apply(xf, yf) {
+                Some((u, v)) if !piece.is_some_and(|p| p.inside(u, v, 1)) => (u, v),
+                _ => return f32::NAN, // hidden by the foreground in frame 2
+            },
+        };
+        if !inside_image(u, v) {
+            return f32::NAN;
+        }
+        match (task, c) {
+            (Task::Stereo, _) => xf - u,
+            (Task::Flow, 0) => u - xf,
+            (Task::Flow, _) => v - yf,
+        }
+    })
+    .expect("same size as the input");
+    Scene::from_images(name, task, first, second, Some(gt))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn texture(w: usize, h: usize) -> Image<f32> {
+        let n = Image::from_fn(w, h, 1, |x, y, _| crate::imgproc::noise(x, y, 0)).expect("size");
+        crate::imgproc::gaussian_blur(&n, 1.0)
+    }
+
+    /// The GT is exact: first-frame pixels equal the second frame at their correspondence.
+    fn check_exact(s: &Scene, tol: f32) -> usize {
+        let gt = s.gt.as_ref().expect("gt");
+        let mut px = vec![0f32; s.first.channels()];
+        let mut checked = 0;
+        for y in 2..s.height() - 2 {
+            for x in 2..s.width() - 2 {
+                let g = gt.pixel(x, y);
+                if !g[0].is_finite() {
+                    continue;
+                }
+                let (u, v) = match s.task {
+                    Task::Stereo => (x as f32 - g[0], y as f32),
+                    Task::Flow => (x as f32 + g[0], y as f32 + g[1]),
+                };
+                if !(2.0..(s.width() - 3) as f32).contains(&u)
+                    || !(2.0..(s.height() - 3) as f32).contains(&v)
+                {
+                    continue;
+                }
+                assert!(bilinear(&s.second, u, v, &mut px));
+                let a = s.first.get(x, y, 0);
+                assert!(
+                    (a - px[0]).abs() < tol,
+                    "({x},{y}) -> ({u},{v}): {a} vs {}",
+                    px[0]
+                );
+                checked += 1;
+            }
+        }
+        checked
+    }
+
+    #[test]
+    fn flow_pairs_have_exact_ground_truth_and_occlusions_masked() {
+        let img = texture(160, 120);
+        let src = texture(90, 70).map(|v| 1.0 - v);
+        for seed in 0..4 {
+            let s = synthetic_scene(
+                "syn",
+                Task::Flow,
+                &img,
+                Some(&src),
+                &SyntheticConfig::default(),
+                seed,
+            );
+            let n = check_exact(&s, 0.06);
+            assert!(n > 5000, "seed {seed}: only {n} pixels with GT checked");
+            let gt = s.gt.as_ref().expect("gt");
+            let nan = gt.as_slice().iter().filter(|v| v.is_nan()).count();
+            assert!(nan > 0, "some pixels leave the image or get occluded");
+        }
+    }
+
+    #[test]
+    fn stereo_pairs_are_horizontal_with_positive_disparity() {
+        let img = texture(200, 100);
+        let s = synthetic_scene(
+            "syn",
+            Task::Stereo,
+            &img,
+            None,
+            &SyntheticConfig::default(),
+            7,
+        );
+        assert!(check_exact(&s, 0.06) > 5000);
+        let gt = s.gt.as_ref().expect("gt");
+        assert_eq!(gt.channels(), 1);
+        let finite: Vec<f32> = gt
+            .as_slice()
+            .iter()
+            .copied()
+            .filter(|v| v.is_finite())
+            .collect();
+        assert!(finite.iter().all(|d| *d > 0.0), "disparities are positive");
+        let max = finite.iter().copied().fold(0.0f32, f32::max);
+        assert!(
+            max > 40.0,
+            "the foreground is closer than the background: {max}"
+        );
+        // Deterministic for a seed.
+        let again = synthetic_scene(
+            "syn",
+            Task::Stereo,
+            &img,
+            None,
+            &SyntheticConfig::default(),
+            7,
+        );
+        assert_eq!(again.second.as_slice(), s.second.as_slice());
+    }
+}
