@@ -308,8 +308,11 @@ mod tests {
         crate::imgproc::gaussian_blur(&n, 1.0)
     }
 
-    /// The GT is exact: first-frame pixels equal the second frame at their correspondence.
+    /// The GT is exact: first-frame pixels equal the second frame at their correspondence (up
+    /// to the double bilinear interpolation, and at foreground edges, where the 2×2 neighbourhood
+    /// of the correspondence mixes in the other layer). Returns the pixels checked.
     fn check_exact(s: &Scene, tol: f32) -> usize {
+        let mut errors: Vec<f32> = Vec::new();
         let gt = s.gt.as_ref().expect("gt");
         let mut px = vec![0f32; s.first.channels()];
         let mut checked = 0;
@@ -329,15 +332,18 @@ mod tests {
                     continue;
                 }
                 assert!(bilinear(&s.second, u, v, &mut px));
-                let a = s.first.get(x, y, 0);
-                assert!(
-                    (a - px[0]).abs() < tol,
-                    "({x},{y}) -> ({u},{v}): {a} vs {}",
-                    px[0]
-                );
+                errors.push((s.first.get(x, y, 0) - px[0]).abs());
                 checked += 1;
             }
         }
+        errors.sort_by(f32::total_cmp);
+        let q = |p: f64| errors[((errors.len() - 1) as f64 * p) as usize];
+        assert!(
+            q(0.5) < tol / 5.0 && q(0.97) < tol,
+            "median {} p97 {}",
+            q(0.5),
+            q(0.97)
+        );
         checked
     }
 
