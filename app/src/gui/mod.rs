@@ -395,16 +395,7 @@ impl ExplorerApp {
                 }
             }
         }
-        let done: Vec<(String, Result<Described, String>)> = self
-            .describing
-            .iter()
-            .filter_map(|(k, j)| match j.poll() {
-                Poll::Done(r) => Some((k.clone(), r)),
-                Poll::Running => None,
-            })
-            .collect();
-        for (k, r) in done {
-            self.describing.remove(&k);
+        for (k, r) in take_finished(&mut self.describing) {
             match r {
                 Ok(d) => {
                     #[cfg(feature = "rerun")]
@@ -420,16 +411,7 @@ impl ExplorerApp {
                 }
             }
         }
-        let done: Vec<(MatchKey, Result<Matched, String>)> = self
-            .matching
-            .iter()
-            .filter_map(|(k, j)| match j.poll() {
-                Poll::Done(r) => Some((k.clone(), r)),
-                Poll::Running => None,
-            })
-            .collect();
-        for (k, r) in done {
-            self.matching.remove(&k);
+        for (k, r) in take_finished(&mut self.matching) {
             match r {
                 Ok(m) => {
                     #[cfg(feature = "rerun")]
@@ -1403,6 +1385,23 @@ impl ExplorerApp {
     pub fn select_descriptors(&mut self, names: &[&str]) {
         self.selected_descriptors = names.iter().map(|s| s.to_string()).collect();
     }
+}
+
+/// Removes the finished jobs of `jobs` and returns their results.
+fn take_finished<K: Ord + Clone, T: Send + 'static>(
+    jobs: &mut BTreeMap<K, Job<T>>,
+) -> Vec<(K, Result<T, String>)> {
+    let done: Vec<(K, Result<T, String>)> = jobs
+        .iter()
+        .filter_map(|(k, j)| match j.poll() {
+            Poll::Done(r) => Some((k.clone(), r)),
+            Poll::Running => None,
+        })
+        .collect();
+    for (k, _) in &done {
+        jobs.remove(k);
+    }
+    done
 }
 
 fn match_id(k: &MatchKey) -> String {
