@@ -325,9 +325,12 @@ pub struct TripletsArgs {
     )]
     pub descriptors: Vec<String>,
     /// Weights for the learned descriptors: `PATH` (when one of sdc/tiny is listed) or
-    /// `sdc=PATH` / `tiny=PATH`; repeatable. Without weights they are untrained.
+    /// `sdc=PATH` / `tiny=PATH`; repeatable. Without: the shipped weights (tiny), else untrained.
     #[arg(long)]
     pub weights: Vec<String>,
+    /// Seeded random weights for sdc / tiny even where trained weights ship.
+    #[arg(long)]
+    pub untrained: bool,
     /// Inference implementation of sdc / tiny.
     #[arg(long, default_value = "fast", value_parser = parse_backend)]
     pub backend: InferenceBackend,

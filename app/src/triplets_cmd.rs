@@ -89,6 +89,7 @@ pub fn run(args: &TripletsArgs) -> Result<()> {
             name,
             &DescriptorOptions {
                 weights: weights.get(name).cloned(),
+                untrained: args.untrained && !weights.contains_key(name),
                 backend: args.backend,
                 ..DescriptorOptions::default()
             },
