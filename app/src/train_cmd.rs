@@ -66,6 +66,10 @@ pub struct TrainArgs {
     /// Replace an existing --out (without --resume).
     #[arg(long)]
     pub overwrite: bool,
+    /// burn backend: flex (CPU, default; deterministic for a seed) or wgpu (GPU; needs a build
+    /// with `--features wgpu`). burn-ndarray is not built: its backward pass is ≈ 70× slower.
+    #[arg(long, default_value = "flex")]
+    pub backend: String,
     /// Stream the loss and validation accuracy to Rerun.
     #[command(flatten)]
     pub rerun: crate::cli::RerunArgs,
@@ -227,7 +231,11 @@ pub fn run(args: &TrainArgs) -> Result<()> {
     };
     let names = |v: &[Scene]| v.iter().map(|s| s.name.clone()).collect::<Vec<_>>();
     let (train_names, val_names) = (names(&train), names(&val));
-    let mut run = TrainingRun::new(config.clone(), train, &val, &nn::default_device())?;
+    if args.backend == "ndarray" {
+        bail!("--backend ndarray is not built: its backward pass is about 70x slower than flex; use flex (CPU) or wgpu (GPU)");
+    }
+    let device = nn::device_by_name(&args.backend)?;
+    let mut run = TrainingRun::new(config.clone(), train, &val, &device)?;
     std::fs::create_dir_all(&args.out)
         .with_context(|| format!("creating {}", args.out.display()))?;
     let ckpt = args.out.join("checkpoint");
@@ -237,7 +245,7 @@ pub fn run(args: &TrainArgs) -> Result<()> {
         eprintln!("resumed at step {}", run.state.step);
     } else {
         let info = serde_json::json!({
-            "run": config, "data": args.data, "train_scenes": train_names, "validation_scenes": val_names,
+            "run": config, "backend": args.backend, "data": args.data, "train_scenes": train_names, "validation_scenes": val_names,
             "synthetic": args.synthetic, "photometric": args.photometric, "dataset_weights": args.dataset_weights,
             "command": std::env::args().collect::<Vec<_>>(),
         });
