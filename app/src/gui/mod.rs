@@ -148,6 +148,8 @@ pub struct ExplorerApp {
     pub errors: Vec<String>,
     /// Selected pixel of the first image (cost view).
     pub pixel: Option<(usize, usize)>,
+    /// Pixel under the pointer in the cost view's first image (shown live; a click pins it).
+    hover: Option<(usize, usize)>,
     xform: ViewXform,
     textures: BTreeMap<String, TextureHandle>,
     recent: Vec<SceneSource>,
@@ -214,6 +216,7 @@ impl ExplorerApp {
             failed: BTreeSet::new(),
             errors: Vec::new(),
             pixel: config.pixel,
+            hover: None,
             xform: ViewXform::default(),
             textures: BTreeMap::new(),
             recent: Vec::new(),
@@ -943,9 +946,9 @@ impl ExplorerApp {
         let t1 = self.texture(&ctx, "img:first", || widgets::to_u8(&scene.first));
         let t2 = self.texture(&ctx, "img:second", || widgets::to_u8(&scene.second));
         ui.label(
-            "Click a pixel in the first image: its matching costs for each computed descriptor.",
+            "Hover over the first image for a pixel's matching costs per computed descriptor; click to pin it.",
         );
-        let pixel = self.pixel;
+        let pixel = self.hover.or(self.pixel);
         let gt = pixel.and_then(|(x, y)| compute::gt_at(&scene, x, y));
         let max_disp = eval::default_max_disp(&scene);
         // Best match per descriptor.
@@ -999,6 +1002,14 @@ impl ExplorerApp {
                     {
                         self.pixel = Some(p);
                     }
+                }
+                let hovered = v.hovered_pixel();
+                if hovered != self.hover {
+                    self.hover = hovered;
+                    ui.ctx().request_repaint();
+                }
+                if let (Some((x, y)), Some(_)) = (self.pixel, hovered) {
+                    v.mark(ui, x as f32, y as f32, Color32::from_gray(150));
                 }
                 if let Some((x, y)) = pixel {
                     v.mark(ui, x as f32, y as f32, Color32::YELLOW);
