@@ -89,7 +89,7 @@ pub struct GuiArgs {
     #[arg(long, value_delimiter = ',', default_value = "census,tiny")]
     pub descriptors: Vec<String>,
     /// Comma-separated matchers ticked at start.
-    #[arg(long, value_delimiter = ',', default_value = "wta,sgm")]
+    #[arg(long, value_delimiter = ',', default_value = "wta,sgm,elas")]
     pub matchers: Vec<String>,
     /// Weights of a learned descriptor, `sdc=PATH` or `tiny=PATH`; repeatable.
     #[arg(long)]
@@ -285,7 +285,7 @@ pub struct EvalArgs {
     pub max_disp: Option<usize>,
     #[command(flatten)]
     pub descriptor: DescriptorArgs,
-    /// Matcher: wta or sgm (stereo).
+    /// Matcher: wta, sgm or elas (stereo).
     #[arg(long, default_value = "wta")]
     pub matcher: String,
     /// With --data: comma-separated matchers for a matcher x descriptor table.

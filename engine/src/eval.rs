@@ -119,15 +119,18 @@ pub enum StereoMatcher {
     Wta,
     /// Semi-global matching with the reference implementation's defaults ([`sgm_stereo`]).
     Sgm,
+    /// ELAS with libelas' MIDDLEBURY setting ([`crate::matching::elas_stereo`]).
+    Elas,
 }
 
 impl StereoMatcher {
-    pub const NAMES: &'static str = "wta, sgm";
+    pub const NAMES: &'static str = "wta, sgm, elas";
 
     pub fn from_name(name: &str) -> Result<Self, EvalError> {
         match name {
             "wta" => Ok(Self::Wta),
             "sgm" => Ok(Self::Sgm),
+            "elas" => Ok(Self::Elas),
             other => Err(EvalError::UnknownMatcher(
                 other.to_string(),
                 Task::Stereo,
@@ -140,6 +143,7 @@ impl StereoMatcher {
         match self {
             Self::Wta => "wta",
             Self::Sgm => "sgm",
+            Self::Elas => "elas",
         }
     }
 }
@@ -247,6 +251,17 @@ pub fn match_stereo(
                 ..SgmConfig::default()
             },
         )?,
+        StereoMatcher::Elas => {
+            crate::matching::elas_stereo(
+                left,
+                right,
+                &crate::matching::ElasConfig {
+                    disp_max: max_disp,
+                    ..crate::matching::ElasConfig::middlebury()
+                },
+            )?
+            .disparity
+        }
     })
 }
 

@@ -26,7 +26,7 @@ use widgets::{image_view, ViewXform};
 /// Every descriptor the app offers, in menu order.
 pub const DESCRIPTORS: &[&str] = &["sdc", "tiny", "census", "brief", "sift", "daisy", "sobel"];
 /// Stereo matchers (flow matchers arrive with CPM / FlowFields++).
-pub const STEREO_MATCHERS: &[&str] = &["wta", "sgm"];
+pub const STEREO_MATCHERS: &[&str] = &["wta", "sgm", "elas"];
 
 /// Colours per descriptor, used consistently in plots and markers.
 pub fn descriptor_colour(name: &str) -> Color32 {
@@ -110,7 +110,7 @@ impl Default for AppConfig {
         Self {
             source: SceneSource::Sample,
             descriptors: vec!["census".into(), "tiny".into()],
-            matchers: vec!["wta".into(), "sgm".into()],
+            matchers: vec!["wta".into(), "sgm".into(), "elas".into()],
             weights: BTreeMap::new(),
             compute_on_start: false,
             pixel: None,
@@ -761,7 +761,7 @@ impl ExplorerApp {
                 }
             }
         }
-        ui.label(RichText::new("ELAS, CPM, FlowFields++: not yet").weak());
+        ui.label(RichText::new("flow (CPM, FlowFields++): not yet").weak());
         ui.separator();
         ui.horizontal(|ui| {
             let enabled = self.scene.is_some() && !self.selected_descriptors.is_empty();

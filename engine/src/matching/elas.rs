@@ -1,0 +1,842 @@
+//! ELAS (Geiger, Roser & Urtasun, ACCV 2010; after libelas): robust support points on a grid,
+//! their Delaunay triangulation as a piecewise-planar disparity prior, dense matching under the
+//! generative model (descriptor cost weighted by `beta`, prior `gamma + exp(-(d-mu)²/2σ²)`
+//! within `sradius` of the plane, plus the disparities of nearby support points), left-right
+//! consistency, speckle removal, gap interpolation and median / adaptive-mean filtering.
+//!
+//! Any descriptor works: costs are its distance, scaled so that the 95th percentile of costs
+//! between random pixel pairs is 1000 — the range of libelas' 16-byte Sobel L1 costs that
+//! `beta` is tuned for.
+
+use crate::descriptor::FeatureMap;
+use crate::image::Image;
+use crate::imgproc::Rng;
+
+use super::MatchError;
+
+/// ELAS parameters (libelas names; defaults = [`ElasConfig::middlebury`]).
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct ElasConfig {
+    /// Smallest disparity searched.
+    pub disp_min: usize,
+    /// Largest disparity searched.
+    pub disp_max: usize,
+    /// A support point's best cost must be below this fraction of its second best.
+    pub support_threshold: f32,
+    /// Grid step (pixels) of the support-point candidates.
+    pub candidate_stepsize: usize,
+    /// Half-size of the window checked for consistent support points.
+    pub incon_window_size: usize,
+    /// Largest disparity difference of a consistent neighbour.
+    pub incon_threshold: f32,
+    /// Consistent neighbours a support point needs to be kept.
+    pub incon_min_support: usize,
+    /// Add support points at the image corners (extrapolated from the nearest one).
+    pub add_corners: bool,
+    /// Cell size (pixels) of the grid of candidate disparities.
+    pub grid_size: usize,
+    /// Weight of the descriptor cost in the energy.
+    pub beta: f32,
+    /// Uniform part of the prior.
+    pub gamma: f32,
+    /// Width of the Gaussian part of the prior (disparities).
+    pub sigma: f32,
+    /// Disparities around the plane searched for every pixel.
+    pub sradius: f32,
+    /// Largest left-right disparity difference kept.
+    pub lr_threshold: f32,
+    /// Disparity difference within a speckle segment.
+    pub speckle_sim_threshold: f32,
+    /// Segments smaller than this (pixels) are removed.
+    pub speckle_size: usize,
+    /// Gaps up to this width are interpolated (row- then column-wise).
+    pub ipol_gap_width: usize,
+    /// 3×3 median filter of the result.
+    pub filter_median: bool,
+    /// Adaptive (edge-preserving) mean filter of the result.
+    pub filter_adaptive_mean: bool,
+}
+
+impl ElasConfig {
+    /// libelas' MIDDLEBURY setting (the paper's): dense output with interpolation.
+    pub fn middlebury() -> Self {
+        Self {
+            disp_min: 0,
+            disp_max: 255,
+            support_threshold: 0.95,
+            candidate_stepsize: 5,
+            incon_window_size: 5,
+            incon_threshold: 5.0,
+            incon_min_support: 5,
+            add_corners: true,
+            grid_size: 20,
+            beta: 0.02,
+            gamma: 5.0,
+            sigma: 1.0,
+            sradius: 3.0,
+            lr_threshold: 2.0,
+            speckle_sim_threshold: 1.0,
+            speckle_size: 200,
+            ipol_gap_width: 5000,
+            filter_median: true,
+            filter_adaptive_mean: false,
+        }
+    }
+
+    /// libelas' ROBOTICS setting: fewer, safer matches, small gaps only.
+    pub fn robotics() -> Self {
+        Self {
+            support_threshold: 0.85,
+            add_corners: false,
+            gamma: 3.0,
+            sradius: 2.0,
+            ipol_gap_width: 3,
+            filter_median: false,
+            filter_adaptive_mean: true,
+            ..Self::middlebury()
+        }
+    }
+
+    /// Presets by name: `middlebury`, `robotics`.
+    pub fn preset(name: &str) -> Option<Self> {
+        match name {
+            "middlebury" => Some(Self::middlebury()),
+            "robotics" => Some(Self::robotics()),
+            _ => None,
+        }
+    }
+}
+
+impl Default for ElasConfig {
+    fn default() -> Self {
+        Self::middlebury()
+    }
+}
+
+/// A support point: pixel `(x, y)` of the left image with disparity `d`.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SupportPoint {
+    pub x: f32,
+    pub y: f32,
+    pub d: f32,
+}
+
+/// What ELAS produced, with its intermediate results for inspection.
+#[derive(Debug, Clone)]
+pub struct ElasOutput {
+    /// Left disparity (NaN = none).
+    pub disparity: Image<f32>,
+    pub support: Vec<SupportPoint>,
+    /// Vertex indices into `support`, three per triangle.
+    pub triangles: Vec<[usize; 3]>,
+    /// Set when the image had too little texture for the support-point prior and ELAS fell
+    /// back (no plane prior; support-point and grid candidates only).
+    pub fallback: Option<String>,
+}
+
+struct Costs<'a> {
+    left: &'a FeatureMap,
+    right: &'a FeatureMap,
+    scale: f32,
+}
+
+impl Costs<'_> {
+    /// Cost of left `(x, y)` at disparity `d` (left→right), or of right `(x, y)` (right→left).
+    #[inline]
+    fn at(&self, x: usize, y: usize, d: usize, from_right: bool) -> Option<f32> {
+        if from_right {
+            let xl = x + d;
+            (xl < self.left.width())
+                .then(|| self.right.distance_to((x, y), self.left, (xl, y)) * self.scale)
+        } else {
+            (d <= x).then(|| self.left.distance_to((x, y), self.right, (x - d, y)) * self.scale)
+        }
+    }
+}
+
+fn cost_scale(left: &FeatureMap, right: &FeatureMap) -> f32 {
+    let mut rng = Rng::new(0xE1A5);
+    let (w, h) = (left.width(), left.height());
+    let mut v: Vec<f32> = (0..2000)
+        .map(|_| {
+            left.distance_to(
+                (rng.below(w), rng.below(h)),
+                right,
+                (rng.below(w), rng.below(h)),
+            )
+        })
+        .filter(|c| c.is_finite())
+        .collect();
+    if v.is_empty() {
+        return 1.0;
+    }
+    v.sort_by(f32::total_cmp);
+    let p95 = v[(v.len() - 1) * 95 / 100];
+    if p95 > 0.0 {
+        1000.0 / p95
+    } else {
+        1.0
+    }
+}
+
+/// Best disparity of one pixel if it is unique enough (`best < threshold * second`).
+fn unique_match(
+    c: &Costs<'_>,
+    x: usize,
+    y: usize,
+    cfg: &ElasConfig,
+    from_right: bool,
+) -> Option<usize> {
+    let (mut best, mut second, mut arg) = (f32::INFINITY, f32::INFINITY, None);
+    for d in cfg.disp_min..=cfg.disp_max {
+        let Some(v) = c.at(x, y, d, from_right) else {
+            continue;
+        };
+        if v < best {
+            second = best;
+            best = v;
+            arg = Some(d);
+        } else if v < second {
+            second = v;
+        }
+    }
+    // As libelas: the runner-up is any other disparity (adjacent ones included).
+    (best < cfg.support_threshold * second)
+        .then_some(arg)
+        .flatten()
+}
+
+/// Support points: unique matches on the candidate grid that survive the left-right check and
+/// have enough consistent neighbours.
+pub fn support_points(
+    left: &FeatureMap,
+    right: &FeatureMap,
+    cfg: &ElasConfig,
+) -> Vec<SupportPoint> {
+    use rayon::prelude::*;
+    let c = Costs {
+        left,
+        right,
+        scale: 1.0,
+    };
+    let (w, h) = (left.width(), left.height());
+    let step = cfg.candidate_stepsize.max(1);
+    let rows: Vec<usize> = (step..h.saturating_sub(step)).step_by(step).collect();
+    let grid: Vec<(usize, usize, f32)> = rows
+        .par_iter()
+        .flat_map_iter(|&y| {
+            let c = &c;
+            (step..w.saturating_sub(step))
+                .step_by(step)
+                .filter_map(move |x| {
+                    let d = unique_match(c, x, y, cfg, false)?;
+                    let back = unique_match(c, x - d, y, cfg, true)?;
+                    ((d as f32 - back as f32).abs() <= cfg.lr_threshold).then_some((x, y, d as f32))
+                })
+        })
+        .collect();
+    // Consistency: neighbours on the candidate grid within the window with similar disparity.
+    let (gw, gh) = (w / step + 1, h / step + 1);
+    let mut cell = vec![f32::NAN; gw * gh];
+    for &(x, y, d) in &grid {
+        cell[(y / step) * gw + x / step] = d;
+    }
+    let r = cfg.incon_window_size as isize;
+    grid.into_iter()
+        .filter(|&(x, y, d)| {
+            let (cx, cy) = ((x / step) as isize, (y / step) as isize);
+            let mut n = 0;
+            for dy in -r..=r {
+                for dx in -r..=r {
+                    let (u, v) = (cx + dx, cy + dy);
+                    if (dx, dy) == (0, 0) || u < 0 || v < 0 || u as usize >= gw || v as usize >= gh
+                    {
+                        continue;
+                    }
+                    let e = cell[v as usize * gw + u as usize];
+                    if e.is_finite() && (e - d).abs() <= cfg.incon_threshold {
+                        n += 1;
+                    }
+                }
+            }
+            n >= cfg.incon_min_support
+        })
+        .map(|(x, y, d)| SupportPoint {
+            x: x as f32,
+            y: y as f32,
+            d,
+        })
+        .collect()
+}
+
+/// Adds the four image corners with the disparity of the nearest support point.
+fn add_corners(support: &mut Vec<SupportPoint>, w: usize, h: usize) {
+    if support.is_empty() {
+        return;
+    }
+    let corners = [
+        (0.0, 0.0),
+        ((w - 1) as f32, 0.0),
+        (0.0, (h - 1) as f32),
+        ((w - 1) as f32, (h - 1) as f32),
+    ];
+    for (x, y) in corners {
+        let near = support
+            .iter()
+            .min_by(|a, b| {
+                let da = (a.x - x).powi(2) + (a.y - y).powi(2);
+                let db = (b.x - x).powi(2) + (b.y - y).powi(2);
+                da.total_cmp(&db)
+            })
+            .map_or(0.0, |p| p.d);
+        support.push(SupportPoint { x, y, d: near });
+    }
+}
+
+/// Delaunay triangles of the support points (vertex indices).
+pub fn triangulate(support: &[SupportPoint]) -> Vec<[usize; 3]> {
+    let pts: Vec<delaunator::Point> = support
+        .iter()
+        .map(|p| delaunator::Point {
+            x: f64::from(p.x),
+            y: f64::from(p.y),
+        })
+        .collect();
+    let t = delaunator::triangulate(&pts);
+    t.triangles
+        .chunks_exact(3)
+        .map(|c| [c[0], c[1], c[2]])
+        .collect()
+}
+
+/// The plane `d = a x + b y + c` through a triangle's vertices (`None` if degenerate).
+fn plane(p: [SupportPoint; 3]) -> Option<[f32; 3]> {
+    let (x1, y1, x2, y2) = (
+        p[1].x - p[0].x,
+        p[1].y - p[0].y,
+        p[2].x - p[0].x,
+        p[2].y - p[0].y,
+    );
+    let det = x1 * y2 - x2 * y1;
+    if det.abs() < 1e-6 {
+        return None;
+    }
+    let (d1, d2) = (p[1].d - p[0].d, p[2].d - p[0].d);
+    let a = (d1 * y2 - d2 * y1) / det;
+    let b = (x1 * d2 - x2 * d1) / det;
+    Some([a, b, p[0].d - a * p[0].x - b * p[0].y])
+}
+
+/// Per-pixel plane prior: each pixel inside a triangle gets its plane's disparity (NaN outside).
+pub fn plane_prior(
+    support: &[SupportPoint],
+    triangles: &[[usize; 3]],
+    w: usize,
+    h: usize,
+) -> Image<f32> {
+    let mut mu = vec![f32::NAN; w * h];
+    for t in triangles {
+        let p = [support[t[0]], support[t[1]], support[t[2]]];
+        let Some([a, b, c]) = plane(p) else { continue };
+        let (x0, x1) = (
+            p.iter().map(|q| q.x).fold(f32::INFINITY, f32::min),
+            p.iter().map(|q| q.x).fold(f32::NEG_INFINITY, f32::max),
+        );
+        let (y0, y1) = (
+            p.iter().map(|q| q.y).fold(f32::INFINITY, f32::min),
+            p.iter().map(|q| q.y).fold(f32::NEG_INFINITY, f32::max),
+        );
+        let edge = |a: SupportPoint, b: SupportPoint, x: f32, y: f32| {
+            (b.x - a.x) * (y - a.y) - (b.y - a.y) * (x - a.x)
+        };
+        let area = edge(p[0], p[1], p[2].x, p[2].y);
+        for y in (y0.max(0.0).ceil() as usize)..=(y1.min((h - 1) as f32).floor() as usize) {
+            for x in (x0.max(0.0).ceil() as usize)..=(x1.min((w - 1) as f32).floor() as usize) {
+                let (xf, yf) = (x as f32, y as f32);
+                let e = [
+                    edge(p[0], p[1], xf, yf),
+                    edge(p[1], p[2], xf, yf),
+                    edge(p[2], p[0], xf, yf),
+                ];
+                let inside = e.iter().all(|v| v * area >= -1e-3 * area.abs());
+                if inside {
+                    mu[y * w + x] = a * xf + b * yf + c;
+                }
+            }
+        }
+    }
+    Image::from_vec(w, h, 1, mu).expect("w * h values")
+}
+
+/// Candidate disparities per grid cell: support-point disparities (±1) in the cell and its
+/// 8 neighbours.
+fn candidate_grid(
+    support: &[SupportPoint],
+    w: usize,
+    h: usize,
+    cfg: &ElasConfig,
+) -> (usize, Vec<Vec<usize>>) {
+    let g = cfg.grid_size.max(1);
+    let (gw, gh) = (w.div_ceil(g), h.div_ceil(g));
+    let mut sets = vec![std::collections::BTreeSet::new(); gw * gh];
+    for p in support {
+        let (cx, cy) = (
+            (p.x as usize / g).min(gw - 1) as isize,
+            (p.y as usize / g).min(gh - 1) as isize,
+        );
+        for dy in -1..=1 {
+            for dx in -1..=1 {
+                let (u, v) = (cx + dx, cy + dy);
+                if u < 0 || v < 0 || u as usize >= gw || v as usize >= gh {
+                    continue;
+                }
+                let d = p.d.round() as isize;
+                for dd in d - 1..=d + 1 {
+                    if dd >= cfg.disp_min as isize && dd <= cfg.disp_max as isize {
+                        sets[v as usize * gw + u as usize].insert(dd as usize);
+                    }
+                }
+            }
+        }
+    }
+    (
+        gw,
+        sets.into_iter().map(|s| s.into_iter().collect()).collect(),
+    )
+}
+
+/// Dense matching of one image under the prior (`from_right`: the right image's disparities).
+fn dense(
+    c: &Costs<'_>,
+    mu: &Image<f32>,
+    grid: &(usize, Vec<Vec<usize>>),
+    cfg: &ElasConfig,
+    from_right: bool,
+) -> Image<f32> {
+    use rayon::prelude::*;
+    let (w, h) = mu.size();
+    let g = cfg.grid_size.max(1);
+    let two_s2 = 2.0 * cfg.sigma * cfg.sigma;
+    let log_gamma = cfg.gamma.max(1e-6).ln();
+    let mut out = vec![f32::NAN; w * h];
+    out.par_chunks_mut(w).enumerate().for_each(|(y, row)| {
+        let mut cands: Vec<usize> = Vec::new();
+        for (x, o) in row.iter_mut().enumerate() {
+            cands.clear();
+            let m = mu.get(x, y, 0);
+            if m.is_finite() {
+                let lo = (m - cfg.sradius).floor().max(cfg.disp_min as f32) as usize;
+                let hi = (m + cfg.sradius).ceil().min(cfg.disp_max as f32);
+                if hi >= lo as f32 {
+                    cands.extend(lo..=hi as usize);
+                }
+            }
+            cands.extend_from_slice(&grid.1[(y / g) * grid.0 + x / g]);
+            let mut best = (f32::INFINITY, f32::NAN);
+            for &d in &cands {
+                let Some(cost) = c.at(x, y, d, from_right) else {
+                    continue;
+                };
+                let prior = if m.is_finite() && (d as f32 - m).abs() <= cfg.sradius {
+                    (cfg.gamma + (-(d as f32 - m).powi(2) / two_s2).exp()).ln()
+                } else {
+                    log_gamma
+                };
+                let e = cfg.beta * cost - prior;
+                if e < best.0 {
+                    best = (e, d as f32);
+                }
+            }
+            *o = best.1;
+        }
+    });
+    Image::from_vec(w, h, 1, out).expect("w * h values")
+}
+
+fn left_right(left: &mut Image<f32>, right: &Image<f32>, threshold: f32) {
+    let w = left.width();
+    for y in 0..left.height() {
+        for x in 0..w {
+            let d = left.get(x, y, 0);
+            if !d.is_finite() {
+                continue;
+            }
+            let xr = x as f32 - d;
+            let ok = xr >= 0.0 && {
+                let r = right.get((xr.round() as usize).min(w - 1), y, 0);
+                r.is_finite() && (r - d).abs() <= threshold
+            };
+            if !ok {
+                left.set(x, y, 0, f32::NAN);
+            }
+        }
+    }
+}
+
+/// Removes connected segments (4-neighbours within `sim`) smaller than `size` pixels.
+pub fn remove_speckles(img: &mut Image<f32>, sim: f32, size: usize) {
+    let (w, h) = img.size();
+    let mut label = vec![usize::MAX; w * h];
+    let mut stack = Vec::new();
+    let mut members = Vec::new();
+    for start in 0..w * h {
+        if label[start] != usize::MAX || !img.as_slice()[start].is_finite() {
+            continue;
+        }
+        label[start] = start;
+        stack.push(start);
+        members.clear();
+        while let Some(i) = stack.pop() {
+            members.push(i);
+            let (x, y) = (i % w, i / w);
+            let d = img.as_slice()[i];
+            let mut visit = |j: usize| {
+                let e = img.as_slice()[j];
+                if label[j] == usize::MAX && e.is_finite() && (e - d).abs() <= sim {
+                    label[j] = start;
+                    stack.push(j);
+                }
+            };
+            if x > 0 {
+                visit(i - 1);
+            }
+            if x + 1 < w {
+                visit(i + 1);
+            }
+            if y > 0 {
+                visit(i - w);
+            }
+            if y + 1 < h {
+                visit(i + w);
+            }
+        }
+        if members.len() < size {
+            for &i in &members {
+                img.as_mut_slice()[i] = f32::NAN;
+            }
+        }
+    }
+}
+
+/// Fills gaps up to `max_gap` along rows, then columns: with the mean of both ends when they
+/// agree within 3 px, else with the smaller (background) one, as libelas.
+pub fn interpolate_gaps(img: &mut Image<f32>, max_gap: usize) {
+    let (w, h) = img.size();
+    let fill = |line: &mut [f32]| {
+        let n = line.len();
+        let mut i = 0;
+        while i < n {
+            if line[i].is_finite() {
+                i += 1;
+                continue;
+            }
+            let start = i;
+            while i < n && !line[i].is_finite() {
+                i += 1;
+            }
+            if start == 0 || i == n || i - start > max_gap {
+                continue;
+            }
+            let (a, b) = (line[start - 1], line[i]);
+            let v = if (a - b).abs() < 3.0 {
+                (a + b) / 2.0
+            } else {
+                a.min(b)
+            };
+            line[start..i].iter_mut().for_each(|p| *p = v);
+        }
+    };
+    for y in 0..h {
+        let row = &mut img.as_mut_slice()[y * w..(y + 1) * w];
+        fill(row);
+    }
+    let mut col = vec![0f32; h];
+    for x in 0..w {
+        for (y, c) in col.iter_mut().enumerate() {
+            *c = img.get(x, y, 0);
+        }
+        fill(&mut col);
+        for (y, c) in col.iter().enumerate() {
+            img.set(x, y, 0, *c);
+        }
+    }
+}
+
+fn median3(img: &Image<f32>) -> Image<f32> {
+    let (w, h) = img.size();
+    Image::from_fn(w, h, 1, |x, y, _| {
+        let c = img.get(x, y, 0);
+        if !c.is_finite() {
+            return c;
+        }
+        let mut v: Vec<f32> = Vec::with_capacity(9);
+        for yy in y.saturating_sub(1)..(y + 2).min(h) {
+            for xx in x.saturating_sub(1)..(x + 2).min(w) {
+                let s = img.get(xx, yy, 0);
+                if s.is_finite() {
+                    v.push(s);
+                }
+            }
+        }
+        v.sort_by(f32::total_cmp);
+        v[v.len() / 2]
+    })
+    .expect("same size")
+}
+
+/// Edge-preserving mean: neighbours within 2 px of the centre's disparity, 5×5.
+fn adaptive_mean(img: &Image<f32>) -> Image<f32> {
+    let (w, h) = img.size();
+    Image::from_fn(w, h, 1, |x, y, _| {
+        let c = img.get(x, y, 0);
+        if !c.is_finite() {
+            return c;
+        }
+        let (mut s, mut n) = (0.0, 0.0);
+        for yy in y.saturating_sub(2)..(y + 3).min(h) {
+            for xx in x.saturating_sub(2)..(x + 3).min(w) {
+                let v = img.get(xx, yy, 0);
+                if v.is_finite() && (v - c).abs() <= 2.0 {
+                    s += v;
+                    n += 1.0;
+                }
+            }
+        }
+        s / n
+    })
+    .expect("same size")
+}
+
+/// ELAS on two feature maps of the same descriptor (`x_right = x_left - d`).
+pub fn elas_stereo(
+    left: &FeatureMap,
+    right: &FeatureMap,
+    config: &ElasConfig,
+) -> Result<ElasOutput, MatchError> {
+    if left.width() != right.width() || left.height() != right.height() || left.dim() != right.dim()
+    {
+        return Err(MatchError::Incompatible(
+            "image sizes or descriptor dimensions".into(),
+        ));
+    }
+    let (w, h) = (left.width(), left.height());
+    if config.disp_max < config.disp_min || w < 2 || h < 2 {
+        return Err(MatchError::InvalidParameter {
+            name: "disp_max",
+            message: format!(
+                "range {}..={} on a {w}x{h} image",
+                config.disp_min, config.disp_max
+            ),
+        });
+    }
+    let cfg = ElasConfig {
+        disp_max: config.disp_max.min(w - 1),
+        ..*config
+    };
+    let c = Costs {
+        left,
+        right,
+        scale: cost_scale(left, right),
+    };
+    let mut support = support_points(left, right, &cfg);
+    let mut fallback = None;
+    if support.len() < 3 {
+        fallback = Some(format!(
+            "only {} support point(s): too little texture for the plane prior; matched with the uniform prior over the full range",
+            support.len()
+        ));
+    }
+    if cfg.add_corners {
+        add_corners(&mut support, w, h);
+    }
+    let triangles = if support.len() >= 3 && fallback.is_none() {
+        triangulate(&support)
+    } else {
+        Vec::new()
+    };
+    let mu_l = plane_prior(&support, &triangles, w, h);
+    // The right image's prior: the same support points seen from the right (x - d).
+    let support_r: Vec<SupportPoint> = support
+        .iter()
+        .map(|p| SupportPoint {
+            x: (p.x - p.d).max(0.0),
+            ..*p
+        })
+        .collect();
+    let tri_r = if triangles.is_empty() {
+        Vec::new()
+    } else {
+        triangulate(&support_r)
+    };
+    let mu_r = plane_prior(&support_r, &tri_r, w, h);
+    let full: Vec<usize> = (cfg.disp_min..=cfg.disp_max).collect();
+    let (grid_l, grid_r) = if fallback.is_some() {
+        let g = cfg.grid_size.max(1);
+        let n = w.div_ceil(g) * h.div_ceil(g);
+        (
+            (w.div_ceil(g), vec![full.clone(); n]),
+            (w.div_ceil(g), vec![full; n]),
+        )
+    } else {
+        (
+            candidate_grid(&support, w, h, &cfg),
+            candidate_grid(&support_r, w, h, &cfg),
+        )
+    };
+    let mut dl = dense(&c, &mu_l, &grid_l, &cfg, false);
+    let dr = dense(&c, &mu_r, &grid_r, &cfg, true);
+    left_right(&mut dl, &dr, cfg.lr_threshold);
+    remove_speckles(&mut dl, cfg.speckle_sim_threshold, cfg.speckle_size);
+    interpolate_gaps(&mut dl, cfg.ipol_gap_width);
+    if cfg.filter_adaptive_mean {
+        dl = adaptive_mean(&dl);
+    }
+    if cfg.filter_median {
+        dl = median3(&dl);
+    }
+    Ok(ElasOutput {
+        disparity: dl,
+        support,
+        triangles,
+        fallback,
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::descriptor::{Census, Descriptor, SobelElas};
+
+    /// A textured slanted plane: d(x, y) = 8 + 0.04 x + 0.02 y; the right image is the left one
+    /// warped by it.
+    fn planar_scene(w: usize, h: usize) -> (Image<f32>, Image<f32>, Image<f32>) {
+        let tex = |x: f32, y: f32| {
+            let n = |u: f32, v: f32| crate::imgproc::noise(u as usize, v as usize, 0);
+            // Bilinear white noise at 1/2 scale: texture with some smoothness.
+            let (u, v) = (x / 2.0, y / 2.0);
+            let (u0, v0) = (u.floor(), v.floor());
+            let (fu, fv) = (u - u0, v - v0);
+            (n(u0, v0) * (1.0 - fu) + n(u0 + 1.0, v0) * fu) * (1.0 - fv)
+                + (n(u0, v0 + 1.0) * (1.0 - fu) + n(u0 + 1.0, v0 + 1.0) * fu) * fv
+        };
+        let disp = |x: f32, y: f32| 8.0 + 0.04 * x + 0.02 * y;
+        let left =
+            Image::from_fn(w, h, 1, |x, y, _| tex(x as f32 + 100.0, y as f32)).expect("size");
+        // Right pixel xr sees left x with x - d(x) = xr; solve x = (xr + 8 + 0.02 y) / 0.96.
+        let right = Image::from_fn(w, h, 1, |xr, y, _| {
+            let x = (xr as f32 + 8.0 + 0.02 * y as f32) / 0.96;
+            tex(x + 100.0, y as f32)
+        })
+        .expect("size");
+        let gt = Image::from_fn(w, h, 1, |x, y, _| disp(x as f32, y as f32)).expect("size");
+        (left, right, gt)
+    }
+
+    fn epe(est: &Image<f32>, gt: &Image<f32>, margin: usize) -> (f32, f32) {
+        let (w, h) = gt.size();
+        let (mut s, mut n, mut total) = (0.0f32, 0.0f32, 0.0f32);
+        for y in margin..h - margin {
+            for x in margin + 20..w - margin {
+                total += 1.0;
+                let e = est.get(x, y, 0);
+                if e.is_finite() {
+                    s += (e - gt.get(x, y, 0)).abs();
+                    n += 1.0;
+                }
+            }
+        }
+        (s / n.max(1.0), n / total)
+    }
+
+    #[test]
+    fn support_points_and_plane_prior_recover_a_slanted_plane() {
+        let (l, r, gt) = planar_scene(160, 120);
+        let c = Census::default();
+        let (fl, fr) = (c.describe(&l).expect("l"), c.describe(&r).expect("r"));
+        let cfg = ElasConfig {
+            disp_max: 32,
+            ..ElasConfig::middlebury()
+        };
+        let s = support_points(&fl, &fr, &cfg);
+        assert!(s.len() > 100, "{} support points", s.len());
+        let bad = s
+            .iter()
+            .filter(|p| (p.d - gt.get(p.x as usize, p.y as usize, 0)).abs() > 1.0)
+            .count();
+        assert!(
+            bad * 20 < s.len(),
+            "{bad} of {} support points off by > 1 px",
+            s.len()
+        );
+        let tri = triangulate(&s);
+        assert!(
+            tri.len() > s.len(),
+            "{} triangles for {} points",
+            tri.len(),
+            s.len()
+        );
+        let mu = plane_prior(&s, &tri, 160, 120);
+        let (e, density) = epe(&mu, &gt, 10);
+        assert!(e < 0.5 && density > 0.9, "prior EPE {e}, covered {density}");
+    }
+
+    #[test]
+    fn elas_is_accurate_on_a_planar_scene_with_any_descriptor() {
+        let (l, r, gt) = planar_scene(160, 120);
+        for d in [&Census::default() as &dyn Descriptor, &SobelElas] {
+            let (fl, fr) = (d.describe(&l).expect("l"), d.describe(&r).expect("r"));
+            for cfg in [ElasConfig::middlebury(), ElasConfig::robotics()] {
+                let out = elas_stereo(
+                    &fl,
+                    &fr,
+                    &ElasConfig {
+                        disp_max: 32,
+                        ..cfg
+                    },
+                )
+                .expect("elas");
+                assert!(out.fallback.is_none());
+                let (e, density) = epe(&out.disparity, &gt, 6);
+                assert!(
+                    e < 0.5 && density > 0.8,
+                    "{}: EPE {e}, density {density}",
+                    d.name()
+                );
+            }
+        }
+    }
+
+    #[test]
+    fn a_textureless_pair_falls_back_instead_of_failing() {
+        let flat = Image::filled(80, 60, 1, 0.5f32).expect("size");
+        let f = SobelElas.describe(&flat).expect("sobel");
+        let out = elas_stereo(
+            &f,
+            &f,
+            &ElasConfig {
+                disp_max: 16,
+                ..ElasConfig::middlebury()
+            },
+        )
+        .expect("no error");
+        assert!(out
+            .fallback
+            .as_deref()
+            .is_some_and(|m| m.contains("support point")));
+        assert_eq!(out.disparity.size(), (80, 60));
+    }
+
+    #[test]
+    fn speckles_and_gaps() {
+        let mut img = Image::filled(20, 10, 1, 5.0f32).expect("size");
+        img.set(3, 3, 0, 40.0); // a 1-pixel speckle
+        for x in 8..11 {
+            img.set(x, 5, 0, f32::NAN); // a 3-pixel gap
+        }
+        remove_speckles(&mut img, 1.0, 4);
+        assert!(img.get(3, 3, 0).is_nan());
+        interpolate_gaps(&mut img, 5);
+        assert_eq!(img.get(9, 5, 0), 5.0);
+        assert!(img.as_slice().iter().all(|v| v.is_finite()));
+    }
+}
