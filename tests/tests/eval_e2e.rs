@@ -361,3 +361,16 @@ fn sgm_beats_wta_on_the_sample() {
     assert!(s < w, "SGM bad3_all {s} vs WTA {w}");
     assert!(num(&sgm, "density") > num(&wta, "density"));
 }
+
+#[test]
+fn elas_on_the_sample_beats_wta_and_is_dense() {
+    let wta = json(&sdc(["eval", "--matcher", "wta", "--json"]));
+    let elas = json(&sdc(["eval", "--matcher", "elas", "--json"]));
+    assert_eq!(elas["matcher"], "elas");
+    // Measured: census + ELAS 13.5 % bad3_all at 93 % density vs WTA 42.8 % at 66 %.
+    assert!(
+        num(&elas, "bad3_all") < num(&wta, "bad3_all") / 2.0,
+        "{elas}"
+    );
+    assert!(num(&elas, "density") > 90.0, "{elas}");
+}
