@@ -159,20 +159,40 @@ fn cost_volume(left: &FeatureMap, right: &FeatureMap, nd: usize, scale: f32) -> 
 }
 
 /// One path step: `out[d] = c[d] + min(prev[d], prev[d±1] + p1, min(prev) + p2) - min(prev)`.
+/// Branch-free over the inner disparities so the compiler vectorises it.
 #[inline]
 fn step(c: &[u16], prev: &[u16], out: &mut [u16], p1: u16, p2: u16) {
     let nd = c.len();
-    let mn = prev.iter().copied().min().unwrap_or(0);
+    let mn = prev.iter().copied().fold(u16::MAX, u16::min);
     let jump = mn.saturating_add(p2);
-    for d in 0..nd {
-        let mut v = prev[d].min(jump);
-        if d > 0 {
-            v = v.min(prev[d - 1].saturating_add(p1));
+    if nd < 3 {
+        for d in 0..nd {
+            let mut v = prev[d].min(jump);
+            if d > 0 {
+                v = v.min(prev[d - 1].saturating_add(p1));
+            }
+            if d + 1 < nd {
+                v = v.min(prev[d + 1].saturating_add(p1));
+            }
+            out[d] = c[d].saturating_add(v - mn);
         }
-        if d + 1 < nd {
-            v = v.min(prev[d + 1].saturating_add(p1));
-        }
-        out[d] = c[d].saturating_add(v - mn);
+        return;
+    }
+    out[0] = c[0].saturating_add(prev[0].min(jump).min(prev[1].saturating_add(p1)) - mn);
+    out[nd - 1] =
+        c[nd - 1].saturating_add(prev[nd - 1].min(jump).min(prev[nd - 2].saturating_add(p1)) - mn);
+    for ((((o, &cc), &l), &m), &r) in out[1..nd - 1]
+        .iter_mut()
+        .zip(&c[1..nd - 1])
+        .zip(&prev[..nd - 2])
+        .zip(&prev[1..nd - 1])
+        .zip(&prev[2..])
+    {
+        let v = m
+            .min(jump)
+            .min(l.saturating_add(p1))
+            .min(r.saturating_add(p1));
+        *o = cc.saturating_add(v - mn);
     }
 }
 
@@ -226,16 +246,24 @@ fn aggregate(
     let mut prev_row = vec![0u16; w * nd];
     let mut cur_row = vec![0u16; w * nd];
     for (i, &y) in ys.iter().enumerate() {
-        cur_row.par_chunks_mut(nd).enumerate().for_each(|(x, cur)| {
-            let cc = &c[(y * w + x) * nd..(y * w + x + 1) * nd];
-            let px = x as isize - dx;
-            if i == 0 || px < 0 || px >= w as isize {
-                cur.copy_from_slice(cc);
-            } else {
-                let px = px as usize;
-                step(cc, &prev_row[px * nd..(px + 1) * nd], cur, p1, p2);
-            }
-        });
+        // Blocks of pixels per task: one pixel is far too little work for a rayon task.
+        const BLOCK: usize = 64;
+        cur_row
+            .par_chunks_mut(nd * BLOCK)
+            .enumerate()
+            .for_each(|(b, block)| {
+                for (k, cur) in block.chunks_mut(nd).enumerate() {
+                    let x = b * BLOCK + k;
+                    let cc = &c[(y * w + x) * nd..(y * w + x + 1) * nd];
+                    let px = x as isize - dx;
+                    if i == 0 || px < 0 || px >= w as isize {
+                        cur.copy_from_slice(cc);
+                    } else {
+                        let px = px as usize;
+                        step(cc, &prev_row[px * nd..(px + 1) * nd], cur, p1, p2);
+                    }
+                }
+            });
         for (s, &v) in sum[y * w * nd..(y + 1) * w * nd].iter_mut().zip(&cur_row) {
             *s += u32::from(v);
         }
@@ -365,6 +393,35 @@ pub fn sgm_stereo(
 
 #[cfg(test)]
 mod tests {
+    use super::{aggregate, step};
+
+    #[test]
+    fn path_step_matches_a_hand_computed_case() {
+        // prev = [5, 0, 7, 9], min 0, P1 = 2, P2 = 5:
+        // d0 min(5, 5, 0+2) = 2; d1 min(0, 5, 5+2, 7+2) = 0; d2 min(7, 5, 0+2, 9+2) = 2;
+        // d3 min(9, 5, 7+2) = 5; out = c + that - 0.
+        let mut out = [0u16; 4];
+        step(&[1, 2, 3, 4], &[5, 0, 7, 9], &mut out, 2, 5);
+        assert_eq!(out, [3, 2, 5, 9]);
+        let mut two = [0u16; 2];
+        step(&[0, 0], &[4, 1], &mut two, 1, 10);
+        assert_eq!(two, [1, 0]);
+    }
+
+    #[test]
+    fn left_to_right_aggregation_by_hand() {
+        // 3x1 image, 2 disparities, P1 = 1, P2 = 4; costs per pixel [0,3], [2,0], [1,1].
+        // x0: [0, 3]; x1: [2+0, 0+1] = [2, 1]; x2 (min 1): [1+2-1, 1+1-1] = [2, 1].
+        let c = [0u16, 3, 2, 0, 1, 1];
+        let mut sum = [0u32; 6];
+        aggregate(&c, &mut sum, 3, 1, 2, (1, 0), 1, 4);
+        assert_eq!(sum, [0, 3, 2, 1, 2, 1]);
+        // Right to left adds its own pass: x2 [1, 1]; x1 (min 1): [2+1-1, 0+1-1] = [2, 0];
+        // x0 (min 0): [0 + min(2, 0+1), 3 + min(0, 2+1)] = [1, 3].
+        aggregate(&c, &mut sum, 3, 1, 2, (-1, 0), 1, 4);
+        assert_eq!(sum, [1, 6, 4, 1, 3, 2]);
+    }
+
     use super::*;
     use crate::descriptor::{Census, Descriptor};
 
