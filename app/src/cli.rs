@@ -147,6 +147,30 @@ pub enum BenchCommand {
     Descriptor(BenchDescriptorArgs),
     /// Time one triplet training step (forward + backward + Adam) on the embedded sample.
     TrainStep(BenchTrainArgs),
+    /// Time a stereo matcher on a synthetic pair (descriptor computed once, not timed).
+    Matcher(BenchMatcherArgs),
+}
+
+#[derive(Debug, clap::Args)]
+pub struct BenchMatcherArgs {
+    /// wta, sgm or elas.
+    #[arg(long, default_value = "sgm")]
+    pub matcher: String,
+    /// Descriptor whose costs the matcher uses.
+    #[arg(long, default_value = "census")]
+    pub descriptor: String,
+    #[arg(long, default_value_t = 1242)]
+    pub width: usize,
+    #[arg(long, default_value_t = 375)]
+    pub height: usize,
+    #[arg(long, default_value_t = 128)]
+    pub max_disp: usize,
+    /// Timed runs (after one warm-up run).
+    #[arg(long, default_value_t = 3)]
+    pub repeat: usize,
+    /// Print one JSON object.
+    #[arg(long)]
+    pub json: bool,
 }
 
 #[derive(Debug, clap::Args)]
@@ -364,6 +388,7 @@ pub fn run(cli: Cli) -> Result<()> {
         Some(Command::Train(args)) => crate::train_cmd::run(&args),
         Some(Command::Bench(BenchCommand::Descriptor(args))) => bench_descriptor(&args),
         Some(Command::Bench(BenchCommand::TrainStep(args))) => bench_train_step(&args),
+        Some(Command::Bench(BenchCommand::Matcher(args))) => bench_matcher(&args),
         None => gui_cmd(&cli.gui),
     }
 }
@@ -698,6 +723,51 @@ struct BenchReport {
     gflop: Option<f64>,
     /// Rate: `gflop / seconds`.
     gflops: Option<f64>,
+}
+
+fn bench_matcher(args: &BenchMatcherArgs) -> Result<()> {
+    if args.width < 2 || args.height == 0 || args.repeat == 0 || args.max_disp >= args.width {
+        bail!("--width, --height, --repeat must be positive and --max-disp below --width");
+    }
+    let matcher = StereoMatcher::from_name(&args.matcher)?;
+    let (descriptor, _) = eval::make_descriptor(&args.descriptor, &DescriptorOptions::default())?;
+    // A textured pair with a constant shift of max_disp / 3.
+    let shift = args.max_disp / 3;
+    let tex = |x: usize, y: usize| (((x * 37 + y * 91) ^ (x * y)) % 251) as f32 / 250.0;
+    let left = sdc_engine::Image::from_fn(args.width, args.height, 1, |x, y, _| tex(x, y))?;
+    let right =
+        sdc_engine::Image::from_fn(args.width, args.height, 1, |x, y, _| tex(x + shift, y))?;
+    let (fl, fr) = (descriptor.describe(&left)?, descriptor.describe(&right)?);
+    eval::match_stereo(&fl, &fr, matcher, args.max_disp)?;
+    let mut times = Vec::with_capacity(args.repeat);
+    for _ in 0..args.repeat {
+        let t = std::time::Instant::now();
+        std::hint::black_box(eval::match_stereo(&fl, &fr, matcher, args.max_disp)?);
+        times.push(t.elapsed().as_secs_f64());
+    }
+    let mut sorted = times.clone();
+    sorted.sort_by(f64::total_cmp);
+    let median = sorted[sorted.len() / 2];
+    let report = serde_json::json!({
+        "matcher": matcher.name(), "descriptor": descriptor.name(), "width": args.width,
+        "height": args.height, "max_disp": args.max_disp,
+        "threads": std::thread::available_parallelism().map_or(1, |n| n.get()),
+        "seconds": median, "all_seconds": times,
+    });
+    if args.json {
+        println!("{report}");
+    } else {
+        println!(
+            "{} + {} {}x{} at {} disparities: {median:.3} s median of {}",
+            matcher.name(),
+            descriptor.name(),
+            args.width,
+            args.height,
+            args.max_disp,
+            args.repeat
+        );
+    }
+    Ok(())
 }
 
 fn bench_descriptor(args: &BenchDescriptorArgs) -> Result<()> {
