@@ -1197,14 +1197,17 @@ impl ExplorerApp {
                                     Some(e) => {
                                         let t = self
                                             .texture(&ctx, &format!("err:{d}:{m}"), || e.clone());
-                                        image_view(
-                                            ui,
-                                            &t,
-                                            size,
-                                            cell_w,
-                                            &mut self.xform,
-                                            &format!("{d} {m} error"),
-                                        );
+                                        // Top-aligned like the disparity cell beside it.
+                                        ui.vertical(|ui| {
+                                            image_view(
+                                                ui,
+                                                &t,
+                                                size,
+                                                cell_w,
+                                                &mut self.xform,
+                                                &format!("{d} {m} error"),
+                                            );
+                                        });
                                     }
                                     None => {
                                         ui.label("no GT");
