@@ -45,7 +45,7 @@ def main():
         loss = (F.relu(dp - 0.3) + F.relu(1.0 + 0.3 - dn)).mean()
         loss.backward()
         opt.step()
-        return float(loss)
+        return float(loss.detach())
 
     step()  # warm-up
     times = []
