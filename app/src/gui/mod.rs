@@ -1324,7 +1324,6 @@ impl ExplorerApp {
     }
 
     fn curves_view(&mut self, ui: &mut Ui) {
-        use egui_plot::{Legend, Line, Plot, PlotPoints};
         let Some(curves) = self.curves.clone() else {
             if self.curves_job.is_some() || self.want_curves {
                 ui.horizontal(|ui| {
@@ -1351,47 +1350,36 @@ impl ExplorerApp {
             }
         });
         let w = (ui.available_width() / 2.0 - 8.0).max(200.0);
+        let roc: Vec<(String, Vec<[f64; 2]>)> = curves
+            .iter()
+            .map(|(n, r)| (n.clone(), r.roc.iter().map(|(a, b)| [*a, *b]).collect()))
+            .collect();
+        let robustness: Vec<(String, Vec<[f64; 2]>)> = curves
+            .iter()
+            .map(|(n, r)| {
+                let pts = r
+                    .robustness_at
+                    .iter()
+                    .map(|(a, b)| [*a as f64, *b])
+                    .collect();
+                (n.clone(), pts)
+            })
+            .collect();
         ui.horizontal(|ui| {
-            ui.vertical(|ui| {
-                ui.strong("ROC");
-                Plot::new("roc")
-                    .legend(Legend::default())
-                    .width(w)
-                    .height(300.0)
-                    .x_axis_label("false positive rate")
-                    .y_axis_label("true positive rate")
-                    .show(ui, |p| {
-                        for (name, r) in &curves {
-                            let pts: Vec<[f64; 2]> = r.roc.iter().map(|(a, b)| [*a, *b]).collect();
-                            p.line(
-                                Line::new(name.clone(), PlotPoints::from(pts))
-                                    .color(descriptor_colour(name)),
-                            );
-                        }
-                    });
-            });
-            ui.vertical(|ui| {
-                ui.strong("Robustness (candidates at distance r beaten by the match)");
-                Plot::new("robustness")
-                    .legend(Legend::default())
-                    .width(w)
-                    .height(300.0)
-                    .x_axis_label("r (px)")
-                    .y_axis_label("%")
-                    .show(ui, |p| {
-                        for (name, r) in &curves {
-                            let pts: Vec<[f64; 2]> = r
-                                .robustness_at
-                                .iter()
-                                .map(|(a, b)| [*a as f64, *b])
-                                .collect();
-                            p.line(
-                                Line::new(name.clone(), PlotPoints::from(pts))
-                                    .color(descriptor_colour(name)),
-                            );
-                        }
-                    });
-            });
+            curve_plot(
+                ui,
+                "ROC",
+                w,
+                ("false positive rate", "true positive rate"),
+                &roc,
+            );
+            curve_plot(
+                ui,
+                "Robustness (candidates at distance r beaten by the match)",
+                w,
+                ("r (px)", "%"),
+                &robustness,
+            );
         });
     }
 
@@ -1416,6 +1404,34 @@ fn take_finished<K: Ord + Clone, T: Send + 'static>(
         jobs.remove(k);
     }
     done
+}
+
+/// A titled line plot with one coloured series per descriptor.
+fn curve_plot(
+    ui: &mut Ui,
+    title: &str,
+    width: f32,
+    axes: (&str, &str),
+    series: &[(String, Vec<[f64; 2]>)],
+) {
+    use egui_plot::{Legend, Line, Plot, PlotPoints};
+    ui.vertical(|ui| {
+        ui.strong(title);
+        Plot::new(title)
+            .legend(Legend::default())
+            .width(width)
+            .height(300.0)
+            .x_axis_label(axes.0)
+            .y_axis_label(axes.1)
+            .show(ui, |p| {
+                for (name, pts) in series {
+                    p.line(
+                        Line::new(name.clone(), PlotPoints::from(pts.clone()))
+                            .color(descriptor_colour(name)),
+                    );
+                }
+            });
+    });
 }
 
 fn match_id(k: &MatchKey) -> String {

@@ -562,28 +562,6 @@ pub fn interpolate_gaps(img: &mut Image<f32>, max_gap: usize) {
     }
 }
 
-fn median3(img: &Image<f32>) -> Image<f32> {
-    let (w, h) = img.size();
-    Image::from_fn(w, h, 1, |x, y, _| {
-        let c = img.get(x, y, 0);
-        if !c.is_finite() {
-            return c;
-        }
-        let mut v: Vec<f32> = Vec::with_capacity(9);
-        for yy in y.saturating_sub(1)..(y + 2).min(h) {
-            for xx in x.saturating_sub(1)..(x + 2).min(w) {
-                let s = img.get(xx, yy, 0);
-                if s.is_finite() {
-                    v.push(s);
-                }
-            }
-        }
-        v.sort_by(f32::total_cmp);
-        v[v.len() / 2]
-    })
-    .expect("same size")
-}
-
 /// Edge-preserving mean: neighbours within 2 px of the centre's disparity, 5×5.
 fn adaptive_mean(img: &Image<f32>) -> Image<f32> {
     let (w, h) = img.size();
@@ -692,7 +670,7 @@ pub fn elas_stereo(
         dl = adaptive_mean(&dl);
     }
     if cfg.filter_median {
-        dl = median3(&dl);
+        dl = super::median3(&dl);
     }
     Ok(ElasOutput {
         disparity: dl,

@@ -271,31 +271,6 @@ fn aggregate(
     }
 }
 
-fn median3(img: &Image<f32>) -> Image<f32> {
-    let (w, h) = img.size();
-    Image::from_fn(w, h, 1, |x, y, _| {
-        let c = img.get(x, y, 0);
-        if !c.is_finite() {
-            return c;
-        }
-        let mut v: Vec<f32> = Vec::with_capacity(9);
-        for dy in -1isize..=1 {
-            for dx in -1isize..=1 {
-                let (xx, yy) = (x as isize + dx, y as isize + dy);
-                if xx >= 0 && yy >= 0 && (xx as usize) < w && (yy as usize) < h {
-                    let s = img.get(xx as usize, yy as usize, 0);
-                    if s.is_finite() {
-                        v.push(s);
-                    }
-                }
-            }
-        }
-        v.sort_by(f32::total_cmp);
-        v[v.len() / 2]
-    })
-    .expect("same size")
-}
-
 /// Semi-global matching of the left image (`x_right = x_left - d`); NaN = no estimate.
 pub fn sgm_stereo(
     left: &FeatureMap,
@@ -385,7 +360,7 @@ pub fn sgm_stereo(
     let out =
         Image::from_vec(w, h, 1, disp).map_err(|e| MatchError::Incompatible(e.to_string()))?;
     Ok(if config.median >= 3 {
-        median3(&out)
+        super::median3(&out)
     } else {
         out
     })
