@@ -579,6 +579,18 @@ impl ExplorerApp {
         tex
     }
 
+    /// Textures of the scene's two input images.
+    fn pair_textures(
+        &mut self,
+        ctx: &egui::Context,
+        scene: &Scene,
+    ) -> (TextureHandle, TextureHandle) {
+        (
+            self.texture(ctx, "img:first", || widgets::to_u8(&scene.first)),
+            self.texture(ctx, "img:second", || widgets::to_u8(&scene.second)),
+        )
+    }
+
     // ----- UI -----
 
     /// The whole UI (called by eframe each frame, and by the headless harness).
@@ -858,8 +870,7 @@ impl ExplorerApp {
         let ctx = ui.ctx().clone();
         let w = (ui.available_width() / 2.0 - 8.0).max(64.0);
         let size = (scene.width(), scene.height());
-        let t1 = self.texture(&ctx, "img:first", || widgets::to_u8(&scene.first));
-        let t2 = self.texture(&ctx, "img:second", || widgets::to_u8(&scene.second));
+        let (t1, t2) = self.pair_textures(&ctx, &scene);
         let (a, b) = match scene.task {
             Task::Stereo => ("left", "right"),
             Task::Flow => ("first", "second"),
@@ -943,8 +954,7 @@ impl ExplorerApp {
         let ctx = ui.ctx().clone();
         let w = (ui.available_width() / 2.0 - 8.0).max(64.0);
         let size = (scene.width(), scene.height());
-        let t1 = self.texture(&ctx, "img:first", || widgets::to_u8(&scene.first));
-        let t2 = self.texture(&ctx, "img:second", || widgets::to_u8(&scene.second));
+        let (t1, t2) = self.pair_textures(&ctx, &scene);
         ui.label(
             "Hover over the first image for a pixel's matching costs per computed descriptor; click to pin it.",
         );
