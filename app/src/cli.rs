@@ -6,7 +6,8 @@ use anyhow::{bail, Context, Result};
 use clap::{Parser, Subcommand};
 use sdc_engine::descriptor::Descriptor;
 use sdc_engine::eval::{self, DescriptorOptions, StereoEvalConfig, StereoMatcher, StereoReport};
-use sdc_engine::io::Limits;
+use sdc_engine::flow_eval::{self, FlowEvalConfig, FlowMatcher, FlowReport};
+use sdc_engine::io::{Limits, MaskEncoding};
 use sdc_engine::nn::InferenceBackend;
 use sdc_engine::report;
 use sdc_engine::scene::{self, Scene, ScenePaths, Task};
@@ -89,7 +90,7 @@ pub struct GuiArgs {
     #[arg(long, value_delimiter = ',', default_value = "census,tiny")]
     pub descriptors: Vec<String>,
     /// Comma-separated matchers ticked at start.
-    #[arg(long, value_delimiter = ',', default_value = "wta,sgm,elas")]
+    #[arg(long, value_delimiter = ',', default_value = "wta,sgm,elas,cpm")]
     pub matchers: Vec<String>,
     /// Weights of a learned descriptor, `sdc=PATH` or `tiny=PATH`; repeatable.
     #[arg(long)]
@@ -289,8 +290,14 @@ pub struct SceneArgs {
     #[arg(long)]
     pub gt_scale: Option<f32>,
     /// Non-occlusion mask (non-zero = not occluded): adds noc / occ metrics.
-    #[arg(long)]
+    #[arg(long, conflicts_with = "occ")]
     pub mask: Option<PathBuf>,
+    /// Occlusion mask (non-zero = occluded, as Sintel's `occlusions/`): adds noc / occ metrics.
+    #[arg(long)]
+    pub occ: Option<PathBuf>,
+    /// Invalid-pixel mask (non-zero = exclude, as Sintel's `invalid/`).
+    #[arg(long)]
+    pub invalid: Option<PathBuf>,
     /// A scene folder (layout auto-detected) or a scene .toml file.
     #[arg(long, conflicts_with_all = ["left", "right", "gt", "data"])]
     pub scene: Option<PathBuf>,
@@ -309,9 +316,10 @@ pub struct EvalArgs {
     pub max_disp: Option<usize>,
     #[command(flatten)]
     pub descriptor: DescriptorArgs,
-    /// Matcher: wta, sgm or elas (stereo).
-    #[arg(long, default_value = "wta")]
-    pub matcher: String,
+    /// Matcher: wta, sgm or elas (stereo); cpm or ffpp (optical flow). Default: wta for
+    /// stereo, cpm for flow.
+    #[arg(long)]
+    pub matcher: Option<String>,
     /// With --data: comma-separated matchers for a matcher x descriptor table.
     #[arg(long, value_delimiter = ',', requires = "data")]
     pub matchers: Vec<String>,
@@ -394,7 +402,9 @@ pub fn run(cli: Cli) -> Result<()> {
 }
 
 fn gui_cmd(args: &GuiArgs) -> Result<()> {
-    use crate::gui::{compute::SceneSource, AppConfig, View, DESCRIPTORS, STEREO_MATCHERS};
+    use crate::gui::{
+        compute::SceneSource, AppConfig, View, DESCRIPTORS, FLOW_MATCHERS, STEREO_MATCHERS,
+    };
     let source = match (&args.scene_dir, &args.left, &args.right) {
         (Some(d), _, _) => SceneSource::Dir(d.clone()),
         (None, Some(l), Some(r)) => SceneSource::Files {
@@ -413,10 +423,11 @@ fn gui_cmd(args: &GuiArgs) -> Result<()> {
         }
     }
     for m in &args.matchers {
-        if !STEREO_MATCHERS.contains(&m.as_str()) {
+        if !STEREO_MATCHERS.contains(&m.as_str()) && !FLOW_MATCHERS.contains(&m.as_str()) {
             bail!(
-                "unknown matcher `{m}` (known: {})",
-                STEREO_MATCHERS.join(", ")
+                "unknown matcher `{m}` (stereo: {}; flow: {})",
+                STEREO_MATCHERS.join(", "),
+                FLOW_MATCHERS.join(", ")
             );
         }
     }
@@ -500,15 +511,19 @@ pub(crate) fn load_scene(
                 second: r.clone(),
                 gt: args.gt.clone(),
                 gt_scale: args.gt_scale,
-                noc_mask: args.mask.clone(),
+                noc_mask: args.mask.clone().or_else(|| args.occ.clone()),
+                noc_encoding: args.occ.as_ref().map(|_| MaskEncoding::Zero),
+                valid_mask: args.invalid.clone(),
+                valid_encoding: args.invalid.as_ref().map(|_| MaskEncoding::Zero),
                 max_disp,
                 ..ScenePaths::default()
             },
             limits,
         )?
     } else {
-        if args.gt.is_some() || args.mask.is_some() {
-            bail!("--gt and --mask need --left and --right");
+        if args.gt.is_some() || args.mask.is_some() || args.occ.is_some() || args.invalid.is_some()
+        {
+            bail!("--gt, --mask, --occ and --invalid need --left and --right");
         }
         crate::sample::sample_scene().context("embedded sample")?
     };
@@ -534,32 +549,144 @@ fn eval_config(args: &EvalArgs) -> Result<StereoEvalConfig> {
     })
 }
 
+/// A matcher for either task, by name.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum AnyMatcher {
+    Stereo(StereoMatcher),
+    Flow(FlowMatcher),
+}
+
+impl AnyMatcher {
+    fn from_name(name: &str) -> Result<Self> {
+        if let Ok(m) = StereoMatcher::from_name(name) {
+            return Ok(Self::Stereo(m));
+        }
+        if let Ok(m) = FlowMatcher::from_name(name) {
+            return Ok(Self::Flow(m));
+        }
+        bail!(
+            "unknown matcher `{name}` (stereo: {}; flow: {})",
+            StereoMatcher::NAMES,
+            FlowMatcher::NAMES
+        )
+    }
+
+    fn name(self) -> &'static str {
+        match self {
+            Self::Stereo(m) => m.name(),
+            Self::Flow(m) => m.name(),
+        }
+    }
+
+    fn task(self) -> Task {
+        match self {
+            Self::Stereo(_) => Task::Stereo,
+            Self::Flow(_) => Task::Flow,
+        }
+    }
+
+    fn default_for(task: Task) -> Self {
+        match task {
+            Task::Flow => Self::Flow(FlowMatcher::Cpm),
+            _ => Self::Stereo(StereoMatcher::Wta),
+        }
+    }
+}
+
+fn flow_config(args: &EvalArgs) -> Result<FlowEvalConfig> {
+    let threshold = eval_config(args)?.threshold;
+    Ok(FlowEvalConfig {
+        threshold,
+        ..FlowEvalConfig::default()
+    })
+}
+
 fn eval_cmd(args: &EvalArgs) -> Result<()> {
     if let Some(dir) = &args.source.data {
         return eval_data(args, dir);
     }
     let limits = Limits::default();
     let scene = load_scene(&args.source, args.max_disp, &limits)?;
-    if scene.task == Task::Flow {
+    let matcher = match &args.matcher {
+        Some(m) => AnyMatcher::from_name(m)?,
+        None => AnyMatcher::default_for(scene.task),
+    };
+    if matcher.task() != scene.task {
         bail!(
-            "scene `{}` is an optical-flow scene: flow matchers (CPM, FlowFields++) are not implemented yet; only --task stereo can be evaluated",
-            scene.name
+            "scene `{}` is a {} scene but matcher `{}` is for {} (stereo: {}; flow: {})",
+            scene.name,
+            scene.task,
+            matcher.name(),
+            matcher.task(),
+            StereoMatcher::NAMES,
+            FlowMatcher::NAMES
         );
     }
-    let matcher = StereoMatcher::from_name(&args.matcher)?;
-    let config = eval_config(args)?;
     let (descriptor, weights) = args.descriptor.build()?;
-    let mut run = eval::evaluate_stereo(&scene, descriptor.as_ref(), matcher, &config)?;
-    run.report.weights = weights;
-    if let Some(out) = &args.out {
-        report::write_stereo_outputs(out, &scene, &run, args.overwrite)?;
-    }
-    if args.json {
-        println!("{}", serde_json::to_string(&run.report)?);
-    } else {
-        print_human(&run.report, args.out.as_deref());
+    match matcher {
+        AnyMatcher::Stereo(m) => {
+            let config = eval_config(args)?;
+            let mut run = eval::evaluate_stereo(&scene, descriptor.as_ref(), m, &config)?;
+            run.report.weights = weights;
+            if let Some(out) = &args.out {
+                report::write_stereo_outputs(out, &scene, &run, args.overwrite)?;
+            }
+            if args.json {
+                println!("{}", serde_json::to_string(&run.report)?);
+            } else {
+                print_human(&run.report, args.out.as_deref());
+            }
+        }
+        AnyMatcher::Flow(m) => {
+            let config = flow_config(args)?;
+            let mut run = flow_eval::evaluate_flow(&scene, descriptor.as_ref(), m, &config)?;
+            run.report.weights = weights;
+            if let Some(out) = &args.out {
+                report::write_flow_outputs(out, &scene, &run, args.overwrite)?;
+            }
+            if args.json {
+                println!("{}", serde_json::to_string(&run.report)?);
+            } else {
+                print_flow_human(&run.report, args.out.as_deref());
+            }
+        }
     }
     Ok(())
+}
+
+fn print_flow_human(r: &FlowReport, out: Option<&Path>) {
+    println!(
+        "{}: {} + {}, {}x{} (optical flow)",
+        r.scene, r.descriptor, r.matcher, r.width, r.height
+    );
+    let stages = [
+        ("matching", Some(&r.stages.matching)),
+        ("filtered", r.stages.filtered.as_ref()),
+        ("interpolated", Some(&r.stages.interpolated)),
+    ];
+    for (name, st) in stages {
+        let Some(st) = st else { continue };
+        let noc = st.regions.noc.map_or_else(String::new, |n| {
+            format!(", noc bad{} {} %", r.threshold, fmt_opt(n.bad, 2))
+        });
+        let matches = st
+            .matches
+            .map_or_else(String::new, |n| format!(", {n} matches"));
+        println!(
+            "  {name:<12} EPE {} px, bad{} {} %, density {} %{noc}{matches}",
+            fmt_opt(st.epe, 3),
+            r.threshold,
+            fmt_opt(st.bad3, 2),
+            fmt_opt(st.density, 1),
+        );
+    }
+    println!(
+        "  time: describe {:.3} s, match {:.3} s, interpolate {:.3} s",
+        r.seconds.describe, r.seconds.matching, r.seconds.interpolate
+    );
+    if let Some(o) = out {
+        println!("  outputs in {}", o.display());
+    }
 }
 
 fn fmt_opt(v: Option<f64>, digits: usize) -> String {
@@ -607,16 +734,25 @@ fn eval_data(args: &EvalArgs, dir: &Path) -> Result<()> {
     if scenes.is_empty() {
         bail!("{}: no scenes found", dir.display());
     }
-    let config = eval_config(args)?;
-    // The grid: --matchers x --descriptors when given, else the single --matcher/--descriptor.
-    let matchers: Vec<StereoMatcher> = if args.matchers.is_empty() {
-        vec![StereoMatcher::from_name(&args.matcher)?]
-    } else {
+    // The grid: --matchers x --descriptors when given, else the single --matcher/--descriptor,
+    // else the default matcher of --task (stereo when no task is given).
+    let matchers: Vec<AnyMatcher> = if !args.matchers.is_empty() {
         args.matchers
             .iter()
-            .map(|m| StereoMatcher::from_name(m))
-            .collect::<Result<_, _>>()?
+            .map(|m| AnyMatcher::from_name(m))
+            .collect::<Result<_>>()?
+    } else if let Some(m) = &args.matcher {
+        vec![AnyMatcher::from_name(m)?]
+    } else {
+        vec![AnyMatcher::default_for(
+            args.source.task.unwrap_or(Task::Stereo),
+        )]
     };
+    if let Some(t) = args.source.task {
+        if let Some(m) = matchers.iter().find(|m| m.task() != t) {
+            bail!("--task {t} but matcher `{}` is for {}", m.name(), m.task());
+        }
+    }
     let names = if args.descriptors.is_empty() {
         vec![args.descriptor.descriptor.clone()]
     } else {
@@ -631,40 +767,98 @@ fn eval_data(args: &EvalArgs, dir: &Path) -> Result<()> {
         descriptors.push(d.build()?);
     }
     let grid = matchers.len() * descriptors.len() > 1;
-    let mut reports = Vec::new();
+    let stereo_config = eval_config(args)?;
+    let flow_cfg = flow_config(args)?;
+    let mut stereo_reports = Vec::new();
+    let mut flow_reports = Vec::new();
     for path in scenes {
         let scene = Scene::from_dir(&path, &limits)?;
-        if scene.task != Task::Stereo || scene.gt.is_none() {
+        if scene.gt.is_none() {
             continue;
         }
         let rel = path.strip_prefix(dir).unwrap_or(&path);
-        for &matcher in &matchers {
+        for &matcher in matchers.iter().filter(|m| m.task() == scene.task) {
             for (descriptor, weights) in &descriptors {
-                let mut run = eval::evaluate_stereo(&scene, descriptor.as_ref(), matcher, &config)?;
-                run.report.scene = rel.display().to_string();
-                run.report.weights.clone_from(weights);
-                if let Some(out) = &args.out {
-                    let sub = if grid {
+                let sub = args.out.as_ref().map(|out| {
+                    if grid {
                         out.join(rel)
                             .join(format!("{}-{}", matcher.name(), descriptor.name()))
                     } else {
                         out.join(rel)
-                    };
-                    report::write_stereo_outputs(&sub, &scene, &run, args.overwrite)?;
+                    }
+                });
+                match matcher {
+                    AnyMatcher::Stereo(m) => {
+                        let mut run =
+                            eval::evaluate_stereo(&scene, descriptor.as_ref(), m, &stereo_config)?;
+                        run.report.scene = rel.display().to_string();
+                        run.report.weights.clone_from(weights);
+                        if let Some(sub) = &sub {
+                            report::write_stereo_outputs(sub, &scene, &run, args.overwrite)?;
+                        }
+                        if !args.json && !grid {
+                            print_human(&run.report, None);
+                        }
+                        stereo_reports.push(run.report);
+                    }
+                    AnyMatcher::Flow(m) => {
+                        let mut run =
+                            flow_eval::evaluate_flow(&scene, descriptor.as_ref(), m, &flow_cfg)?;
+                        run.report.scene = rel.display().to_string();
+                        run.report.weights.clone_from(weights);
+                        if let Some(sub) = &sub {
+                            report::write_flow_outputs(sub, &scene, &run, args.overwrite)?;
+                        }
+                        if !args.json && !grid {
+                            print_flow_human(&run.report, None);
+                        }
+                        flow_reports.push(run.report);
+                    }
                 }
-                if !args.json && !grid {
-                    print_human(&run.report, None);
-                }
-                reports.push(run.report);
             }
         }
     }
     if args.json {
-        println!("{}", serde_json::to_string(&reports)?);
+        let mut all: Vec<serde_json::Value> = Vec::new();
+        for r in &stereo_reports {
+            all.push(serde_json::to_value(r)?);
+        }
+        for r in &flow_reports {
+            all.push(serde_json::to_value(r)?);
+        }
+        println!("{}", serde_json::to_string(&all)?);
     } else if grid {
-        print_table(&reports);
+        if !stereo_reports.is_empty() {
+            print_table(&stereo_reports);
+        }
+        if !flow_reports.is_empty() {
+            print_flow_table(&flow_reports);
+        }
     }
     Ok(())
+}
+
+/// The paper's Tables 3 / 4 layout: per scene and matcher x descriptor, EPE and bad-3 % after
+/// matching, after filtering (with the density of GT pixels covered) and after interpolation.
+/// CPM's matches are already checked, so its "filtered" column repeats them.
+fn print_flow_table(reports: &[FlowReport]) {
+    println!(
+        "{:<22} {:<14} {:>15} {:>22} {:>15}",
+        "scene", "matcher+desc", "match EPE/bad3", "filtered EPE/bad3/dens", "interp EPE/bad3"
+    );
+    let st = |s: &flow_eval::StageReport| format!("{}/{}", fmt_opt(s.epe, 2), fmt_opt(s.bad3, 1));
+    for r in reports {
+        let matching = &r.stages.matching;
+        let filt = r.stages.filtered.as_ref().unwrap_or(matching);
+        println!(
+            "{:<22} {:<14} {:>15} {:>22} {:>15}",
+            r.scene,
+            format!("{}+{}", r.matcher, r.descriptor),
+            st(matching),
+            format!("{}/{}", st(filt), fmt_opt(filt.density, 1)),
+            st(&r.stages.interpolated)
+        );
+    }
 }
 
 /// The paper's Table 2 layout: one row per scene, per matcher x descriptor the bad-3 % over

@@ -99,6 +99,26 @@ pub fn noise(x: usize, y: usize, c: usize) -> f32 {
     (z % 251) as f32 / 251.0
 }
 
+/// Deterministic multi-scale texture in `[0, 1]`: [`noise`] value-noise octaves of 1, 2, 4, 8
+/// and 16 px, bilinearly interpolated and averaged, so it stays textured down an image
+/// pyramid. For synthetic test scenes of the matchers.
+pub fn octave_texture(width: usize, height: usize, seed: usize) -> Image<f32> {
+    Image::from_fn(width, height, 1, |x, y, _| {
+        let mut s = 0.0;
+        for (k, cell) in [1usize, 2, 4, 8, 16].into_iter().enumerate() {
+            let (fx, fy) = (x as f32 / cell as f32, y as f32 / cell as f32);
+            let (x0, y0) = (fx.floor() as usize, fy.floor() as usize);
+            let (tx, ty) = (fx - x0 as f32, fy - y0 as f32);
+            let c = seed * 8 + k;
+            let a = noise(x0, y0, c) * (1.0 - tx) + noise(x0 + 1, y0, c) * tx;
+            let b = noise(x0, y0 + 1, c) * (1.0 - tx) + noise(x0 + 1, y0 + 1, c) * tx;
+            s += a * (1.0 - ty) + b * ty;
+        }
+        s / 5.0
+    })
+    .expect("sized from width and height")
+}
+
 /// A small deterministic RNG (SplitMix64): same seed, same sequence, on every platform.
 #[derive(Debug, Clone)]
 pub struct Rng(u64);

@@ -10,6 +10,7 @@ pub mod analysis;
 pub mod descriptor;
 pub mod descriptor_eval;
 pub mod eval;
+pub mod flow_eval;
 pub mod image;
 pub mod imgproc;
 pub mod io;

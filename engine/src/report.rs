@@ -64,3 +64,98 @@ pub fn write_stereo_outputs(
     written.push(p);
     Ok(written)
 }
+
+/// Writes a flow run's outputs into `dir` (created if missing): per stage (`matching`,
+/// `filtered` where the matcher has it, `interpolated`) the flow as `.flo`, its colour-wheel
+/// PNG and, with GT, the KITTI error map; `ground_truth.png`; `matches.txt` (the interpolated
+/// matches, `x1 y1 x2 y2` per line); and `report.json`. The colour wheel is scaled to the GT's
+/// largest motion (else the interpolated field's) so all stages compare. Returns the paths.
+pub fn write_flow_outputs(
+    dir: &Path,
+    scene: &Scene,
+    run: &crate::flow_eval::FlowRun,
+    overwrite: bool,
+) -> Result<Vec<PathBuf>, IoError> {
+    std::fs::create_dir_all(dir).map_err(|source| IoError::Write {
+        path: dir.to_path_buf(),
+        source,
+    })?;
+    let o = &run.outputs;
+    let mut stages: Vec<(&str, &crate::image::Image<f32>)> = vec![("matching", &o.matching)];
+    if let Some(f) = &o.filtered {
+        stages.push(("filtered", f));
+    }
+    stages.push(("interpolated", &o.interpolated));
+    let mut names: Vec<String> = Vec::new();
+    for (s, _) in &stages {
+        names.push(format!("flow_{s}.flo"));
+        names.push(format!("flow_{s}.png"));
+        if scene.gt.is_some() {
+            names.push(format!("error_{s}.png"));
+        }
+    }
+    if scene.gt.is_some() {
+        names.push("ground_truth.png".into());
+    }
+    names.push("matches.txt".into());
+    names.push("report.json".into());
+    if !overwrite {
+        for n in &names {
+            let p = dir.join(n);
+            if p.exists() {
+                return Err(IoError::Exists { path: p });
+            }
+        }
+    }
+    let max_radius = |f: &crate::image::Image<f32>| {
+        f.as_slice()
+            .chunks_exact(2)
+            .filter(|p| p[0].is_finite() && p[1].is_finite())
+            .map(|p| p[0].hypot(p[1]))
+            .fold(0.0f32, f32::max)
+    };
+    let radius = scene
+        .gt
+        .as_ref()
+        .map(max_radius)
+        .unwrap_or_else(|| max_radius(&o.interpolated))
+        .max(1.0);
+    let mut written = Vec::new();
+    for (s, flow) in &stages {
+        let p = dir.join(format!("flow_{s}.flo"));
+        io::write_flo(&p, flow, overwrite)?;
+        written.push(p);
+        let p = dir.join(format!("flow_{s}.png"));
+        viz::write_png(&p, &viz::colorize_flow(flow, Some(radius)), overwrite)?;
+        written.push(p);
+        if let Some(gt) = &scene.gt {
+            let p = dir.join(format!("error_{s}.png"));
+            viz::write_png(
+                &p,
+                &viz::kitti_error_map(flow, gt, scene.noc.as_ref()),
+                overwrite,
+            )?;
+            written.push(p);
+        }
+    }
+    if let Some(gt) = &scene.gt {
+        let p = dir.join("ground_truth.png");
+        viz::write_png(&p, &viz::colorize_flow(gt, Some(radius)), overwrite)?;
+        written.push(p);
+    }
+    let p = dir.join("matches.txt");
+    io::write_atomic(
+        &p,
+        crate::matching::flow::matches_to_text(&o.matches).as_bytes(),
+        overwrite,
+    )?;
+    written.push(p);
+    let p = dir.join("report.json");
+    let json = serde_json::to_vec_pretty(&run.report).map_err(|e| IoError::Write {
+        path: p.clone(),
+        source: std::io::Error::other(e),
+    })?;
+    io::write_atomic(&p, &json, overwrite)?;
+    written.push(p);
+    Ok(written)
+}

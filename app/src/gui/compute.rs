@@ -10,6 +10,7 @@ use sdc_engine::analysis::Pca;
 use sdc_engine::descriptor::FeatureMap;
 use sdc_engine::descriptor_eval::{evaluate_feature_maps, DescriptorEvalConfig, DescriptorReport};
 use sdc_engine::eval::{self, DescriptorOptions, StereoMatcher};
+use sdc_engine::flow_eval::{self, FlowEvalConfig, FlowMatcher};
 use sdc_engine::image::Image;
 use sdc_engine::io::Limits;
 use sdc_engine::metrics::{RegionMetrics, DEFAULT_THRESHOLD_PX};
@@ -117,29 +118,31 @@ pub fn describe(
 pub struct Matched {
     pub descriptor: String,
     pub matcher: String,
-    /// Disparity (1 channel); NaN = no estimate.
+    /// Disparity (1 channel) or the interpolated flow (2 channels); NaN = no estimate.
     pub map: Arc<Image<f32>>,
     pub colour: Image<u8>,
     /// KITTI error map (with GT).
     pub error: Option<Image<u8>>,
+    /// Metrics of `map`.
     pub regions: RegionMetrics,
+    /// Flow: the metrics of every stage (matching, filtered, interpolated); empty for stereo.
+    pub stages: Vec<(String, RegionMetrics)>,
     pub max_disp: usize,
     pub seconds: f64,
 }
 
-/// Runs a stereo matcher on cached feature maps.
+/// Runs a matcher on cached feature maps: a stereo matcher, or a flow matcher plus the
+/// interpolation (the coarser pyramid levels it needs are described here with `options`).
 pub fn run_matcher(
     scene: &Scene,
     d: &Described,
     matcher: &str,
     max_disp: usize,
+    options: &DescriptorOptions,
     p: &Progress,
 ) -> Result<Matched, String> {
-    if scene.task != Task::Stereo {
-        return Err(format!(
-            "{matcher}: flow matchers (CPM, FlowFields++) are not implemented yet; `{}` is a flow scene",
-            scene.name
-        ));
+    if scene.task == Task::Flow {
+        return run_flow_matcher(scene, d, matcher, options, p);
     }
     let m = StereoMatcher::from_name(matcher).map_err(|e| e.to_string())?;
     p.set(0.1, "matching");
@@ -168,7 +171,66 @@ pub fn run_matcher(
         colour,
         error,
         regions,
+        stages: Vec::new(),
         max_disp,
+        seconds,
+    })
+}
+
+fn run_flow_matcher(
+    scene: &Scene,
+    d: &Described,
+    matcher: &str,
+    options: &DescriptorOptions,
+    p: &Progress,
+) -> Result<Matched, String> {
+    let m = FlowMatcher::from_name(matcher).map_err(|e| e.to_string())?;
+    let err = |e: sdc_engine::eval::EvalError| e.to_string();
+    p.set(0.05, "describing the pyramid levels");
+    let (desc, _) = eval::make_descriptor(&d.name, options).map_err(err)?;
+    let t0 = Instant::now();
+    let p1 = flow_eval::describe_pyramid(desc.as_ref(), &scene.first, Some((*d.first).clone()))
+        .map_err(err)?;
+    p.check()?;
+    let p2 = flow_eval::describe_pyramid(desc.as_ref(), &scene.second, Some((*d.second).clone()))
+        .map_err(err)?;
+    p.check()?;
+    p.set(0.3, "matching and interpolating");
+    let out = flow_eval::match_flow(&p1, &p2, &scene.first, m, &FlowEvalConfig::default())
+        .map_err(err)?;
+    let seconds = t0.elapsed().as_secs_f64();
+    p.check()?;
+    let regions = |f: &Image<f32>| {
+        eval::stereo_regions(scene, f, DEFAULT_THRESHOLD_PX).map_err(|e| e.to_string())
+    };
+    let mut stages = vec![("matching".to_string(), regions(&out.matching)?)];
+    if let Some(f) = &out.filtered {
+        stages.push(("filtered".to_string(), regions(f)?));
+    }
+    let final_regions = regions(&out.interpolated)?;
+    stages.push(("interpolated".to_string(), final_regions));
+    let radius = scene.gt.as_ref().map(|gt| {
+        gt.as_slice()
+            .chunks_exact(2)
+            .filter(|v| v[0].is_finite() && v[1].is_finite())
+            .map(|v| v[0].hypot(v[1]))
+            .fold(1.0f32, f32::max)
+    });
+    let colour = viz::colorize_flow(&out.interpolated, radius);
+    let error = scene
+        .gt
+        .as_ref()
+        .map(|gt| viz::kitti_error_map(&out.interpolated, gt, scene.noc.as_ref()));
+    p.set(1.0, "done");
+    Ok(Matched {
+        descriptor: d.name.clone(),
+        matcher: matcher.to_string(),
+        map: Arc::new(out.interpolated),
+        colour,
+        error,
+        regions: final_regions,
+        stages,
+        max_disp: 0,
         seconds,
     })
 }

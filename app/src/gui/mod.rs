@@ -25,8 +25,18 @@ use widgets::{image_view, ViewXform};
 
 /// Every descriptor the app offers, in menu order.
 pub const DESCRIPTORS: &[&str] = &["sdc", "tiny", "census", "brief", "sift", "daisy", "sobel"];
-/// Stereo matchers (flow matchers arrive with CPM / FlowFields++).
+/// Stereo matchers offered in the panel.
 pub const STEREO_MATCHERS: &[&str] = &["wta", "sgm", "elas"];
+/// Optical-flow matchers offered in the panel (each followed by the interpolation).
+pub const FLOW_MATCHERS: &[&str] = &["cpm", "ffpp"];
+
+/// The matchers that apply to a task.
+pub fn matchers_for(task: Task) -> &'static [&'static str] {
+    match task {
+        Task::Flow => FLOW_MATCHERS,
+        _ => STEREO_MATCHERS,
+    }
+}
 
 /// Colours per descriptor, used consistently in plots and markers.
 pub fn descriptor_colour(name: &str) -> Color32 {
@@ -110,7 +120,7 @@ impl Default for AppConfig {
         Self {
             source: SceneSource::Sample,
             descriptors: vec!["census".into(), "tiny".into()],
-            matchers: vec!["wta".into(), "sgm".into(), "elas".into()],
+            matchers: vec!["wta".into(), "sgm".into(), "elas".into(), "cpm".into()],
             weights: BTreeMap::new(),
             compute_on_start: false,
             pixel: None,
@@ -520,16 +530,17 @@ impl ExplorerApp {
             let Some(d) = self.described.get(&k.0).cloned() else {
                 continue;
             };
-            if scene.task != Task::Stereo {
+            if !matchers_for(scene.task).contains(&k.1.as_str()) {
                 continue;
             }
             let (s, m, wake) = (scene.clone(), k.1.clone(), self.wake.clone());
+            let opts = self.options_for(&k.0);
             self.matching.insert(
                 k.clone(),
                 Job::spawn(
                     format!("{} + {}", k.0, k.1),
                     move || wake(),
-                    move |p| compute::run_matcher(&s, &d, &m, max_disp, p),
+                    move |p| compute::run_matcher(&s, &d, &m, max_disp, &opts, p),
                 ),
             );
         }
@@ -763,7 +774,8 @@ impl ExplorerApp {
         }
         ui.separator();
         ui.strong("Matchers to run");
-        for m in STEREO_MATCHERS {
+        let task = self.scene.as_ref().map_or(Task::Stereo, |s| s.task);
+        for m in matchers_for(task) {
             let mut on = self.selected_matchers.contains(*m);
             if ui.checkbox(&mut on, *m).changed() {
                 if on {
@@ -773,7 +785,9 @@ impl ExplorerApp {
                 }
             }
         }
-        ui.label(RichText::new("flow (CPM, FlowFields++): not yet").weak());
+        if task == Task::Flow {
+            ui.label(RichText::new("each followed by edge-preserving interpolation").weak());
+        }
         ui.separator();
         ui.horizontal(|ui| {
             let enabled = self.scene.is_some() && !self.selected_descriptors.is_empty();
@@ -1147,10 +1161,6 @@ impl ExplorerApp {
         let Some(scene) = self.scene.clone() else {
             return;
         };
-        if scene.task != Task::Stereo {
-            ui.label("Flow matchers (CPM, FlowFields++) are not implemented yet.");
-            return;
-        }
         if self.matched.is_empty() {
             ui.label("No matcher run yet: tick descriptors and matchers and press Compute.");
             return;
@@ -1178,7 +1188,12 @@ impl ExplorerApp {
             .show(ui, |ui| {
                 ui.label("");
                 for m in &ms {
-                    ui.strong(format!("{m}: disparity"));
+                    let what = if scene.task == Task::Flow {
+                        "interpolated flow"
+                    } else {
+                        "disparity"
+                    };
+                    ui.strong(format!("{m}: {what}"));
                     ui.strong(format!("{m}: error"));
                 }
                 ui.end_row();
@@ -1202,6 +1217,15 @@ impl ExplorerApp {
                                     v.response
                                         .on_hover_text(metrics_line(r.regions.all.as_ref()));
                                     ui.label(metrics_line(r.regions.all.as_ref()));
+                                    for (stage, reg) in &r.stages {
+                                        ui.label(
+                                            RichText::new(format!(
+                                                "{stage}: {}",
+                                                metrics_line(reg.all.as_ref())
+                                            ))
+                                            .small(),
+                                        );
+                                    }
                                 });
                                 match &r.error {
                                     Some(e) => {

@@ -1,13 +1,23 @@
-//! Matchers: they take two [`FeatureMap`](crate::descriptor::FeatureMap)s and return a
-//! disparity map or flow field with NaN where they give no estimate.
+//! Matchers: they take two [`FeatureMap`](crate::descriptor::FeatureMap)s (stereo) or two
+//! feature pyramids (flow) and return a disparity map, matches or a flow field with NaN where
+//! they give no estimate.
 
+pub mod cpm;
 pub mod elas;
+pub mod flow;
+pub mod flowfields;
+pub mod interp;
+pub(crate) mod patchmatch;
 pub mod sgm;
 pub mod wta;
 
 use thiserror::Error;
 
+pub use cpm::{cpm, CpmConfig, CpmOutput};
 pub use elas::{elas_stereo, ElasConfig, ElasOutput};
+pub use flow::{FeaturePyramid, FlowCost, FlowMatch};
+pub use flowfields::{flowfields, FlowFieldsConfig, FlowFieldsOutput};
+pub use interp::{epic_interpolate, gradient_edges, EpicConfig};
 pub use sgm::{sgm_stereo, CostMapping, SgmConfig};
 pub use wta::{wta_stereo, WtaConfig};
 

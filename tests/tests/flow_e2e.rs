@@ -1,0 +1,171 @@
+//! End-to-end runs of `sdc eval --task flow` (CPM, FlowFields++, interpolation) on a generated
+//! pair with exact GT and, when present, on the flow scenes of `../shared/data`.
+
+use std::path::Path;
+
+use sdc_engine::image::Image;
+use sdc_engine::imgproc::octave_texture;
+use sdc_tests::{json, sdc, shared_data};
+
+fn num(v: &serde_json::Value, key: &str) -> f64 {
+    v[key]
+        .as_f64()
+        .unwrap_or_else(|| panic!("`{key}` is not a number in {v}"))
+}
+
+/// A 200x150 textured pair whose second image is the first moved by (7, -4), written as PNGs
+/// plus the exact `.flo` GT (unknown where the motion leaves the image).
+fn write_shifted_pair(dir: &Path) -> (String, String, String) {
+    let (w, h, (u, v)) = (200usize, 150usize, (7i64, -4i64));
+    let a = octave_texture(w, h, 4);
+    let b = Image::from_fn(w, h, 1, |x, y, _| {
+        let (sx, sy) = (x as i64 - u, y as i64 - v);
+        if sx >= 0 && sy >= 0 && (sx as usize) < w && (sy as usize) < h {
+            a.get(sx as usize, sy as usize, 0)
+        } else {
+            0.5
+        }
+    })
+    .expect("size");
+    let gt = Image::from_fn(w, h, 2, |x, y, c| {
+        let (tx, ty) = (x as i64 + u, y as i64 + v);
+        if tx >= 0 && ty >= 0 && (tx as usize) < w && (ty as usize) < h {
+            [u as f32, v as f32][c]
+        } else {
+            f32::NAN
+        }
+    })
+    .expect("size");
+    let to_u8 = |i: &Image<f32>| i.map(|p| (p * 255.0).round().clamp(0.0, 255.0) as u8);
+    let (pa, pb, pg) = (dir.join("a.png"), dir.join("b.png"), dir.join("gt.flo"));
+    sdc_engine::viz::write_png(&pa, &to_u8(&a), false).expect("write a.png");
+    sdc_engine::viz::write_png(&pb, &to_u8(&b), false).expect("write b.png");
+    sdc_engine::io::write_flo(&pg, &gt, false).expect("write gt.flo");
+    let s = |p: &Path| p.display().to_string();
+    (s(&pa), s(&pb), s(&pg))
+}
+
+#[test]
+fn cpm_and_ffpp_recover_a_shift_and_report_every_stage() {
+    let tmp = tempfile::tempdir().expect("tempdir");
+    let (a, b, g) = write_shifted_pair(tmp.path());
+    let v = json(&sdc([
+        "eval",
+        "--first",
+        &a,
+        "--second",
+        &b,
+        "--gt",
+        &g,
+        "--descriptor",
+        "sift",
+        "--json",
+    ]));
+    // The default flow matcher is CPM; a flow GT makes it a flow scene.
+    assert_eq!(v["task"], "flow");
+    assert_eq!(v["matcher"], "cpm");
+    let m = &v["stages"]["matching"];
+    assert!(v["stages"]["filtered"].is_null());
+    assert!(num(m, "bad3") < 2.0, "CPM matches: {m}");
+    assert!(m["matches"].as_u64().unwrap_or(0) > 2000);
+    assert!(num(m, "density") > 80.0 && num(m, "density") <= 100.0);
+    let i = &v["stages"]["interpolated"];
+    assert!(num(i, "epe") < 0.5, "interpolated: {i}");
+    assert!((num(i, "density") - 100.0).abs() < 1e-9);
+
+    let out = tmp.path().join("ffpp");
+    let out_s = out.display().to_string();
+    let v = json(&sdc([
+        "eval",
+        "--first",
+        &a,
+        "--second",
+        &b,
+        "--gt",
+        &g,
+        "--descriptor",
+        "census",
+        "--matcher",
+        "ffpp",
+        "--json",
+        "--out",
+        &out_s,
+    ]));
+    assert_eq!(v["matcher"], "ffpp");
+    let f = &v["stages"]["filtered"];
+    assert!(num(f, "bad3") < 2.0, "filtered: {f}");
+    assert!(num(f, "density") > 80.0);
+    // The dense field before the check has 100 % density and is never better than filtered.
+    assert!((num(&v["stages"]["matching"], "density") - 100.0).abs() < 1e-9);
+    for name in [
+        "flow_matching.flo",
+        "flow_filtered.png",
+        "flow_interpolated.flo",
+        "error_interpolated.png",
+        "ground_truth.png",
+        "matches.txt",
+        "report.json",
+    ] {
+        assert!(out.join(name).is_file(), "{name} missing");
+    }
+    let text = std::fs::read_to_string(out.join("matches.txt")).expect("matches.txt");
+    let parsed = sdc_engine::matching::flow::matches_from_text(&text).expect("parses");
+    assert!(parsed.len() > 1000);
+    // Existing outputs are not replaced without --overwrite.
+    let r = sdc([
+        "eval",
+        "--first",
+        &a,
+        "--second",
+        &b,
+        "--gt",
+        &g,
+        "--matcher",
+        "ffpp",
+        "--out",
+        &out_s,
+    ]);
+    assert!(!r.ok);
+    assert!(r.stderr.contains("refusing to overwrite"), "{}", r.stderr);
+}
+
+#[test]
+fn flow_matcher_on_a_stereo_scene_is_a_clear_error() {
+    let r = sdc(["eval", "--matcher", "cpm"]);
+    assert!(!r.ok);
+    assert!(r.stderr.contains("stereo scene"), "{}", r.stderr);
+    let r = sdc(["eval", "--matcher", "nope"]);
+    assert!(!r.ok);
+    assert!(r.stderr.contains("cpm, ffpp"), "{}", r.stderr);
+}
+
+#[test]
+fn sintel_alley_cpm_and_ffpp_on_real_data() {
+    let Some(data) = shared_data("sintel_alley_cpm_and_ffpp_on_real_data") else {
+        return;
+    };
+    let scene = data.join("sintel/alley_1").display().to_string();
+    for (matcher, descriptor) in [("cpm", "sift"), ("ffpp", "tiny")] {
+        let v = json(&sdc([
+            "eval",
+            "--scene",
+            &scene,
+            "--matcher",
+            matcher,
+            "--descriptor",
+            descriptor,
+            "--json",
+        ]));
+        let i = &v["stages"]["interpolated"];
+        // Measured: CPM+SIFT 0.55 px / 2.0 %, FF+++Tiny 0.35 px / 1.6 % (OpenCV DIS 0.34 / 2.2).
+        assert!(num(i, "epe") < 0.8, "{matcher}+{descriptor}: {i}");
+        assert!(num(i, "bad3") < 3.0, "{matcher}+{descriptor}: {i}");
+        // Sintel's occlusion mask splits the GT pixels.
+        assert!(i["regions"]["noc"]["gt_pixels"].as_u64().unwrap_or(0) > 0);
+        if matcher == "ffpp" {
+            let f = &v["stages"]["filtered"];
+            assert!(num(f, "density") > 85.0, "{f}");
+            assert!(num(f, "bad3") < num(&v["stages"]["matching"], "bad3"));
+        }
+    }
+}
