@@ -196,11 +196,12 @@ fn step(c: &[u16], prev: &[u16], out: &mut [u16], p1: u16, p2: u16) {
     }
 }
 
-/// Aggregates along direction `(dx, dy)` and adds the path costs into `sum` (u32 to be safe).
+/// Aggregates along direction `(dx, dy)` and adds the path costs into `sum`. A path cost is at
+/// most `MAX_COST + P2`, so 8 of them fit in `u16` (saturating adds keep that true anyway).
 #[allow(clippy::too_many_arguments)] // volume, its three sizes, a direction and two penalties
 fn aggregate(
     c: &[u16],
-    sum: &mut [u32],
+    sum: &mut [u16],
     w: usize,
     h: usize,
     nd: usize,
@@ -235,7 +236,7 @@ fn aggregate(
                         step(cc, &prev, &mut cur, p1, p2);
                     }
                     for (s, &v) in srow[x * nd..(x + 1) * nd].iter_mut().zip(&cur) {
-                        *s += u32::from(v);
+                        *s = s.saturating_add(v);
                     }
                     std::mem::swap(&mut prev, &mut cur);
                 }
@@ -265,7 +266,7 @@ fn aggregate(
                 }
             });
         for (s, &v) in sum[y * w * nd..(y + 1) * w * nd].iter_mut().zip(&cur_row) {
-            *s += u32::from(v);
+            *s = s.saturating_add(v);
         }
         std::mem::swap(&mut prev_row, &mut cur_row);
     }
@@ -283,7 +284,7 @@ pub fn sgm_stereo(
     let (w, h) = (left.width(), left.height());
     config.validate(w)?;
     let nd = config.max_disp + 1;
-    let bytes = (w * h * nd) as u64 * (2 + 4);
+    let bytes = (w * h * nd) as u64 * (2 + 2);
     if bytes > config.max_memory_bytes {
         return Err(MatchError::InvalidParameter {
             name: "max_disp",
@@ -296,7 +297,7 @@ pub fn sgm_stereo(
     }
     let scale = cost_scale(left, right, nd, config.cost_mapping);
     let c = cost_volume(left, right, nd, scale);
-    let mut sum = vec![0u32; w * h * nd];
+    let mut sum = vec![0u16; w * h * nd];
     let mut dirs = vec![(1, 0), (-1, 0), (0, 1), (0, -1)];
     if config.paths == 8 {
         dirs.extend([(1, 1), (-1, 1), (1, -1), (-1, -1)]);
@@ -306,7 +307,7 @@ pub fn sgm_stereo(
     }
     drop(c);
     // Winner-takes-all with uniqueness, left and right.
-    let at = |x: usize, y: usize, d: usize| sum[(y * w + x) * nd + d];
+    let at = |x: usize, y: usize, d: usize| u32::from(sum[(y * w + x) * nd + d]);
     let mut disp = vec![f32::NAN; w * h];
     let mut right_disp = vec![usize::MAX; w * h];
     for y in 0..h {
@@ -325,6 +326,7 @@ pub fn sgm_stereo(
             let s = &sum[(y * w + x) * nd..(y * w + x) * nd + n];
             let (mut bd, mut bv) = (0, u32::MAX);
             for (d, &v) in s.iter().enumerate() {
+                let v = u32::from(v);
                 if v < bv {
                     bv = v;
                     bd = d;
@@ -334,7 +336,7 @@ pub fn sgm_stereo(
                 .iter()
                 .enumerate()
                 .filter(|(d, _)| d.abs_diff(bd) > 1)
-                .map(|(_, &v)| v)
+                .map(|(_, &v)| u32::from(v))
                 .min()
                 .unwrap_or(u32::MAX);
             if second != u32::MAX && bv as f32 > config.uniqueness_ratio * second as f32 {
@@ -388,7 +390,7 @@ mod tests {
         // 3x1 image, 2 disparities, P1 = 1, P2 = 4; costs per pixel [0,3], [2,0], [1,1].
         // x0: [0, 3]; x1: [2+0, 0+1] = [2, 1]; x2 (min 1): [1+2-1, 1+1-1] = [2, 1].
         let c = [0u16, 3, 2, 0, 1, 1];
-        let mut sum = [0u32; 6];
+        let mut sum = [0u16; 6];
         aggregate(&c, &mut sum, 3, 1, 2, (1, 0), 1, 4);
         assert_eq!(sum, [0, 3, 2, 1, 2, 1]);
         // Right to left adds its own pass: x2 [1, 1]; x1 (min 1): [2+1-1, 0+1-1] = [2, 0];
