@@ -71,12 +71,40 @@ def scene(d):
     return None
 
 
+def bench(spec, repeat, as_json):
+    """Times SGBM-HH on the synthetic pair `sdc bench matcher` uses (same texture and shift)."""
+    w, h, d = map(int, spec.split("x"))
+    shift = d // 3
+    y, x = np.mgrid[0:h, 0:w + shift].astype(np.int64)
+    tex = ((((x * 37 + y * 91) ^ (x * y)) % 251) / 250.0 * 255).astype(np.uint8)
+    left, right = np.ascontiguousarray(tex[:, :w]), np.ascontiguousarray(tex[:, shift:shift + w])
+    nd = (d + 1 + 15) // 16 * 16
+    sgbm = cv2.StereoSGBM_create(minDisparity=0, numDisparities=nd, blockSize=5,
+                                 P1=8 * 25, P2=32 * 25, mode=cv2.STEREO_SGBM_MODE_HH)
+    sgbm.compute(left, right)
+    times = []
+    for _ in range(repeat):
+        t = time.perf_counter()
+        sgbm.compute(left, right)
+        times.append(time.perf_counter() - t)
+    r = {"matcher": "opencv-sgbm-hh", "width": w, "height": h, "num_disparities": nd,
+         "threads": cv2.getNumThreads(), "seconds": sorted(times)[len(times) // 2], "all_seconds": times}
+    print(json.dumps(r) if as_json else f"OpenCV SGBM-HH {w}x{h}, {nd} disparities: {r['seconds']:.3f} s (median of {repeat})")
+
+
 def main():
     p = argparse.ArgumentParser()
-    p.add_argument("--data", required=True)
+    p.add_argument("--data")
+    p.add_argument("--bench", metavar="WxHxD", help="time SGBM on a synthetic pair instead")
+    p.add_argument("--repeat", type=int, default=3)
     p.add_argument("--json", action="store_true")
     a = p.parse_args()
     cv2.setNumThreads(2)
+    if a.bench:
+        bench(a.bench, a.repeat, a.json)
+        return
+    if not a.data:
+        p.error("--data or --bench is needed")
     out = []
     for d in sorted({os.path.dirname(f) for f in glob.glob(os.path.join(a.data, "**", "*"), recursive=True)}):
         s = scene(d)

@@ -30,28 +30,37 @@ pub enum MatchError {
     InvalidParameter { name: &'static str, message: String },
 }
 
-/// 3×3 median of the finite values around each finite pixel (NaN stays NaN).
+/// 3×3 median of the finite values around each finite pixel (NaN stays NaN); rows in
+/// parallel, no allocation per pixel.
 pub(crate) fn median3(img: &crate::image::Image<f32>) -> crate::image::Image<f32> {
+    use rayon::prelude::*;
     let (w, h) = img.size();
-    crate::image::Image::from_fn(w, h, 1, |x, y, _| {
-        let c = img.get(x, y, 0);
-        if !c.is_finite() {
-            return c;
-        }
-        let mut v: Vec<f32> = Vec::with_capacity(9);
-        for dy in -1isize..=1 {
-            for dx in -1isize..=1 {
-                let (xx, yy) = (x as isize + dx, y as isize + dy);
-                if xx >= 0 && yy >= 0 && (xx as usize) < w && (yy as usize) < h {
-                    let s = img.get(xx as usize, yy as usize, 0);
-                    if s.is_finite() {
-                        v.push(s);
+    let src = img.as_slice();
+    let mut out = vec![f32::NAN; w * h];
+    out.par_chunks_mut(w.max(1))
+        .enumerate()
+        .for_each(|(y, row)| {
+            for (x, o) in row.iter_mut().enumerate() {
+                let c = src[y * w + x];
+                if !c.is_finite() {
+                    *o = c;
+                    continue;
+                }
+                let mut v = [0f32; 9];
+                let mut n = 0;
+                for yy in y.saturating_sub(1)..(y + 2).min(h) {
+                    for xx in x.saturating_sub(1)..(x + 2).min(w) {
+                        let s = src[yy * w + xx];
+                        if s.is_finite() {
+                            v[n] = s;
+                            n += 1;
+                        }
                     }
                 }
+                let v = &mut v[..n];
+                v.sort_unstable_by(f32::total_cmp);
+                *o = v[n / 2];
             }
-        }
-        v.sort_by(f32::total_cmp);
-        v[v.len() / 2]
-    })
-    .expect("same size")
+        });
+    crate::image::Image::from_vec(w, h, 1, out).expect("same size")
 }

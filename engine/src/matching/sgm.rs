@@ -135,24 +135,44 @@ fn cost_scale(left: &FeatureMap, right: &FeatureMap, nd: usize, mapping: CostMap
     }
 }
 
-/// `costs[(y * w + x) * nd + d]`; `MAX_COST` where `x - d < 0`.
+/// `costs[(y * w + x) * nd + d]`; `MAX_COST` where `x - d < 0`. The descriptor kind is
+/// matched once per row, not per cost.
 fn cost_volume(left: &FeatureMap, right: &FeatureMap, nd: usize, scale: f32) -> Vec<u16> {
     let (w, h) = (left.width(), left.height());
     let mut c = vec![MAX_COST; w * h * nd];
+    let quant = |dist: f32| (dist * scale).round().clamp(0.0, f32::from(MAX_COST)) as u16;
     c.par_chunks_mut(w * nd).enumerate().for_each(|(y, row)| {
-        for x in 0..w {
-            for d in 0..nd.min(x + 1) {
-                let dist = match (&left.features, &right.features) {
-                    (Features::Float(l), Features::Float(r)) => {
-                        float_distance(l.pixel(x, y), r.pixel(x - d, y), left.distance)
+        match (&left.features, &right.features) {
+            (Features::Binary { words: l, .. }, Features::Binary { words: r, .. }) => {
+                if l.channels() == 1 {
+                    // One 64-bit word (census 9x7): the common case, kept tight.
+                    let (lr, rr) = (l.row(y), r.row(y));
+                    for x in 0..w {
+                        let a = lr[x];
+                        for (d, o) in row[x * nd..x * nd + nd.min(x + 1)].iter_mut().enumerate() {
+                            *o = quant((a ^ rr[x - d]).count_ones() as f32);
+                        }
                     }
-                    (Features::Binary { words: l, .. }, Features::Binary { words: r, .. }) => {
-                        hamming(l.pixel(x, y), r.pixel(x - d, y))
+                } else {
+                    for x in 0..w {
+                        for d in 0..nd.min(x + 1) {
+                            row[x * nd + d] = quant(hamming(l.pixel(x, y), r.pixel(x - d, y)));
+                        }
                     }
-                    _ => f32::INFINITY,
-                };
-                row[x * nd + d] = (dist * scale).round().clamp(0.0, f32::from(MAX_COST)) as u16;
+                }
             }
+            (Features::Float(l), Features::Float(r)) => {
+                for x in 0..w {
+                    for d in 0..nd.min(x + 1) {
+                        row[x * nd + d] = quant(float_distance(
+                            l.pixel(x, y),
+                            r.pixel(x - d, y),
+                            left.distance,
+                        ));
+                    }
+                }
+            }
+            _ => {}
         }
     });
     c
@@ -306,24 +326,24 @@ pub fn sgm_stereo(
         aggregate(&c, &mut sum, w, h, nd, d, config.p1, config.p2);
     }
     drop(c);
-    // Winner-takes-all with uniqueness, left and right.
-    let at = |x: usize, y: usize, d: usize| u32::from(sum[(y * w + x) * nd + d]);
+    // Winner-takes-all with uniqueness, left and right; rows in parallel, each read in order.
     let mut disp = vec![f32::NAN; w * h];
-    let mut right_disp = vec![usize::MAX; w * h];
-    for y in 0..h {
-        for xr in 0..w {
-            let mut best = (u32::MAX, usize::MAX);
-            for d in 0..nd.min(w - xr) {
-                let v = at(xr + d, y, d);
-                if v < best.0 {
-                    best = (v, d);
+    disp.par_chunks_mut(w).enumerate().for_each(|(y, drow)| {
+        let srow = &sum[y * w * nd..(y + 1) * w * nd];
+        // Right-image disparities: for each right pixel the smallest d of least cost (x rises,
+        // so d = x - xr rises for a fixed xr and strict `<` keeps the smallest).
+        let mut right = vec![(u32::MAX, usize::MAX); w];
+        for x in 0..w {
+            for (d, &v) in srow[x * nd..x * nd + nd.min(x + 1)].iter().enumerate() {
+                let r = &mut right[x - d];
+                if u32::from(v) < r.0 {
+                    *r = (u32::from(v), d);
                 }
             }
-            right_disp[y * w + xr] = best.1;
         }
         for x in 0..w {
             let n = nd.min(x + 1);
-            let s = &sum[(y * w + x) * nd..(y * w + x) * nd + n];
+            let s = &srow[x * nd..x * nd + n];
             let (mut bd, mut bv) = (0, u32::MAX);
             for (d, &v) in s.iter().enumerate() {
                 let v = u32::from(v);
@@ -343,22 +363,22 @@ pub fn sgm_stereo(
                 continue;
             }
             if let Some(maxd) = config.lr_max_diff {
-                let dr = right_disp[y * w + x - bd];
+                let dr = right[x - bd].1;
                 if dr == usize::MAX || dr.abs_diff(bd) > maxd {
                     continue;
                 }
             }
             let mut v = bd as f32;
             if config.subpixel && bd > 0 && bd + 1 < n {
-                let (a, b, e) = (s[bd - 1] as f32, s[bd] as f32, s[bd + 1] as f32);
+                let (a, b, e) = (f32::from(s[bd - 1]), f32::from(s[bd]), f32::from(s[bd + 1]));
                 let denom = a - 2.0 * b + e;
                 if denom > 0.0 {
                     v += ((a - e) / (2.0 * denom)).clamp(-0.5, 0.5);
                 }
             }
-            disp[y * w + x] = v;
+            drow[x] = v;
         }
-    }
+    });
     let out =
         Image::from_vec(w, h, 1, disp).map_err(|e| MatchError::Incompatible(e.to_string()))?;
     Ok(if config.median >= 3 {
