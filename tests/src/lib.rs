@@ -94,3 +94,36 @@ pub fn json(run: &Run) -> serde_json::Value {
     serde_json::from_str(run.stdout.trim())
         .unwrap_or_else(|e| panic!("stdout is not one JSON value ({e}):\n{}", run.stdout))
 }
+
+/// Writes a 200x150 textured pair whose second image is the first moved by (7, -4), as PNGs
+/// `a.png` / `b.png`, plus the exact `gt.flo` (unknown where the motion leaves the image).
+/// Returns the three paths.
+pub fn write_shifted_flow_pair(dir: &Path) -> (PathBuf, PathBuf, PathBuf) {
+    use sdc_engine::image::Image;
+    let (w, h, (u, v)) = (200usize, 150usize, (7i64, -4i64));
+    let a = sdc_engine::imgproc::octave_texture(w, h, 4);
+    let inside = |x: i64, y: i64| x >= 0 && y >= 0 && (x as usize) < w && (y as usize) < h;
+    let b = Image::from_fn(w, h, 1, |x, y, _| {
+        let (sx, sy) = (x as i64 - u, y as i64 - v);
+        if inside(sx, sy) {
+            a.get(sx as usize, sy as usize, 0)
+        } else {
+            0.5
+        }
+    })
+    .expect("size");
+    let gt = Image::from_fn(w, h, 2, |x, y, c| {
+        if inside(x as i64 + u, y as i64 + v) {
+            [u as f32, v as f32][c]
+        } else {
+            f32::NAN
+        }
+    })
+    .expect("size");
+    let to_u8 = |i: &Image<f32>| i.map(|p| (p * 255.0).round().clamp(0.0, 255.0) as u8);
+    let (pa, pb, pg) = (dir.join("a.png"), dir.join("b.png"), dir.join("gt.flo"));
+    sdc_engine::viz::write_png(&pa, &to_u8(&a), false).expect("write a.png");
+    sdc_engine::viz::write_png(&pb, &to_u8(&b), false).expect("write b.png");
+    sdc_engine::io::write_flo(&pg, &gt, false).expect("write gt.flo");
+    (pa, pb, pg)
+}

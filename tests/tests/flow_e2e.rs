@@ -1,11 +1,7 @@
 //! End-to-end runs of `sdc eval --task flow` (CPM, FlowFields++, interpolation) on a generated
 //! pair with exact GT and, when present, on the flow scenes of `../shared/data`.
 
-use std::path::Path;
-
-use sdc_engine::image::Image;
-use sdc_engine::imgproc::octave_texture;
-use sdc_tests::{json, sdc, shared_data};
+use sdc_tests::{json, sdc, shared_data, write_shifted_flow_pair};
 
 fn num(v: &serde_json::Value, key: &str) -> f64 {
     v[key]
@@ -13,42 +9,15 @@ fn num(v: &serde_json::Value, key: &str) -> f64 {
         .unwrap_or_else(|| panic!("`{key}` is not a number in {v}"))
 }
 
-/// A 200x150 textured pair whose second image is the first moved by (7, -4), written as PNGs
-/// plus the exact `.flo` GT (unknown where the motion leaves the image).
-fn write_shifted_pair(dir: &Path) -> (String, String, String) {
-    let (w, h, (u, v)) = (200usize, 150usize, (7i64, -4i64));
-    let a = octave_texture(w, h, 4);
-    let b = Image::from_fn(w, h, 1, |x, y, _| {
-        let (sx, sy) = (x as i64 - u, y as i64 - v);
-        if sx >= 0 && sy >= 0 && (sx as usize) < w && (sy as usize) < h {
-            a.get(sx as usize, sy as usize, 0)
-        } else {
-            0.5
-        }
-    })
-    .expect("size");
-    let gt = Image::from_fn(w, h, 2, |x, y, c| {
-        let (tx, ty) = (x as i64 + u, y as i64 + v);
-        if tx >= 0 && ty >= 0 && (tx as usize) < w && (ty as usize) < h {
-            [u as f32, v as f32][c]
-        } else {
-            f32::NAN
-        }
-    })
-    .expect("size");
-    let to_u8 = |i: &Image<f32>| i.map(|p| (p * 255.0).round().clamp(0.0, 255.0) as u8);
-    let (pa, pb, pg) = (dir.join("a.png"), dir.join("b.png"), dir.join("gt.flo"));
-    sdc_engine::viz::write_png(&pa, &to_u8(&a), false).expect("write a.png");
-    sdc_engine::viz::write_png(&pb, &to_u8(&b), false).expect("write b.png");
-    sdc_engine::io::write_flo(&pg, &gt, false).expect("write gt.flo");
-    let s = |p: &Path| p.display().to_string();
-    (s(&pa), s(&pb), s(&pg))
-}
-
 #[test]
 fn cpm_and_ffpp_recover_a_shift_and_report_every_stage() {
     let tmp = tempfile::tempdir().expect("tempdir");
-    let (a, b, g) = write_shifted_pair(tmp.path());
+    let (a, b, g) = write_shifted_flow_pair(tmp.path());
+    let (a, b, g) = (
+        a.display().to_string(),
+        b.display().to_string(),
+        g.display().to_string(),
+    );
     let v = json(&sdc([
         "eval",
         "--first",

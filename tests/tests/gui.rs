@@ -160,3 +160,41 @@ fn a_broken_scene_shows_an_error_instead_of_crashing() {
         "error shown in the UI"
     );
 }
+
+#[test]
+fn flow_scene_runs_cpm_and_ffpp_side_by_side() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let (first, second, gt) = sdc_tests::write_shifted_flow_pair(dir.path());
+    let mut h = harness(AppConfig {
+        source: sdc_app::gui::compute::SceneSource::Files {
+            first,
+            second,
+            gt: Some(gt),
+        },
+        descriptors: vec!["census".into()],
+        matchers: vec!["wta".into(), "cpm".into(), "ffpp".into()],
+        ..AppConfig::default()
+    });
+    settle(&mut h);
+    assert_eq!(
+        h.state().scene().expect("pair loads").task,
+        sdc_engine::scene::Task::Flow
+    );
+    h.get_by_label("Compute").click();
+    settle(&mut h);
+    assert!(h.state().errors.is_empty(), "{:?}", h.state().errors);
+    // The stereo matcher ticked at start is not run on a flow scene.
+    let m = h.state().matched();
+    assert_eq!(m.len(), 2, "census x (cpm, ffpp)");
+    for (k, stages) in [("cpm", 2), ("ffpp", 3)] {
+        let r = &m[&("census".to_string(), k.to_string())];
+        assert_eq!(r.stages.len(), stages, "{k}");
+        let all = r.regions.all.expect("GT");
+        assert!(all.density > 99.0 && all.bad_all < 5.0, "{k}: {all:?}");
+    }
+    h.get_by_label("Matchers").click();
+    settle(&mut h);
+    h.get_by_label("census cpm flow");
+    h.get_by_label("census ffpp error");
+    assert!(h.query_by_label_contains("filtered: bad3").is_some());
+}

@@ -280,7 +280,10 @@ impl ExplorerApp {
                 .iter()
                 .any(|d| !self.described.contains_key(d) && !self.failed.contains(d))
                 || self.want_matched.iter().any(|k| {
-                    !self.matched.contains_key(k)
+                    self.scene
+                        .as_ref()
+                        .is_some_and(|s| matchers_for(s.task).contains(&k.1.as_str()))
+                        && !self.matched.contains_key(k)
                         && !self.failed.contains(&k.0)
                         && !self.failed.contains(&match_id(k))
                 })
@@ -341,13 +344,19 @@ impl ExplorerApp {
         }
     }
 
-    /// Asks for every ticked descriptor and (stereo) every ticked descriptor × matcher.
+    /// Asks for every ticked descriptor and every ticked descriptor × matcher that applies to
+    /// the scene's task (a stereo matcher ticked for a stereo scene stays ticked, unused, on a
+    /// flow scene).
     pub fn request_compute(&mut self) {
         self.failed.clear();
+        // Before the scene has loaded everything ticked is wanted; scheduling skips the rest.
+        let task = self.scene.as_ref().map(|s| s.task);
         for d in &self.selected_descriptors {
             self.want_described.insert(d.clone());
             for m in &self.selected_matchers {
-                self.want_matched.insert((d.clone(), m.clone()));
+                if task.is_none_or(|t| matchers_for(t).contains(&m.as_str())) {
+                    self.want_matched.insert((d.clone(), m.clone()));
+                }
             }
         }
     }
@@ -1212,7 +1221,14 @@ impl ExplorerApp {
                                         size,
                                         cell_w,
                                         &mut self.xform,
-                                        &format!("{d} {m} disparity"),
+                                        &format!(
+                                            "{d} {m} {}",
+                                            if scene.task == Task::Flow {
+                                                "flow"
+                                            } else {
+                                                "disparity"
+                                            }
+                                        ),
                                     );
                                     v.response
                                         .on_hover_text(metrics_line(r.regions.all.as_ref()));
