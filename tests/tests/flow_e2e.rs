@@ -138,3 +138,50 @@ fn sintel_alley_cpm_and_ffpp_on_real_data() {
         }
     }
 }
+
+#[test]
+fn explicit_sintel_files_with_occ_and_invalid_masks_equal_the_scene_folder() {
+    let Some(data) =
+        shared_data("explicit_sintel_files_with_occ_and_invalid_masks_equal_the_scene_folder")
+    else {
+        return;
+    };
+    let d = data.join("sintel/alley_1");
+    let p = |s: &str| d.join(s).display().to_string();
+    let scene = d.display().to_string();
+    let by_scene = json(&sdc([
+        "eval",
+        "--scene",
+        &scene,
+        "--descriptor",
+        "census",
+        "--json",
+    ]));
+    let (a, b, g) = (
+        p("clean/frame_0002.png"),
+        p("clean/frame_0003.png"),
+        p("flow/frame_0002.flo"),
+    );
+    let (o, i) = (p("occlusions/frame_0002.png"), p("invalid/frame_0002.png"));
+    let by_files = json(&sdc([
+        "eval",
+        "--first",
+        &a,
+        "--second",
+        &b,
+        "--gt",
+        &g,
+        "--occ",
+        &o,
+        "--invalid",
+        &i,
+        "--descriptor",
+        "census",
+        "--json",
+    ]));
+    for stage in ["matching", "interpolated"] {
+        let (s, f) = (&by_scene["stages"][stage], &by_files["stages"][stage]);
+        assert_eq!(s["regions"], f["regions"], "{stage}");
+    }
+    assert!(by_files["stages"]["matching"]["regions"]["occ"]["gt_pixels"].as_u64() > Some(1000));
+}
