@@ -265,9 +265,9 @@ pub fn match_stereo(
     })
 }
 
-/// Metrics of a disparity map against the scene's ground truth (all / noc / occ); empty
-/// without ground truth.
-pub fn stereo_regions(
+/// Metrics of a disparity map or flow field against the scene's ground truth (all / noc /
+/// occ, Sintel-style invalid pixels excluded); empty without ground truth.
+pub fn gt_regions(
     scene: &Scene,
     disparity: &Image<f32>,
     threshold: f32,
@@ -309,7 +309,7 @@ pub fn evaluate_stereo(
     let t1 = Instant::now();
     let disparity = match_stereo(&fl, &fr, matcher, max_disp)?;
     let matching = t1.elapsed().as_secs_f64();
-    let regions = stereo_regions(scene, &disparity, config.threshold)?;
+    let regions = gt_regions(scene, &disparity, config.threshold)?;
     let all = regions.all;
     Ok(StereoRun {
         report: StereoReport {

@@ -14,7 +14,7 @@ use crate::matching::{
     cpm, epic_interpolate, flowfields, gradient_edges, CpmConfig, EpicConfig, FeaturePyramid,
     FlowFieldsConfig, FlowMatch,
 };
-use crate::metrics::{self, RegionMetrics, DEFAULT_THRESHOLD_PX};
+use crate::metrics::{RegionMetrics, DEFAULT_THRESHOLD_PX};
 use crate::scene::{Scene, Task};
 
 /// Optical-flow matchers by command-line name.
@@ -208,20 +208,7 @@ fn stage(
     threshold: f32,
     matches: Option<usize>,
 ) -> Result<StageReport, EvalError> {
-    let regions = match &scene.gt {
-        Some(gt) => metrics::evaluate(
-            flow,
-            gt,
-            scene.valid.as_ref(),
-            scene.noc.as_ref(),
-            threshold,
-        )?,
-        None => RegionMetrics {
-            all: None,
-            noc: None,
-            occ: None,
-        },
-    };
+    let regions = crate::eval::gt_regions(scene, flow, threshold)?;
     let all = regions.all;
     Ok(StageReport {
         epe: all.and_then(|m| m.epe),

@@ -55,14 +55,22 @@ pub fn write_stereo_outputs(
         )?;
         written.push(p);
     }
-    let p = dir.join(names[3]);
-    let json = serde_json::to_vec_pretty(&run.report).map_err(|e| IoError::Write {
-        path: p.clone(),
+    written.push(write_json(&dir.join(names[3]), &run.report, overwrite)?);
+    Ok(written)
+}
+
+/// Writes `value` as pretty JSON, atomically; returns the path.
+fn write_json(
+    p: &Path,
+    value: &impl serde::Serialize,
+    overwrite: bool,
+) -> Result<PathBuf, IoError> {
+    let json = serde_json::to_vec_pretty(value).map_err(|e| IoError::Write {
+        path: p.to_path_buf(),
         source: std::io::Error::other(e),
     })?;
-    io::write_atomic(&p, &json, overwrite)?;
-    written.push(p);
-    Ok(written)
+    io::write_atomic(p, &json, overwrite)?;
+    Ok(p.to_path_buf())
 }
 
 /// Writes a flow run's outputs into `dir` (created if missing): per stage (`matching`,
@@ -150,12 +158,10 @@ pub fn write_flow_outputs(
         overwrite,
     )?;
     written.push(p);
-    let p = dir.join("report.json");
-    let json = serde_json::to_vec_pretty(&run.report).map_err(|e| IoError::Write {
-        path: p.clone(),
-        source: std::io::Error::other(e),
-    })?;
-    io::write_atomic(&p, &json, overwrite)?;
-    written.push(p);
+    written.push(write_json(
+        &dir.join("report.json"),
+        &run.report,
+        overwrite,
+    )?);
     Ok(written)
 }

@@ -150,8 +150,7 @@ pub fn run_matcher(
     let map = eval::match_stereo(&d.first, &d.second, m, max_disp).map_err(|e| e.to_string())?;
     let seconds = t0.elapsed().as_secs_f64();
     p.check()?;
-    let regions =
-        eval::stereo_regions(scene, &map, DEFAULT_THRESHOLD_PX).map_err(|e| e.to_string())?;
+    let regions = eval::gt_regions(scene, &map, DEFAULT_THRESHOLD_PX).map_err(|e| e.to_string())?;
     let colour = viz::colorize_disparity(
         &map,
         viz::Range::Fixed {
@@ -201,7 +200,7 @@ fn run_flow_matcher(
     let seconds = t0.elapsed().as_secs_f64();
     p.check()?;
     let regions = |f: &Image<f32>| {
-        eval::stereo_regions(scene, f, DEFAULT_THRESHOLD_PX).map_err(|e| e.to_string())
+        eval::gt_regions(scene, f, DEFAULT_THRESHOLD_PX).map_err(|e| e.to_string())
     };
     let mut stages = vec![("matching".to_string(), regions(&out.matching)?)];
     if let Some(f) = &out.filtered {

@@ -473,51 +473,6 @@ fn left_right(left: &mut Image<f32>, right: &Image<f32>, threshold: f32) {
     }
 }
 
-/// Removes connected segments (4-neighbours within `sim`) smaller than `size` pixels.
-pub fn remove_speckles(img: &mut Image<f32>, sim: f32, size: usize) {
-    let (w, h) = img.size();
-    let mut label = vec![usize::MAX; w * h];
-    let mut stack = Vec::new();
-    let mut members = Vec::new();
-    for start in 0..w * h {
-        if label[start] != usize::MAX || !img.as_slice()[start].is_finite() {
-            continue;
-        }
-        label[start] = start;
-        stack.push(start);
-        members.clear();
-        while let Some(i) = stack.pop() {
-            members.push(i);
-            let (x, y) = (i % w, i / w);
-            let d = img.as_slice()[i];
-            let mut visit = |j: usize| {
-                let e = img.as_slice()[j];
-                if label[j] == usize::MAX && e.is_finite() && (e - d).abs() <= sim {
-                    label[j] = start;
-                    stack.push(j);
-                }
-            };
-            if x > 0 {
-                visit(i - 1);
-            }
-            if x + 1 < w {
-                visit(i + 1);
-            }
-            if y > 0 {
-                visit(i - w);
-            }
-            if y + 1 < h {
-                visit(i + w);
-            }
-        }
-        if members.len() < size {
-            for &i in &members {
-                img.as_mut_slice()[i] = f32::NAN;
-            }
-        }
-    }
-}
-
 /// Fills gaps up to `max_gap` along rows, then columns: with the mean of both ends when they
 /// agree within 3 px, else with the smaller (background) one, as libelas.
 pub fn interpolate_gaps(img: &mut Image<f32>, max_gap: usize) {
@@ -664,7 +619,7 @@ pub fn elas_stereo(
     let mut dl = dense(&c, &mu_l, &grid_l, &cfg, false);
     let dr = dense(&c, &mu_r, &grid_r, &cfg, true);
     left_right(&mut dl, &dr, cfg.lr_threshold);
-    remove_speckles(&mut dl, cfg.speckle_sim_threshold, cfg.speckle_size);
+    super::remove_speckles(&mut dl, cfg.speckle_sim_threshold, cfg.speckle_size);
     interpolate_gaps(&mut dl, cfg.ipol_gap_width);
     if cfg.filter_adaptive_mean {
         dl = adaptive_mean(&dl);
@@ -811,7 +766,7 @@ mod tests {
         for x in 8..11 {
             img.set(x, 5, 0, f32::NAN); // a 3-pixel gap
         }
-        remove_speckles(&mut img, 1.0, 4);
+        super::super::remove_speckles(&mut img, 1.0, 4);
         assert!(img.get(3, 3, 0).is_nan());
         interpolate_gaps(&mut img, 5);
         assert_eq!(img.get(9, 5, 0), 5.0);

@@ -183,56 +183,10 @@ pub fn consistency_check(
 }
 
 /// Removes 4-connected regions of similar flow (neighbours within `tolerance` px) smaller
-/// than `min_region` pixels.
+/// than `min_region` pixels ([`super::remove_speckles`] on a copy).
 pub fn remove_small_regions(flow: &Image<f32>, tolerance: f32, min_region: usize) -> Image<f32> {
-    let (w, h) = flow.size();
-    let finite = |i: usize| flow.as_slice()[2 * i].is_finite();
-    let mut label = vec![u32::MAX; w * h];
     let mut out = flow.clone();
-    let mut stack = Vec::new();
-    let mut members = Vec::new();
-    let mut next = 0u32;
-    for start in 0..w * h {
-        if !finite(start) || label[start] != u32::MAX {
-            continue;
-        }
-        members.clear();
-        stack.push(start);
-        label[start] = next;
-        while let Some(i) = stack.pop() {
-            members.push(i);
-            let (x, y) = (i % w, i / w);
-            let fi = [flow.as_slice()[2 * i], flow.as_slice()[2 * i + 1]];
-            let mut visit = |j: usize| {
-                if label[j] == u32::MAX && finite(j) {
-                    let fj = [flow.as_slice()[2 * j], flow.as_slice()[2 * j + 1]];
-                    if (fi[0] - fj[0]).hypot(fi[1] - fj[1]) <= tolerance {
-                        label[j] = next;
-                        stack.push(j);
-                    }
-                }
-            };
-            if x > 0 {
-                visit(i - 1);
-            }
-            if x + 1 < w {
-                visit(i + 1);
-            }
-            if y > 0 {
-                visit(i - w);
-            }
-            if y + 1 < h {
-                visit(i + w);
-            }
-        }
-        if members.len() < min_region {
-            for &i in &members {
-                out.as_mut_slice()[2 * i] = f32::NAN;
-                out.as_mut_slice()[2 * i + 1] = f32::NAN;
-            }
-        }
-        next += 1;
-    }
+    super::remove_speckles(&mut out, tolerance, min_region);
     out
 }
 
