@@ -329,6 +329,18 @@ pub struct EvalArgs {
     /// Outlier threshold in pixels.
     #[arg(long, default_value_t = 3.0)]
     pub threshold: f32,
+    /// Flow: nearest matches per affine fit of the interpolation (EpicFlow's k).
+    #[arg(long, default_value_t = 100)]
+    pub epic_k: usize,
+    /// Flow: kernel coefficient `a` of the interpolation weights `exp(-a d)`.
+    #[arg(long, default_value_t = 1.0)]
+    pub epic_kernel: f32,
+    /// Flow: FlowFields++ forward-backward consistency threshold in pixels.
+    #[arg(long, default_value_t = 1.5)]
+    pub ffpp_consistency: f32,
+    /// Flow: CPM forward-backward check threshold in pixels.
+    #[arg(long, default_value_t = 3.0)]
+    pub cpm_check: f32,
     /// Print exactly one JSON object (a JSON array with --data) on stdout.
     #[arg(long)]
     pub json: bool,
@@ -595,10 +607,16 @@ impl AnyMatcher {
 
 fn flow_config(args: &EvalArgs) -> Result<FlowEvalConfig> {
     let threshold = eval_config(args)?.threshold;
-    Ok(FlowEvalConfig {
+    let mut c = FlowEvalConfig {
         threshold,
         ..FlowEvalConfig::default()
-    })
+    };
+    c.epic.k = args.epic_k;
+    c.epic.kernel = args.epic_kernel;
+    c.ffpp.consistency = args.ffpp_consistency;
+    c.cpm.check_threshold = args.cpm_check;
+    c.ffpp.init.check_threshold = args.cpm_check;
+    Ok(c)
 }
 
 fn eval_cmd(args: &EvalArgs) -> Result<()> {
