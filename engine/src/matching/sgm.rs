@@ -8,8 +8,9 @@
 //! are mapped linearly so that the 95th percentile of a sample of matching costs lands on 31,
 //! the same range ([`CostMapping::Auto`]); a fixed scale can be given instead.
 //!
-//! Memory: the cost volume and the aggregated volume, `2 * 2 * width * height * (max_disp + 1)`
-//! bytes (1242x375 at 128 disparities: 240 MB), plus one row of path costs per path direction.
+//! Memory: the cost volume and the two scans' aggregated volumes (u16 each),
+//! `3 * 2 * width * height * (max_disp + 1)` bytes (1242x375 at 128 disparities: 360 MB), plus
+//! two rows of path costs per path direction.
 //! A request over [`SgmConfig::max_memory_bytes`] is refused with an error, never attempted.
 
 use rayon::prelude::*;
@@ -140,17 +141,25 @@ fn cost_scale(left: &FeatureMap, right: &FeatureMap, nd: usize, mapping: CostMap
 fn cost_volume(left: &FeatureMap, right: &FeatureMap, nd: usize, scale: f32) -> Vec<u16> {
     let (w, h) = (left.width(), left.height());
     let mut c = vec![MAX_COST; w * h * nd];
-    let quant = |dist: f32| (dist * scale).round().clamp(0.0, f32::from(MAX_COST)) as u16;
+    // Round half up without `f32::round` (a libm call on baseline x86-64); `as` saturates and
+    // maps NaN to 0, distances are never negative.
+    let quant = |dist: f32| ((dist * scale + 0.5) as u16).min(MAX_COST);
     c.par_chunks_mut(w * nd).enumerate().for_each(|(y, row)| {
         match (&left.features, &right.features) {
             (Features::Binary { words: l, .. }, Features::Binary { words: r, .. }) => {
                 if l.channels() == 1 {
                     // One 64-bit word (census 9x7): the common case, kept tight.
                     let (lr, rr) = (l.row(y), r.row(y));
+                    let unit = scale == 1.0;
                     for x in 0..w {
                         let a = lr[x];
                         for (d, o) in row[x * nd..x * nd + nd.min(x + 1)].iter_mut().enumerate() {
-                            *o = quant((a ^ rr[x - d]).count_ones() as f32);
+                            let bits = (a ^ rr[x - d]).count_ones();
+                            *o = if unit {
+                                (bits as u16).min(MAX_COST)
+                            } else {
+                                quant(bits as f32)
+                            };
                         }
                     }
                 } else {
@@ -218,6 +227,7 @@ fn step(c: &[u16], prev: &[u16], out: &mut [u16], p1: u16, p2: u16) {
 
 /// Aggregates along direction `(dx, dy)` and adds the path costs into `sum`. A path cost is at
 /// most `MAX_COST + P2`, so 8 of them fit in `u16` (saturating adds keep that true anyway).
+#[cfg(test)]
 #[allow(clippy::too_many_arguments)] // volume, its three sizes, a direction and two penalties
 fn aggregate(
     c: &[u16],
@@ -292,6 +302,76 @@ fn aggregate(
     }
 }
 
+/// All path directions of one scan at once: top to bottom with x rising (`down`) or bottom to
+/// top with x falling. Every direction `(dx, dy)` must point along the scan (`dy` = 1 when
+/// `down`, -1 otherwise; or `dy` = 0 with `dx` along x). Returns the sum of their path costs:
+/// the cost volume is read once and the sum written once per scan, instead of once per path.
+#[allow(clippy::too_many_arguments)] // volume, its three sizes, directions, scan and penalties
+fn sweep(
+    c: &[u16],
+    w: usize,
+    h: usize,
+    nd: usize,
+    dirs: &[(isize, isize)],
+    down: bool,
+    p1: u16,
+    p2: u16,
+) -> Vec<u16> {
+    let mut sum = vec![0u16; w * h * nd];
+    let k = dirs.len();
+    let mut prev: Vec<Vec<u16>> = vec![vec![0u16; w * nd]; k];
+    let mut cur: Vec<Vec<u16>> = vec![vec![0u16; w * nd]; k];
+    let xs: Vec<usize> = if down {
+        (0..w).collect()
+    } else {
+        (0..w).rev().collect()
+    };
+    for i in 0..h {
+        let y = if down { i } else { h - 1 - i };
+        for &x in &xs {
+            let base = (y * w + x) * nd;
+            let cc = &c[base..base + nd];
+            let srow = &mut sum[base..base + nd];
+            for (j, &(dx, dy)) in dirs.iter().enumerate() {
+                let px = x as isize - dx;
+                let inside = px >= 0 && px < w as isize && (dy == 0 || i > 0);
+                if !inside {
+                    cur[j][x * nd..(x + 1) * nd].copy_from_slice(cc);
+                } else if dy == 0 {
+                    // The previous pixel of this row, in the same buffer.
+                    let px = px as usize;
+                    let (lo, hi) = cur[j].split_at_mut(x.max(px) * nd);
+                    let (src, dst) = if px < x {
+                        (&lo[px * nd..(px + 1) * nd], &mut hi[..nd])
+                    } else {
+                        (&hi[..nd], &mut lo[x * nd..(x + 1) * nd])
+                    };
+                    step(cc, src, dst, p1, p2);
+                } else {
+                    let px = px as usize;
+                    step(
+                        cc,
+                        &prev[j][px * nd..(px + 1) * nd],
+                        &mut cur[j][x * nd..(x + 1) * nd],
+                        p1,
+                        p2,
+                    );
+                }
+                let out = &cur[j][x * nd..(x + 1) * nd];
+                if j == 0 {
+                    srow.copy_from_slice(out);
+                } else {
+                    for (s, &v) in srow.iter_mut().zip(out) {
+                        *s = s.saturating_add(v);
+                    }
+                }
+            }
+        }
+        std::mem::swap(&mut prev, &mut cur);
+    }
+    sum
+}
+
 /// Semi-global matching of the left image (`x_right = x_left - d`); NaN = no estimate.
 pub fn sgm_stereo(
     left: &FeatureMap,
@@ -304,7 +384,8 @@ pub fn sgm_stereo(
     let (w, h) = (left.width(), left.height());
     config.validate(w)?;
     let nd = config.max_disp + 1;
-    let bytes = (w * h * nd) as u64 * (2 + 2);
+    // Cost volume and the two scans' sums.
+    let bytes = (w * h * nd) as u64 * (2 + 2 + 2);
     if bytes > config.max_memory_bytes {
         return Err(MatchError::InvalidParameter {
             name: "max_disp",
@@ -317,19 +398,32 @@ pub fn sgm_stereo(
     }
     let scale = cost_scale(left, right, nd, config.cost_mapping);
     let c = cost_volume(left, right, nd, scale);
-    let mut sum = vec![0u16; w * h * nd];
-    let mut dirs = vec![(1, 0), (-1, 0), (0, 1), (0, -1)];
-    if config.paths == 8 {
-        dirs.extend([(1, 1), (-1, 1), (1, -1), (-1, -1)]);
-    }
-    for d in dirs {
-        aggregate(&c, &mut sum, w, h, nd, d, config.p1, config.p2);
-    }
+    // Two scans in parallel: the paths coming from above / the left, and those from below /
+    // the right; then their sums are added.
+    let (down, up): (&[(isize, isize)], &[(isize, isize)]) = if config.paths == 8 {
+        (
+            &[(1, 0), (0, 1), (1, 1), (-1, 1)],
+            &[(-1, 0), (0, -1), (-1, -1), (1, -1)],
+        )
+    } else {
+        (&[(1, 0), (0, 1)], &[(-1, 0), (0, -1)])
+    };
+    let (p1, p2) = (config.p1, config.p2);
+    let (sum_down, sum_up) = rayon::join(
+        || sweep(&c, w, h, nd, down, true, p1, p2),
+        || sweep(&c, w, h, nd, up, false, p1, p2),
+    );
     drop(c);
     // Winner-takes-all with uniqueness, left and right; rows in parallel, each read in order.
     let mut disp = vec![f32::NAN; w * h];
     disp.par_chunks_mut(w).enumerate().for_each(|(y, drow)| {
-        let srow = &sum[y * w * nd..(y + 1) * w * nd];
+        // This row of the total: the two scans' sums added here, never stored as a volume.
+        let row = y * w * nd..(y + 1) * w * nd;
+        let srow: Vec<u16> = sum_down[row.clone()]
+            .iter()
+            .zip(&sum_up[row])
+            .map(|(a, b)| a.saturating_add(*b))
+            .collect();
         // Right-image disparities: for each right pixel the smallest d of least cost (x rises,
         // so d = x - xr rises for a fixed xr and strict `<` keeps the smallest).
         let mut right = vec![(u32::MAX, usize::MAX); w];
@@ -352,13 +446,13 @@ pub fn sgm_stereo(
                     bd = d;
                 }
             }
-            let second = s
+            // Best cost more than one disparity away: the minima left and right of bd ± 1.
+            let second = s[..bd.saturating_sub(1)]
                 .iter()
-                .enumerate()
-                .filter(|(d, _)| d.abs_diff(bd) > 1)
-                .map(|(_, &v)| u32::from(v))
+                .chain(&s[(bd + 2).min(n)..])
+                .copied()
                 .min()
-                .unwrap_or(u32::MAX);
+                .map_or(u32::MAX, u32::from);
             if second != u32::MAX && bv as f32 > config.uniqueness_ratio * second as f32 {
                 continue;
             }
@@ -390,7 +484,28 @@ pub fn sgm_stereo(
 
 #[cfg(test)]
 mod tests {
-    use super::{aggregate, step};
+    use super::{aggregate, step, sweep};
+
+    #[test]
+    fn fused_scans_equal_one_pass_per_direction() {
+        let (w, h, nd) = (23, 17, 9);
+        let mut r = crate::imgproc::Rng::new(3);
+        let c: Vec<u16> = (0..w * h * nd).map(|_| r.below(60) as u16).collect();
+        for (down, dirs) in [
+            (true, vec![(1, 0), (0, 1), (1, 1), (-1, 1)]),
+            (false, vec![(-1, 0), (0, -1), (-1, -1), (1, -1)]),
+        ] {
+            let mut reference = vec![0u16; w * h * nd];
+            for &d in &dirs {
+                aggregate(&c, &mut reference, w, h, nd, d, 7, 50);
+            }
+            assert_eq!(
+                sweep(&c, w, h, nd, &dirs, down, 7, 50),
+                reference,
+                "down = {down}"
+            );
+        }
+    }
 
     #[test]
     fn path_step_matches_a_hand_computed_case() {
