@@ -140,11 +140,16 @@ fn cost_scale(left: &FeatureMap, right: &FeatureMap, nd: usize, mapping: CostMap
 /// matched once per row, not per cost.
 fn cost_volume(left: &FeatureMap, right: &FeatureMap, nd: usize, scale: f32) -> Vec<u16> {
     let (w, h) = (left.width(), left.height());
-    let mut c = vec![MAX_COST; w * h * nd];
+    // Zeroed pages come lazily from the allocator; each row task writes its own part (and
+    // MAX_COST where `x - d < 0`), so nothing walks the whole volume single-threaded first.
+    let mut c = vec![0u16; w * h * nd];
     // Round half up without `f32::round` (a libm call on baseline x86-64); `as` saturates and
     // maps NaN to 0, distances are never negative.
     let quant = |dist: f32| ((dist * scale + 0.5) as u16).min(MAX_COST);
     c.par_chunks_mut(w * nd).enumerate().for_each(|(y, row)| {
+        for x in 0..nd.min(w) {
+            row[x * nd + x + 1..(x + 1) * nd].fill(MAX_COST);
+        }
         match (&left.features, &right.features) {
             (Features::Binary { words: l, .. }, Features::Binary { words: r, .. }) => {
                 if l.channels() == 1 {
@@ -181,7 +186,7 @@ fn cost_volume(left: &FeatureMap, right: &FeatureMap, nd: usize, scale: f32) -> 
                     }
                 }
             }
-            _ => {}
+            _ => row.fill(MAX_COST),
         }
     });
     c
@@ -400,7 +405,8 @@ pub fn sgm_stereo(
     let c = cost_volume(left, right, nd, scale);
     // Two scans in parallel: the paths coming from above / the left, and those from below /
     // the right; then their sums are added.
-    let (down, up): (&[(isize, isize)], &[(isize, isize)]) = if config.paths == 8 {
+    type Dirs = &'static [(isize, isize)];
+    let (down, up): (Dirs, Dirs) = if config.paths == 8 {
         (
             &[(1, 0), (0, 1), (1, 1), (-1, 1)],
             &[(-1, 0), (0, -1), (-1, -1), (1, -1)],
