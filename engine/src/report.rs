@@ -17,20 +17,8 @@ pub fn write_stereo_outputs(
     run: &StereoRun,
     overwrite: bool,
 ) -> Result<Vec<PathBuf>, IoError> {
-    std::fs::create_dir_all(dir).map_err(|source| IoError::Write {
-        path: dir.to_path_buf(),
-        source,
-    })?;
     let names = ["disparity.pfm", "disparity.png", "error.png", "report.json"];
-    // Refuse up front so a run never leaves a half-replaced set of outputs.
-    if !overwrite {
-        for n in names {
-            let p = dir.join(n);
-            if p.exists() {
-                return Err(IoError::Exists { path: p });
-            }
-        }
-    }
+    prepare_dir(dir, &names, overwrite)?;
     let mut written = Vec::new();
     let p = dir.join(names[0]);
     io::write_pfm(&p, &run.disparity, overwrite)?;
@@ -59,6 +47,24 @@ pub fn write_stereo_outputs(
     Ok(written)
 }
 
+/// Creates `dir` and, unless `overwrite`, refuses up front when any of `names` exists there, so
+/// a run never leaves a half-replaced set of outputs.
+fn prepare_dir(dir: &Path, names: &[impl AsRef<Path>], overwrite: bool) -> Result<(), IoError> {
+    std::fs::create_dir_all(dir).map_err(|source| IoError::Write {
+        path: dir.to_path_buf(),
+        source,
+    })?;
+    if !overwrite {
+        for n in names {
+            let p = dir.join(n);
+            if p.exists() {
+                return Err(IoError::Exists { path: p });
+            }
+        }
+    }
+    Ok(())
+}
+
 /// Writes `value` as pretty JSON, atomically; returns the path.
 fn write_json(
     p: &Path,
@@ -84,10 +90,6 @@ pub fn write_flow_outputs(
     run: &crate::flow_eval::FlowRun,
     overwrite: bool,
 ) -> Result<Vec<PathBuf>, IoError> {
-    std::fs::create_dir_all(dir).map_err(|source| IoError::Write {
-        path: dir.to_path_buf(),
-        source,
-    })?;
     let o = &run.outputs;
     let mut stages: Vec<(&str, &crate::image::Image<f32>)> = vec![("matching", &o.matching)];
     if let Some(f) = &o.filtered {
@@ -107,14 +109,7 @@ pub fn write_flow_outputs(
     }
     names.push("matches.txt".into());
     names.push("report.json".into());
-    if !overwrite {
-        for n in &names {
-            let p = dir.join(n);
-            if p.exists() {
-                return Err(IoError::Exists { path: p });
-            }
-        }
-    }
+    prepare_dir(dir, &names, overwrite)?;
     let max_radius = |f: &crate::image::Image<f32>| {
         f.as_slice()
             .chunks_exact(2)

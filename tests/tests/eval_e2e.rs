@@ -217,17 +217,29 @@ fn bad_input_fails_with_one_line_naming_the_file() {
 }
 
 #[test]
-fn flow_scene_is_refused_until_flow_matchers_exist() {
-    let Some(data) = shared_data("flow_scene_is_refused_until_flow_matchers_exist") else {
+fn flow_scene_with_a_stereo_matcher_is_refused_and_defaults_to_cpm() {
+    let Some(data) = shared_data("flow_scene_with_a_stereo_matcher_is_refused_and_defaults_to_cpm")
+    else {
         return;
     };
-    let r = sdc([
+    let scene = data.join("flyingchairs/0000000").display().to_string();
+    let r = sdc(["eval", "--scene", &scene, "--matcher", "sgm"]);
+    assert!(!r.ok);
+    assert!(
+        r.stderr.contains("flow scene") && r.stderr.contains("cpm, ffpp"),
+        "{}",
+        r.stderr
+    );
+    let v = json(&sdc([
         "eval",
         "--scene",
-        &data.join("flyingchairs/0000000").display().to_string(),
-    ]);
-    assert!(!r.ok);
-    assert!(r.stderr.contains("optical-flow"), "{}", r.stderr);
+        &scene,
+        "--descriptor",
+        "sift",
+        "--json",
+    ]));
+    assert_eq!(v["task"], "flow");
+    assert_eq!(v["matcher"], "cpm");
 }
 
 #[test]

@@ -197,23 +197,17 @@ pub fn flowfields(
     p2: &FeaturePyramid,
     config: &FlowFieldsConfig,
 ) -> Result<FlowFieldsOutput, MatchError> {
-    if !(config.radius.is_finite() && config.radius >= 0.0) {
-        return Err(MatchError::InvalidParameter {
-            name: "radius",
-            message: "must be a finite number >= 0".into(),
-        });
-    }
-    if !(config.consistency.is_finite() && config.consistency >= 0.0) {
-        return Err(MatchError::InvalidParameter {
-            name: "consistency",
-            message: "must be a finite number >= 0".into(),
-        });
-    }
-    if !(config.region_tolerance.is_finite() && config.region_tolerance >= 0.0) {
-        return Err(MatchError::InvalidParameter {
-            name: "region_tolerance",
-            message: "must be a finite number >= 0".into(),
-        });
+    for (name, v) in [
+        ("radius", config.radius),
+        ("consistency", config.consistency),
+        ("region_tolerance", config.region_tolerance),
+    ] {
+        if !(v.is_finite() && v >= 0.0) {
+            return Err(MatchError::InvalidParameter {
+                name,
+                message: "must be a finite number >= 0".into(),
+            });
+        }
     }
     let init = cpm(p1, p2, &config.init)?;
     let grid = &init.grid;
