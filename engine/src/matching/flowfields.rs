@@ -25,7 +25,7 @@ use crate::image::Image;
 use crate::imgproc::Rng;
 
 use super::cpm::{cpm, CpmConfig, CpmOutput};
-use super::flow::{FeaturePyramid, FlowCost, PairCost};
+use super::flow::{FeaturePyramid, PairCost};
 use super::patchmatch::{patchmatch, Grid, PmParams};
 use super::MatchError;
 
@@ -86,11 +86,10 @@ fn dense_field(
     f2: &crate::descriptor::FeatureMap,
     init: impl Fn(usize, usize) -> [f32; 2] + Sync,
     config: &FlowFieldsConfig,
-    cost_kind: FlowCost,
     seed: u64,
 ) -> Result<Image<f32>, MatchError> {
     let (w, h) = (f1.width(), f1.height());
-    let pair = PairCost::new(f1, f2, cost_kind)?;
+    let pair = PairCost::new(f1, f2, config.init.cost)?;
     let band = config.band_rows.max(1);
     let params = PmParams {
         max_iters: config.iters.max(1),
@@ -217,7 +216,6 @@ pub fn flowfields(
         f2,
         |x, y| init.forward[grid.seed_at(x, y)],
         config,
-        config.init.cost,
         config.init.seed.wrapping_add(1),
     )?;
     let backward = dense_field(
@@ -225,7 +223,6 @@ pub fn flowfields(
         f1,
         |x, y| init.backward[grid.seed_at(x, y)],
         config,
-        config.init.cost,
         config.init.seed.wrapping_add(2),
     )?;
     let consistent = consistency_check(&forward, &backward, config.consistency);
