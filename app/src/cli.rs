@@ -169,6 +169,10 @@ pub struct BenchMatcherArgs {
     /// Timed runs (after one warm-up run).
     #[arg(long, default_value_t = 3)]
     pub repeat: usize,
+    /// Widest SIMD level the matcher's hot loops may use: baseline, avx2 or avx512 (default:
+    /// the widest this CPU has).
+    #[arg(long)]
+    pub simd: Option<String>,
     /// Print one JSON object.
     #[arg(long)]
     pub json: bool,
@@ -942,6 +946,11 @@ fn bench_matcher(args: &BenchMatcherArgs) -> Result<()> {
         bail!("--width, --height, --repeat must be positive and --max-disp below --width");
     }
     let matcher = StereoMatcher::from_name(&args.matcher)?;
+    if let Some(name) = &args.simd {
+        let level = sdc_engine::simd::Level::from_name(name)
+            .with_context(|| format!("--simd {name}: not baseline, avx2 or avx512"))?;
+        sdc_engine::simd::set_max_level(level);
+    }
     let (descriptor, _) = eval::make_descriptor(&args.descriptor, &DescriptorOptions::default())?;
     // A textured pair with a constant shift of max_disp / 3.
     let shift = args.max_disp / 3;
@@ -964,18 +973,20 @@ fn bench_matcher(args: &BenchMatcherArgs) -> Result<()> {
         "matcher": matcher.name(), "descriptor": descriptor.name(), "width": args.width,
         "height": args.height, "max_disp": args.max_disp,
         "threads": std::thread::available_parallelism().map_or(1, |n| n.get()),
+        "simd": sdc_engine::simd::level().name(),
         "seconds": median, "all_seconds": times,
     });
     if args.json {
         println!("{report}");
     } else {
         println!(
-            "{} + {} {}x{} at {} disparities: {median:.3} s median of {}",
+            "{} + {} {}x{} at {} disparities ({}): {median:.3} s median of {}",
             matcher.name(),
             descriptor.name(),
             args.width,
             args.height,
             args.max_disp,
+            sdc_engine::simd::level().name(),
             args.repeat
         );
     }

@@ -20,6 +20,7 @@ pub mod nn;
 pub mod plot;
 pub mod report;
 pub mod scene;
+pub mod simd;
 pub mod synthetic;
 pub mod train;
 pub mod triplets;

@@ -30,8 +30,28 @@ pub enum MatchError {
     InvalidParameter { name: &'static str, message: String },
 }
 
+/// Paeth's 19 compare-exchanges that leave the median of 9 values at index 4 (Devillard's
+/// `opt_med9`).
+#[rustfmt::skip]
+const MEDIAN9_PAIRS: [(usize, usize); 19] = [
+    (1, 2), (4, 5), (7, 8), (0, 1), (3, 4), (6, 7), (1, 2), (4, 5), (7, 8), (0, 3),
+    (5, 8), (4, 7), (3, 6), (1, 4), (2, 5), (4, 7), (4, 2), (6, 4), (4, 2),
+];
+
+/// The median of 9 finite values by Paeth's 19 compare-exchanges (as in Devillard's `opt_med9`):
+/// no branches, no sort. Ties and ±0 aside, the value a full sort puts in the middle.
+#[inline]
+fn median9(mut p: [f32; 9]) -> f32 {
+    for (a, b) in MEDIAN9_PAIRS {
+        let (lo, hi) = (p[a].min(p[b]), p[a].max(p[b]));
+        p[a] = lo;
+        p[b] = hi;
+    }
+    p[4]
+}
+
 /// 3×3 median of the finite values around each finite pixel (NaN stays NaN); rows in
-/// parallel, no allocation per pixel.
+/// parallel, no allocation per pixel, interior pixels 16 at a time.
 pub(crate) fn median3(img: &crate::image::Image<f32>) -> crate::image::Image<f32> {
     use rayon::prelude::*;
     let (w, h) = img.size();
@@ -39,30 +59,81 @@ pub(crate) fn median3(img: &crate::image::Image<f32>) -> crate::image::Image<f32
     let mut out = vec![f32::NAN; w * h];
     out.par_chunks_mut(w.max(1))
         .enumerate()
-        .for_each(|(y, row)| {
-            for (x, o) in row.iter_mut().enumerate() {
-                let c = src[y * w + x];
-                if !c.is_finite() {
-                    *o = c;
-                    continue;
-                }
-                let mut v = [0f32; 9];
-                let mut n = 0;
-                for yy in y.saturating_sub(1)..(y + 2).min(h) {
-                    for xx in x.saturating_sub(1)..(x + 2).min(w) {
-                        let s = src[yy * w + xx];
-                        if s.is_finite() {
-                            v[n] = s;
-                            n += 1;
-                        }
-                    }
-                }
-                let v = &mut v[..n];
-                v.sort_unstable_by(f32::total_cmp);
-                *o = v[n / 2];
-            }
-        });
+        .for_each(|(y, row)| median_row(src, w, h, y, row));
     crate::image::Image::from_vec(w, h, 1, out).expect("same size")
+}
+
+/// Pixels per block of [`median_row`]'s vectorised path.
+const MEDIAN_LANES: usize = 16;
+
+crate::simd::multiversion! {
+    /// Row `y` of [`median3`], compiled for the widest SIMD the CPU has.
+    fn median_row, median_row_at(src: &[f32], w: usize, h: usize, y: usize, row: &mut [f32]) =
+        median_row_generic;
+}
+
+#[inline(always)]
+fn median_row_generic(src: &[f32], w: usize, h: usize, y: usize, row: &mut [f32]) {
+    let mut x = 0;
+    if y > 0 && y + 1 < h {
+        row[0] = median_at(src, w, h, 0, y);
+        x = 1;
+        // Blocks of interior pixels whose 3×3 windows are all finite: Paeth's network on 16
+        // pixels at once (lane l = pixel x + l).
+        while x + MEDIAN_LANES < w {
+            let mut p = [[0f32; MEDIAN_LANES]; 9];
+            for (k, lanes) in p.iter_mut().enumerate() {
+                let start = (y + k / 3 - 1) * w + x + k % 3 - 1;
+                lanes.copy_from_slice(&src[start..start + MEDIAN_LANES]);
+            }
+            let finite = p.iter().flatten().fold(true, |all, v| all & v.is_finite());
+            if finite {
+                for (a, b) in MEDIAN9_PAIRS {
+                    let (mut lo, mut hi) = ([0f32; MEDIAN_LANES], [0f32; MEDIAN_LANES]);
+                    for (((l, h), &u), &v) in lo.iter_mut().zip(&mut hi).zip(&p[a]).zip(&p[b]) {
+                        (*l, *h) = (u.min(v), u.max(v));
+                    }
+                    (p[a], p[b]) = (lo, hi);
+                }
+                row[x..x + MEDIAN_LANES].copy_from_slice(&p[4]);
+            } else {
+                for (k, o) in row[x..x + MEDIAN_LANES].iter_mut().enumerate() {
+                    *o = median_at(src, w, h, x + k, y);
+                }
+            }
+            x += MEDIAN_LANES;
+        }
+    }
+    for (xx, o) in row.iter_mut().enumerate().skip(x) {
+        *o = median_at(src, w, h, xx, y);
+    }
+}
+
+/// The 3×3 median at one pixel: NaN where the pixel is not finite, else the median of the
+/// finite values of its window (the upper one of an even count).
+fn median_at(src: &[f32], w: usize, h: usize, x: usize, y: usize) -> f32 {
+    let c = src[y * w + x];
+    if !c.is_finite() {
+        return c;
+    }
+    let mut v = [0f32; 9];
+    let mut n = 0;
+    for yy in y.saturating_sub(1)..(y + 2).min(h) {
+        for xx in x.saturating_sub(1)..(x + 2).min(w) {
+            let s = src[yy * w + xx];
+            if s.is_finite() {
+                v[n] = s;
+                n += 1;
+            }
+        }
+    }
+    if n == 9 {
+        median9(v)
+    } else {
+        let v = &mut v[..n];
+        v.sort_unstable_by(f32::total_cmp);
+        v[n / 2]
+    }
 }
 
 /// Removes connected segments smaller than `size` pixels (NaN where they were). Segments join
@@ -125,5 +196,86 @@ pub fn remove_speckles(img: &mut crate::image::Image<f32>, sim: f32, size: usize
                     .for_each(|v| *v = f32::NAN);
             }
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::median9;
+
+    #[test]
+    fn median_of_nine_equals_the_middle_of_a_sort() {
+        // Every permutation of 9 distinct values (Heap's algorithm), then random values with ties.
+        let mut a = [0f32, 1.0, 2.0, 3.0, 4.0, 5.0, 6.0, 7.0, 8.0];
+        let mut c = [0usize; 9];
+        let mut count = 1;
+        assert_eq!(median9(a), 4.0);
+        let mut i = 0;
+        while i < 9 {
+            if c[i] < i {
+                a.swap(if i % 2 == 0 { 0 } else { c[i] }, i);
+                assert_eq!(median9(a), 4.0, "{a:?}");
+                count += 1;
+                c[i] += 1;
+                i = 0;
+            } else {
+                c[i] = 0;
+                i += 1;
+            }
+        }
+        assert_eq!(count, 362_880);
+        let mut r = crate::imgproc::Rng::new(5);
+        for _ in 0..10_000 {
+            let mut v = [0f32; 9];
+            for x in &mut v {
+                *x = r.below(5) as f32 * 0.5;
+            }
+            let mut s = v;
+            s.sort_by(f32::total_cmp);
+            assert_eq!(median9(v), s[4], "{v:?}");
+        }
+    }
+
+    #[test]
+    fn median_filter_matches_a_sort_of_each_window() -> Result<(), Box<dyn std::error::Error>> {
+        // Finite blocks (the vectorised path), a lone NaN in one, and a NaN-speckled part.
+        let (w, h) = (53, 9);
+        let mut r = crate::imgproc::Rng::new(8);
+        let img = crate::image::Image::from_fn(w, h, 1, |x, y, _| {
+            if (x > 35 && r.below(4) == 0) || (x, y) == (5, 3) {
+                f32::NAN
+            } else {
+                r.below(7) as f32 * 0.25
+            }
+        })?;
+        let src = img.as_slice();
+        for level in crate::simd::Level::ALL {
+            for y in 0..h {
+                let mut row = vec![0f32; w];
+                super::median_row_at(level, src, w, h, y, &mut row);
+                for (x, &g) in row.iter().enumerate() {
+                    let c = img.get(x, y, 0);
+                    let mut v: Vec<f32> = (y.saturating_sub(1)..(y + 2).min(h))
+                        .flat_map(|yy| {
+                            (x.saturating_sub(1)..(x + 2).min(w)).map(move |xx| (xx, yy))
+                        })
+                        .map(|(xx, yy)| img.get(xx, yy, 0))
+                        .filter(|s| s.is_finite())
+                        .collect();
+                    v.sort_by(f32::total_cmp);
+                    let want = if c.is_finite() { v[v.len() / 2] } else { c };
+                    assert!(
+                        g.to_bits() == want.to_bits(),
+                        "({x}, {y}) {level:?}: {g} vs {want}"
+                    );
+                }
+            }
+        }
+        let whole = super::median3(&img);
+        let mut row = vec![0f32; w];
+        super::median_row_at(crate::simd::Level::Baseline, src, w, h, 4, &mut row);
+        let bits = |v: &[f32]| v.iter().map(|f| f.to_bits()).collect::<Vec<_>>();
+        assert_eq!(bits(&whole.as_slice()[4 * w..5 * w]), bits(&row));
+        Ok(())
     }
 }

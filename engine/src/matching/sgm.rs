@@ -77,6 +77,12 @@ impl SgmConfig {
     pub fn validate(&self, width: usize) -> Result<(), MatchError> {
         let bad =
             |name: &'static str, message: String| MatchError::InvalidParameter { name, message };
+        if self.max_disp > usize::from(u16::MAX) {
+            return Err(bad(
+                "max_disp",
+                format!("{} is over the limit of {}", self.max_disp, u16::MAX),
+            ));
+        }
         if self.max_disp >= width {
             return Err(bad(
                 "max_disp",
@@ -136,65 +142,112 @@ fn cost_scale(left: &FeatureMap, right: &FeatureMap, nd: usize, mapping: CostMap
     }
 }
 
-/// `costs[(y * w + x) * nd + d]`; `MAX_COST` where `x - d < 0`. The descriptor kind is
-/// matched once per row, not per cost.
+/// Disparities are processed in blocks of this many `u16` lanes (256 bits): the volumes' stride
+/// per pixel is `nd` rounded up to a multiple of it, so every inner loop is whole blocks the
+/// compiler turns into straight vector code, with no scalar remainder.
+const LANES: usize = 16;
+
+/// The volumes' stride per pixel for `nd` disparities.
+fn padded(nd: usize) -> usize {
+    nd.div_ceil(LANES) * LANES
+}
+
+/// `costs[(y * w + x) * stride + d]` with `stride = padded(nd)`; `MAX_COST` where `x - d < 0`,
+/// `u16::MAX` in the padding `nd <= d < stride` (it saturates every sum, so it never wins).
+/// The descriptor kind is matched once per row, not per cost.
 fn cost_volume(left: &FeatureMap, right: &FeatureMap, nd: usize, scale: f32) -> Vec<u16> {
-    let (w, h) = (left.width(), left.height());
+    let (w, h, stride) = (left.width(), left.height(), padded(nd));
     // Zeroed pages come lazily from the allocator; each row task writes its own part (and
     // MAX_COST where `x - d < 0`), so nothing walks the whole volume single-threaded first.
-    let mut c = vec![0u16; w * h * nd];
-    // Round half up without `f32::round` (a libm call on baseline x86-64); `as` saturates and
-    // maps NaN to 0, distances are never negative.
-    let quant = |dist: f32| ((dist * scale + 0.5) as u16).min(MAX_COST);
-    c.par_chunks_mut(w * nd).enumerate().for_each(|(y, row)| {
-        for x in 0..nd.min(w) {
-            row[x * nd + x + 1..(x + 1) * nd].fill(MAX_COST);
-        }
-        match (&left.features, &right.features) {
-            (Features::Binary { words: l, .. }, Features::Binary { words: r, .. }) => {
-                if l.channels() == 1 {
-                    // One 64-bit word (census 9x7): the common case, kept tight.
-                    let (lr, rr) = (l.row(y), r.row(y));
-                    let unit = scale == 1.0;
-                    for x in 0..w {
-                        let a = lr[x];
-                        for (d, o) in row[x * nd..x * nd + nd.min(x + 1)].iter_mut().enumerate() {
-                            let bits = (a ^ rr[x - d]).count_ones();
-                            *o = if unit {
-                                (bits as u16).min(MAX_COST)
-                            } else {
-                                quant(bits as f32)
-                            };
-                        }
-                    }
-                } else {
-                    for x in 0..w {
-                        for d in 0..nd.min(x + 1) {
-                            row[x * nd + d] = quant(hamming(l.pixel(x, y), r.pixel(x - d, y)));
-                        }
-                    }
-                }
-            }
-            (Features::Float(l), Features::Float(r)) => {
-                for x in 0..w {
-                    for d in 0..nd.min(x + 1) {
-                        row[x * nd + d] = quant(float_distance(
-                            l.pixel(x, y),
-                            r.pixel(x - d, y),
-                            left.distance,
-                        ));
-                    }
-                }
-            }
-            _ => row.fill(MAX_COST),
-        }
-    });
+    let mut c = vec![0u16; w * h * stride];
+    c.par_chunks_mut(w * stride)
+        .enumerate()
+        .for_each(|(y, row)| cost_row(left, right, y, nd, scale, row));
     c
 }
 
+crate::simd::multiversion! {
+    /// Row `y` of [`cost_volume`], compiled for the widest SIMD the CPU has.
+    fn cost_row, cost_row_at(
+        left: &FeatureMap,
+        right: &FeatureMap,
+        y: usize,
+        nd: usize,
+        scale: f32,
+        row: &mut [u16],
+    ) = cost_row_generic;
+}
+
+#[inline(always)]
+fn cost_row_generic(
+    left: &FeatureMap,
+    right: &FeatureMap,
+    y: usize,
+    nd: usize,
+    scale: f32,
+    row: &mut [u16],
+) {
+    let (w, stride) = (left.width(), padded(nd));
+    // Round half up without `f32::round` (a libm call on baseline x86-64); `as` saturates and
+    // maps NaN to 0, distances are never negative.
+    let quant = |dist: f32| ((dist * scale + 0.5) as u16).min(MAX_COST);
+    for x in 0..w {
+        row[x * stride + nd..(x + 1) * stride].fill(u16::MAX);
+    }
+    for x in 0..nd.min(w) {
+        row[x * stride + x + 1..x * stride + nd].fill(MAX_COST);
+    }
+    match (&left.features, &right.features) {
+        (Features::Binary { words: l, .. }, Features::Binary { words: r, .. }) => {
+            if l.channels() == 1 {
+                // One 64-bit word (census 9x7): the common case, kept tight.
+                let (lr, rr) = (l.row(y), r.row(y));
+                for x in 0..w {
+                    let (a, n) = (lr[x], nd.min(x + 1));
+                    // d = 0, 1, … pairs with the right pixels x, x - 1, …
+                    let pairs = row[x * stride..x * stride + n]
+                        .iter_mut()
+                        .zip(rr[x + 1 - n..=x].iter().rev());
+                    if scale == 1.0 {
+                        for (o, &b) in pairs {
+                            *o = ((a ^ b).count_ones() as u16).min(MAX_COST);
+                        }
+                    } else {
+                        for (o, &b) in pairs {
+                            *o = quant((a ^ b).count_ones() as f32);
+                        }
+                    }
+                }
+            } else {
+                for x in 0..w {
+                    for d in 0..nd.min(x + 1) {
+                        row[x * stride + d] = quant(hamming(l.pixel(x, y), r.pixel(x - d, y)));
+                    }
+                }
+            }
+        }
+        (Features::Float(l), Features::Float(r)) => {
+            for x in 0..w {
+                for d in 0..nd.min(x + 1) {
+                    row[x * stride + d] = quant(float_distance(
+                        l.pixel(x, y),
+                        r.pixel(x - d, y),
+                        left.distance,
+                    ));
+                }
+            }
+        }
+        _ => {
+            for x in 0..w {
+                row[x * stride..x * stride + nd].fill(MAX_COST);
+            }
+        }
+    }
+}
+
 /// One path step: `out[d] = c[d] + min(prev[d], prev[d±1] + p1, min(prev) + p2) - min(prev)`.
-/// Branch-free over the inner disparities so the compiler vectorises it.
-#[inline]
+/// The plain reference for [`fused_step`] (tests).
+#[cfg(test)]
 fn step(c: &[u16], prev: &[u16], out: &mut [u16], p1: u16, p2: u16) {
     let nd = c.len();
     let mn = prev.iter().copied().fold(u16::MAX, u16::min);
@@ -307,69 +360,157 @@ fn aggregate(
     }
 }
 
-/// All path directions of one scan at once: top to bottom with x rising (`down`) or bottom to
-/// top with x falling. Every direction `(dx, dy)` must point along the scan (`dy` = 1 when
-/// `down`, -1 otherwise; or `dy` = 0 with `dx` along x). Returns the sum of their path costs:
-/// the cost volume is read once and the sum written once per scan, instead of once per path.
-#[allow(clippy::too_many_arguments)] // volume, its three sizes, directions, scan and penalties
-fn sweep(
+/// One fused path step for [`sweep`], on whole blocks of [`LANES`] disparities: `out` = the
+/// path costs at this pixel from `prev` (the previous pixel's path costs, whose minimum is `mn`),
+/// or the matching costs `c` where the path starts (`prev` = `None`); `out` is added into the
+/// scan's sum (`FIRST`: written) in the same loop, and its minimum is returned for the next
+/// step. The same recurrence as [`step`].
+///
+/// `c` and `sum` have the padded stride; `prev` and `out` hold one more `u16::MAX` on each side
+/// (`out[d + 1]` is disparity d), so `prev[d - 1]` and `prev[d + 1]` need no edge cases: the
+/// saturating `MAX + P1` never wins a minimum.
+#[inline(always)]
+fn fused_step<const FIRST: bool>(
+    c: &[u16],
+    prev: Option<(&[u16], u16)>,
+    out: &mut [u16],
+    sum: &mut [u16],
+    p1: u16,
+    p2: u16,
+) -> u16 {
+    let stride = c.len();
+    let (c, _) = c.as_chunks::<LANES>();
+    let (sum, _) = sum.as_chunks_mut::<LANES>();
+    let (out, _) = out[1..stride + 1].as_chunks_mut::<LANES>();
+    let mut mins = [u16::MAX; LANES];
+    match prev {
+        None => {
+            for ((o, s), cc) in out.iter_mut().zip(sum.iter_mut()).zip(c) {
+                for i in 0..LANES {
+                    o[i] = cc[i];
+                    s[i] = if FIRST {
+                        cc[i]
+                    } else {
+                        s[i].saturating_add(cc[i])
+                    };
+                    mins[i] = mins[i].min(cc[i]);
+                }
+            }
+        }
+        Some((prev, mn)) => {
+            let jump = mn.saturating_add(p2);
+            let (left, _) = prev[..stride].as_chunks::<LANES>();
+            let (mid, _) = prev[1..stride + 1].as_chunks::<LANES>();
+            let (right, _) = prev[2..stride + 2].as_chunks::<LANES>();
+            for (((((o, s), cc), l), m), r) in out
+                .iter_mut()
+                .zip(sum.iter_mut())
+                .zip(c)
+                .zip(left)
+                .zip(mid)
+                .zip(right)
+            {
+                for i in 0..LANES {
+                    let best = m[i]
+                        .min(jump)
+                        .min(l[i].saturating_add(p1))
+                        .min(r[i].saturating_add(p1));
+                    let v = cc[i].saturating_add(best - mn);
+                    o[i] = v;
+                    s[i] = if FIRST { v } else { s[i].saturating_add(v) };
+                    mins[i] = mins[i].min(v);
+                }
+            }
+        }
+    }
+    mins.into_iter().fold(u16::MAX, u16::min)
+}
+
+crate::simd::multiversion! {
+    /// All path directions of one scan at once over the padded cost volume (`stride` per
+    /// pixel, see [`cost_volume`]). `down`: top to bottom with x rising, the paths
+    /// `(1, 0), (0, 1)` and with `eight` also `(1, 1), (-1, 1)`; else bottom to top with x
+    /// falling and the opposite directions. Returns the sum of their path costs: the cost
+    /// volume is read once and the sum written once per scan, instead of once per path.
+    /// Compiled for the widest SIMD the CPU has.
+    fn sweep, sweep_at(
+        c: &[u16],
+        w: usize,
+        h: usize,
+        stride: usize,
+        eight: bool,
+        down: bool,
+        p1: u16,
+        p2: u16,
+    ) -> Vec<u16> = sweep_generic;
+}
+
+/// Path costs of one row for one direction (`slot` values per pixel: the disparities between
+/// two `u16::MAX` guards) and their minima per pixel.
+struct PathRow {
+    costs: Vec<u16>,
+    mins: Vec<u16>,
+}
+
+impl PathRow {
+    fn new(w: usize, slot: usize) -> Self {
+        Self {
+            costs: vec![u16::MAX; w * slot],
+            mins: vec![0; w],
+        }
+    }
+}
+
+#[inline(always)]
+#[allow(clippy::too_many_arguments)] // volume, its three sizes, paths, scan and penalties
+fn sweep_generic(
     c: &[u16],
     w: usize,
     h: usize,
-    nd: usize,
-    dirs: &[(isize, isize)],
+    stride: usize,
+    eight: bool,
     down: bool,
     p1: u16,
     p2: u16,
 ) -> Vec<u16> {
-    let mut sum = vec![0u16; w * h * nd];
-    let k = dirs.len();
-    let mut prev: Vec<Vec<u16>> = vec![vec![0u16; w * nd]; k];
-    let mut cur: Vec<Vec<u16>> = vec![vec![0u16; w * nd]; k];
-    let xs: Vec<usize> = if down {
-        (0..w).collect()
-    } else {
-        (0..w).rev().collect()
-    };
+    let mut sum = vec![0u16; w * h * stride];
+    let slot = stride + 2;
+    // The row paths: vertical, then (eight) the diagonal from x - s and the one from x + s,
+    // where s = 1 is the scan's x direction (-1 going up).
+    let rows = if eight { 3 } else { 1 };
+    let mut prev: Vec<PathRow> = (0..rows).map(|_| PathRow::new(w, slot)).collect();
+    let mut cur: Vec<PathRow> = (0..rows).map(|_| PathRow::new(w, slot)).collect();
+    // The horizontal path only needs the previous pixel of the row.
+    let (mut h_prev, mut h_cur) = (vec![u16::MAX; slot], vec![u16::MAX; slot]);
+    let mut h_min = 0;
     for i in 0..h {
         let y = if down { i } else { h - 1 - i };
-        for &x in &xs {
-            let base = (y * w + x) * nd;
-            let cc = &c[base..base + nd];
-            let srow = &mut sum[base..base + nd];
-            for (j, &(dx, dy)) in dirs.iter().enumerate() {
-                let px = x as isize - dx;
-                let inside = px >= 0 && px < w as isize && (dy == 0 || i > 0);
-                if !inside {
-                    cur[j][x * nd..(x + 1) * nd].copy_from_slice(cc);
-                } else if dy == 0 {
-                    // The previous pixel of this row, in the same buffer.
-                    let px = px as usize;
-                    let (lo, hi) = cur[j].split_at_mut(x.max(px) * nd);
-                    let (src, dst) = if px < x {
-                        (&lo[px * nd..(px + 1) * nd], &mut hi[..nd])
-                    } else {
-                        (&hi[..nd], &mut lo[x * nd..(x + 1) * nd])
-                    };
-                    step(cc, src, dst, p1, p2);
-                } else {
-                    let px = px as usize;
-                    step(
-                        cc,
-                        &prev[j][px * nd..(px + 1) * nd],
-                        &mut cur[j][x * nd..(x + 1) * nd],
-                        p1,
-                        p2,
-                    );
-                }
-                let out = &cur[j][x * nd..(x + 1) * nd];
-                if j == 0 {
-                    srow.copy_from_slice(out);
-                } else {
-                    for (s, &v) in srow.iter_mut().zip(out) {
-                        *s = s.saturating_add(v);
-                    }
-                }
+        for step_x in 0..w {
+            let x = if down { step_x } else { w - 1 - step_x };
+            // The row paths' previous pixels: x, x - s, x + s (None outside the image).
+            let behind = if down {
+                x.checked_sub(1)
+            } else {
+                (x + 1 < w).then_some(x + 1)
+            };
+            let ahead = if down {
+                (x + 1 < w).then_some(x + 1)
+            } else {
+                x.checked_sub(1)
+            };
+            let base = (y * w + x) * stride;
+            let cc = &c[base..base + stride];
+            let srow = &mut sum[base..base + stride];
+            let from = (step_x > 0).then_some((h_prev.as_slice(), h_min));
+            h_min = fused_step::<true>(cc, from, &mut h_cur, srow, p1, p2);
+            std::mem::swap(&mut h_prev, &mut h_cur);
+            let sources = [Some(x), behind, ahead];
+            for ((p, q), src_x) in prev.iter().zip(cur.iter_mut()).zip(sources) {
+                let from = src_x
+                    .filter(|_| i > 0)
+                    .map(|px| (&p.costs[px * slot..(px + 1) * slot], p.mins[px]));
+                let out = &mut q.costs[x * slot..(x + 1) * slot];
+                q.mins[x] = fused_step::<false>(cc, from, out, srow, p1, p2);
             }
         }
         std::mem::swap(&mut prev, &mut cur);
@@ -388,9 +529,9 @@ pub fn sgm_stereo(
     }
     let (w, h) = (left.width(), left.height());
     config.validate(w)?;
-    let nd = config.max_disp + 1;
+    let (nd, stride) = (config.max_disp + 1, padded(config.max_disp + 1));
     // Cost volume and the two scans' sums.
-    let bytes = (w * h * nd) as u64 * (2 + 2 + 2);
+    let bytes = (w * h * stride) as u64 * (2 + 2 + 2);
     if bytes > config.max_memory_bytes {
         return Err(MatchError::InvalidParameter {
             name: "max_disp",
@@ -404,81 +545,19 @@ pub fn sgm_stereo(
     let scale = cost_scale(left, right, nd, config.cost_mapping);
     let c = cost_volume(left, right, nd, scale);
     // Two scans in parallel: the paths coming from above / the left, and those from below /
-    // the right; then their sums are added.
-    type Dirs = &'static [(isize, isize)];
-    let (down, up): (Dirs, Dirs) = if config.paths == 8 {
-        (
-            &[(1, 0), (0, 1), (1, 1), (-1, 1)],
-            &[(-1, 0), (0, -1), (-1, -1), (1, -1)],
-        )
-    } else {
-        (&[(1, 0), (0, 1)], &[(-1, 0), (0, -1)])
-    };
-    let (p1, p2) = (config.p1, config.p2);
+    // the right; their sums are added in the winner-takes-all.
+    let (p1, p2, eight) = (config.p1, config.p2, config.paths == 8);
     let (sum_down, sum_up) = rayon::join(
-        || sweep(&c, w, h, nd, down, true, p1, p2),
-        || sweep(&c, w, h, nd, up, false, p1, p2),
+        || sweep(&c, w, h, stride, eight, true, p1, p2),
+        || sweep(&c, w, h, stride, eight, false, p1, p2),
     );
     drop(c);
     // Winner-takes-all with uniqueness, left and right; rows in parallel, each read in order.
     let mut disp = vec![f32::NAN; w * h];
-    disp.par_chunks_mut(w).enumerate().for_each(|(y, drow)| {
-        // This row of the total: the two scans' sums added here, never stored as a volume.
-        let row = y * w * nd..(y + 1) * w * nd;
-        let srow: Vec<u16> = sum_down[row.clone()]
-            .iter()
-            .zip(&sum_up[row])
-            .map(|(a, b)| a.saturating_add(*b))
-            .collect();
-        // Right-image disparities: for each right pixel the smallest d of least cost (x rises,
-        // so d = x - xr rises for a fixed xr and strict `<` keeps the smallest).
-        let mut right = vec![(u32::MAX, usize::MAX); w];
-        for x in 0..w {
-            for (d, &v) in srow[x * nd..x * nd + nd.min(x + 1)].iter().enumerate() {
-                let r = &mut right[x - d];
-                if u32::from(v) < r.0 {
-                    *r = (u32::from(v), d);
-                }
-            }
-        }
-        for x in 0..w {
-            let n = nd.min(x + 1);
-            let s = &srow[x * nd..x * nd + n];
-            let (mut bd, mut bv) = (0, u32::MAX);
-            for (d, &v) in s.iter().enumerate() {
-                let v = u32::from(v);
-                if v < bv {
-                    bv = v;
-                    bd = d;
-                }
-            }
-            // Best cost more than one disparity away: the minima left and right of bd ± 1.
-            let second = s[..bd.saturating_sub(1)]
-                .iter()
-                .chain(&s[(bd + 2).min(n)..])
-                .copied()
-                .min()
-                .map_or(u32::MAX, u32::from);
-            if second != u32::MAX && bv as f32 > config.uniqueness_ratio * second as f32 {
-                continue;
-            }
-            if let Some(maxd) = config.lr_max_diff {
-                let dr = right[x - bd].1;
-                if dr == usize::MAX || dr.abs_diff(bd) > maxd {
-                    continue;
-                }
-            }
-            let mut v = bd as f32;
-            if config.subpixel && bd > 0 && bd + 1 < n {
-                let (a, b, e) = (f32::from(s[bd - 1]), f32::from(s[bd]), f32::from(s[bd + 1]));
-                let denom = a - 2.0 * b + e;
-                if denom > 0.0 {
-                    v += ((a - e) / (2.0 * denom)).clamp(-0.5, 0.5);
-                }
-            }
-            drow[x] = v;
-        }
-    });
+    let row = w * stride;
+    disp.par_chunks_mut(w)
+        .zip(sum_down.par_chunks(row).zip(sum_up.par_chunks(row)))
+        .for_each(|(drow, (down, up))| wta_row(down, up, nd, config, drow));
     let out =
         Image::from_vec(w, h, 1, disp).map_err(|e| MatchError::Incompatible(e.to_string()))?;
     Ok(if config.median >= 3 {
@@ -488,28 +567,131 @@ pub fn sgm_stereo(
     })
 }
 
+crate::simd::multiversion! {
+    /// Winner-takes-all with uniqueness and the left-right check on one row of the two scans'
+    /// sums (`w * padded(nd)` each) into `drow` (NaN stays where no disparity passes). Compiled for the
+    /// widest SIMD the CPU has.
+    fn wta_row, wta_row_at(
+        down: &[u16],
+        up: &[u16],
+        nd: usize,
+        config: &SgmConfig,
+        drow: &mut [f32],
+    ) = wta_row_generic;
+}
+
+#[inline(always)]
+fn wta_row_generic(down: &[u16], up: &[u16], nd: usize, config: &SgmConfig, drow: &mut [f32]) {
+    let (w, stride) = (drow.len(), padded(nd));
+    // This row of the total: the two scans' sums added here, never stored as a volume.
+    let srow: Vec<u16> = down
+        .iter()
+        .zip(up)
+        .map(|(a, b)| a.saturating_add(*b))
+        .collect();
+    // Cost and disparity packed as `cost << 16 | d`: the minimum is the least cost, ties going to
+    // the smallest d, and the loops below are plain vectorisable minima.
+    let pack = |v: u16, d: usize| u32::from(v) << 16 | d as u32;
+    // Right-image disparities: for each right pixel xr the least cost over d at x = xr + d,
+    // kept at `right[w - 1 - xr]` so that for one x the entries of d = 0, 1, … are contiguous
+    // and ascending (a forward loop the compiler vectorises).
+    let mut right = vec![u32::MAX; w];
+    for x in 0..w {
+        let n = nd.min(x + 1);
+        let rs = &mut right[w - 1 - x..w - 1 - x + n];
+        for (d, (r, &v)) in rs
+            .iter_mut()
+            .zip(&srow[x * stride..x * stride + n])
+            .enumerate()
+        {
+            *r = (*r).min(pack(v, d));
+        }
+    }
+    for x in 0..w {
+        let n = nd.min(x + 1);
+        let s = &srow[x * stride..x * stride + n];
+        let best = s
+            .iter()
+            .enumerate()
+            .map(|(d, &v)| pack(v, d))
+            .min()
+            .unwrap_or(u32::MAX);
+        let (bv, bd) = (best >> 16, (best & 0xffff) as usize);
+        // Best cost more than one disparity away: the minima left and right of bd ± 1.
+        let second = s[..bd.saturating_sub(1)]
+            .iter()
+            .chain(&s[(bd + 2).min(n)..])
+            .copied()
+            .min()
+            .map_or(u32::MAX, u32::from);
+        if second != u32::MAX && bv as f32 > config.uniqueness_ratio * second as f32 {
+            continue;
+        }
+        if let Some(maxd) = config.lr_max_diff {
+            let dr = (right[w - 1 - (x - bd)] & 0xffff) as usize;
+            if dr.abs_diff(bd) > maxd {
+                continue;
+            }
+        }
+        let mut v = bd as f32;
+        if config.subpixel && bd > 0 && bd + 1 < n {
+            let (a, b, e) = (f32::from(s[bd - 1]), f32::from(s[bd]), f32::from(s[bd + 1]));
+            let denom = a - 2.0 * b + e;
+            if denom > 0.0 {
+                v += ((a - e) / (2.0 * denom)).clamp(-0.5, 0.5);
+            }
+        }
+        drow[x] = v;
+    }
+}
+
 #[cfg(test)]
 mod tests {
-    use super::{aggregate, step, sweep};
+    use super::{aggregate, padded, step, sweep_at};
+
+    /// `nd` values per pixel spread to the padded stride, `fill` in the padding.
+    fn pad(v: &[u16], nd: usize, fill: u16) -> Vec<u16> {
+        let stride = padded(nd);
+        let mut out = vec![fill; v.len() / nd * stride];
+        for (o, i) in out.chunks_mut(stride).zip(v.chunks(nd)) {
+            o[..nd].copy_from_slice(i);
+        }
+        out
+    }
 
     #[test]
     fn fused_scans_equal_one_pass_per_direction() {
-        let (w, h, nd) = (23, 17, 9);
-        let mut r = crate::imgproc::Rng::new(3);
-        let c: Vec<u16> = (0..w * h * nd).map(|_| r.below(60) as u16).collect();
-        for (down, dirs) in [
-            (true, vec![(1, 0), (0, 1), (1, 1), (-1, 1)]),
-            (false, vec![(-1, 0), (0, -1), (-1, -1), (1, -1)]),
-        ] {
-            let mut reference = vec![0u16; w * h * nd];
-            for &d in &dirs {
-                aggregate(&c, &mut reference, w, h, nd, d, 7, 50);
+        // Disparity counts below, at and past one block of lanes, and over several blocks.
+        for nd in [1, 2, 9, 16, 17, 40] {
+            let (w, h) = (23, 17);
+            let mut r = crate::imgproc::Rng::new(3);
+            // Some costs at the MAX_COST bound, as left of x = d.
+            let c: Vec<u16> = (0..w * h * nd)
+                .map(|_| match r.below(10) {
+                    0 => super::MAX_COST,
+                    _ => r.below(60) as u16,
+                })
+                .collect();
+            let padded_c = pad(&c, nd, u16::MAX);
+            for (eight, down, dirs) in [
+                (true, true, vec![(1, 0), (0, 1), (1, 1), (-1, 1)]),
+                (true, false, vec![(-1, 0), (0, -1), (-1, -1), (1, -1)]),
+                (false, true, vec![(1, 0), (0, 1)]),
+                (false, false, vec![(-1, 0), (0, -1)]),
+            ] {
+                let mut reference = vec![0u16; w * h * nd];
+                for &d in &dirs {
+                    aggregate(&c, &mut reference, w, h, nd, d, 7, 50);
+                }
+                let want = pad(&reference, nd, u16::MAX);
+                for level in crate::simd::Level::ALL {
+                    let got = sweep_at(level, &padded_c, w, h, padded(nd), eight, down, 7, 50);
+                    assert!(
+                        got == want,
+                        "nd = {nd}, eight = {eight}, down = {down}, {level:?}"
+                    );
+                }
             }
-            assert_eq!(
-                sweep(&c, w, h, nd, &dirs, down, 7, 50),
-                reference,
-                "down = {down}"
-            );
         }
     }
 
@@ -545,6 +727,130 @@ mod tests {
 
     fn texture(x: usize, y: usize) -> f32 {
         crate::imgproc::noise(x, y, 0)
+    }
+
+    /// The definition, pixel by pixel: first argmin, second best more than 1 away, the right
+    /// image's first argmin along its own diagonal, parabola.
+    fn wta_reference(srow: &[u16], nd: usize, cfg: &SgmConfig, w: usize) -> Vec<f32> {
+        let argmin = |it: &mut dyn Iterator<Item = (usize, u16)>| {
+            let mut best = (usize::MAX, u16::MAX);
+            for (d, v) in it {
+                if best.0 == usize::MAX || v < best.1 {
+                    best = (d, v);
+                }
+            }
+            best
+        };
+        (0..w)
+            .map(|x| {
+                let n = nd.min(x + 1);
+                let s = &srow[x * nd..x * nd + n];
+                let (bd, bv) = argmin(&mut s.iter().copied().enumerate());
+                let second = (0..n).filter(|d| d.abs_diff(bd) > 1).map(|d| s[d]).min();
+                if let Some(sec) = second {
+                    if f32::from(bv) > cfg.uniqueness_ratio * f32::from(sec) {
+                        return f32::NAN;
+                    }
+                }
+                let xr = x - bd;
+                let nr = nd.min(w - xr);
+                let (dr, _) = argmin(&mut (0..nr).map(|d| (d, srow[(xr + d) * nd + d])));
+                if dr.abs_diff(bd) > cfg.lr_max_diff.unwrap_or(usize::MAX) {
+                    return f32::NAN;
+                }
+                let mut v = bd as f32;
+                if bd > 0 && bd + 1 < n {
+                    let (a, b, e) = (f32::from(s[bd - 1]), f32::from(s[bd]), f32::from(s[bd + 1]));
+                    if a - 2.0 * b + e > 0.0 {
+                        v += ((a - e) / (2.0 * (a - 2.0 * b + e))).clamp(-0.5, 0.5);
+                    }
+                }
+                v
+            })
+            .collect()
+    }
+
+    #[test]
+    fn winner_takes_all_row_matches_the_definition_at_every_simd_level() {
+        let (w, nd) = (40, 7);
+        let mut r = crate::imgproc::Rng::new(11);
+        // Few distinct values: many ties, which the packed minima must break like the definition.
+        let down: Vec<u16> = (0..w * nd).map(|_| r.below(6) as u16 * 10).collect();
+        let up: Vec<u16> = (0..w * nd).map(|_| r.below(5) as u16 * 7).collect();
+        let total: Vec<u16> = down.iter().zip(&up).map(|(a, b)| a + b).collect();
+        let (down, up) = (pad(&down, nd, u16::MAX), pad(&up, nd, u16::MAX));
+        for cfg in [
+            SgmConfig::default(),
+            SgmConfig {
+                uniqueness_ratio: 1.0,
+                lr_max_diff: Some(0),
+                ..SgmConfig::default()
+            },
+        ] {
+            let want = wta_reference(&total, nd, &cfg, w);
+            let mut kept = 0;
+            for level in crate::simd::Level::ALL {
+                let mut got = vec![f32::NAN; w];
+                wta_row_at(level, &down, &up, nd, &cfg, &mut got);
+                for (x, (g, e)) in got.iter().zip(&want).enumerate() {
+                    assert!(
+                        g.to_bits() == e.to_bits(),
+                        "x {x}: {g} vs {e} at {level:?}, {cfg:?}"
+                    );
+                }
+                kept = got.iter().filter(|v| v.is_finite()).count();
+            }
+            assert!(
+                kept > 0 && kept < w,
+                "the case must keep some and reject some: {kept}"
+            );
+        }
+    }
+
+    #[test]
+    fn cost_rows_agree_at_every_simd_level() -> Result<(), Box<dyn std::error::Error>> {
+        let (w, h, nd) = (37, 5, 12);
+        let left = Image::from_fn(w, h, 1, |x, y, _| texture(x, y))?;
+        let right = Image::from_fn(w, h, 1, |x, y, _| texture(x + 3, y))?;
+        let c = Census::default();
+        let (fl, fr) = (c.describe(&left)?, c.describe(&right)?);
+        for scale in [1.0, 0.7] {
+            let mut rows = Vec::new();
+            for level in crate::simd::Level::ALL {
+                let mut row = vec![0u16; w * padded(nd)];
+                cost_row_at(level, &fl, &fr, 2, nd, scale, &mut row);
+                rows.push(row);
+            }
+            let words = match &fl.features {
+                Features::Binary { words, .. } => words.clone(),
+                Features::Float(_) => return Err("census is binary".into()),
+            };
+            let rwords = match &fr.features {
+                Features::Binary { words, .. } => words.clone(),
+                Features::Float(_) => return Err("census is binary".into()),
+            };
+            for row in &rows {
+                for x in 0..w {
+                    let pads = &row[x * padded(nd) + nd..(x + 1) * padded(nd)];
+                    assert!(pads.iter().all(|&v| v == u16::MAX), "padding at x {x}");
+                }
+            }
+            for x in 0..w {
+                for d in 0..nd {
+                    let want = if d > x {
+                        MAX_COST
+                    } else {
+                        let bits = (words.get(x, 2, 0) ^ rwords.get(x - d, 2, 0)).count_ones();
+                        ((bits as f32 * scale + 0.5) as u16).min(MAX_COST)
+                    };
+                    for (row, level) in rows.iter().zip(crate::simd::Level::ALL) {
+                        let got = row[x * padded(nd) + d];
+                        assert_eq!(got, want, "x {x} d {d} {level:?} scale {scale}");
+                    }
+                }
+            }
+        }
+        Ok(())
     }
 
     #[test]
