@@ -86,7 +86,12 @@ fn median_row_generic(src: &[f32], w: usize, h: usize, y: usize, row: &mut [f32]
                 let start = (y + k / 3 - 1) * w + x + k % 3 - 1;
                 lanes.copy_from_slice(&src[start..start + MEDIAN_LANES]);
             }
-            let finite = p.iter().flatten().fold(true, |all, v| all & v.is_finite());
+            let mut finite = true;
+            for lanes in &p {
+                for v in lanes {
+                    finite &= v.is_finite();
+                }
+            }
             if finite {
                 for (a, b) in MEDIAN9_PAIRS {
                     let (mut lo, mut hi) = ([0f32; MEDIAN_LANES], [0f32; MEDIAN_LANES]);

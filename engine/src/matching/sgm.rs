@@ -8,10 +8,15 @@
 //! are mapped linearly so that the 95th percentile of a sample of matching costs lands on 31,
 //! the same range ([`CostMapping::Auto`]); a fixed scale can be given instead.
 //!
-//! Memory: the cost volume and the two scans' aggregated volumes (u16 each),
-//! `3 * 2 * width * height * (max_disp + 1)` bytes (1242x375 at 128 disparities: 360 MB), plus
-//! two rows of path costs per path direction.
-//! A request over [`SgmConfig::max_memory_bytes`] is refused with an error, never attempted.
+//! Memory: the cost volume and the two scans' aggregated volumes (u16 each, the disparities
+//! padded to a multiple of 16 lanes), `3 * 2 * width * height * padded(max_disp + 1)` bytes
+//! (1242x375 with max_disp 128, i.e. 129 disparities padded to 144: 402 MB), plus two rows of
+//! path costs per path direction. A request over [`SgmConfig::max_memory_bytes`] is refused
+//! with an error, never attempted.
+//!
+//! Speed: the hot loops are plain Rust written so the compiler vectorises them (fixed blocks of
+//! 16 disparities, saturating `u16` arithmetic, packed minima) and are compiled for AVX2 and
+//! AVX-512 besides the baseline, chosen at run time ([`crate::simd`]).
 
 use rayon::prelude::*;
 
@@ -366,11 +371,14 @@ fn aggregate(
 /// scan's sum (`FIRST`: written) in the same loop, and its minimum is returned for the next
 /// step. The same recurrence as [`step`].
 ///
-/// `c` and `sum` have the padded stride; `prev` and `out` hold one more `u16::MAX` on each side
-/// (`out[d + 1]` is disparity d), so `prev[d - 1]` and `prev[d + 1]` need no edge cases: the
-/// saturating `MAX + P1` never wins a minimum.
+/// `c` and `sum` have the padded stride. `GUARDED`: `prev` and `out` hold one more `u16::MAX`
+/// on each side (`out[d + 1]` is disparity d), so `prev[d - 1]` and `prev[d + 1]` are plain
+/// loads and the saturating `MAX + P1` never wins a minimum (the row paths, whose `prev` was
+/// stored a row ago). Else `prev` and `out` are unpadded and the neighbours are shifted in
+/// registers (the horizontal path, whose `prev` is the step just before: loads straddling that
+/// fresh store could not be forwarded from it).
 #[inline(always)]
-fn fused_step<const FIRST: bool>(
+fn fused_step<const FIRST: bool, const GUARDED: bool>(
     c: &[u16],
     prev: Option<(&[u16], u16)>,
     out: &mut [u16],
@@ -381,46 +389,66 @@ fn fused_step<const FIRST: bool>(
     let stride = c.len();
     let (c, _) = c.as_chunks::<LANES>();
     let (sum, _) = sum.as_chunks_mut::<LANES>();
-    let (out, _) = out[1..stride + 1].as_chunks_mut::<LANES>();
+    let (out, _) = if GUARDED {
+        out[1..stride + 1].as_chunks_mut::<LANES>()
+    } else {
+        out[..stride].as_chunks_mut::<LANES>()
+    };
     let mut mins = [u16::MAX; LANES];
-    match prev {
-        None => {
-            for ((o, s), cc) in out.iter_mut().zip(sum.iter_mut()).zip(c) {
-                for i in 0..LANES {
-                    o[i] = cc[i];
-                    s[i] = if FIRST {
-                        cc[i]
-                    } else {
-                        s[i].saturating_add(cc[i])
-                    };
-                    mins[i] = mins[i].min(cc[i]);
-                }
-            }
+    let mut put = |o: &mut [u16; LANES], s: &mut [u16; LANES], v: [u16; LANES]| {
+        for i in 0..LANES {
+            o[i] = v[i];
+            s[i] = if FIRST {
+                v[i]
+            } else {
+                s[i].saturating_add(v[i])
+            };
+            mins[i] = mins[i].min(v[i]);
         }
-        Some((prev, mn)) => {
-            let jump = mn.saturating_add(p2);
-            let (left, _) = prev[..stride].as_chunks::<LANES>();
-            let (mid, _) = prev[1..stride + 1].as_chunks::<LANES>();
-            let (right, _) = prev[2..stride + 2].as_chunks::<LANES>();
-            for (((((o, s), cc), l), m), r) in out
-                .iter_mut()
-                .zip(sum.iter_mut())
-                .zip(c)
-                .zip(left)
-                .zip(mid)
-                .zip(right)
-            {
-                for i in 0..LANES {
-                    let best = m[i]
-                        .min(jump)
-                        .min(l[i].saturating_add(p1))
-                        .min(r[i].saturating_add(p1));
-                    let v = cc[i].saturating_add(best - mn);
-                    o[i] = v;
-                    s[i] = if FIRST { v } else { s[i].saturating_add(v) };
-                    mins[i] = mins[i].min(v);
-                }
-            }
+    };
+    let Some((prev, mn)) = prev else {
+        for ((o, s), cc) in out.iter_mut().zip(sum.iter_mut()).zip(c) {
+            put(o, s, *cc);
+        }
+        return mins.into_iter().fold(u16::MAX, u16::min);
+    };
+    let jump = mn.saturating_add(p2);
+    let recur = |cc: &[u16; LANES], l: &[u16; LANES], m: &[u16; LANES], r: &[u16; LANES]| {
+        std::array::from_fn(|i| {
+            let best = m[i]
+                .min(jump)
+                .min(l[i].saturating_add(p1))
+                .min(r[i].saturating_add(p1));
+            cc[i].saturating_add(best - mn)
+        })
+    };
+    if GUARDED {
+        let (left, _) = prev[..stride].as_chunks::<LANES>();
+        let (mid, _) = prev[1..stride + 1].as_chunks::<LANES>();
+        let (right, _) = prev[2..stride + 2].as_chunks::<LANES>();
+        for (((((o, s), cc), l), m), r) in out
+            .iter_mut()
+            .zip(sum.iter_mut())
+            .zip(c)
+            .zip(left)
+            .zip(mid)
+            .zip(right)
+        {
+            put(o, s, recur(cc, l, m, r));
+        }
+    } else {
+        let (mid, _) = prev.as_chunks::<LANES>();
+        for (k, ((o, s), cc)) in out.iter_mut().zip(sum.iter_mut()).zip(c).enumerate() {
+            let m = &mid[k];
+            let before = if k > 0 {
+                mid[k - 1][LANES - 1]
+            } else {
+                u16::MAX
+            };
+            let after = mid.get(k + 1).map_or(u16::MAX, |n| n[0]);
+            let l = std::array::from_fn(|i| if i == 0 { before } else { m[i - 1] });
+            let r = std::array::from_fn(|i| if i + 1 == LANES { after } else { m[i + 1] });
+            put(o, s, recur(cc, &l, m, &r));
         }
     }
     mins.into_iter().fold(u16::MAX, u16::min)
@@ -480,8 +508,9 @@ fn sweep_generic(
     let rows = if eight { 3 } else { 1 };
     let mut prev: Vec<PathRow> = (0..rows).map(|_| PathRow::new(w, slot)).collect();
     let mut cur: Vec<PathRow> = (0..rows).map(|_| PathRow::new(w, slot)).collect();
-    // The horizontal path only needs the previous pixel of the row.
-    let (mut h_prev, mut h_cur) = (vec![u16::MAX; slot], vec![u16::MAX; slot]);
+    // The horizontal path only needs the previous pixel of the row (unguarded: its neighbours
+    // are shifted in registers).
+    let (mut h_prev, mut h_cur) = (vec![u16::MAX; stride], vec![u16::MAX; stride]);
     let mut h_min = 0;
     for i in 0..h {
         let y = if down { i } else { h - 1 - i };
@@ -502,7 +531,7 @@ fn sweep_generic(
             let cc = &c[base..base + stride];
             let srow = &mut sum[base..base + stride];
             let from = (step_x > 0).then_some((h_prev.as_slice(), h_min));
-            h_min = fused_step::<true>(cc, from, &mut h_cur, srow, p1, p2);
+            h_min = fused_step::<true, false>(cc, from, &mut h_cur, srow, p1, p2);
             std::mem::swap(&mut h_prev, &mut h_cur);
             let sources = [Some(x), behind, ahead];
             for ((p, q), src_x) in prev.iter().zip(cur.iter_mut()).zip(sources) {
@@ -510,7 +539,7 @@ fn sweep_generic(
                     .filter(|_| i > 0)
                     .map(|px| (&p.costs[px * slot..(px + 1) * slot], p.mins[px]));
                 let out = &mut q.costs[x * slot..(x + 1) * slot];
-                q.mins[x] = fused_step::<false>(cc, from, out, srow, p1, p2);
+                q.mins[x] = fused_step::<false, true>(cc, from, out, srow, p1, p2);
             }
         }
         std::mem::swap(&mut prev, &mut cur);
