@@ -14,8 +14,8 @@
 //! path costs per path direction. A request over [`SgmConfig::max_memory_bytes`] is refused
 //! with an error, never attempted.
 //!
-//! Speed: the hot loops are plain Rust written so the compiler vectorises them (fixed blocks of
-//! 16 disparities, saturating `u16` arithmetic, packed minima) and are compiled for AVX2 and
+//! Speed: the hot loops are plain Rust written so the compiler vectorises them (straight loops
+//! along d over padded, guarded rows; saturating `u16` arithmetic; packed minima) and are compiled for AVX2 and
 //! AVX-512 besides the baseline, chosen at run time ([`crate::simd`]).
 
 use rayon::prelude::*;
@@ -147,9 +147,8 @@ fn cost_scale(left: &FeatureMap, right: &FeatureMap, nd: usize, mapping: CostMap
     }
 }
 
-/// Disparities are processed in blocks of this many `u16` lanes (256 bits): the volumes' stride
-/// per pixel is `nd` rounded up to a multiple of it, so every inner loop is whole blocks the
-/// compiler turns into straight vector code, with no scalar remainder.
+/// The volumes' stride per pixel is `nd` rounded up to a multiple of this many `u16` lanes (one
+/// 256-bit vector), so the vectorised loops along d rarely end in a scalar remainder.
 const LANES: usize = 16;
 
 /// The volumes' stride per pixel for `nd` disparities.
@@ -365,20 +364,18 @@ fn aggregate(
     }
 }
 
-/// One fused path step for [`sweep`], on whole blocks of [`LANES`] disparities: `out` = the
-/// path costs at this pixel from `prev` (the previous pixel's path costs, whose minimum is `mn`),
-/// or the matching costs `c` where the path starts (`prev` = `None`); `out` is added into the
-/// scan's sum (`FIRST`: written) in the same loop, and its minimum is returned for the next
-/// step. The same recurrence as [`step`].
+/// One fused path step for [`sweep`]: `out` = the path costs at this pixel from `prev` (the
+/// previous pixel's path costs, whose minimum is `mn`), or the matching costs `c` where the path
+/// starts (`prev` = `None`); `out` is added into the scan's sum (`FIRST`: written) in the same
+/// loop, and its minimum is returned for the next step. The same recurrence as [`step`].
 ///
-/// `c` and `sum` have the padded stride. `GUARDED`: `prev` and `out` hold one more `u16::MAX`
-/// on each side (`out[d + 1]` is disparity d), so `prev[d - 1]` and `prev[d + 1]` are plain
-/// loads and the saturating `MAX + P1` never wins a minimum (the row paths, whose `prev` was
-/// stored a row ago). Else `prev` and `out` are unpadded and the neighbours are shifted in
-/// registers (the horizontal path, whose `prev` is the step just before: loads straddling that
-/// fresh store could not be forwarded from it).
+/// `c` and `sum` have the padded stride; `prev` and `out` hold one more `u16::MAX` on each side
+/// (`out[d + 1]` is disparity d), so `prev[d - 1]` and `prev[d + 1]` need no edge cases (the
+/// saturating `MAX + P1` never wins a minimum) and the loop is one straight zip the compiler
+/// vectorises along d. (Fixed blocks of 16 lanes measured no faster with AVX-512 and twice as
+/// slow with AVX2, where the blocks were vectorised across blocks instead of along d.)
 #[inline(always)]
-fn fused_step<const FIRST: bool, const GUARDED: bool>(
+fn fused_step<const FIRST: bool>(
     c: &[u16],
     prev: Option<(&[u16], u16)>,
     out: &mut [u16],
@@ -387,71 +384,35 @@ fn fused_step<const FIRST: bool, const GUARDED: bool>(
     p2: u16,
 ) -> u16 {
     let stride = c.len();
-    let (c, _) = c.as_chunks::<LANES>();
-    let (sum, _) = sum.as_chunks_mut::<LANES>();
-    let (out, _) = if GUARDED {
-        out[1..stride + 1].as_chunks_mut::<LANES>()
-    } else {
-        out[..stride].as_chunks_mut::<LANES>()
-    };
-    let mut mins = [u16::MAX; LANES];
-    let mut put = |o: &mut [u16; LANES], s: &mut [u16; LANES], v: [u16; LANES]| {
-        for i in 0..LANES {
-            o[i] = v[i];
-            s[i] = if FIRST {
-                v[i]
-            } else {
-                s[i].saturating_add(v[i])
-            };
-            mins[i] = mins[i].min(v[i]);
-        }
-    };
+    let out = &mut out[1..stride + 1];
+    let mut m = u16::MAX;
     let Some((prev, mn)) = prev else {
-        for ((o, s), cc) in out.iter_mut().zip(sum.iter_mut()).zip(c) {
-            put(o, s, *cc);
+        for ((o, s), &v) in out.iter_mut().zip(sum.iter_mut()).zip(c) {
+            *o = v;
+            *s = if FIRST { v } else { s.saturating_add(v) };
+            m = m.min(v);
         }
-        return mins.into_iter().fold(u16::MAX, u16::min);
+        return m;
     };
     let jump = mn.saturating_add(p2);
-    let recur = |cc: &[u16; LANES], l: &[u16; LANES], m: &[u16; LANES], r: &[u16; LANES]| {
-        std::array::from_fn(|i| {
-            let best = m[i]
-                .min(jump)
-                .min(l[i].saturating_add(p1))
-                .min(r[i].saturating_add(p1));
-            cc[i].saturating_add(best - mn)
-        })
-    };
-    if GUARDED {
-        let (left, _) = prev[..stride].as_chunks::<LANES>();
-        let (mid, _) = prev[1..stride + 1].as_chunks::<LANES>();
-        let (right, _) = prev[2..stride + 2].as_chunks::<LANES>();
-        for (((((o, s), cc), l), m), r) in out
-            .iter_mut()
-            .zip(sum.iter_mut())
-            .zip(c)
-            .zip(left)
-            .zip(mid)
-            .zip(right)
-        {
-            put(o, s, recur(cc, l, m, r));
-        }
-    } else {
-        let (mid, _) = prev.as_chunks::<LANES>();
-        for (k, ((o, s), cc)) in out.iter_mut().zip(sum.iter_mut()).zip(c).enumerate() {
-            let m = &mid[k];
-            let before = if k > 0 {
-                mid[k - 1][LANES - 1]
-            } else {
-                u16::MAX
-            };
-            let after = mid.get(k + 1).map_or(u16::MAX, |n| n[0]);
-            let l = std::array::from_fn(|i| if i == 0 { before } else { m[i - 1] });
-            let r = std::array::from_fn(|i| if i + 1 == LANES { after } else { m[i + 1] });
-            put(o, s, recur(cc, &l, m, &r));
-        }
+    for (((((o, s), &cc), &l), &mid), &r) in out
+        .iter_mut()
+        .zip(sum.iter_mut())
+        .zip(c)
+        .zip(&prev[..stride])
+        .zip(&prev[1..stride + 1])
+        .zip(&prev[2..stride + 2])
+    {
+        let best = mid
+            .min(jump)
+            .min(l.saturating_add(p1))
+            .min(r.saturating_add(p1));
+        let v = cc.saturating_add(best - mn);
+        *o = v;
+        *s = if FIRST { v } else { s.saturating_add(v) };
+        m = m.min(v);
     }
-    mins.into_iter().fold(u16::MAX, u16::min)
+    m
 }
 
 crate::simd::multiversion! {
@@ -508,9 +469,8 @@ fn sweep_generic(
     let rows = if eight { 3 } else { 1 };
     let mut prev: Vec<PathRow> = (0..rows).map(|_| PathRow::new(w, slot)).collect();
     let mut cur: Vec<PathRow> = (0..rows).map(|_| PathRow::new(w, slot)).collect();
-    // The horizontal path only needs the previous pixel of the row (unguarded: its neighbours
-    // are shifted in registers).
-    let (mut h_prev, mut h_cur) = (vec![u16::MAX; stride], vec![u16::MAX; stride]);
+    // The horizontal path only needs the previous pixel of the row.
+    let (mut h_prev, mut h_cur) = (vec![u16::MAX; slot], vec![u16::MAX; slot]);
     let mut h_min = 0;
     for i in 0..h {
         let y = if down { i } else { h - 1 - i };
@@ -531,7 +491,7 @@ fn sweep_generic(
             let cc = &c[base..base + stride];
             let srow = &mut sum[base..base + stride];
             let from = (step_x > 0).then_some((h_prev.as_slice(), h_min));
-            h_min = fused_step::<true, false>(cc, from, &mut h_cur, srow, p1, p2);
+            h_min = fused_step::<true>(cc, from, &mut h_cur, srow, p1, p2);
             std::mem::swap(&mut h_prev, &mut h_cur);
             let sources = [Some(x), behind, ahead];
             for ((p, q), src_x) in prev.iter().zip(cur.iter_mut()).zip(sources) {
@@ -539,7 +499,7 @@ fn sweep_generic(
                     .filter(|_| i > 0)
                     .map(|px| (&p.costs[px * slot..(px + 1) * slot], p.mins[px]));
                 let out = &mut q.costs[x * slot..(x + 1) * slot];
-                q.mins[x] = fused_step::<false, true>(cc, from, out, srow, p1, p2);
+                q.mins[x] = fused_step::<false>(cc, from, out, srow, p1, p2);
             }
         }
         std::mem::swap(&mut prev, &mut cur);
