@@ -1,8 +1,8 @@
 //! Runtime SIMD dispatch for hot loops written as plain, vectorisable Rust.
 //!
 //! The engine is built for the baseline target (x86-64 = SSE2 only) so that one binary runs on
-//! every machine. [`multiversion!`] compiles one `#[inline(always)]` function a second and a
-//! third time with AVX2 and AVX-512BW enabled and picks the widest the CPU has when it is
+//! every machine. [`multiversion!`] compiles one function body a second and a third time with
+//! AVX2 and AVX-512BW enabled and picks the widest the CPU has when it is
 //! called (`is_x86_feature_detected!`, cached by std). The code itself stays portable: the
 //! compiler vectorises the same loops for each width. Other architectures get the baseline.
 //! [`set_max_level`] caps the level (benchmarks: `sdc bench matcher --simd avx2`).
@@ -80,12 +80,15 @@ pub fn level() -> Level {
     detected().min(cap)
 }
 
-/// `multiversion!(fn name, name_at(a: A, b: B) -> R = generic;)` defines `name(a, b)`, which
-/// runs `generic(a, b)` compiled for [`level`], and `name_at(level, a, b)`, which runs it at
-/// `level` or the widest level below it the CPU supports (tests compare the levels).
-/// `generic` must be `#[inline(always)]` so that it is compiled inside each variant.
+/// `multiversion! { fn name, name_at(a: A, b: B) -> R { body } }` defines `name(a, b)`, which
+/// runs `body` compiled for [`level`], and `name_at(level, a, b)`, which runs it at `level` or
+/// the widest level below it the CPU supports (tests compare the levels). The body is one
+/// `#[inline(always)]` function compiled inside each variant.
 macro_rules! multiversion {
-    ($(#[$meta:meta])* fn $name:ident, $at:ident($($arg:ident : $ty:ty),* $(,)?) $(-> $ret:ty)? = $generic:path;) => {
+    (
+        $(#[$meta:meta])*
+        fn $name:ident, $at:ident($($arg:ident : $ty:ty),* $(,)?) $(-> $ret:ty)? $body:block
+    ) => {
         $(#[$meta])*
         #[allow(clippy::too_many_arguments)]
         fn $name($($arg: $ty),*) $(-> $ret)? {
@@ -94,17 +97,20 @@ macro_rules! multiversion {
 
         #[allow(clippy::too_many_arguments)]
         fn $at(level: $crate::simd::Level, $($arg: $ty),*) $(-> $ret)? {
+            #[inline(always)]
+            #[allow(clippy::too_many_arguments)]
+            fn body($($arg: $ty),*) $(-> $ret)? $body
             #[cfg(target_arch = "x86_64")]
             {
                 #[target_feature(enable = "avx512f,avx512bw,avx512vpopcntdq,avx2,popcnt")]
                 #[allow(clippy::too_many_arguments)]
                 fn wide($($arg: $ty),*) $(-> $ret)? {
-                    $generic($($arg),*)
+                    body($($arg),*)
                 }
                 #[target_feature(enable = "avx2,popcnt")]
                 #[allow(clippy::too_many_arguments)]
                 fn with_avx2($($arg: $ty),*) $(-> $ret)? {
-                    $generic($($arg),*)
+                    body($($arg),*)
                 }
                 match level.min($crate::simd::detected()) {
                     // SAFETY: the CPU supports every feature `wide` is compiled with.
@@ -118,7 +124,7 @@ macro_rules! multiversion {
             }
             #[cfg(not(target_arch = "x86_64"))]
             let _ = level;
-            $generic($($arg),*)
+            body($($arg),*)
         }
     };
 }

@@ -68,49 +68,45 @@ const MEDIAN_LANES: usize = 16;
 
 crate::simd::multiversion! {
     /// Row `y` of [`median3`], compiled for the widest SIMD the CPU has.
-    fn median_row, median_row_at(src: &[f32], w: usize, h: usize, y: usize, row: &mut [f32]) =
-        median_row_generic;
-}
-
-#[inline(always)]
-fn median_row_generic(src: &[f32], w: usize, h: usize, y: usize, row: &mut [f32]) {
-    let mut x = 0;
-    if y > 0 && y + 1 < h {
-        row[0] = median_at(src, w, h, 0, y);
-        x = 1;
-        // Blocks of interior pixels whose 3×3 windows are all finite: Paeth's network on 16
-        // pixels at once (lane l = pixel x + l).
-        while x + MEDIAN_LANES < w {
-            let mut p = [[0f32; MEDIAN_LANES]; 9];
-            for (k, lanes) in p.iter_mut().enumerate() {
-                let start = (y + k / 3 - 1) * w + x + k % 3 - 1;
-                lanes.copy_from_slice(&src[start..start + MEDIAN_LANES]);
-            }
-            let mut finite = true;
-            for lanes in &p {
-                for v in lanes {
-                    finite &= v.is_finite();
+    fn median_row, median_row_at(src: &[f32], w: usize, h: usize, y: usize, row: &mut [f32]) {
+        let mut x = 0;
+        if y > 0 && y + 1 < h {
+            row[0] = median_at(src, w, h, 0, y);
+            x = 1;
+            // Blocks of interior pixels whose 3×3 windows are all finite: Paeth's network on 16
+            // pixels at once (lane l = pixel x + l).
+            while x + MEDIAN_LANES < w {
+                let mut p = [[0f32; MEDIAN_LANES]; 9];
+                for (k, lanes) in p.iter_mut().enumerate() {
+                    let start = (y + k / 3 - 1) * w + x + k % 3 - 1;
+                    lanes.copy_from_slice(&src[start..start + MEDIAN_LANES]);
                 }
-            }
-            if finite {
-                for (a, b) in MEDIAN9_PAIRS {
-                    let (mut lo, mut hi) = ([0f32; MEDIAN_LANES], [0f32; MEDIAN_LANES]);
-                    for (((l, h), &u), &v) in lo.iter_mut().zip(&mut hi).zip(&p[a]).zip(&p[b]) {
-                        (*l, *h) = (u.min(v), u.max(v));
+                let mut finite = true;
+                for lanes in &p {
+                    for v in lanes {
+                        finite &= v.is_finite();
                     }
-                    (p[a], p[b]) = (lo, hi);
                 }
-                row[x..x + MEDIAN_LANES].copy_from_slice(&p[4]);
-            } else {
-                for (k, o) in row[x..x + MEDIAN_LANES].iter_mut().enumerate() {
-                    *o = median_at(src, w, h, x + k, y);
+                if finite {
+                    for (a, b) in MEDIAN9_PAIRS {
+                        let (mut lo, mut hi) = ([0f32; MEDIAN_LANES], [0f32; MEDIAN_LANES]);
+                        for (((l, h), &u), &v) in lo.iter_mut().zip(&mut hi).zip(&p[a]).zip(&p[b]) {
+                            (*l, *h) = (u.min(v), u.max(v));
+                        }
+                        (p[a], p[b]) = (lo, hi);
+                    }
+                    row[x..x + MEDIAN_LANES].copy_from_slice(&p[4]);
+                } else {
+                    for (k, o) in row[x..x + MEDIAN_LANES].iter_mut().enumerate() {
+                        *o = median_at(src, w, h, x + k, y);
+                    }
                 }
+                x += MEDIAN_LANES;
             }
-            x += MEDIAN_LANES;
         }
-    }
-    for (xx, o) in row.iter_mut().enumerate().skip(x) {
-        *o = median_at(src, w, h, xx, y);
+        for (xx, o) in row.iter_mut().enumerate().skip(x) {
+            *o = median_at(src, w, h, xx, y);
+        }
     }
 }
 

@@ -15,8 +15,8 @@
 //! with an error, never attempted.
 //!
 //! Speed: the hot loops are plain Rust written so the compiler vectorises them (straight loops
-//! along d over padded, guarded rows; saturating `u16` arithmetic; packed minima) and are compiled for AVX2 and
-//! AVX-512 besides the baseline, chosen at run time ([`crate::simd`]).
+//! along d over padded, guarded rows; saturating `u16` arithmetic; packed minima) and are
+//! compiled for AVX2 and AVX-512 besides the baseline, chosen at run time ([`crate::simd`]).
 
 use rayon::prelude::*;
 
@@ -179,71 +179,61 @@ crate::simd::multiversion! {
         nd: usize,
         scale: f32,
         row: &mut [u16],
-    ) = cost_row_generic;
-}
-
-#[inline(always)]
-fn cost_row_generic(
-    left: &FeatureMap,
-    right: &FeatureMap,
-    y: usize,
-    nd: usize,
-    scale: f32,
-    row: &mut [u16],
-) {
-    let (w, stride) = (left.width(), padded(nd));
-    // Round half up without `f32::round` (a libm call on baseline x86-64); `as` saturates and
-    // maps NaN to 0, distances are never negative.
-    let quant = |dist: f32| ((dist * scale + 0.5) as u16).min(MAX_COST);
-    for x in 0..w {
-        row[x * stride + nd..(x + 1) * stride].fill(u16::MAX);
-    }
-    for x in 0..nd.min(w) {
-        row[x * stride + x + 1..x * stride + nd].fill(MAX_COST);
-    }
-    match (&left.features, &right.features) {
-        (Features::Binary { words: l, .. }, Features::Binary { words: r, .. }) => {
-            if l.channels() == 1 {
-                // One 64-bit word (census 9x7): the common case, kept tight.
-                let (lr, rr) = (l.row(y), r.row(y));
-                for x in 0..w {
-                    let (a, n) = (lr[x], nd.min(x + 1));
-                    // d = 0, 1, … pairs with the right pixels x, x - 1, …
-                    let pairs = row[x * stride..x * stride + n]
-                        .iter_mut()
-                        .zip(rr[x + 1 - n..=x].iter().rev());
-                    if scale == 1.0 {
-                        for (o, &b) in pairs {
-                            *o = ((a ^ b).count_ones() as u16).min(MAX_COST);
+    ) {
+        let (w, stride) = (left.width(), padded(nd));
+        // Round half up without `f32::round` (a libm call on baseline x86-64); `as` saturates and
+        // maps NaN to 0, distances are never negative.
+        let quant = |dist: f32| ((dist * scale + 0.5) as u16).min(MAX_COST);
+        for x in 0..w {
+            row[x * stride + nd..(x + 1) * stride].fill(u16::MAX);
+        }
+        for x in 0..nd.min(w) {
+            row[x * stride + x + 1..x * stride + nd].fill(MAX_COST);
+        }
+        match (&left.features, &right.features) {
+            (Features::Binary { words: l, .. }, Features::Binary { words: r, .. }) => {
+                if l.channels() == 1 {
+                    // One 64-bit word (census 9x7): the common case, kept tight.
+                    let (lr, rr) = (l.row(y), r.row(y));
+                    for x in 0..w {
+                        let (a, n) = (lr[x], nd.min(x + 1));
+                        // d = 0, 1, … pairs with the right pixels x, x - 1, …
+                        let pairs = row[x * stride..x * stride + n]
+                            .iter_mut()
+                            .zip(rr[x + 1 - n..=x].iter().rev());
+                        if scale == 1.0 {
+                            for (o, &b) in pairs {
+                                *o = ((a ^ b).count_ones() as u16).min(MAX_COST);
+                            }
+                        } else {
+                            for (o, &b) in pairs {
+                                *o = quant((a ^ b).count_ones() as f32);
+                            }
                         }
-                    } else {
-                        for (o, &b) in pairs {
-                            *o = quant((a ^ b).count_ones() as f32);
+                    }
+                } else {
+                    for x in 0..w {
+                        for d in 0..nd.min(x + 1) {
+                            row[x * stride + d] = quant(hamming(l.pixel(x, y), r.pixel(x - d, y)));
                         }
                     }
                 }
-            } else {
+            }
+            (Features::Float(l), Features::Float(r)) => {
                 for x in 0..w {
                     for d in 0..nd.min(x + 1) {
-                        row[x * stride + d] = quant(hamming(l.pixel(x, y), r.pixel(x - d, y)));
+                        row[x * stride + d] = quant(float_distance(
+                            l.pixel(x, y),
+                            r.pixel(x - d, y),
+                            left.distance,
+                        ));
                     }
                 }
             }
-        }
-        (Features::Float(l), Features::Float(r)) => {
-            for x in 0..w {
-                for d in 0..nd.min(x + 1) {
-                    row[x * stride + d] = quant(float_distance(
-                        l.pixel(x, y),
-                        r.pixel(x - d, y),
-                        left.distance,
-                    ));
+            _ => {
+                for x in 0..w {
+                    row[x * stride..x * stride + nd].fill(MAX_COST);
                 }
-            }
-        }
-        _ => {
-            for x in 0..w {
-                row[x * stride..x * stride + nd].fill(MAX_COST);
             }
         }
     }
@@ -431,7 +421,51 @@ crate::simd::multiversion! {
         down: bool,
         p1: u16,
         p2: u16,
-    ) -> Vec<u16> = sweep_generic;
+    ) -> Vec<u16> {
+        let mut sum = vec![0u16; w * h * stride];
+        let slot = stride + 2;
+        // The row paths: vertical, then (eight) the diagonal from x - s and the one from x + s,
+        // where s = 1 is the scan's x direction (-1 going up).
+        let rows = if eight { 3 } else { 1 };
+        let mut prev: Vec<PathRow> = (0..rows).map(|_| PathRow::new(w, slot)).collect();
+        let mut cur: Vec<PathRow> = (0..rows).map(|_| PathRow::new(w, slot)).collect();
+        // The horizontal path only needs the previous pixel of the row.
+        let (mut h_prev, mut h_cur) = (vec![u16::MAX; slot], vec![u16::MAX; slot]);
+        let mut h_min = 0;
+        for i in 0..h {
+            let y = if down { i } else { h - 1 - i };
+            for step_x in 0..w {
+                let x = if down { step_x } else { w - 1 - step_x };
+                // The row paths' previous pixels: x, x - s, x + s (None outside the image).
+                let behind = if down {
+                    x.checked_sub(1)
+                } else {
+                    (x + 1 < w).then_some(x + 1)
+                };
+                let ahead = if down {
+                    (x + 1 < w).then_some(x + 1)
+                } else {
+                    x.checked_sub(1)
+                };
+                let base = (y * w + x) * stride;
+                let cc = &c[base..base + stride];
+                let srow = &mut sum[base..base + stride];
+                let from = (step_x > 0).then_some((h_prev.as_slice(), h_min));
+                h_min = fused_step::<true>(cc, from, &mut h_cur, srow, p1, p2);
+                std::mem::swap(&mut h_prev, &mut h_cur);
+                let sources = [Some(x), behind, ahead];
+                for ((p, q), src_x) in prev.iter().zip(cur.iter_mut()).zip(sources) {
+                    let from = src_x
+                        .filter(|_| i > 0)
+                        .map(|px| (&p.costs[px * slot..(px + 1) * slot], p.mins[px]));
+                    let out = &mut q.costs[x * slot..(x + 1) * slot];
+                    q.mins[x] = fused_step::<false>(cc, from, out, srow, p1, p2);
+                }
+            }
+            std::mem::swap(&mut prev, &mut cur);
+        }
+        sum
+    }
 }
 
 /// Path costs of one row for one direction (`slot` values per pixel: the disparities between
@@ -448,63 +482,6 @@ impl PathRow {
             mins: vec![0; w],
         }
     }
-}
-
-#[inline(always)]
-#[allow(clippy::too_many_arguments)] // volume, its three sizes, paths, scan and penalties
-fn sweep_generic(
-    c: &[u16],
-    w: usize,
-    h: usize,
-    stride: usize,
-    eight: bool,
-    down: bool,
-    p1: u16,
-    p2: u16,
-) -> Vec<u16> {
-    let mut sum = vec![0u16; w * h * stride];
-    let slot = stride + 2;
-    // The row paths: vertical, then (eight) the diagonal from x - s and the one from x + s,
-    // where s = 1 is the scan's x direction (-1 going up).
-    let rows = if eight { 3 } else { 1 };
-    let mut prev: Vec<PathRow> = (0..rows).map(|_| PathRow::new(w, slot)).collect();
-    let mut cur: Vec<PathRow> = (0..rows).map(|_| PathRow::new(w, slot)).collect();
-    // The horizontal path only needs the previous pixel of the row.
-    let (mut h_prev, mut h_cur) = (vec![u16::MAX; slot], vec![u16::MAX; slot]);
-    let mut h_min = 0;
-    for i in 0..h {
-        let y = if down { i } else { h - 1 - i };
-        for step_x in 0..w {
-            let x = if down { step_x } else { w - 1 - step_x };
-            // The row paths' previous pixels: x, x - s, x + s (None outside the image).
-            let behind = if down {
-                x.checked_sub(1)
-            } else {
-                (x + 1 < w).then_some(x + 1)
-            };
-            let ahead = if down {
-                (x + 1 < w).then_some(x + 1)
-            } else {
-                x.checked_sub(1)
-            };
-            let base = (y * w + x) * stride;
-            let cc = &c[base..base + stride];
-            let srow = &mut sum[base..base + stride];
-            let from = (step_x > 0).then_some((h_prev.as_slice(), h_min));
-            h_min = fused_step::<true>(cc, from, &mut h_cur, srow, p1, p2);
-            std::mem::swap(&mut h_prev, &mut h_cur);
-            let sources = [Some(x), behind, ahead];
-            for ((p, q), src_x) in prev.iter().zip(cur.iter_mut()).zip(sources) {
-                let from = src_x
-                    .filter(|_| i > 0)
-                    .map(|px| (&p.costs[px * slot..(px + 1) * slot], p.mins[px]));
-                let out = &mut q.costs[x * slot..(x + 1) * slot];
-                q.mins[x] = fused_step::<false>(cc, from, out, srow, p1, p2);
-            }
-        }
-        std::mem::swap(&mut prev, &mut cur);
-    }
-    sum
 }
 
 /// Semi-global matching of the left image (`x_right = x_left - d`); NaN = no estimate.
@@ -558,79 +535,76 @@ pub fn sgm_stereo(
 
 crate::simd::multiversion! {
     /// Winner-takes-all with uniqueness and the left-right check on one row of the two scans'
-    /// sums (`w * padded(nd)` each) into `drow` (NaN stays where no disparity passes). Compiled for the
-    /// widest SIMD the CPU has.
+    /// sums (`w * padded(nd)` each) into `drow` (NaN stays where no disparity passes).
+    /// Compiled for the widest SIMD the CPU has.
     fn wta_row, wta_row_at(
         down: &[u16],
         up: &[u16],
         nd: usize,
         config: &SgmConfig,
         drow: &mut [f32],
-    ) = wta_row_generic;
-}
-
-#[inline(always)]
-fn wta_row_generic(down: &[u16], up: &[u16], nd: usize, config: &SgmConfig, drow: &mut [f32]) {
-    let (w, stride) = (drow.len(), padded(nd));
-    // This row of the total: the two scans' sums added here, never stored as a volume.
-    let srow: Vec<u16> = down
-        .iter()
-        .zip(up)
-        .map(|(a, b)| a.saturating_add(*b))
-        .collect();
-    // Cost and disparity packed as `cost << 16 | d`: the minimum is the least cost, ties going to
-    // the smallest d, and the loops below are plain vectorisable minima.
-    let pack = |v: u16, d: usize| u32::from(v) << 16 | d as u32;
-    // Right-image disparities: for each right pixel xr the least cost over d at x = xr + d,
-    // kept at `right[w - 1 - xr]` so that for one x the entries of d = 0, 1, … are contiguous
-    // and ascending (a forward loop the compiler vectorises).
-    let mut right = vec![u32::MAX; w];
-    for x in 0..w {
-        let n = nd.min(x + 1);
-        let rs = &mut right[w - 1 - x..w - 1 - x + n];
-        for (d, (r, &v)) in rs
-            .iter_mut()
-            .zip(&srow[x * stride..x * stride + n])
-            .enumerate()
-        {
-            *r = (*r).min(pack(v, d));
-        }
-    }
-    for x in 0..w {
-        let n = nd.min(x + 1);
-        let s = &srow[x * stride..x * stride + n];
-        let best = s
+    ) {
+        let (w, stride) = (drow.len(), padded(nd));
+        // This row of the total: the two scans' sums added here, never stored as a volume.
+        let srow: Vec<u16> = down
             .iter()
-            .enumerate()
-            .map(|(d, &v)| pack(v, d))
-            .min()
-            .unwrap_or(u32::MAX);
-        let (bv, bd) = (best >> 16, (best & 0xffff) as usize);
-        // Best cost more than one disparity away: the minima left and right of bd ± 1.
-        let second = s[..bd.saturating_sub(1)]
-            .iter()
-            .chain(&s[(bd + 2).min(n)..])
-            .copied()
-            .min()
-            .map_or(u32::MAX, u32::from);
-        if second != u32::MAX && bv as f32 > config.uniqueness_ratio * second as f32 {
-            continue;
+            .zip(up)
+            .map(|(a, b)| a.saturating_add(*b))
+            .collect();
+        // Cost and disparity packed as `cost << 16 | d`: the minimum is the least cost, ties
+        // going to the smallest d, and the loops below are plain vectorisable minima.
+        let pack = |v: u16, d: usize| u32::from(v) << 16 | d as u32;
+        // Right-image disparities: for each right pixel xr the least cost over d at x = xr + d,
+        // kept at `right[w - 1 - xr]` so that for one x the entries of d = 0, 1, … are contiguous
+        // and ascending (a forward loop the compiler vectorises).
+        let mut right = vec![u32::MAX; w];
+        for x in 0..w {
+            let n = nd.min(x + 1);
+            let rs = &mut right[w - 1 - x..w - 1 - x + n];
+            for (d, (r, &v)) in rs
+                .iter_mut()
+                .zip(&srow[x * stride..x * stride + n])
+                .enumerate()
+            {
+                *r = (*r).min(pack(v, d));
+            }
         }
-        if let Some(maxd) = config.lr_max_diff {
-            let dr = (right[w - 1 - (x - bd)] & 0xffff) as usize;
-            if dr.abs_diff(bd) > maxd {
+        for x in 0..w {
+            let n = nd.min(x + 1);
+            let s = &srow[x * stride..x * stride + n];
+            let best = s
+                .iter()
+                .enumerate()
+                .map(|(d, &v)| pack(v, d))
+                .min()
+                .unwrap_or(u32::MAX);
+            let (bv, bd) = (best >> 16, (best & 0xffff) as usize);
+            // Best cost more than one disparity away: the minima left and right of bd ± 1.
+            let second = s[..bd.saturating_sub(1)]
+                .iter()
+                .chain(&s[(bd + 2).min(n)..])
+                .copied()
+                .min()
+                .map_or(u32::MAX, u32::from);
+            if second != u32::MAX && bv as f32 > config.uniqueness_ratio * second as f32 {
                 continue;
             }
-        }
-        let mut v = bd as f32;
-        if config.subpixel && bd > 0 && bd + 1 < n {
-            let (a, b, e) = (f32::from(s[bd - 1]), f32::from(s[bd]), f32::from(s[bd + 1]));
-            let denom = a - 2.0 * b + e;
-            if denom > 0.0 {
-                v += ((a - e) / (2.0 * denom)).clamp(-0.5, 0.5);
+            if let Some(maxd) = config.lr_max_diff {
+                let dr = (right[w - 1 - (x - bd)] & 0xffff) as usize;
+                if dr.abs_diff(bd) > maxd {
+                    continue;
+                }
             }
+            let mut v = bd as f32;
+            if config.subpixel && bd > 0 && bd + 1 < n {
+                let (a, b, e) = (f32::from(s[bd - 1]), f32::from(s[bd]), f32::from(s[bd + 1]));
+                let denom = a - 2.0 * b + e;
+                if denom > 0.0 {
+                    v += ((a - e) / (2.0 * denom)).clamp(-0.5, 0.5);
+                }
+            }
+            drow[x] = v;
         }
-        drow[x] = v;
     }
 }
 
