@@ -365,7 +365,7 @@ fn aggregate(
 /// vectorises along d. (Fixed blocks of 16 lanes measured no faster with AVX-512 and twice as
 /// slow with AVX2, where the blocks were vectorised across blocks instead of along d.)
 #[inline(always)]
-fn fused_step<const FIRST: bool>(
+fn fused_step<const FIRST: bool, const N: usize>(
     c: &[u16],
     prev: Option<(&[u16], u16)>,
     out: &mut [u16],
@@ -373,7 +373,10 @@ fn fused_step<const FIRST: bool>(
     p1: u16,
     p2: u16,
 ) -> u16 {
-    let stride = c.len();
+    // `N` > 0: the stride as a constant, so short rows become straight vector code instead of
+    // the compiler's narrow remainder loop (16 disparities ran 4 lanes at a time).
+    let stride = if N == 0 { c.len() } else { N };
+    let (c, sum) = (&c[..stride], &mut sum[..stride]);
     let out = &mut out[1..stride + 1];
     let mut m = u16::MAX;
     let Some((prev, mn)) = prev else {
@@ -422,49 +425,15 @@ crate::simd::multiversion! {
         p1: u16,
         p2: u16,
     ) -> Vec<u16> {
-        let mut sum = vec![0u16; w * h * stride];
-        let slot = stride + 2;
-        // The row paths: vertical, then (eight) the diagonal from x - s and the one from x + s,
-        // where s = 1 is the scan's x direction (-1 going up).
-        let rows = if eight { 3 } else { 1 };
-        let mut prev: Vec<PathRow> = (0..rows).map(|_| PathRow::new(w, slot)).collect();
-        let mut cur: Vec<PathRow> = (0..rows).map(|_| PathRow::new(w, slot)).collect();
-        // The horizontal path only needs the previous pixel of the row.
-        let (mut h_prev, mut h_cur) = (vec![u16::MAX; slot], vec![u16::MAX; slot]);
-        let mut h_min = 0;
-        for i in 0..h {
-            let y = if down { i } else { h - 1 - i };
-            for step_x in 0..w {
-                let x = if down { step_x } else { w - 1 - step_x };
-                // The row paths' previous pixels: x, x - s, x + s (None outside the image).
-                let behind = if down {
-                    x.checked_sub(1)
-                } else {
-                    (x + 1 < w).then_some(x + 1)
-                };
-                let ahead = if down {
-                    (x + 1 < w).then_some(x + 1)
-                } else {
-                    x.checked_sub(1)
-                };
-                let base = (y * w + x) * stride;
-                let cc = &c[base..base + stride];
-                let srow = &mut sum[base..base + stride];
-                let from = (step_x > 0).then_some((h_prev.as_slice(), h_min));
-                h_min = fused_step::<true>(cc, from, &mut h_cur, srow, p1, p2);
-                std::mem::swap(&mut h_prev, &mut h_cur);
-                let sources = [Some(x), behind, ahead];
-                for ((p, q), src_x) in prev.iter().zip(cur.iter_mut()).zip(sources) {
-                    let from = src_x
-                        .filter(|_| i > 0)
-                        .map(|px| (&p.costs[px * slot..(px + 1) * slot], p.mins[px]));
-                    let out = &mut q.costs[x * slot..(x + 1) * slot];
-                    q.mins[x] = fused_step::<false>(cc, from, out, srow, p1, p2);
-                }
-            }
-            std::mem::swap(&mut prev, &mut cur);
+        // Short rows get the stride as a constant (see [`fused_step`]). Direct calls, so that
+        // each is inlined into this function's SIMD variants.
+        match stride {
+            16 => scan::<16>(c, w, h, stride, eight, down, p1, p2),
+            32 => scan::<32>(c, w, h, stride, eight, down, p1, p2),
+            48 => scan::<48>(c, w, h, stride, eight, down, p1, p2),
+            64 => scan::<64>(c, w, h, stride, eight, down, p1, p2),
+            _ => scan::<0>(c, w, h, stride, eight, down, p1, p2),
         }
-        sum
     }
 }
 
@@ -482,6 +451,64 @@ impl PathRow {
             mins: vec![0; w],
         }
     }
+}
+
+/// The body of [`sweep`]; `N` > 0 is the stride as a constant.
+#[inline(always)]
+#[allow(clippy::too_many_arguments)] // volume, its three sizes, paths, scan and penalties
+fn scan<const N: usize>(
+    c: &[u16],
+    w: usize,
+    h: usize,
+    stride: usize,
+    eight: bool,
+    down: bool,
+    p1: u16,
+    p2: u16,
+) -> Vec<u16> {
+    let mut sum = vec![0u16; w * h * stride];
+    let slot = stride + 2;
+    // The row paths: vertical, then (eight) the diagonal from x - s and the one from x + s,
+    // where s = 1 is the scan's x direction (-1 going up).
+    let rows = if eight { 3 } else { 1 };
+    let mut prev: Vec<PathRow> = (0..rows).map(|_| PathRow::new(w, slot)).collect();
+    let mut cur: Vec<PathRow> = (0..rows).map(|_| PathRow::new(w, slot)).collect();
+    // The horizontal path only needs the previous pixel of the row.
+    let (mut h_prev, mut h_cur) = (vec![u16::MAX; slot], vec![u16::MAX; slot]);
+    let mut h_min = 0;
+    for i in 0..h {
+        let y = if down { i } else { h - 1 - i };
+        for step_x in 0..w {
+            let x = if down { step_x } else { w - 1 - step_x };
+            // The row paths' previous pixels: x, x - s, x + s (None outside the image).
+            let behind = if down {
+                x.checked_sub(1)
+            } else {
+                (x + 1 < w).then_some(x + 1)
+            };
+            let ahead = if down {
+                (x + 1 < w).then_some(x + 1)
+            } else {
+                x.checked_sub(1)
+            };
+            let base = (y * w + x) * stride;
+            let cc = &c[base..base + stride];
+            let srow = &mut sum[base..base + stride];
+            let from = (step_x > 0).then_some((h_prev.as_slice(), h_min));
+            h_min = fused_step::<true, N>(cc, from, &mut h_cur, srow, p1, p2);
+            std::mem::swap(&mut h_prev, &mut h_cur);
+            let sources = [Some(x), behind, ahead];
+            for ((p, q), src_x) in prev.iter().zip(cur.iter_mut()).zip(sources) {
+                let from = src_x
+                    .filter(|_| i > 0)
+                    .map(|px| (&p.costs[px * slot..(px + 1) * slot], p.mins[px]));
+                let out = &mut q.costs[x * slot..(x + 1) * slot];
+                q.mins[x] = fused_step::<false, N>(cc, from, out, srow, p1, p2);
+            }
+        }
+        std::mem::swap(&mut prev, &mut cur);
+    }
+    sum
 }
 
 /// Semi-global matching of the left image (`x_right = x_left - d`); NaN = no estimate.
@@ -625,7 +652,7 @@ mod tests {
     #[test]
     fn fused_scans_equal_one_pass_per_direction() {
         // Disparity counts below, at and past one block of lanes, and over several blocks.
-        for nd in [1, 2, 9, 16, 17, 40] {
+        for nd in [1, 2, 9, 16, 17, 40, 64, 70] {
             let (w, h) = (23, 17);
             let mut r = crate::imgproc::Rng::new(3);
             // Some costs at the MAX_COST bound, as left of x = d.
