@@ -415,26 +415,30 @@ crate::simd::multiversion! {
     /// falling and the opposite directions. Returns the sum of their path costs: the cost
     /// volume is read once and the sum written once per scan, instead of once per path.
     /// Compiled for the widest SIMD the CPU has.
-    fn sweep, sweep_at(
-        c: &[u16],
-        w: usize,
-        h: usize,
-        stride: usize,
-        eight: bool,
-        down: bool,
-        p1: u16,
-        p2: u16,
-    ) -> Vec<u16> {
+    fn sweep, sweep_at(c: &[u16], s: Scan) -> Vec<u16> {
         // Short rows get the stride as a constant (see [`fused_step`]). Direct calls, so that
         // each is inlined into this function's SIMD variants.
-        match stride {
-            16 => scan::<16>(c, w, h, stride, eight, down, p1, p2),
-            32 => scan::<32>(c, w, h, stride, eight, down, p1, p2),
-            48 => scan::<48>(c, w, h, stride, eight, down, p1, p2),
-            64 => scan::<64>(c, w, h, stride, eight, down, p1, p2),
-            _ => scan::<0>(c, w, h, stride, eight, down, p1, p2),
+        match s.stride {
+            16 => scan::<16>(c, s),
+            32 => scan::<32>(c, s),
+            48 => scan::<48>(c, s),
+            64 => scan::<64>(c, s),
+            _ => scan::<0>(c, s),
         }
     }
+}
+
+/// What one [`sweep`] scans: the volume's sizes (`stride` values per pixel), the paths
+/// (`eight` or 4), the direction (`down`) and the penalties.
+#[derive(Debug, Clone, Copy)]
+struct Scan {
+    w: usize,
+    h: usize,
+    stride: usize,
+    eight: bool,
+    down: bool,
+    p1: u16,
+    p2: u16,
 }
 
 /// Path costs of one row for one direction (`slot` values per pixel: the disparities between
@@ -455,17 +459,16 @@ impl PathRow {
 
 /// The body of [`sweep`]; `N` > 0 is the stride as a constant.
 #[inline(always)]
-#[allow(clippy::too_many_arguments)] // volume, its three sizes, paths, scan and penalties
-fn scan<const N: usize>(
-    c: &[u16],
-    w: usize,
-    h: usize,
-    stride: usize,
-    eight: bool,
-    down: bool,
-    p1: u16,
-    p2: u16,
-) -> Vec<u16> {
+fn scan<const N: usize>(c: &[u16], s: Scan) -> Vec<u16> {
+    let Scan {
+        w,
+        h,
+        stride,
+        eight,
+        down,
+        p1,
+        p2,
+    } = s;
     let mut sum = vec![0u16; w * h * stride];
     let slot = stride + 2;
     // The row paths: vertical, then (eight) the diagonal from x - s and the one from x + s,
@@ -540,10 +543,16 @@ pub fn sgm_stereo(
     // Two scans in parallel: the paths coming from above / the left, and those from below /
     // the right; their sums are added in the winner-takes-all.
     let (p1, p2, eight) = (config.p1, config.p2, config.paths == 8);
-    let (sum_down, sum_up) = rayon::join(
-        || sweep(&c, w, h, stride, eight, true, p1, p2),
-        || sweep(&c, w, h, stride, eight, false, p1, p2),
-    );
+    let scan = |down| Scan {
+        w,
+        h,
+        stride,
+        eight,
+        down,
+        p1,
+        p2,
+    };
+    let (sum_down, sum_up) = rayon::join(|| sweep(&c, scan(true)), || sweep(&c, scan(false)));
     drop(c);
     // Winner-takes-all with uniqueness, left and right; rows in parallel, each read in order.
     let mut disp = vec![f32::NAN; w * h];
@@ -675,7 +684,16 @@ mod tests {
                 }
                 let want = pad(&reference, nd, u16::MAX);
                 for level in crate::simd::Level::ALL {
-                    let got = sweep_at(level, &padded_c, w, h, padded(nd), eight, down, 7, 50);
+                    let scan = super::Scan {
+                        w,
+                        h,
+                        stride: padded(nd),
+                        eight,
+                        down,
+                        p1: 7,
+                        p2: 50,
+                    };
+                    let got = sweep_at(level, &padded_c, scan);
                     assert!(
                         got == want,
                         "nd = {nd}, eight = {eight}, down = {down}, {level:?}"
