@@ -527,7 +527,10 @@ pub fn sgm_stereo(
     config.validate(w)?;
     let (nd, stride) = (config.max_disp + 1, padded(config.max_disp + 1));
     // Cost volume and the two scans' sums.
-    let bytes = (w * h * stride) as u64 * (2 + 2 + 2);
+    // In u64, so a huge request cannot wrap around before it is compared with the budget.
+    let bytes = [w, h, stride, 2 + 2 + 2]
+        .iter()
+        .fold(1u64, |b, &n| b.saturating_mul(n as u64));
     if bytes > config.max_memory_bytes {
         return Err(MatchError::InvalidParameter {
             name: "max_disp",
