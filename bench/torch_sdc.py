@@ -4,6 +4,9 @@ same network, same input size, same thread count, median of --repeat runs after 
 
   python bench/torch_sdc.py --descriptor sdc --width 620 --height 375 --threads 2 --json
 
+--bf16 runs PyTorch's best CPU mode here: bfloat16 autocast with channels_last tensors (oneDNN
+picks its AMX / AVX512-BF16 kernels where the CPU has them).
+
 --mode valid (default) runs exactly our work: valid convolutions on the image padded by RF/2.
 --mode same runs the usual PyTorch formulation (zero 'same' padding in every layer on the
 unpadded image), which does slightly less work and gives different border descriptors.
@@ -39,6 +42,7 @@ def main():
     p.add_argument("--repeat", type=int, default=3)
     p.add_argument("--mode", default="valid", choices=["valid", "same"])
     p.add_argument("--json", action="store_true")
+    p.add_argument("--bf16", action="store_true", help="bfloat16 autocast + channels_last")
     a = p.parse_args()
     torch.set_num_threads(a.threads)
     torch.manual_seed(0)
@@ -50,7 +54,12 @@ def main():
     else:
         x = torch.rand(1, 3, a.height, a.width)
         run = lambda: same_forward(net, x)
-    with torch.no_grad():
+    if a.bf16:
+        net = net.to(memory_format=torch.channels_last)
+        x = x.to(memory_format=torch.channels_last)
+    import contextlib
+    amp = torch.autocast("cpu", dtype=torch.bfloat16) if a.bf16 else contextlib.nullcontext()
+    with torch.no_grad(), amp:
         run()
         times = []
         for _ in range(a.repeat):
@@ -63,10 +72,11 @@ def main():
     )
     gflop = 2.0 * macs * a.width * a.height / 1e9
     med = statistics.median(times)
-    r = {"descriptor": a.descriptor, "impl": f"pytorch-{torch.__version__}-{a.mode}", "width": a.width,
+    r = {"descriptor": a.descriptor, "impl": f"pytorch-{torch.__version__}-{a.mode}",
+         "precision": "bf16" if a.bf16 else "fp32", "width": a.width,
          "height": a.height, "threads": a.threads, "seconds": med, "all_seconds": times,
          "gflop": gflop, "gflops": gflop / med}
-    print(json.dumps(r) if a.json else f"{a.descriptor} pytorch ({a.mode}) {a.width}x{a.height}: {med:.3f} s, {gflop / med:.1f} GFLOP/s")
+    print(json.dumps(r) if a.json else f"{a.descriptor} pytorch ({a.mode}, {'bf16' if a.bf16 else 'fp32'}) {a.width}x{a.height}: {med:.3f} s, {gflop / med:.1f} GFLOP/s")
 
 
 if __name__ == "__main__":

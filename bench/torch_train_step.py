@@ -27,6 +27,7 @@ def main():
     p.add_argument("--threads", type=int, default=2)
     p.add_argument("--repeat", type=int, default=3)
     p.add_argument("--json", action="store_true")
+    p.add_argument("--bf16", action="store_true", help="bfloat16 autocast + channels_last (PyTorch's best CPU mode)")
     a = p.parse_args()
     torch.set_num_threads(a.threads)
     torch.manual_seed(0)
@@ -35,14 +36,20 @@ def main():
     s = rf(net)
     # Reference, positive and negative patches of one batch, stacked as the burn step does.
     x = torch.randn(3 * a.batch, 3, s, s)
+    import contextlib
+    if a.bf16:
+        net = net.to(memory_format=torch.channels_last)
+        x = x.to(memory_format=torch.channels_last)
+    amp = (lambda: torch.autocast("cpu", dtype=torch.bfloat16)) if a.bf16 else contextlib.nullcontext
 
     def step():
         opt.zero_grad()
-        f = net(x).flatten(1)
-        r, q, n = f[: a.batch], f[a.batch : 2 * a.batch], f[2 * a.batch :]
-        dp = ((r - q) ** 2).sum(1)
-        dn = ((r - n) ** 2).sum(1)
-        loss = (F.relu(dp - 0.3) + F.relu(1.0 + 0.3 - dn)).mean()
+        with amp():
+            f = net(x).flatten(1).float()
+            r, q, n = f[: a.batch], f[a.batch : 2 * a.batch], f[2 * a.batch :]
+            dp = ((r - q) ** 2).sum(1)
+            dn = ((r - n) ** 2).sum(1)
+            loss = (F.relu(dp - 0.3) + F.relu(1.0 + 0.3 - dn)).mean()
         loss.backward()
         opt.step()
         return float(loss.detach())
@@ -60,6 +67,7 @@ def main():
         "batch": a.batch,
         "patch": s,
         "threads": a.threads,
+        "precision": "bf16" if a.bf16 else "fp32",
         "seconds": statistics.median(times),
         "all_seconds": times,
     }

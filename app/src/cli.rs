@@ -8,7 +8,7 @@ use sdc_engine::descriptor::Descriptor;
 use sdc_engine::eval::{self, DescriptorOptions, StereoEvalConfig, StereoMatcher, StereoReport};
 use sdc_engine::flow_eval::{self, FlowEvalConfig, FlowMatcher, FlowReport};
 use sdc_engine::io::{Limits, MaskEncoding};
-use sdc_engine::nn::InferenceBackend;
+use sdc_engine::nn::{InferenceBackend, Precision};
 use sdc_engine::report;
 use sdc_engine::scene::{self, Scene, ScenePaths, Task};
 
@@ -95,6 +95,10 @@ pub struct GuiArgs {
     /// Weights of a learned descriptor, `sdc=PATH` or `tiny=PATH`; repeatable.
     #[arg(long)]
     pub weights: Vec<String>,
+    /// Arithmetic of sdc / tiny: bf16 (CPU matrix units) or fp32. Default: bf16 where the CPU
+    /// has a bf16 unit, else fp32.
+    #[arg(long)]
+    pub precision: Option<Precision>,
     /// Render offscreen and write screenshots, maps, metrics.json and report.html into --out.
     #[arg(long, requires = "out")]
     pub headless: bool,
@@ -189,6 +193,14 @@ pub struct BenchTrainArgs {
     /// Timed steps (after one warm-up step).
     #[arg(long, default_value_t = 3)]
     pub repeat: usize,
+    /// Training implementation: fast (the dedicated bf16/fp32 trainer on the CPU's matrix
+    /// units) or burn (burn's autodiff on flex, the reference).
+    #[arg(long, default_value = "fast")]
+    pub backend: String,
+    /// Arithmetic of the fast trainer (bf16 or fp32; default: bf16 where the CPU has a bf16
+    /// unit).
+    #[arg(long)]
+    pub precision: Option<Precision>,
     /// Print one JSON object.
     #[arg(long)]
     pub json: bool,
@@ -218,6 +230,10 @@ pub struct DescriptorArgs {
     /// burn device for --backend burn: flex (CPU) or wgpu (needs the `wgpu` cargo feature).
     #[arg(long, default_value = "flex")]
     pub device: String,
+    /// Arithmetic of sdc / tiny on the fast backend: bf16 (AMX or AVX512-BF16 matrix units,
+    /// fp32 accumulation) or fp32. Default: bf16 where the CPU has a bf16 unit, else fp32.
+    #[arg(long)]
+    pub precision: Option<Precision>,
     /// Output pixels per tile of dense inference (bounds memory; results do not depend on it).
     #[arg(long, default_value_t = sdc_engine::nn::dense::DEFAULT_TILE)]
     pub tile_pixels: usize,
@@ -237,6 +253,7 @@ impl DescriptorArgs {
                 tile: self.tile_pixels,
                 device: self.device.clone(),
                 untrained: self.untrained,
+                precision: self.precision,
             },
         )?;
         if let Some(w) = &weights {
@@ -249,6 +266,19 @@ impl DescriptorArgs {
         }
         Ok((d, weights))
     }
+}
+
+/// Makes `precision` the process-wide default of the learned descriptors (the explorer builds
+/// them with default options): fp32 caps the kernel tier; bf16 is checked against the CPU.
+pub(crate) fn apply_precision(precision: Option<Precision>) -> Result<()> {
+    match precision {
+        None => {}
+        Some(Precision::Fp32) => sdc_engine::matmul::set_max_tier(sdc_engine::nn::Tier::Fp32),
+        Some(p @ Precision::Bf16) => {
+            p.tier().map_err(anyhow::Error::msg)?;
+        }
+    }
+    Ok(())
 }
 
 fn parse_backend(s: &str) -> Result<InferenceBackend, String> {
@@ -382,6 +412,10 @@ pub struct TripletsArgs {
     /// Inference implementation of sdc / tiny.
     #[arg(long, default_value = "fast", value_parser = parse_backend)]
     pub backend: InferenceBackend,
+    /// Arithmetic of sdc / tiny on the fast backend (bf16 or fp32; default: bf16 where the
+    /// CPU has a bf16 unit).
+    #[arg(long)]
+    pub precision: Option<Precision>,
     /// Largest robustness radius in pixels.
     #[arg(long, default_value_t = 100)]
     pub max_radius: usize,
@@ -421,6 +455,7 @@ fn gui_cmd(args: &GuiArgs) -> Result<()> {
     use crate::gui::{
         compute::SceneSource, AppConfig, View, DESCRIPTORS, FLOW_MATCHERS, STEREO_MATCHERS,
     };
+    apply_precision(args.precision)?;
     let source = match (&args.scene_dir, &args.left, &args.right) {
         (Some(d), _, _) => SceneSource::Dir(d.clone()),
         (None, Some(l), Some(r)) => SceneSource::Files {
@@ -929,6 +964,10 @@ fn print_table(reports: &[StereoReport]) {
 struct BenchReport {
     descriptor: String,
     backend: String,
+    /// Arithmetic of a learned descriptor (`bf16` / `fp32`; `null` for hand-made ones).
+    precision: Option<&'static str>,
+    /// Kernel tier of a learned descriptor: `amx`, `avx512bf16` or `fp32`.
+    kernel: Option<&'static str>,
     width: usize,
     height: usize,
     threads: usize,
@@ -1016,9 +1055,19 @@ fn bench_descriptor(args: &BenchDescriptorArgs) -> Result<()> {
     let macs = sdc_engine::nn::SdcNetConfig::preset(&args.descriptor.descriptor)
         .map(|c| c.macs_per_pixel());
     let gflop = macs.map(|m| 2.0 * m as f64 * (args.width * args.height) as f64 / 1e9);
+    let learned = macs.is_some();
+    let precision = args
+        .descriptor
+        .precision
+        .unwrap_or(match args.descriptor.backend {
+            InferenceBackend::Fast => Precision::default_for_cpu(),
+            InferenceBackend::Burn => Precision::Fp32,
+        });
     let report = BenchReport {
         descriptor: descriptor.name().to_string(),
         backend: format!("{:?}", args.descriptor.backend).to_lowercase(),
+        precision: learned.then(|| precision.name()),
+        kernel: learned.then(|| precision.tier().map_or("fp32", |t| t.name())),
         width: args.width,
         height: args.height,
         threads: std::thread::available_parallelism().map_or(1, |n| n.get()),
@@ -1031,9 +1080,10 @@ fn bench_descriptor(args: &BenchDescriptorArgs) -> Result<()> {
         println!("{}", serde_json::to_string(&report)?);
     } else {
         println!(
-            "{} ({}) {}x{}: {:.3} s median of {}{}",
+            "{} ({}{}) {}x{}: {:.3} s median of {}{}",
             report.descriptor,
             report.backend,
+            report.kernel.map_or(String::new(), |k| format!(", {k}")),
             report.width,
             report.height,
             report.seconds,
@@ -1066,26 +1116,55 @@ fn bench_train_step(args: &BenchTrainArgs) -> Result<()> {
     let patches = scene_patches(&scene, &net, &triplets);
     let mut config = TrainConfig::new(net.clone(), 1000);
     config.batch = args.batch;
-    let mut trainer = Trainer::new(config, &sdc_engine::nn::default_device())?;
-    trainer.train_step(&patches);
+    let (backend, precision, kernel, mut step): (&str, &str, &str, Box<dyn FnMut() -> f32>) =
+        match args.backend.as_str() {
+            "burn" => {
+                if args.precision == Some(Precision::Bf16) {
+                    bail!("--precision bf16 needs --backend fast (burn trains in fp32)");
+                }
+                let mut trainer = Trainer::new(config, &sdc_engine::nn::default_device())?;
+                let patches = patches.clone();
+                (
+                    "burn-flex-autodiff",
+                    "fp32",
+                    "fp32",
+                    Box::new(move || trainer.train_step(&patches)),
+                )
+            }
+            "fast" => {
+                let precision = args.precision.unwrap_or_else(Precision::default_for_cpu);
+                let mut trainer = sdc_engine::nn::fast_train::FastTrainer::new(config, precision)?;
+                let kernel = trainer.tier().name();
+                let patches = patches.clone();
+                (
+                    "fast",
+                    precision.name(),
+                    kernel,
+                    Box::new(move || trainer.train_step(&patches)),
+                )
+            }
+            other => bail!("unknown --backend `{other}` (fast, burn)"),
+        };
+    step();
     let mut times = Vec::new();
     for _ in 0..args.repeat {
         let t = std::time::Instant::now();
-        trainer.train_step(&patches);
+        std::hint::black_box(step());
         times.push(t.elapsed().as_secs_f64());
     }
     let mut sorted = times.clone();
     sorted.sort_by(f64::total_cmp);
     let median = sorted[sorted.len() / 2];
     let report = serde_json::json!({
-        "preset": args.preset, "batch": args.batch, "backend": "burn-flex-autodiff",
+        "preset": args.preset, "batch": args.batch, "backend": backend, "precision": precision,
+        "kernel": kernel, "threads": std::thread::available_parallelism().map_or(1, |n| n.get()),
         "patch": net.receptive_field(), "seconds": median, "all_seconds": times,
     });
     if args.json {
         println!("{report}");
     } else {
         println!(
-            "{} training step, batch {} ({}x{} patches): {median:.3} s median of {}",
+            "{} training step ({backend}, {kernel}), batch {} ({}x{} patches): {median:.3} s median of {}",
             args.preset,
             args.batch,
             net.receptive_field(),

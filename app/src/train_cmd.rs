@@ -66,10 +66,21 @@ pub struct TrainArgs {
     /// Replace an existing --out (without --resume).
     #[arg(long)]
     pub overwrite: bool,
-    /// burn backend: flex (CPU, default; deterministic for a seed) or wgpu (GPU; needs a build
-    /// with `--features wgpu`). burn-ndarray is not built: its backward pass is ≈ 70× slower.
-    #[arg(long, default_value = "flex")]
+    /// Training implementation: fast (default: the dedicated trainer on the CPU's matrix units,
+    /// bf16 or fp32, see --precision), burn (burn's autodiff on flex, the CPU reference; `flex`
+    /// is an alias) or wgpu (burn on a GPU; needs a build with `--features wgpu`). burn-ndarray
+    /// is not built: its backward pass is ≈ 70× slower.
+    #[arg(long, default_value = "fast")]
     pub backend: String,
+    /// Start from these weights (a weights folder or file, as --weights elsewhere) with a fresh
+    /// optimizer state, e.g. the best weights committed by an earlier run (--backend fast only;
+    /// not with --resume).
+    #[arg(long, conflicts_with = "resume")]
+    pub init: Option<PathBuf>,
+    /// Arithmetic of --backend fast: bf16 (AMX / AVX512-BF16, fp32 master weights and Adam) or
+    /// fp32. Default: bf16 where the CPU has a bf16 unit, else fp32.
+    #[arg(long)]
+    pub precision: Option<sdc_engine::nn::Precision>,
     /// Stream the loss and validation accuracy to Rerun.
     #[command(flatten)]
     pub rerun: crate::cli::RerunArgs,
@@ -234,8 +245,21 @@ pub fn run(args: &TrainArgs) -> Result<()> {
     if args.backend == "ndarray" {
         bail!("--backend ndarray is not built: its backward pass is about 70x slower than flex; use flex (CPU) or wgpu (GPU)");
     }
-    let device = nn::device_by_name(&args.backend)?;
+    let fast = args.backend == "fast";
+    if !fast && args.precision == Some(nn::Precision::Bf16) {
+        bail!("--precision bf16 needs --backend fast (burn trains in fp32)");
+    }
+    let device = nn::device_by_name(match args.backend.as_str() {
+        "fast" | "burn" => "flex",
+        other => other,
+    })?;
     let mut run = TrainingRun::new(config.clone(), train, &val, &device)?;
+    if fast {
+        run.use_fast_trainer(
+            args.precision
+                .unwrap_or_else(nn::Precision::default_for_cpu),
+        )?;
+    }
     std::fs::create_dir_all(&args.out)
         .with_context(|| format!("creating {}", args.out.display()))?;
     let ckpt = args.out.join("checkpoint");
@@ -245,7 +269,7 @@ pub fn run(args: &TrainArgs) -> Result<()> {
         eprintln!("resumed at step {}", run.state.step);
     } else {
         let info = serde_json::json!({
-            "run": config, "backend": args.backend, "data": args.data, "train_scenes": train_names, "validation_scenes": val_names,
+            "run": config, "backend": run.trainer.describe(), "data": args.data, "train_scenes": train_names, "validation_scenes": val_names,
             "synthetic": args.synthetic, "photometric": args.photometric, "dataset_weights": args.dataset_weights,
             "command": std::env::args().collect::<Vec<_>>(),
         });

@@ -91,6 +91,7 @@ pub fn run(args: &TripletsArgs) -> Result<()> {
                 weights: weights.get(name).cloned(),
                 untrained: args.untrained && !weights.contains_key(name),
                 backend: args.backend,
+                precision: args.precision,
                 ..DescriptorOptions::default()
             },
         )?;

@@ -49,6 +49,9 @@ pub struct DescriptorOptions {
     pub tile: usize,
     /// burn device for the `burn` backend: `flex` (CPU) or `wgpu` (with that feature).
     pub device: String,
+    /// Arithmetic of the fast backend; `None`: bf16 where the CPU has a bf16 unit (and the
+    /// backend is `fast`), fp32 elsewhere ([`nn::Precision::default_for_cpu`]).
+    pub precision: Option<nn::Precision>,
 }
 
 impl Default for DescriptorOptions {
@@ -60,6 +63,7 @@ impl Default for DescriptorOptions {
             backend: InferenceBackend::Fast,
             tile: nn::dense::DEFAULT_TILE,
             device: "flex".into(),
+            precision: None,
         }
     }
 }
@@ -102,9 +106,15 @@ pub fn make_descriptor(
                     ),
                 },
             };
+            let precision = options.precision.unwrap_or(match options.backend {
+                InferenceBackend::Fast => nn::Precision::default_for_cpu(),
+                InferenceBackend::Burn => nn::Precision::Fp32,
+            });
             let dense = DenseSdc::new(config, net, device)
                 .with_backend(options.backend)
-                .with_tile(options.tile);
+                .with_tile(options.tile)
+                .with_precision(precision)
+                .map_err(EvalError::Unsupported)?;
             Ok((Box::new(SdcDescriptor::new(dense)), Some(weights)))
         }
         other => Err(EvalError::UnknownDescriptor(other.to_string())),

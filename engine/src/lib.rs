@@ -15,6 +15,7 @@ pub mod image;
 pub mod imgproc;
 pub mod io;
 pub mod matching;
+pub mod matmul;
 pub mod metrics;
 pub mod nn;
 pub mod plot;

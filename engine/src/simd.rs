@@ -87,11 +87,11 @@ pub fn level() -> Level {
 macro_rules! multiversion {
     (
         $(#[$meta:meta])*
-        fn $name:ident, $at:ident($($arg:ident : $ty:ty),* $(,)?) $(-> $ret:ty)? $body:block
+        $vis:vis fn $name:ident, $at:ident($($arg:ident : $ty:ty),* $(,)?) $(-> $ret:ty)? $body:block
     ) => {
         $(#[$meta])*
         #[allow(clippy::too_many_arguments)]
-        fn $name($($arg: $ty),*) $(-> $ret)? {
+        $vis fn $name($($arg: $ty),*) $(-> $ret)? {
             $at($crate::simd::level(), $($arg),*)
         }
 

@@ -22,6 +22,7 @@ use burn::tensor::{Device, Tensor, TensorData};
 
 use crate::nn::dense::prepare_input;
 use crate::nn::fast::Activation;
+use crate::nn::fast_train::FastTrainer;
 use crate::nn::{NnError, SdcNet, SdcNetConfig};
 use crate::scene::Scene;
 use crate::triplets::Triplet;
@@ -331,6 +332,47 @@ mod tests {
     }
 
     #[test]
+    fn fast_trainer_run_resumes_exactly() -> Result<(), Box<dyn std::error::Error>> {
+        let device = crate::nn::default_device();
+        let img = scene().first;
+        let describe = |r: &TrainingRun| {
+            crate::nn::DenseSdc::new(small_net(), r.trainer.inference_net(), device.clone())
+                .describe(&img)
+        };
+        let new_run = || -> Result<TrainingRun, NnError> {
+            let mut r = TrainingRun::new(run_config(), vec![scene()], &[scene()], &device)?;
+            r.use_fast_trainer(crate::nn::Precision::default_for_cpu())?;
+            Ok(r)
+        };
+        let mut a = new_run()?;
+        let first = a.step();
+        for _ in 0..3 {
+            a.step();
+        }
+        let dir = tempfile::tempdir()?;
+        let mut b = new_run()?;
+        for _ in 0..3 {
+            b.step();
+        }
+        b.checkpoint(dir.path())?;
+        assert!(dir.path().join(FAST_OPTIMIZER).is_file());
+        let mut c = new_run()?;
+        c.resume(dir.path())?;
+        assert_eq!(c.state.step, 3);
+        c.step();
+        let (da, dc) = (describe(&a), describe(&c));
+        assert_eq!(da.as_slice(), dc.as_slice(), "resumed fast run differs");
+        assert!(first.is_finite());
+        // A checkpoint without the fast optimizer state is refused with the file named.
+        std::fs::remove_file(dir.path().join(FAST_OPTIMIZER))?;
+        let err = new_run()?
+            .resume(dir.path())
+            .expect_err("no optimizer state");
+        assert!(err.to_string().contains(FAST_OPTIMIZER), "{err}");
+        Ok(())
+    }
+
+    #[test]
     fn learning_rate_decays_continuously() {
         let c = TrainConfig::new(SdcNetConfig::tiny(), 1000);
         assert_eq!(c.learning_rate_at(0), 0.001);
@@ -428,11 +470,63 @@ pub struct RunState {
     pub chunk: Vec<(usize, Triplet)>,
 }
 
+/// Adam state of the fast trainer in a checkpoint folder.
+pub const FAST_OPTIMIZER: &str = "fast_optimizer.bin";
+
+fn precision_of(t: &FastTrainer) -> crate::nn::Precision {
+    if t.tier().is_bf16() {
+        crate::nn::Precision::Bf16
+    } else {
+        crate::nn::Precision::Fp32
+    }
+}
+
+/// The implementation a [`TrainingRun`] steps with.
+#[derive(Debug)]
+pub enum RunTrainer {
+    /// burn's autodiff (flex on the CPU, wgpu on a GPU): the reference.
+    Burn(Trainer),
+    /// The dedicated bf16 / fp32 trainer on the CPU's matrix units ([`FastTrainer`]).
+    Fast(FastTrainer),
+}
+
+impl RunTrainer {
+    pub fn train_step(&mut self, batch: &[PatchTriplet]) -> f32 {
+        match self {
+            RunTrainer::Burn(t) => t.train_step(batch),
+            RunTrainer::Fast(t) => t.train_step(batch),
+        }
+    }
+
+    pub fn evaluate(&self, batch: &[PatchTriplet]) -> (f32, f64) {
+        match self {
+            RunTrainer::Burn(t) => t.evaluate(batch),
+            RunTrainer::Fast(t) => t.evaluate(batch),
+        }
+    }
+
+    /// The current network without autodiff (on the CPU device for the fast trainer).
+    pub fn inference_net(&self) -> SdcNet {
+        match self {
+            RunTrainer::Burn(t) => t.inference_net(),
+            RunTrainer::Fast(t) => t.to_net(&crate::nn::default_device()),
+        }
+    }
+
+    /// `burn-<device>` or `fast-<kernel>`.
+    pub fn describe(&self) -> String {
+        match self {
+            RunTrainer::Burn(_) => "burn".into(),
+            RunTrainer::Fast(t) => format!("fast-{}", t.tier()),
+        }
+    }
+}
+
 /// A training run over scenes: chunked, shuffled triplet sampling and validation.
 #[derive(Debug)]
 pub struct TrainingRun {
     pub config: RunConfig,
-    pub trainer: Trainer,
+    pub trainer: RunTrainer,
     train_scenes: Vec<(Scene, Activation, Activation)>,
     validation: Vec<PatchTriplet>,
     pub state: RunState,
@@ -474,7 +568,7 @@ impl TrainingRun {
             );
             validation.extend(scene_patches(s, &net, &t));
         }
-        let trainer = Trainer::new(config.train.clone(), device)?;
+        let trainer = RunTrainer::Burn(Trainer::new(config.train.clone(), device)?);
         let state = RunState {
             step: 0,
             rng: config.train.seed ^ 0x7121_9E7E,
@@ -487,6 +581,32 @@ impl TrainingRun {
             validation,
             state,
         })
+    }
+
+    /// Trains with the dedicated trainer in `precision` from the current weights (call before
+    /// the first step or [`Self::resume`]); errors name a missing bf16 unit.
+    pub fn use_fast_trainer(&mut self, precision: crate::nn::Precision) -> Result<(), NnError> {
+        let net = self.trainer.inference_net();
+        self.trainer = RunTrainer::Fast(FastTrainer::from_net(
+            &net,
+            self.config.train.clone(),
+            precision,
+        )?);
+        Ok(())
+    }
+
+    /// Starts the fast trainer from `net`'s weights (fresh Adam state): `sdc train --init`.
+    pub fn init_fast_from(
+        &mut self,
+        net: &SdcNet,
+        precision: crate::nn::Precision,
+    ) -> Result<(), NnError> {
+        self.trainer = RunTrainer::Fast(FastTrainer::from_net(
+            net,
+            self.config.train.clone(),
+            precision,
+        )?);
+        Ok(())
     }
 
     /// Index of a training scene drawn with the configured weights (uniform without).
@@ -588,29 +708,37 @@ impl TrainingRun {
             &self.config.train.net,
             true,
         )?;
-        let rec = dir.join("train_state.bpk");
-        let tmp = dir.join(".train_state.bpk.tmp");
-        self.trainer
-            .net
-            .clone()
-            .into_record()
-            .save(&tmp)
-            .map_err(|e| NnError::Weights {
-                path: rec.clone(),
-                message: e.to_string(),
-            })?;
-        std::fs::rename(&tmp, &rec).map_err(|source| crate::io::IoError::Write {
-            path: rec.clone(),
-            source,
-        })?;
-        let optim = dir.join("optimizer.bpk");
-        self.trainer
-            .optim
-            .save(&optim)
-            .map_err(|e| NnError::Weights {
-                path: optim.clone(),
-                message: e.to_string(),
-            })?;
+        match &self.trainer {
+            RunTrainer::Burn(trainer) => {
+                let rec = dir.join("train_state.bpk");
+                let tmp = dir.join(".train_state.bpk.tmp");
+                trainer
+                    .net
+                    .clone()
+                    .into_record()
+                    .save(&tmp)
+                    .map_err(|e| NnError::Weights {
+                        path: rec.clone(),
+                        message: e.to_string(),
+                    })?;
+                std::fs::rename(&tmp, &rec).map_err(|source| crate::io::IoError::Write {
+                    path: rec.clone(),
+                    source,
+                })?;
+                let optim = dir.join("optimizer.bpk");
+                trainer.optim.save(&optim).map_err(|e| NnError::Weights {
+                    path: optim.clone(),
+                    message: e.to_string(),
+                })?;
+            }
+            RunTrainer::Fast(trainer) => {
+                crate::io::write_atomic(
+                    &dir.join(FAST_OPTIMIZER),
+                    &trainer.optimizer_bytes(),
+                    true,
+                )?;
+            }
+        }
         let state = dir.join("state.json");
         let json = serde_json::to_vec_pretty(&self.state).map_err(|e| NnError::Weights {
             path: state.clone(),
@@ -630,26 +758,48 @@ impl TrainingRun {
                 message: "the checkpoint is for another architecture".into(),
             });
         }
-        let rec_path = dir.join("train_state.bpk");
-        let record = burn::store::ModuleRecord::load(&rec_path).map_err(|e| NnError::Weights {
-            path: rec_path.clone(),
-            message: e.to_string(),
-        })?;
-        let net = self.trainer.net.clone().load_record(record);
         let state_path = dir.join("state.json");
         let bytes = crate::io::read_bytes(&state_path, &crate::io::Limits::default())?;
-        self.state = serde_json::from_slice(&bytes).map_err(|e| NnError::Config {
+        let state: RunState = serde_json::from_slice(&bytes).map_err(|e| NnError::Config {
             path: state_path.clone(),
             message: e.to_string(),
         })?;
-        let optim_path = dir.join("optimizer.bpk");
-        let optim = std::mem::replace(&mut self.trainer.optim, AdamConfig::new().init());
-        self.trainer.optim = optim.load(&optim_path).map_err(|e| NnError::Weights {
-            path: optim_path.clone(),
-            message: e.to_string(),
-        })?;
-        self.trainer.net = net;
-        self.trainer.step = self.state.step;
+        match &mut self.trainer {
+            RunTrainer::Burn(trainer) => {
+                let rec_path = dir.join("train_state.bpk");
+                let record =
+                    burn::store::ModuleRecord::load(&rec_path).map_err(|e| NnError::Weights {
+                        path: rec_path.clone(),
+                        message: e.to_string(),
+                    })?;
+                let net = trainer.net.clone().load_record(record);
+                let optim_path = dir.join("optimizer.bpk");
+                let optim = std::mem::replace(&mut trainer.optim, AdamConfig::new().init());
+                trainer.optim = optim.load(&optim_path).map_err(|e| NnError::Weights {
+                    path: optim_path.clone(),
+                    message: e.to_string(),
+                })?;
+                trainer.net = net;
+                trainer.step = state.step;
+            }
+            RunTrainer::Fast(trainer) => {
+                let device = crate::nn::default_device();
+                let (net, _) = crate::nn::load_weights(dir, Some(&self.config.train.net), &device)?;
+                let mut fresh =
+                    FastTrainer::from_net(&net, self.config.train.clone(), precision_of(trainer))?;
+                let path = dir.join(FAST_OPTIMIZER);
+                let bytes = crate::io::read_bytes(&path, &crate::io::Limits::default())?;
+                fresh
+                    .load_optimizer_bytes(&bytes)
+                    .map_err(|message| NnError::Weights {
+                        path: path.clone(),
+                        message: format!("{message} (a checkpoint of --backend fast is needed)"),
+                    })?;
+                fresh.step = state.step;
+                *trainer = fresh;
+            }
+        }
+        self.state = state;
         Ok(())
     }
 }

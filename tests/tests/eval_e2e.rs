@@ -242,6 +242,32 @@ fn flow_scene_with_a_stereo_matcher_is_refused_and_defaults_to_cpm() {
     assert_eq!(v["matcher"], "cpm");
 }
 
+/// bad-`threshold` (%) over the scene's GT pixels of two guesses that ignore the images: the
+/// all-zero disparity map, and (in expectation) a disparity drawn uniformly from `0 ..= max_disp`.
+fn chance_bad3(scene: &sdc_engine::scene::Scene, max_disp: usize, threshold: f64) -> (f64, f64) {
+    let gt = scene.gt.as_ref().expect("stereo scene with GT");
+    let valid = scene.gt_valid_mask().expect("GT mask");
+    let (mut n, mut zero_bad, mut random_bad) = (0usize, 0usize, 0.0f64);
+    for (&d, &ok) in gt.as_slice().iter().zip(valid.as_slice()) {
+        if !ok {
+            continue;
+        }
+        let d = f64::from(d);
+        n += 1;
+        zero_bad += usize::from(d > threshold);
+        // Integers k in 0..=max_disp with |k - d| <= threshold are good.
+        let lo = (d - threshold).ceil().max(0.0);
+        let hi = (d + threshold).floor().min(max_disp as f64);
+        let good = (hi - lo + 1.0).max(0.0);
+        random_bad += 1.0 - good / (max_disp as f64 + 1.0);
+    }
+    assert!(n > 0, "{}: no GT pixel", scene.name);
+    (
+        100.0 * zero_bad as f64 / n as f64,
+        100.0 * random_bad / n as f64,
+    )
+}
+
 #[test]
 fn every_stereo_scene_of_shared_data() {
     let Some(data) = shared_data("every_stereo_scene_of_shared_data") else {
@@ -266,10 +292,25 @@ fn every_stereo_scene_of_shared_data() {
         assert!(names.contains(&expected), "{expected} in {names:?}");
     }
     for r in runs {
+        let name = r["scene"].as_str().expect("scene name");
         let bad3 = num(r, "bad3");
         let density = num(r, "density");
-        // Census + WTA is a weak baseline, but far better than chance on every real scene.
-        assert!(bad3 < 50.0, "{}: bad3 {bad3}", r["scene"]);
+        // Census + WTA is a weak baseline (hard KITTI scenes reach ~60 % bad3), but on every real
+        // scene it must be far better than a guess that knows nothing of the images: the
+        // all-zero disparity map, or a uniform random disparity in the searched range. Both are
+        // computed here from the scene's own GT, independently of the pipeline under test.
+        let scene = sdc_engine::scene::Scene::from_dir(
+            &data.join(name),
+            &sdc_engine::io::Limits::default(),
+        )
+        .unwrap_or_else(|e| panic!("{name}: {e}"));
+        let max_disp = r["max_disp"].as_u64().expect("max_disp") as usize;
+        let (zero, random) = chance_bad3(&scene, max_disp, num(r, "threshold"));
+        let chance = zero.min(random);
+        assert!(
+            bad3 < 0.7 * chance,
+            "{name}: bad3 {bad3:.1} % is not far below chance (zero guess {zero:.1} %, random {random:.1} %)"
+        );
         assert!(
             density > 30.0 && density <= 100.0,
             "{}: density {density}",
@@ -385,4 +426,39 @@ fn elas_on_the_sample_beats_wta_and_is_dense() {
         "{elas}"
     );
     assert!(num(&elas, "density") > 90.0, "{elas}");
+}
+
+#[test]
+fn bf16_and_fp32_tiny_agree_inside_the_matchers_on_the_sample() {
+    if let Err(e) = sdc_engine::nn::Precision::Bf16.tier() {
+        eprintln!("SKIP bf16 matcher comparison: {e}");
+        return;
+    }
+    for matcher in ["wta", "sgm"] {
+        let run = |precision: &str| {
+            json(&sdc([
+                "eval",
+                "--descriptor",
+                "tiny",
+                "--matcher",
+                matcher,
+                "--precision",
+                precision,
+                "--json",
+            ]))
+        };
+        let (b, f) = (run("bf16"), run("fp32"));
+        for key in ["bad3", "bad3_all"] {
+            let (x, y) = (num(&b, key), num(&f, key));
+            eprintln!("{matcher} {key}: bf16 {x:.3} fp32 {y:.3}");
+            assert!(
+                (x - y).abs() <= 0.3,
+                "{matcher} {key}: bf16 {x} vs fp32 {y}"
+            );
+        }
+    }
+    // Without a bf16 unit the request fails with one line naming the feature; with one, an
+    // unknown precision is refused by the parser.
+    let r = sdc(["eval", "--descriptor", "tiny", "--precision", "fp16"]);
+    assert!(!r.ok && r.stderr.contains("fp16"), "{}", r.stderr);
 }

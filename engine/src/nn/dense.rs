@@ -13,9 +13,11 @@
 
 use burn::tensor::{Device, Tensor, TensorData};
 
+use super::bf16::Bf16Sdc;
 use super::fast::{Activation, FastSdc};
 use super::model::{SdcNet, SdcNetConfig};
 use crate::image::Image;
+use crate::matmul::{Precision, Tier};
 
 /// Which implementation runs the network.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
@@ -121,6 +123,8 @@ pub struct DenseSdc {
     pub net: SdcNet,
     pub device: Device,
     fast: FastSdc,
+    /// The bf16 network, when [`Self::with_precision`] chose bf16.
+    bf16: Option<Bf16Sdc>,
     pub backend: InferenceBackend,
     /// Output pixels per tile.
     pub tile: usize,
@@ -134,6 +138,7 @@ impl DenseSdc {
             net,
             device,
             fast,
+            bf16: None,
             backend: InferenceBackend::Fast,
             tile: DEFAULT_TILE,
         }
@@ -142,6 +147,42 @@ impl DenseSdc {
     pub fn with_backend(mut self, backend: InferenceBackend) -> Self {
         self.backend = backend;
         self
+    }
+
+    /// Arithmetic of the fast backend: fp32 (the default of [`Self::new`]: exact against burn)
+    /// or bf16 on the best bf16 tier of this CPU ([`crate::matmul::best_tier`]). Errors name the
+    /// missing CPU feature, or the burn backend, which computes in fp32 only.
+    pub fn with_precision(mut self, precision: Precision) -> Result<Self, String> {
+        self.bf16 = match precision {
+            Precision::Fp32 => None,
+            Precision::Bf16 => {
+                if self.backend == InferenceBackend::Burn {
+                    return Err(
+                        "--precision bf16 needs the fast backend (burn computes in fp32)".into(),
+                    );
+                }
+                Some(Bf16Sdc::from_net(
+                    &self.net,
+                    &self.config,
+                    precision.tier()?,
+                ))
+            }
+        };
+        Ok(self)
+    }
+
+    /// The precision the network runs in.
+    pub fn precision(&self) -> Precision {
+        if self.bf16.is_some() {
+            Precision::Bf16
+        } else {
+            Precision::Fp32
+        }
+    }
+
+    /// The kernel tier the network's convolutions run on (`fp32` for the burn backend too).
+    pub fn kernel(&self) -> Tier {
+        self.bf16.as_ref().map_or(Tier::Fp32, Bf16Sdc::tier)
     }
 
     pub fn with_tile(mut self, tile: usize) -> Self {
@@ -157,7 +198,10 @@ impl DenseSdc {
     /// Runs one halo'd channel-major input (normalised) through the selected backend.
     pub fn forward_activation(&self, input: &Activation) -> Activation {
         match self.backend {
-            InferenceBackend::Fast => self.fast.forward(input.clone()),
+            InferenceBackend::Fast => match &self.bf16 {
+                Some(b) => b.forward(input),
+                None => self.fast.forward(input.clone()),
+            },
             InferenceBackend::Burn => burn_forward(&self.net, &self.device, input),
         }
     }

@@ -15,6 +15,7 @@
 use rayon::prelude::*;
 
 use super::model::{SdcNet, SdcNetConfig, ELU_ALPHA, NORM_EPS};
+use crate::matmul::gemm_f32;
 
 /// Extra zeroed pixels after every activation buffer, covering the wrap-around reads of the
 /// last row (at most `2 * margin` pixels).
@@ -105,7 +106,7 @@ pub struct FastSdc {
     blocks: Vec<FastBlock>,
 }
 
-fn to_vec(t: burn::tensor::Tensor<1>) -> Vec<f32> {
+pub(super) fn to_vec(t: burn::tensor::Tensor<1>) -> Vec<f32> {
     t.into_data()
         .convert::<f32>()
         .try_to_vec::<f32>()
@@ -188,64 +189,6 @@ impl FastSdc {
     }
 }
 
-/// `dst[i * dst_stride + dst_col + j] (+)= sum_k a[i * a_stride + k] * b[k * n + j]` for
-/// `i < m`, `j < n`, `k < kdim` (accumulating when `accumulate`). The one call of the gemm
-/// crate's raw-pointer API; every bound it relies on is asserted first.
-#[allow(clippy::too_many_arguments)] // a GEMM call has this many dimensions and strides
-fn gemm_rows(
-    m: usize,
-    n: usize,
-    kdim: usize,
-    dst: &mut [f32],
-    dst_col: usize,
-    dst_stride: usize,
-    accumulate: bool,
-    a: &[f32],
-    a_stride: usize,
-    b: &[f32],
-) {
-    if m == 0 || n == 0 {
-        return;
-    }
-    assert!(dst_col + n <= dst_stride, "destination columns");
-    assert!(
-        (m - 1) * dst_stride + dst_col + n <= dst.len(),
-        "destination rows"
-    );
-    assert!(
-        kdim <= a_stride && (m - 1) * a_stride + kdim <= a.len(),
-        "lhs bounds"
-    );
-    assert!(kdim * n <= b.len(), "rhs bounds");
-    #[allow(unsafe_code)] // gemm's API takes raw pointers and strides.
-    // SAFETY: the asserts above keep every element gemm reads (a: rows of stride a_stride,
-    // kdim wide; b: kdim x n contiguous) or writes (dst: m rows of stride dst_stride, n wide
-    // from dst_col) inside its slice; dst is a unique borrow, so it aliases neither operand.
-    unsafe {
-        gemm::gemm(
-            m,
-            n,
-            kdim,
-            dst.as_mut_ptr().add(dst_col),
-            1,
-            dst_stride as isize,
-            accumulate,
-            a.as_ptr(),
-            1,
-            a_stride as isize,
-            b.as_ptr(),
-            1,
-            n as isize,
-            1.0,
-            1.0,
-            false,
-            false,
-            false,
-            gemm::Parallelism::None,
-        );
-    }
-}
-
 fn block_forward(b: &FastBlock, x: &Activation) -> Activation {
     assert_eq!(x.channels, b.in_channels, "input channels");
     let m = b.margin();
@@ -285,7 +228,7 @@ fn block_forward(b: &FastBlock, x: &Activation) -> Activation {
                         }
                     }
                     let w = &b.stacked[j.min(b.stacked.len() - 1)];
-                    gemm_rows(pixels, cb, kk, dst, j * cb, cout, false, &cols, kk, w);
+                    gemm_f32(pixels, cb, kk, dst, j * cb, cout, false, &cols, kk, w);
                 }
                 return;
             }
@@ -302,7 +245,7 @@ fn block_forward(b: &FastBlock, x: &Activation) -> Activation {
                         // shift <= 2m * width + 2m, so the slice ends at or before
                         // (rows * width + 2m) * cin <= x.data.len() (the tail holds 2m pixels).
                         let a = &x.data[a_start..a_start + pixels * cin];
-                        gemm_rows(pixels, cb, cin, dst, j * cb, cout, !first, a, cin, w);
+                        gemm_f32(pixels, cb, cin, dst, j * cb, cout, !first, a, cin, w);
                     }
                 }
             }
@@ -337,21 +280,28 @@ fn block_forward(b: &FastBlock, x: &Activation) -> Activation {
 /// `x = n ln2 + r` with `|r| <= ln2 / 2`, `exp(r)` by its degree-6 Taylor polynomial (relative
 /// error below 2e-7), `2^n` assembled in the exponent bits. Inputs are clamped to `[-87, 0]`.
 #[inline(always)]
-fn exp_m1_neg(x: f32) -> f32 {
+pub(super) fn exp_m1_neg(x: f32) -> f32 {
     const LN2_HI: f32 = 0.693_359_4;
     const LN2_LO: f32 = -2.121_944_4e-4;
     let x = x.clamp(-87.0, 0.0);
-    let n = (x * std::f32::consts::LOG2_E + 0.5).floor();
+    // floor() and the integer exponent with float adds only (no libm call on baseline x86-64,
+    // no saturating float-to-int cast, which LLVM scalarises): adding 1.5 * 2^23 rounds to an
+    // integer held in the low mantissa bits (|v| <= 126 here).
+    const MAGIC: f32 = 12_582_912.0;
+    let v = x * std::f32::consts::LOG2_E + 0.5;
+    let r = (v + MAGIC) - MAGIC;
+    let n = if r > v { r - 1.0 } else { r };
+    let ni = (n + MAGIC).to_bits() as i32 - MAGIC.to_bits() as i32;
     let r = x - n * LN2_HI - n * LN2_LO;
     let p = 1.0
         + r * (1.0
             + r * (0.5
                 + r * (1.0 / 6.0 + r * (1.0 / 24.0 + r * (1.0 / 120.0 + r * (1.0 / 720.0))))));
-    let scale = f32::from_bits(((n as i32 + 127) as u32) << 23);
+    let scale = f32::from_bits(((ni + 127) as u32) << 23);
     p * scale - 1.0
 }
 
-fn normalize(x: &mut Activation) {
+pub(super) fn normalize(x: &mut Activation) {
     let c = x.channels;
     x.data[..x.rows * x.width * c]
         .par_chunks_mut(c * 1024)

@@ -1,12 +1,15 @@
 //! The SDC descriptor network: burn modules ([`model`]), dense tiled inference ([`dense`]), a
 //! dedicated fast CPU inference path ([`fast`]) and weights in and out ([`weights`]).
 
+pub mod bf16;
 pub mod dense;
 pub mod fast;
+pub mod fast_train;
 pub mod model;
 pub mod shipped;
 pub mod weights;
 
+pub use crate::matmul::{Precision, Tier};
 pub use dense::{DenseSdc, InferenceBackend};
 pub use model::{SdcBlock, SdcBlockConfig, SdcNet, SdcNetConfig};
 pub use shipped::shipped_weights;

@@ -164,3 +164,95 @@ fn weights_round_trip_and_bad_files() -> Result<(), Box<dyn std::error::Error>> 
     assert!(e.to_string().contains("not the requested"), "{e}");
     Ok(())
 }
+
+/// Per-pixel cosine similarity of two feature maps of the same size (min, mean).
+fn cosine_stats(a: &Image<f32>, b: &Image<f32>) -> (f64, f64) {
+    let c = a.channels();
+    let (mut min, mut sum, mut n) = (f64::INFINITY, 0f64, 0usize);
+    for (pa, pb) in a
+        .as_slice()
+        .chunks_exact(c)
+        .zip(b.as_slice().chunks_exact(c))
+    {
+        let dot: f64 = pa
+            .iter()
+            .zip(pb)
+            .map(|(x, y)| f64::from(*x) * f64::from(*y))
+            .sum();
+        let na: f64 = pa.iter().map(|x| f64::from(*x).powi(2)).sum::<f64>().sqrt();
+        let nb: f64 = pb.iter().map(|x| f64::from(*x).powi(2)).sum::<f64>().sqrt();
+        let cos = dot / (na * nb).max(1e-30);
+        min = min.min(cos);
+        sum += cos;
+        n += 1;
+    }
+    (min, sum / n as f64)
+}
+
+#[test]
+fn bf16_dense_matches_fp32_on_the_cones_sample_with_the_shipped_tiny() -> Result<(), NnError> {
+    let Ok(tier) = crate::matmul::Precision::Bf16.tier() else {
+        eprintln!("SKIP bf16 dense test: this CPU has no bf16 unit (AVX512-BF16 / AMX-BF16)");
+        return Ok(());
+    };
+    let device = default_device();
+    let (net, config, _) = super::shipped_weights("tiny", &device).expect("tiny ships")?;
+    let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../assets/cones/im2.png");
+    let img = crate::io::image_io::read_image(&path, &crate::io::Limits::default())
+        .expect("cones sample")
+        .image;
+    let fp32 = DenseSdc::new(config.clone(), net.clone(), device.clone());
+    let bf16 = fp32
+        .clone()
+        .with_precision(crate::matmul::Precision::Bf16)
+        .expect("bf16 tier");
+    assert_eq!(bf16.kernel(), tier);
+    let (a, b) = (fp32.describe(&img), bf16.describe(&img));
+    assert_eq!((a.size(), a.channels()), (b.size(), b.channels()));
+    let (min, mean) = cosine_stats(&a, &b);
+    eprintln!("tiny bf16 ({tier}) vs fp32 on cones: per-pixel cosine min {min:.6}, mean {mean:.6}");
+    assert!(min >= 0.999, "min cosine {min}");
+    Ok(())
+}
+
+#[test]
+fn bf16_dense_sdc_matches_fp32_and_is_tile_independent() -> Result<(), NnError> {
+    let Ok(tier) = crate::matmul::Precision::Bf16.tier() else {
+        eprintln!("SKIP bf16 dense test: this CPU has no bf16 unit (AVX512-BF16 / AMX-BF16)");
+        return Ok(());
+    };
+    let device = default_device();
+    let config = SdcNetConfig::sdc();
+    let net = random_weights(&config, 3, &device)?;
+    let img = texture(45, 23);
+    let fp32 = DenseSdc::new(config.clone(), net.clone(), device.clone());
+    let bf16 = fp32
+        .clone()
+        .with_precision(crate::matmul::Precision::Bf16)
+        .expect("bf16 tier");
+    let a = fp32.describe(&img);
+    let b = bf16.describe(&img);
+    let (min, mean) = cosine_stats(&a, &b);
+    eprintln!("sdc (random) bf16 ({tier}) vs fp32: per-pixel cosine min {min:.6}, mean {mean:.6}");
+    assert!(min >= 0.999, "min cosine {min}");
+    // Tiles see their full halo: the tiled bf16 result is the untiled one, bit for bit.
+    let tiled = bf16.clone().with_tile(97).describe(&img);
+    assert_eq!(tiled.as_slice(), b.as_slice());
+    // Every tier below the detected one gives (nearly) the same answer.
+    if tier == crate::matmul::Tier::Amx {
+        let avx = super::bf16::Bf16Sdc::from_net(&net, &config, crate::matmul::Tier::Avx512Bf16);
+        let m = avx.margin();
+        let padded = prepare_input(&img, &config, m);
+        let out = avx.forward(&padded);
+        let c = Image::from_vec(out.width, out.rows, out.channels, out.into_vec()).expect("size");
+        let (min, _) = cosine_stats(&b, &c);
+        assert!(min >= 0.9999, "amx vs avx512bf16 min cosine {min}");
+    }
+    // The burn backend refuses bf16 with a message.
+    let err = fp32
+        .with_backend(InferenceBackend::Burn)
+        .with_precision(crate::matmul::Precision::Bf16)
+        .expect_err("burn is fp32");
+    assert!(err.contains("fast backend"), "{err}");
+    Ok(())
+}

@@ -1,0 +1,962 @@
+//! The compute layer of the SDC-family networks: matrix kernels with bf16 operands and fp32
+//! accumulation on the CPU's matrix units, and the fp32 GEMM everywhere else.
+//!
+//! Three tiers, picked once at run time ([`best_tier`]) — the single dispatch point:
+//! - [`Tier::Amx`]: Intel AMX tiles (`tdpbf16ps`: a 16x32 bf16 tile times a 32x16 bf16 tile
+//!   into a 16x16 fp32 tile). Needs CPUID `AMX-TILE` + `AMX-BF16` *and* the kernel's grant of
+//!   tile-data state (Linux: `arch_prctl(ARCH_REQ_XCOMP_PERM, XFEATURE_XTILEDATA)`). AMX
+//!   intrinsics are nightly-only in Rust, so the two micro-kernels are `asm!` blocks.
+//! - [`Tier::Avx512Bf16`]: `vdpbf16ps` (pairs of bf16 products summed into fp32 lanes), with the
+//!   stable AVX-512 intrinsics, 16 output columns per register.
+//! - [`Tier::Fp32`]: the `gemm` crate in fp32 (also the only tier of [`gemm_f32`]).
+//!
+//! The bf16 operation is an *implicit GEMM*, the shape of a dilated convolution on pixel-major
+//! activations: `C[i][j] = sum_t sum_k A[(offsets[t] + i) * a_stride + k] * W_t[k][j]`, one
+//! shifted view of the same activation per tap `t`. All taps are summed while the
+//! accumulators stay in tile registers (or zmm registers), so each output block is written once.
+//! Weights are packed once ([`PackedWeights`]) in the VNNI pair layout both tiers read:
+//! `[tap][k / 2][n][2]`, K padded to 32 and N to 16 with zeros.
+//!
+//! This is the only engine module besides `simd.rs` (and its dispatch calls) with `unsafe`
+//! code; every block states why it is sound. No path executes an instruction the CPU lacks:
+//! each tier's functions are reached only after [`best_tier`] saw its CPUID bits (and, for AMX,
+//! the OS grant), and [`set_max_tier`] can only lower the tier.
+#![allow(unsafe_code)]
+
+use std::sync::atomic::{AtomicU8, Ordering};
+use std::sync::OnceLock;
+
+/// A kernel tier, from fastest to most portable.
+#[derive(
+    Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, serde::Serialize, serde::Deserialize,
+)]
+#[serde(rename_all = "lowercase")]
+pub enum Tier {
+    /// fp32 `gemm` (any CPU).
+    Fp32 = 0,
+    /// AVX512-BF16 `vdpbf16ps`.
+    Avx512Bf16 = 1,
+    /// AMX-BF16 tiles.
+    Amx = 2,
+}
+
+impl Tier {
+    /// The name used in JSON and logs: `amx`, `avx512bf16`, `fp32`.
+    pub fn name(self) -> &'static str {
+        match self {
+            Tier::Amx => "amx",
+            Tier::Avx512Bf16 => "avx512bf16",
+            Tier::Fp32 => "fp32",
+        }
+    }
+
+    /// Whether the tier multiplies in bf16.
+    pub fn is_bf16(self) -> bool {
+        self != Tier::Fp32
+    }
+}
+
+impl std::fmt::Display for Tier {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+/// Arithmetic of the network's convolutions.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Precision {
+    /// bf16 operands, fp32 accumulation (AMX or AVX512-BF16).
+    Bf16,
+    /// fp32 throughout.
+    Fp32,
+}
+
+impl Precision {
+    /// The default: bf16 where the CPU has a bf16 unit, fp32 elsewhere.
+    pub fn default_for_cpu() -> Precision {
+        if best_tier().is_bf16() {
+            Precision::Bf16
+        } else {
+            Precision::Fp32
+        }
+    }
+
+    pub fn name(self) -> &'static str {
+        match self {
+            Precision::Bf16 => "bf16",
+            Precision::Fp32 => "fp32",
+        }
+    }
+
+    /// The tier that runs this precision here, or an error naming the missing CPU feature.
+    pub fn tier(self) -> Result<Tier, String> {
+        self.tier_given(best_tier(), detected_tier())
+    }
+
+    /// [`Self::tier`] for a CPU whose usable tier is `best` (detected: `detected`).
+    fn tier_given(self, best: Tier, detected: Tier) -> Result<Tier, String> {
+        match self {
+            Precision::Fp32 => Ok(Tier::Fp32),
+            Precision::Bf16 if best.is_bf16() => Ok(best),
+            Precision::Bf16 => Err(format!(
+                "--precision bf16 needs a CPU with AVX512-BF16 or AMX-BF16, which this one \
+                 lacks{}; use --precision fp32",
+                if detected == Tier::Fp32 {
+                    ""
+                } else {
+                    " (or its use was capped)"
+                }
+            )),
+        }
+    }
+}
+
+impl std::str::FromStr for Precision {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        match s {
+            "bf16" => Ok(Precision::Bf16),
+            "fp32" => Ok(Precision::Fp32),
+            _ => Err(format!("unknown precision `{s}` (bf16 or fp32)")),
+        }
+    }
+}
+
+/// What the CPU (and OS) allow, detected once.
+pub fn detected_tier() -> Tier {
+    static DETECTED: OnceLock<Tier> = OnceLock::new();
+    *DETECTED.get_or_init(detect)
+}
+
+/// Cap set by [`set_max_tier`] (`u8::MAX`: none).
+static MAX_TIER: AtomicU8 = AtomicU8::new(u8::MAX);
+
+/// The tier the bf16 kernels use: the detected one, lowered by [`set_max_tier`].
+pub fn best_tier() -> Tier {
+    let d = detected_tier();
+    match MAX_TIER.load(Ordering::Relaxed) {
+        0 => Tier::Fp32,
+        1 => d.min(Tier::Avx512Bf16),
+        _ => d,
+    }
+}
+
+/// Caps the tier (benchmarks and tests compare tiers); it can never raise it above what the CPU
+/// has.
+pub fn set_max_tier(t: Tier) {
+    MAX_TIER.store(t as u8, Ordering::Relaxed);
+}
+
+#[cfg(target_arch = "x86_64")]
+fn detect() -> Tier {
+    if amx_available() {
+        Tier::Amx
+    } else if std::arch::is_x86_feature_detected!("avx512f")
+        && std::arch::is_x86_feature_detected!("avx512bf16")
+    {
+        Tier::Avx512Bf16
+    } else {
+        Tier::Fp32
+    }
+}
+
+#[cfg(not(target_arch = "x86_64"))]
+fn detect() -> Tier {
+    Tier::Fp32
+}
+
+/// CPUID leaf 7: AMX-BF16 (EDX bit 22) and AMX-TILE (bit 24), then the OS grant.
+#[cfg(target_arch = "x86_64")]
+fn amx_available() -> bool {
+    // Leaf 0 gives the highest leaf, checked before leaf 7 is read.
+    let max_leaf = std::arch::x86_64::__cpuid(0).eax;
+    let edx7 = if max_leaf >= 7 {
+        std::arch::x86_64::__cpuid_count(7, 0).edx
+    } else {
+        0
+    };
+    let cpu = max_leaf >= 7 && edx7 & (1 << 22) != 0 && edx7 & (1 << 24) != 0;
+    // AVX512-BF16 too, so every tier below the detected one is available as well.
+    cpu && std::arch::is_x86_feature_detected!("avx512f")
+        && std::arch::is_x86_feature_detected!("avx512bf16")
+        && request_tile_permission()
+}
+
+#[cfg(all(target_arch = "x86_64", target_os = "linux"))]
+fn request_tile_permission() -> bool {
+    const ARCH_REQ_XCOMP_PERM: libc::c_long = 0x1023;
+    const XFEATURE_XTILEDATA: libc::c_long = 18;
+    // SAFETY: arch_prctl with ARCH_REQ_XCOMP_PERM takes two integers and only changes this
+    // process's permitted xsave features; it returns 0 on success, -1 (EINVAL, EPERM) when the
+    // kernel or CPU does not support the request. No memory is passed.
+    let r = unsafe {
+        libc::syscall(
+            libc::SYS_arch_prctl,
+            ARCH_REQ_XCOMP_PERM,
+            XFEATURE_XTILEDATA,
+        )
+    };
+    r == 0
+}
+
+#[cfg(all(target_arch = "x86_64", not(target_os = "linux")))]
+fn request_tile_permission() -> bool {
+    false
+}
+
+/// fp32 -> bf16 with round-to-nearest-even (NaN stays NaN).
+#[inline]
+pub fn to_bf16(x: f32) -> u16 {
+    let b = x.to_bits();
+    let round = 0x7fff + ((b >> 16) & 1);
+    let rounded = (b.wrapping_add(round) >> 16) as u16;
+    // A select rather than a branch, so conversion loops vectorise.
+    let nan = ((b >> 16) as u16) | 0x40;
+    if x.is_nan() {
+        nan
+    } else {
+        rounded
+    }
+}
+
+/// bf16 -> fp32 (exact).
+#[inline]
+pub fn from_bf16(h: u16) -> f32 {
+    f32::from_bits(u32::from(h) << 16)
+}
+
+/// K is padded to this (one AMX tile row: 32 bf16).
+pub const K_ALIGN: usize = 32;
+/// N is padded to this (one tile / one zmm of fp32: 16 columns).
+pub const N_ALIGN: usize = 16;
+/// Output rows per kernel block.
+const BM: usize = 64;
+
+/// The weights of an implicit GEMM, packed for the bf16 tiers: `taps` matrices `k x n`, K
+/// padded to [`K_ALIGN`], N to [`N_ALIGN`] (zeros), stored `[tap][k / 2][n][2]`.
+#[derive(Debug, Clone)]
+pub struct PackedWeights {
+    pub taps: usize,
+    /// Real K and N.
+    pub k: usize,
+    pub n: usize,
+    kp: usize,
+    np: usize,
+    data: Vec<u16>,
+}
+
+impl PackedWeights {
+    /// Packs `value(tap, k, n)` for `tap < taps`, `k < k`, `n < n`.
+    pub fn new(
+        taps: usize,
+        k: usize,
+        n: usize,
+        value: impl Fn(usize, usize, usize) -> f32,
+    ) -> Self {
+        let kp = k.div_ceil(K_ALIGN).max(1) * K_ALIGN;
+        let np = n.div_ceil(N_ALIGN).max(1) * N_ALIGN;
+        let mut data = vec![0u16; taps * kp * np];
+        for t in 0..taps {
+            for kk in 0..k {
+                for j in 0..n {
+                    data[t * kp * np + (kk / 2) * np * 2 + j * 2 + kk % 2] =
+                        to_bf16(value(t, kk, j));
+                }
+            }
+        }
+        Self {
+            taps,
+            k,
+            n,
+            kp,
+            np,
+            data,
+        }
+    }
+
+    /// K padded to [`K_ALIGN`]: activations read directly need a row stride of at least this.
+    pub fn k_padded(&self) -> usize {
+        self.kp
+    }
+
+    /// N padded to [`N_ALIGN`].
+    pub fn n_padded(&self) -> usize {
+        self.np
+    }
+}
+
+/// `dst[i * dst_stride + j] = sum_t sum_kk a[offsets[t] + i * a_stride + kk] * w_t[kk][j]`
+/// for `i < m`, `j < w.n`, `kk < w.k`, in bf16 with fp32 accumulation on `tier` (which must be a
+/// bf16 tier this CPU has: [`best_tier`] or lower). `offsets` are in elements: a convolution
+/// tap shifted by `s` pixels has `offset = s * a_stride`; a weight gradient reads shifted
+/// *columns* (`offset = s`). Blocks whose padded reads stay inside `a` (`a_stride >=
+/// w.k_padded()`) are read in place; others are gathered into zero-padded scratch, so any `m`,
+/// `k`, `n`, stride and offsets are accepted.
+///
+/// # Panics
+/// If `tier` is fp32 or not available, `offsets.len() != w.taps`, a real read falls outside
+/// `a`, or the output does not fit `dst`.
+#[allow(clippy::too_many_arguments)] // an implicit GEMM has this many dimensions
+pub fn conv_gemm_bf16(
+    tier: Tier,
+    m: usize,
+    a: &[u16],
+    a_stride: usize,
+    offsets: &[usize],
+    w: &PackedWeights,
+    dst: &mut [f32],
+    dst_stride: usize,
+) {
+    assert!(
+        tier.is_bf16() && tier <= detected_tier(),
+        "tier {tier} not available"
+    );
+    assert_eq!(offsets.len(), w.taps, "one offset per tap");
+    if m == 0 || w.n == 0 {
+        return;
+    }
+    assert!(w.k <= a_stride, "a_stride below k");
+    for &o in offsets {
+        assert!(o + (m - 1) * a_stride + w.k <= a.len(), "lhs bounds");
+    }
+    assert!(
+        w.n <= dst_stride && (m - 1) * dst_stride + w.n <= dst.len(),
+        "destination bounds"
+    );
+    let (kp, np) = (w.kp, w.np);
+    let mut ptrs: Vec<*const u16> = vec![std::ptr::null(); w.taps];
+    // Rows computed in place: whole blocks whose padded reads stay in `a` and whose full tiles
+    // fit `dst` (no N padding), written straight into `dst`.
+    let mut full = if np == w.n && a_stride >= kp {
+        m / BM * BM
+    } else {
+        0
+    };
+    if full > 0
+        && !offsets
+            .iter()
+            .all(|&o| o + (full - 1) * a_stride + kp <= a.len())
+    {
+        full = 0;
+    }
+    if full > 0 {
+        for (p, &o) in ptrs.iter_mut().zip(offsets) {
+            *p = a[o..].as_ptr();
+        }
+        // SAFETY of the call's contract: each pointer starts `full` rows of stride a_stride
+        // with kp readable elements inside `a` (checked just above); the output is `full` rows
+        // of np = w.n floats at stride dst_stride, inside `dst` ((m - 1) * dst_stride + n <=
+        // dst.len() is asserted above and full <= m).
+        block(
+            tier,
+            &ptrs,
+            a_stride,
+            kp,
+            w,
+            dst.as_mut_ptr(),
+            dst_stride,
+            full,
+        );
+    }
+    if full == m {
+        return;
+    }
+    // The rest, one block at a time through scratch: gathered rows where reads would leave `a`.
+    let mut c = vec![0f32; BM * np];
+    let mut gathered: Vec<u16> = Vec::new();
+    for i0 in (full..m).step_by(BM) {
+        let rows = BM.min(m - i0);
+        let direct = a_stride >= kp
+            && offsets
+                .iter()
+                .all(|&o| o + (i0 + BM - 1) * a_stride + kp <= a.len());
+        let stride = if direct {
+            for (p, &o) in ptrs.iter_mut().zip(offsets) {
+                *p = a[o + i0 * a_stride..].as_ptr();
+            }
+            a_stride
+        } else {
+            gathered.clear();
+            gathered.resize(w.taps * BM * kp, 0);
+            for (t, &o) in offsets.iter().enumerate() {
+                for r in 0..rows {
+                    let src = o + (i0 + r) * a_stride;
+                    let d = (t * BM + r) * kp;
+                    gathered[d..d + w.k].copy_from_slice(&a[src..src + w.k]);
+                }
+            }
+            for (t, p) in ptrs.iter_mut().enumerate() {
+                *p = gathered[t * BM * kp..].as_ptr();
+            }
+            kp
+        };
+        // Every pointer in `ptrs` starts a BM x kp block (row stride `stride`) inside `a`
+        // (checked above for the direct case) or inside `gathered` (taps * BM * kp long), and
+        // neither is touched until the block is done; `c` is BM x np.
+        block(tier, &ptrs, stride, kp, w, c.as_mut_ptr(), np, BM);
+        for r in 0..rows {
+            let d = (i0 + r) * dst_stride;
+            dst[d..d + w.n].copy_from_slice(&c[r * np..r * np + w.n]);
+        }
+    }
+}
+
+/// `rows` (a multiple of BM) output rows of `w.np` floats at row stride `c_stride` from `c`.
+///
+/// Contract (checked by the only caller, [`conv_gemm_bf16`]): every tap pointer starts `rows`
+/// rows of stride `a_stride` (elements) with `kp` readable bf16 each, inside one live slice;
+/// `c` points to `rows` rows of stride `c_stride` with `w.np` writable floats each, inside one
+/// live, unaliased slice.
+#[allow(clippy::too_many_arguments)]
+fn block(
+    tier: Tier,
+    ptrs: &[*const u16],
+    a_stride: usize,
+    kp: usize,
+    w: &PackedWeights,
+    c: *mut f32,
+    c_stride: usize,
+    rows: usize,
+) {
+    debug_assert!(rows.is_multiple_of(BM) && c_stride >= w.np);
+    #[cfg(target_arch = "x86_64")]
+    match tier {
+        Tier::Amx => amx::block(ptrs, a_stride, kp, w, c, c_stride, rows),
+        Tier::Avx512Bf16 => avx512::block(ptrs, a_stride, kp, w, c, c_stride, rows),
+        Tier::Fp32 => unreachable!("checked by the caller"),
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    {
+        let _ = (tier, ptrs, a_stride, kp, w, c, c_stride, rows);
+        unreachable!("no bf16 tier off x86_64");
+    }
+}
+
+#[cfg(target_arch = "x86_64")]
+mod amx {
+    use super::PackedWeights;
+    use std::arch::asm;
+
+    /// The argument block the kernels read and advance (`#[repr(C)]`: the offsets in the
+    /// comments are the ones the assembly uses).
+    #[repr(C, align(64))]
+    struct Call {
+        /// Tile configuration: palette 1, tiles 0-7 all 16 rows x 64 bytes.
+        cfg: [u8; 64],
+        taps: *const *const u16, // 64
+        ntaps: usize,            // 72
+        ksteps: usize,           // 80
+        a_stride: usize,         // 88, bytes
+        b: *const u16,           // 96
+        b_stride: usize,         // 104, bytes per k-pair row
+        b_step: usize,           // 112, bytes per 32 k (16 pair rows)
+        c: *mut f32,             // 120, advanced by the kernel per row block
+        c_stride: usize,         // 128, bytes
+        c16: usize,              // 136, 16 rows of c in bytes
+        a16: usize,              // 144, 16 rows of a in bytes
+        row_blocks: usize,       // 152
+        c_rb: usize,             // 160, bytes of c per row block
+        a_rb: usize,             // 168, bytes of a per row block
+    }
+
+    fn config() -> [u8; 64] {
+        let mut cfg = [0u8; 64];
+        cfg[0] = 1;
+        for t in 0..8 {
+            cfg[16 + 2 * t] = 64;
+            cfg[48 + t] = 16;
+        }
+        cfg
+    }
+
+    pub(super) fn block(
+        ptrs: &[*const u16],
+        a_stride: usize,
+        kp: usize,
+        w: &PackedWeights,
+        c: *mut f32,
+        c_stride: usize,
+        rows: usize,
+    ) {
+        let np = w.np;
+        let tiles = np / 16;
+        let mut j = 0;
+        while j < tiles {
+            let pair = j + 1 < tiles;
+            // 2x2: 32-row blocks; 4x1: 64-row blocks.
+            let rb_rows = if pair { 32 } else { 64 };
+            let mut call = Call {
+                cfg: config(),
+                taps: ptrs.as_ptr(),
+                ntaps: ptrs.len(),
+                ksteps: kp / 32,
+                a_stride: a_stride * 2,
+                b: w.data[j * 32..].as_ptr(),
+                b_stride: np * 4,
+                b_step: np * 4 * 16,
+                c: c.wrapping_add(j * 16),
+                c_stride: c_stride * 4,
+                c16: c_stride * 4 * 16,
+                a16: a_stride * 2 * 16,
+                row_blocks: rows / rb_rows,
+                c_rb: c_stride * 4 * rb_rows,
+                a_rb: a_stride * 2 * rb_rows,
+            };
+            // SAFETY: reached only when `detect` found AMX-TILE + AMX-BF16 and the OS granted
+            // tile data (Tier::Amx). Reads: for each tap pointer, `rows` rows (row_blocks blocks
+            // of rb_rows) of stride a_stride, 32 bf16 per k step, kp / 32 steps: inside the
+            // region the caller guarantees (`block`'s contract). B: kp / 2 pair rows of np * 2
+            // bf16 per tap, from column j * 16, 16 or 32 columns: inside `w.data` (taps * kp *
+            // np). Writes: `rows` rows of 32 or 16 floats at column j * 16 of `c` (stride
+            // c_stride, np <= c_stride columns): inside the caller's output region. `call` lives
+            // on this stack frame for the whole block and only the kernel writes its `c` field.
+            // Tile registers are not used by compiled Rust code; the block configures them
+            // first and releases them at its end.
+            unsafe {
+                if pair {
+                    kernel_2x2(&mut call);
+                } else {
+                    kernel_4x1(&mut call);
+                }
+            }
+            j += if pair { 2 } else { 1 };
+        }
+    }
+
+    /// Row blocks of 32 rows x 32 columns: accumulators tmm0-3, A tmm4-5, B tmm6-7.
+    unsafe fn kernel_2x2(call: &mut Call) {
+        asm!(
+            "ldtilecfg [{p}]",
+            "mov {as}, [{p} + 88]",
+            "mov {bs}, [{p} + 104]",
+            "xor {ro}, {ro}",
+            "mov {rb}, [{p} + 152]",
+            "4:",
+            "tilezero tmm0",
+            "tilezero tmm1",
+            "tilezero tmm2",
+            "tilezero tmm3",
+            "mov {taps}, [{p} + 64]",
+            "mov {nt}, [{p} + 72]",
+            "mov {bp}, [{p} + 96]",
+            "2:",
+            "mov {ap}, [{taps}]",
+            "add {ap}, {ro}",
+            "mov {ap2}, {ap}",
+            "add {ap2}, [{p} + 144]",
+            "mov {kc}, [{p} + 80]",
+            "3:",
+            "tileloadd tmm4, [{ap} + {as}*1]",
+            "tileloadd tmm6, [{bp} + {bs}*1]",
+            "tileloadd tmm7, [{bp} + {bs}*1 + 64]",
+            "tdpbf16ps tmm0, tmm4, tmm6",
+            "tileloadd tmm5, [{ap2} + {as}*1]",
+            "tdpbf16ps tmm1, tmm4, tmm7",
+            "tdpbf16ps tmm2, tmm5, tmm6",
+            "tdpbf16ps tmm3, tmm5, tmm7",
+            "add {ap}, 64",
+            "add {ap2}, 64",
+            "add {bp}, [{p} + 112]",
+            "dec {kc}",
+            "jnz 3b",
+            "add {taps}, 8",
+            "dec {nt}",
+            "jnz 2b",
+            "mov {ap}, [{p} + 120]",
+            "mov {kc}, [{p} + 128]",
+            "mov {ap2}, {ap}",
+            "add {ap2}, [{p} + 136]",
+            "tilestored [{ap} + {kc}*1], tmm0",
+            "tilestored [{ap} + {kc}*1 + 64], tmm1",
+            "tilestored [{ap2} + {kc}*1], tmm2",
+            "tilestored [{ap2} + {kc}*1 + 64], tmm3",
+            "mov {ap}, [{p} + 160]",
+            "add [{p} + 120], {ap}",
+            "add {ro}, [{p} + 168]",
+            "dec {rb}",
+            "jnz 4b",
+            "tilerelease",
+            p = in(reg) call as *mut Call,
+            taps = out(reg) _,
+            nt = out(reg) _,
+            kc = out(reg) _,
+            ap = out(reg) _,
+            ap2 = out(reg) _,
+            as = out(reg) _,
+            bp = out(reg) _,
+            bs = out(reg) _,
+            ro = out(reg) _,
+            rb = out(reg) _,
+            options(nostack),
+        );
+    }
+
+    /// Row blocks of 64 rows x 16 columns: accumulators tmm0-3, A tmm4-5, B tmm6.
+    unsafe fn kernel_4x1(call: &mut Call) {
+        asm!(
+            "ldtilecfg [{p}]",
+            "mov {as}, [{p} + 88]",
+            "mov {bs}, [{p} + 104]",
+            "xor {ro}, {ro}",
+            "mov {rb}, [{p} + 152]",
+            "4:",
+            "tilezero tmm0",
+            "tilezero tmm1",
+            "tilezero tmm2",
+            "tilezero tmm3",
+            "mov {taps}, [{p} + 64]",
+            "mov {nt}, [{p} + 72]",
+            "mov {bp}, [{p} + 96]",
+            "2:",
+            "mov {ap}, [{taps}]",
+            "add {ap}, {ro}",
+            "mov {kc}, [{p} + 80]",
+            "3:",
+            "tileloadd tmm6, [{bp} + {bs}*1]",
+            "mov {t2}, {ap}",
+            "tileloadd tmm4, [{t2} + {as}*1]",
+            "add {t2}, [{p} + 144]",
+            "tileloadd tmm5, [{t2} + {as}*1]",
+            "add {t2}, [{p} + 144]",
+            "tdpbf16ps tmm0, tmm4, tmm6",
+            "tileloadd tmm4, [{t2} + {as}*1]",
+            "add {t2}, [{p} + 144]",
+            "tdpbf16ps tmm1, tmm5, tmm6",
+            "tileloadd tmm5, [{t2} + {as}*1]",
+            "tdpbf16ps tmm2, tmm4, tmm6",
+            "tdpbf16ps tmm3, tmm5, tmm6",
+            "add {ap}, 64",
+            "add {bp}, [{p} + 112]",
+            "dec {kc}",
+            "jnz 3b",
+            "add {taps}, 8",
+            "dec {nt}",
+            "jnz 2b",
+            "mov {ap}, [{p} + 120]",
+            "mov {kc}, [{p} + 128]",
+            "mov {t2}, [{p} + 136]",
+            "tilestored [{ap} + {kc}*1], tmm0",
+            "add {ap}, {t2}",
+            "tilestored [{ap} + {kc}*1], tmm1",
+            "add {ap}, {t2}",
+            "tilestored [{ap} + {kc}*1], tmm2",
+            "add {ap}, {t2}",
+            "tilestored [{ap} + {kc}*1], tmm3",
+            "mov {ap}, [{p} + 160]",
+            "add [{p} + 120], {ap}",
+            "add {ro}, [{p} + 168]",
+            "dec {rb}",
+            "jnz 4b",
+            "tilerelease",
+            p = in(reg) call as *mut Call,
+            taps = out(reg) _,
+            nt = out(reg) _,
+            kc = out(reg) _,
+            ap = out(reg) _,
+            t2 = out(reg) _,
+            as = out(reg) _,
+            bp = out(reg) _,
+            bs = out(reg) _,
+            ro = out(reg) _,
+            rb = out(reg) _,
+            options(nostack),
+        );
+    }
+}
+
+#[cfg(target_arch = "x86_64")]
+mod avx512 {
+    use super::{PackedWeights, BM};
+    use std::arch::x86_64::*;
+
+    pub(super) fn block(
+        ptrs: &[*const u16],
+        a_stride: usize,
+        kp: usize,
+        w: &PackedWeights,
+        c: *mut f32,
+        c_stride: usize,
+        rows: usize,
+    ) {
+        let groups = w.np / 16;
+        let mut j = 0;
+        while j < groups {
+            let nz = (groups - j).min(4);
+            // SAFETY: reached only when `detect` found AVX512F + AVX512-BF16 (Tier::Avx512Bf16,
+            // or Tier::Amx, which is detected only together with both). Reads: `rows` rows of
+            // each tap's region (stride a_stride, kp bf16 per row: `block`'s contract); B: kp / 2
+            // pair rows of np * 2 bf16 per tap, columns j * 16 .. (j + nz) * 16 <= np: inside
+            // `w.data`. Writes: `rows` rows of nz * 16 floats at column j * 16 of `c` (stride
+            // c_stride >= np): inside the caller's output region.
+            unsafe {
+                let args = (ptrs, a_stride, kp, w, c, c_stride, rows, j);
+                match nz {
+                    1 => rows_kernel::<16, 1>(args),
+                    2 => rows_kernel::<8, 2>(args),
+                    3 => rows_kernel::<8, 3>(args),
+                    _ => rows_kernel::<4, 4>(args),
+                }
+            }
+            j += nz;
+        }
+        debug_assert!(rows.is_multiple_of(BM));
+    }
+
+    type Args<'a> = (
+        &'a [*const u16],
+        usize,
+        usize,
+        &'a PackedWeights,
+        *mut f32,
+        usize,
+        usize,
+        usize,
+    );
+
+    #[target_feature(enable = "avx512f,avx512bf16")]
+    unsafe fn rows_kernel<const R: usize, const NZ: usize>(args: Args<'_>) {
+        let (ptrs, a_stride, kp, w, c, c_stride, rows, j) = args;
+        let np = w.np;
+        let b0 = w.data.as_ptr().add(j * 32);
+        for r0 in (0..rows).step_by(R) {
+            let mut acc = [[_mm512_setzero_ps(); NZ]; R];
+            let mut bp = b0;
+            for &ap in ptrs {
+                let ap = ap.add(r0 * a_stride);
+                for kk in 0..kp / 2 {
+                    let mut b = [_mm512_setzero_ps(); NZ];
+                    for (z, bz) in b.iter_mut().enumerate() {
+                        *bz = _mm512_castsi512_ps(_mm512_loadu_si512(bp.add(z * 32).cast()));
+                    }
+                    for (r, acc_r) in acc.iter_mut().enumerate() {
+                        let pair =
+                            std::ptr::read_unaligned(ap.add(r * a_stride + 2 * kk).cast::<i32>());
+                        let av: __m512bh = std::mem::transmute(_mm512_set1_epi32(pair));
+                        for (z, a) in acc_r.iter_mut().enumerate() {
+                            let bv: __m512bh = std::mem::transmute(b[z]);
+                            *a = _mm512_dpbf16_ps(*a, av, bv);
+                        }
+                    }
+                    bp = bp.add(np * 2);
+                }
+            }
+            for (r, acc_r) in acc.iter().enumerate() {
+                for (z, a) in acc_r.iter().enumerate() {
+                    _mm512_storeu_ps(c.add((r0 + r) * c_stride + j * 16 + z * 16), *a);
+                }
+            }
+        }
+    }
+}
+
+/// `dst[i * dst_stride + dst_col + j] (+)= sum_k a[i * a_stride + k] * b[k * n + j]` for
+/// `i < m`, `j < n`, `k < kdim` (accumulating when `accumulate`), in fp32 with the `gemm` crate.
+///
+/// # Panics
+/// If a read or write would leave its slice.
+#[allow(clippy::too_many_arguments)] // a GEMM call has this many dimensions and strides
+pub fn gemm_f32(
+    m: usize,
+    n: usize,
+    kdim: usize,
+    dst: &mut [f32],
+    dst_col: usize,
+    dst_stride: usize,
+    accumulate: bool,
+    a: &[f32],
+    a_stride: usize,
+    b: &[f32],
+) {
+    if m == 0 || n == 0 {
+        return;
+    }
+    assert!(dst_col + n <= dst_stride, "destination columns");
+    assert!(
+        (m - 1) * dst_stride + dst_col + n <= dst.len(),
+        "destination rows"
+    );
+    assert!(
+        kdim <= a_stride && (m - 1) * a_stride + kdim <= a.len(),
+        "lhs bounds"
+    );
+    assert!(kdim * n <= b.len(), "rhs bounds");
+    // SAFETY: the asserts above keep every element gemm reads (a: rows of stride a_stride,
+    // kdim wide; b: kdim x n contiguous) or writes (dst: m rows of stride dst_stride, n wide
+    // from dst_col) inside its slice; dst is a unique borrow, so it aliases neither operand.
+    unsafe {
+        gemm::gemm(
+            m,
+            n,
+            kdim,
+            dst.as_mut_ptr().add(dst_col),
+            1,
+            dst_stride as isize,
+            accumulate,
+            a.as_ptr(),
+            1,
+            a_stride as isize,
+            b.as_ptr(),
+            1,
+            n as isize,
+            1.0,
+            1.0,
+            false,
+            false,
+            false,
+            gemm::Parallelism::None,
+        );
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A deterministic pseudo-random value in [-1, 1).
+    fn rnd(i: usize) -> f32 {
+        let mut x = (i as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15) ^ 0xD1B5_4A32_D192_ED03;
+        x ^= x >> 29;
+        x = x.wrapping_mul(0xBF58_476D_1CE4_E5B9);
+        x ^= x >> 32;
+        (x >> 40) as f32 / (1u64 << 23) as f32 - 1.0
+    }
+
+    /// The scalar reference on the same bf16-rounded operands, in f64.
+    #[allow(clippy::too_many_arguments)]
+    fn reference(
+        m: usize,
+        k: usize,
+        n: usize,
+        a: &[u16],
+        a_stride: usize,
+        offsets: &[usize],
+        wv: &dyn Fn(usize, usize, usize) -> f32,
+    ) -> Vec<f64> {
+        let mut out = vec![0f64; m * n];
+        for i in 0..m {
+            for j in 0..n {
+                let mut s = 0f64;
+                for (t, &o) in offsets.iter().enumerate() {
+                    for kk in 0..k {
+                        let av = from_bf16(a[o + i * a_stride + kk]);
+                        let bv = from_bf16(to_bf16(wv(t, kk, j)));
+                        s += f64::from(av) * f64::from(bv);
+                    }
+                }
+                out[i * n + j] = s;
+            }
+        }
+        out
+    }
+
+    fn check_tier(tier: Tier) {
+        // Odd sizes (none a multiple of a tile), a padded stride, several taps.
+        for &(m, k, n, a_stride, taps) in &[
+            (70usize, 37usize, 23usize, 37usize, 1usize),
+            (131, 40, 48, 64, 3),
+            (64, 64, 16, 64, 2),
+            (5, 3, 5, 3, 4),
+            (200, 96, 56, 96, 5),
+        ] {
+            // Row shifts (as convolution taps) plus a column shift on odd taps.
+            let offsets: Vec<usize> = (0..taps)
+                .map(|t| (t * 3 + t % 2) * a_stride + t % 2)
+                .collect();
+            let len = offsets.iter().max().copied().unwrap_or(0) + m * a_stride + 1;
+            let a: Vec<u16> = (0..len).map(|i| to_bf16(rnd(i))).collect();
+            let wv = |t: usize, kk: usize, j: usize| rnd(1_000_003 + (t * 1000 + kk) * 1000 + j);
+            let w = PackedWeights::new(taps, k, n, wv);
+            let dst_stride = n + 3;
+            let mut dst = vec![f32::NAN; m * dst_stride];
+            conv_gemm_bf16(tier, m, &a, a_stride, &offsets, &w, &mut dst, dst_stride);
+            let want = reference(m, k, n, &a, a_stride, &offsets, &wv);
+            for i in 0..m {
+                for j in 0..n {
+                    let got = f64::from(dst[i * dst_stride + j]);
+                    let e = want[i * n + j];
+                    // Products of bf16 values are exact in fp32; only fp32 accumulation errs.
+                    assert!(
+                        (got - e).abs() <= 1e-4 * (1.0 + e.abs()),
+                        "{tier} m{m} k{k} n{n} ({i},{j}): {got} vs {e}"
+                    );
+                }
+                // Columns past n are untouched.
+                for j in n..dst_stride {
+                    assert!(dst[i * dst_stride + j].is_nan());
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn bf16_tiers_match_the_scalar_reference_on_odd_sizes() {
+        let d = detected_tier();
+        eprintln!("detected kernel tier: {d}");
+        if d >= Tier::Avx512Bf16 {
+            check_tier(Tier::Avx512Bf16);
+        } else {
+            eprintln!("SKIP avx512bf16 tier: the CPU lacks AVX512-BF16");
+        }
+        if d >= Tier::Amx {
+            check_tier(Tier::Amx);
+        } else {
+            eprintln!("SKIP amx tier: no AMX-BF16 or no OS tile permission");
+        }
+    }
+
+    #[test]
+    fn fp32_gemm_matches_the_scalar_reference() {
+        let (m, n, k) = (37, 19, 29);
+        let a: Vec<f32> = (0..m * (k + 2)).map(rnd).collect();
+        let b: Vec<f32> = (0..k * n).map(|i| rnd(i + 77_777)).collect();
+        let mut dst = vec![1f32; m * (n + 4)];
+        gemm_f32(m, n, k, &mut dst, 2, n + 4, true, &a, k + 2, &b);
+        for i in 0..m {
+            for j in 0..n {
+                let s: f64 = (0..k)
+                    .map(|kk| f64::from(a[i * (k + 2) + kk]) * f64::from(b[kk * n + j]))
+                    .sum::<f64>()
+                    + 1.0;
+                let got = f64::from(dst[i * (n + 4) + 2 + j]);
+                assert!((got - s).abs() < 1e-4, "({i},{j}) {got} vs {s}");
+            }
+        }
+    }
+
+    #[test]
+    fn bf16_rounding_is_to_nearest_even() {
+        assert_eq!(to_bf16(1.0), 0x3f80);
+        assert_eq!(from_bf16(to_bf16(1.0)), 1.0);
+        // 1 + 2^-8 lies halfway between 1 and 1 + 2^-7: ties to even (1.0).
+        assert_eq!(to_bf16(1.0 + 1.0 / 256.0), 0x3f80);
+        // Just above halfway rounds up.
+        assert_eq!(to_bf16(1.0 + 1.0 / 256.0 + 1.0 / 65536.0), 0x3f81);
+        assert!(from_bf16(to_bf16(f32::NAN)).is_nan());
+        assert_eq!(from_bf16(to_bf16(f32::INFINITY)), f32::INFINITY);
+    }
+
+    #[test]
+    fn precision_names_and_cpu_default() {
+        assert_eq!("bf16".parse::<Precision>(), Ok(Precision::Bf16));
+        assert!("fp16".parse::<Precision>().is_err());
+        let p = Precision::default_for_cpu();
+        assert_eq!(p == Precision::Bf16, detected_tier().is_bf16());
+        assert!(Precision::Fp32.tier().is_ok());
+        // Without a bf16 unit: one line naming the missing features and the way out.
+        let err = Precision::Bf16
+            .tier_given(Tier::Fp32, Tier::Fp32)
+            .expect_err("no bf16 unit");
+        assert!(
+            err.contains("AVX512-BF16")
+                && err.contains("AMX-BF16")
+                && err.contains("--precision fp32"),
+            "{err}"
+        );
+        assert!(!err.contains('\n'));
+        assert_eq!(
+            Precision::Bf16.tier_given(Tier::Avx512Bf16, Tier::Amx),
+            Ok(Tier::Avx512Bf16)
+        );
+    }
+}

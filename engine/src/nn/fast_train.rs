@@ -1,0 +1,1112 @@
+//! A dedicated training step for the SDC-family patch networks on [`crate::matmul`]: forward and
+//! backward of the valid dilated convolutions (branch crop and concat, ELU), the L2
+//! normalisation and the thresholded hinge loss, as implicit GEMMs in bf16 (AMX or AVX512-BF16)
+//! or fp32, with fp32 master weights, fp32 gradient accumulation and fp32 Adam (burn's update
+//! rule and defaults: beta 0.9 / 0.999, epsilon 1e-5).
+//!
+//! Why not custom ops inside burn: burn 0.22's flex backend has no bf16 kernels and its autodiff
+//! graph adds a full copy per op; the whole step here is three kinds of GEMM per block (output,
+//! input gradient, weight gradient) over buffers reused in place. Weights go in and out as a
+//! burn [`SdcNet`] ([`FastTrainer::from_net`], [`FastTrainer::to_net`]), so records, inference
+//! and `save_weights` are burn's.
+//!
+//! Layouts (per block, `P` patches of side `S` in, `S' = S - 2m` out; channels per branch padded
+//! to 16 and the pixel stride to 32, as in [`super::bf16`]):
+//! - forward: output pixel `y S + x` of a patch reads input `y S + x + (oy S + ox)` for tap
+//!   shift `(oy, ox)`: `S' x S` pixels per patch, the last `2m` columns of each row discarded;
+//! - input gradient: the output gradient of each patch is placed with `2m` zero rows above and
+//!   below, zero columns `>= S'`, and a `2m`-pixel zero lead, so `dX(q) = sum_t G[q + 2m + (2m -
+//!   oy) S - ox] W_t^T` is again a shifted-view GEMM, exact over the `S x S` input;
+//! - weight gradient: `dW_t = X_t^T dZ` with `X^T` channel-major and one GEMM "tap" per patch
+//!   (its `S' x S` output gradient, zero columns `>= S'`), reading `X^T` at column
+//!   `i S^2 + oy S + ox`.
+
+use rayon::prelude::*;
+
+use super::fast::to_vec;
+use super::model::{SdcNet, SdcNetConfig, ELU_ALPHA, NORM_EPS};
+use super::NnError;
+use crate::matmul::{self, conv_gemm_bf16, gemm_f32, to_bf16, PackedWeights, Precision, Tier};
+use crate::train::{PatchTriplet, TrainConfig};
+
+fn round_up(x: usize, a: usize) -> usize {
+    x.div_ceil(a) * a
+}
+
+/// Weights of one implicit GEMM in the tier's format.
+#[derive(Debug)]
+enum Wts {
+    Bf16(PackedWeights),
+    /// `taps x k x n`, row-major.
+    F32 {
+        k: usize,
+        n: usize,
+        data: Vec<f32>,
+    },
+}
+
+impl Wts {
+    fn new(
+        tier: Tier,
+        taps: usize,
+        k: usize,
+        n: usize,
+        f: impl Fn(usize, usize, usize) -> f32 + Sync,
+    ) -> Self {
+        if tier.is_bf16() {
+            Wts::Bf16(PackedWeights::new(taps, k, n, f))
+        } else {
+            let mut data = vec![0f32; taps * k * n];
+            data.par_chunks_mut(k * n).enumerate().for_each(|(t, d)| {
+                for kk in 0..k {
+                    for j in 0..n {
+                        d[kk * n + j] = f(t, kk, j);
+                    }
+                }
+            });
+            Wts::F32 { k, n, data }
+        }
+    }
+}
+
+/// The left operand of a GEMM, in the tier's format.
+#[derive(Debug, Clone, Copy)]
+enum Lhs<'a> {
+    Bf16(&'a [u16]),
+    F32(&'a [f32]),
+}
+
+/// `dst[i * dst_stride + j] = sum_t sum_k a[offsets[t] + i * a_stride + k] * w_t[k][j]`.
+#[allow(clippy::too_many_arguments)]
+fn igemm(
+    tier: Tier,
+    m: usize,
+    a: Lhs<'_>,
+    a_stride: usize,
+    offsets: &[usize],
+    w: &Wts,
+    dst: &mut [f32],
+    dst_stride: usize,
+) {
+    match (a, w) {
+        (Lhs::Bf16(a), Wts::Bf16(w)) => {
+            conv_gemm_bf16(tier, m, a, a_stride, offsets, w, dst, dst_stride)
+        }
+        (Lhs::F32(a), Wts::F32 { k, n, data }) => {
+            for (t, &o) in offsets.iter().enumerate() {
+                gemm_f32(
+                    m,
+                    *n,
+                    *k,
+                    dst,
+                    0,
+                    dst_stride,
+                    t > 0,
+                    &a[o..],
+                    a_stride,
+                    &data[t * k * n..(t + 1) * k * n],
+                );
+            }
+        }
+        _ => unreachable!("operands of one tier"),
+    }
+}
+
+/// Activation storage in the tier's format.
+#[derive(Debug, Clone)]
+enum Buf {
+    Bf16(Vec<u16>),
+    F32(Vec<f32>),
+}
+
+impl Buf {
+    fn from_f32(tier: Tier, v: &[f32]) -> Buf {
+        if tier.is_bf16() {
+            Buf::Bf16(v.par_iter().map(|&x| to_bf16(x)).collect())
+        } else {
+            Buf::F32(v.to_vec())
+        }
+    }
+
+    fn lhs(&self) -> Lhs<'_> {
+        match self {
+            Buf::Bf16(v) => Lhs::Bf16(v),
+            Buf::F32(v) => Lhs::F32(v),
+        }
+    }
+}
+
+/// Static geometry of one block for patches of side `s_in`.
+#[derive(Debug, Clone)]
+struct Geo {
+    k: usize,
+    dil: Vec<usize>,
+    m: usize,
+    s_in: usize,
+    s_out: usize,
+    cb: usize,
+    cbp: usize,
+    nb: usize,
+    cin: usize,
+    /// Input pixel stride (32 for the first block's 3 channels: one K block).
+    cin_s: usize,
+    out_s: usize,
+    /// Real input channel of each padded input index.
+    in_map: Vec<Option<usize>>,
+    shared: bool,
+    activation: bool,
+}
+
+impl Geo {
+    /// Shift `(oy, ox)` of tap `t` of branch `j`.
+    fn shift(&self, j: usize, t: usize) -> (usize, usize) {
+        let d = self.dil[j];
+        let o = self.m - (self.k - 1) / 2 * d;
+        (o + (t / self.k) * d, o + (t % self.k) * d)
+    }
+
+    fn conv_of(&self, j: usize) -> usize {
+        if self.shared {
+            0
+        } else {
+            j
+        }
+    }
+}
+
+/// One convolution's fp32 parameters in burn's layout (`[cout][cin][ky][kx]`, `[cout]`).
+#[derive(Debug, Clone, PartialEq)]
+pub struct ConvParams {
+    pub weight: Vec<f32>,
+    pub bias: Vec<f32>,
+}
+
+/// Gradients (or Adam moments) of every convolution, per block.
+pub type Grads = Vec<Vec<ConvParams>>;
+
+/// The dedicated trainer: fp32 master weights, Adam state, the kernel tier.
+#[derive(Debug, Clone)]
+pub struct FastTrainer {
+    pub config: TrainConfig,
+    geo: Vec<Geo>,
+    params: Grads,
+    moment1: Grads,
+    moment2: Grads,
+    pub step: usize,
+    tier: Tier,
+}
+
+const OPTIM_MAGIC: &[u8; 8] = b"SDCADAM1";
+
+const BETA1: f32 = 0.9;
+const BETA2: f32 = 0.999;
+const EPSILON: f32 = 1e-5;
+
+fn zeros_like(p: &Grads) -> Grads {
+    p.iter()
+        .map(|b| {
+            b.iter()
+                .map(|c| ConvParams {
+                    weight: vec![0.0; c.weight.len()],
+                    bias: vec![0.0; c.bias.len()],
+                })
+                .collect()
+        })
+        .collect()
+}
+
+impl FastTrainer {
+    /// A trainer starting from `net`'s weights, computing in `precision` (bf16 needs a bf16 unit).
+    pub fn from_net(
+        net: &SdcNet,
+        config: TrainConfig,
+        precision: Precision,
+    ) -> Result<Self, NnError> {
+        config.net.validate().map_err(NnError::InvalidConfig)?;
+        let tier = precision.tier().map_err(NnError::InvalidConfig)?;
+        let geo = geometry(&config.net);
+        let params: Grads = net
+            .blocks
+            .iter()
+            .map(|b| {
+                b.convs
+                    .iter()
+                    .map(|c| ConvParams {
+                        weight: to_vec(c.weight.val().flatten(0, 3)),
+                        bias: c.bias.as_ref().map_or_else(Vec::new, |b| to_vec(b.val())),
+                    })
+                    .collect()
+            })
+            .collect();
+        Ok(Self {
+            moment1: zeros_like(&params),
+            moment2: zeros_like(&params),
+            params,
+            geo,
+            step: 0,
+            tier,
+            config,
+        })
+    }
+
+    /// A seeded random network (burn's initialisers, the same draw as [`crate::train::Trainer`]).
+    pub fn new(config: TrainConfig, precision: Precision) -> Result<Self, NnError> {
+        config.net.validate().map_err(NnError::InvalidConfig)?;
+        let device = super::default_device();
+        let net = config.net.init_seeded(&device, config.seed);
+        Self::from_net(&net, config, precision)
+    }
+
+    /// The kernel tier of the convolutions.
+    pub fn tier(&self) -> Tier {
+        self.tier
+    }
+
+    /// The current weights as a burn network on `device`.
+    pub fn to_net(&self, device: &burn::tensor::Device) -> SdcNet {
+        use burn::module::Param;
+        use burn::tensor::{Tensor, TensorData};
+        let mut net = self.config.net.init_seeded(device, 0);
+        for (b, pb) in net.blocks.iter_mut().zip(&self.params) {
+            for (c, pc) in b.convs.iter_mut().zip(pb) {
+                let shape = c.weight.val().dims();
+                c.weight = Param::from_tensor(Tensor::<4>::from_data(
+                    TensorData::new(pc.weight.clone(), shape),
+                    device,
+                ));
+                if let Some(bias) = &mut c.bias {
+                    *bias = Param::from_tensor(Tensor::<1>::from_data(
+                        TensorData::new(pc.bias.clone(), [pc.bias.len()]),
+                        device,
+                    ));
+                }
+            }
+        }
+        net
+    }
+
+    /// Adam's state (step and both moments, every parameter in block / conv / weight, bias
+    /// order) as bytes: `SDCADAM1`, step (u64 LE), count (u64 LE), then `count` f32 LE of the
+    /// first moment and `count` of the second.
+    pub fn optimizer_bytes(&self) -> Vec<u8> {
+        let flat = |g: &Grads| -> Vec<f32> {
+            g.iter()
+                .flatten()
+                .flat_map(|c| c.weight.iter().chain(&c.bias).copied())
+                .collect()
+        };
+        let (m1, m2) = (flat(&self.moment1), flat(&self.moment2));
+        let mut out = Vec::with_capacity(24 + 8 * m1.len());
+        out.extend_from_slice(OPTIM_MAGIC);
+        out.extend_from_slice(&(self.step as u64).to_le_bytes());
+        out.extend_from_slice(&(m1.len() as u64).to_le_bytes());
+        for v in m1.iter().chain(&m2) {
+            out.extend_from_slice(&v.to_le_bytes());
+        }
+        out
+    }
+
+    /// Restores [`Self::optimizer_bytes`]; the parameter count must be this network's.
+    pub fn load_optimizer_bytes(&mut self, bytes: &[u8]) -> Result<(), String> {
+        let expected: usize = self
+            .params
+            .iter()
+            .flatten()
+            .map(|c| c.weight.len() + c.bias.len())
+            .sum();
+        if bytes.len() < 24 || &bytes[..8] != OPTIM_MAGIC {
+            return Err("not an SDC optimizer state (bad magic)".into());
+        }
+        let word = |i: usize| {
+            let mut b = [0u8; 8];
+            b.copy_from_slice(&bytes[i..i + 8]);
+            u64::from_le_bytes(b)
+        };
+        let (step, count) = (word(8), word(16));
+        if count != expected as u64 {
+            return Err(format!(
+                "optimizer state for {count} parameters, the network has {expected}"
+            ));
+        }
+        if bytes.len() != 24 + 8 * expected {
+            return Err(format!(
+                "optimizer state is {} bytes, expected {}",
+                bytes.len(),
+                24 + 8 * expected
+            ));
+        }
+        let mut vals = bytes[24..]
+            .chunks_exact(4)
+            .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]));
+        for g in [&mut self.moment1, &mut self.moment2] {
+            for c in g.iter_mut().flatten() {
+                for v in c.weight.iter_mut().chain(c.bias.iter_mut()) {
+                    *v = vals.next().unwrap_or(0.0);
+                }
+            }
+        }
+        self.step = usize::try_from(step).map_err(|_| "step out of range".to_string())?;
+        Ok(())
+    }
+
+    /// Mean loss and the gradient of every parameter on `batch` (no update).
+    pub fn gradients(&self, batch: &[PatchTriplet]) -> (f32, Grads) {
+        let (loss, _, grads) = self.run(batch, true);
+        (loss, grads.unwrap_or_default())
+    }
+
+    /// Mean loss and triplet accuracy (% with `d_pos < d_neg`) of `batch`, no update.
+    pub fn evaluate(&self, batch: &[PatchTriplet]) -> (f32, f64) {
+        let (loss, acc, _) = self.run(batch, false);
+        (loss, acc)
+    }
+
+    /// One Adam step on `batch`; returns the batch's mean loss before the update.
+    pub fn train_step(&mut self, batch: &[PatchTriplet]) -> f32 {
+        let (loss, grads) = self.gradients(batch);
+        let lr = self.config.learning_rate_at(self.step) as f32;
+        self.step += 1;
+        let t = self.step as i32;
+        let bc2 = (1.0 - BETA2.powi(t)).sqrt();
+        let factor = bc2 / (1.0 - BETA1.powi(t));
+        let update = |p: &mut [f32], g: &[f32], m1: &mut [f32], m2: &mut [f32]| {
+            for (((p, &g), m1), m2) in p.iter_mut().zip(g).zip(m1.iter_mut()).zip(m2.iter_mut()) {
+                *m1 = BETA1 * *m1 + (1.0 - BETA1) * g;
+                *m2 = BETA2 * *m2 + (1.0 - BETA2) * g * g;
+                *p -= lr * *m1 * factor / (m2.sqrt() + EPSILON * bc2);
+            }
+        };
+        for (((pb, gb), m1b), m2b) in self
+            .params
+            .iter_mut()
+            .zip(&grads)
+            .zip(&mut self.moment1)
+            .zip(&mut self.moment2)
+        {
+            for (((pc, gc), m1c), m2c) in pb
+                .iter_mut()
+                .zip(gb)
+                .zip(m1b.iter_mut())
+                .zip(m2b.iter_mut())
+            {
+                update(&mut pc.weight, &gc.weight, &mut m1c.weight, &mut m2c.weight);
+                update(&mut pc.bias, &gc.bias, &mut m1c.bias, &mut m2c.bias);
+            }
+        }
+        loss
+    }
+
+    /// Forward (and, with `backward`, the gradients): loss, accuracy, gradients.
+    fn run(&self, batch: &[PatchTriplet], backward: bool) -> (f32, f64, Option<Grads>) {
+        let n = batch.len();
+        let p_count = 3 * n;
+        let rf = self.config.net.receptive_field();
+        // Pixel-major stacked patches (reference, positive, negative), 3 channels at a stride
+        // of 32: the first block runs on shifted views like the others.
+        let cs0 = self.geo[0].cin_s;
+        let mut x0 = vec![0f32; p_count * rf * rf * cs0 + TAIL * cs0];
+        x0[..p_count * rf * rf * cs0]
+            .par_chunks_mut(rf * rf * cs0)
+            .enumerate()
+            .for_each(|(i, dst)| {
+                let t = &batch[i % n];
+                let src = match i / n {
+                    0 => &t.reference,
+                    1 => &t.positive,
+                    _ => &t.negative,
+                };
+                for (px, d) in dst.chunks_exact_mut(cs0).enumerate() {
+                    for (c, v) in d[..3].iter_mut().enumerate() {
+                        *v = src[c * rf * rf + px];
+                    }
+                }
+            });
+        // Inputs of every block (fp32, pixel-major); the last entry is the network output.
+        let mut acts: Vec<Vec<f32>> = vec![x0];
+        for (bi, g) in self.geo.iter().enumerate() {
+            let y = self.block_forward(bi, g, &acts[bi], p_count);
+            acts.push(y);
+        }
+        let last = self.geo.last().expect("validated: at least one block");
+        let out = acts.last().expect("output");
+        let dim = self.config.net.dim();
+        // Real channels of the 1x1 outputs.
+        let feat: Vec<Vec<f32>> = (0..p_count)
+            .map(|i| {
+                let px = &out[i * last.out_s..(i + 1) * last.out_s];
+                (0..last.nb)
+                    .flat_map(|j| px[j * last.cbp..j * last.cbp + last.cb].iter().copied())
+                    .collect()
+            })
+            .collect();
+        let norms: Vec<f32> = feat
+            .iter()
+            .map(|f| (f.iter().map(|v| v * v).sum::<f32>() + NORM_EPS).sqrt())
+            .collect();
+        let unit: Vec<Vec<f32>> = feat
+            .iter()
+            .zip(&norms)
+            .map(|(f, &nm)| f.iter().map(|v| v / nm).collect())
+            .collect();
+        let (tau, margin) = (self.config.tau, self.config.margin);
+        let mut loss = 0f64;
+        let mut correct = 0usize;
+        let mut dunit = vec![vec![0f32; dim]; p_count];
+        for i in 0..n {
+            let (r, p, q) = (&unit[i], &unit[n + i], &unit[2 * n + i]);
+            let dp: f32 = r.iter().zip(p).map(|(a, b)| (a - b) * (a - b)).sum();
+            let dn: f32 = r.iter().zip(q).map(|(a, b)| (a - b) * (a - b)).sum();
+            loss += f64::from((dp - tau).max(0.0) + (margin + tau - dn).max(0.0));
+            correct += usize::from(dp < dn);
+            let gp = if dp - tau > 0.0 { 1.0 / n as f32 } else { 0.0 };
+            let gn = if margin + tau - dn > 0.0 {
+                -1.0 / n as f32
+            } else {
+                0.0
+            };
+            for c in 0..dim {
+                let (a, b, e) = (r[c], p[c], q[c]);
+                dunit[i][c] += 2.0 * gp * (a - b) + 2.0 * gn * (a - e);
+                dunit[n + i][c] -= 2.0 * gp * (a - b);
+                dunit[2 * n + i][c] -= 2.0 * gn * (a - e);
+            }
+        }
+        let loss = (loss / n as f64) as f32;
+        let acc = 100.0 * correct as f64 / n.max(1) as f64;
+        if !backward {
+            return (loss, acc, None);
+        }
+        // Through the normalisation: dy = (df - f (f . df)) / |y|.
+        let mut grad = vec![0f32; p_count * last.out_s];
+        for i in 0..p_count {
+            let dot: f32 = unit[i].iter().zip(&dunit[i]).map(|(a, b)| a * b).sum();
+            for c in 0..dim {
+                let (j, cc) = (c / last.cb, c % last.cb);
+                grad[i * last.out_s + j * last.cbp + cc] =
+                    (dunit[i][c] - unit[i][c] * dot) / norms[i];
+            }
+        }
+        let mut grads: Grads = zeros_like(&self.params);
+        for bi in (0..self.geo.len()).rev() {
+            let g = &self.geo[bi];
+            grad = self.block_backward(
+                bi,
+                g,
+                &acts[bi],
+                &acts[bi + 1],
+                grad,
+                p_count,
+                &mut grads[bi],
+            );
+        }
+        (loss, acc, Some(grads))
+    }
+
+    /// Forward weights of block `bi`, conv `c`: `k^2` taps of `cin_s x cbp`.
+    fn fwd_weights(&self, bi: usize, c: usize, tier: Tier) -> Wts {
+        let g = &self.geo[bi];
+        let w = &self.params[bi][c].weight;
+        let (k, cin, cb) = (g.k, g.cin, g.cb);
+        let at = |o: usize, i: usize, t: usize| w[(o * cin + i) * k * k + t];
+        Wts::new(tier, k * k, g.cin_s, g.cbp, |t, kk, o| match g.in_map[kk] {
+            Some(i) if o < cb => at(o, i, t),
+            _ => 0.0,
+        })
+    }
+
+    fn block_forward(&self, bi: usize, g: &Geo, x: &[f32], p_count: usize) -> Vec<f32> {
+        let tier = self.tier;
+        let (s, so, k) = (g.s_in, g.s_out, g.k);
+        let weights: Vec<Wts> = (0..self.params[bi].len())
+            .map(|c| self.fwd_weights(bi, c, tier))
+            .collect();
+        let mut bias = vec![0f32; g.out_s];
+        for j in 0..g.nb {
+            let b = &self.params[bi][g.conv_of(j)].bias;
+            if !b.is_empty() {
+                bias[j * g.cbp..j * g.cbp + g.cb].copy_from_slice(b);
+            }
+        }
+        let xb = Buf::from_f32(tier, x);
+        let mut y = vec![0f32; p_count * so * so * g.out_s + TAIL * g.out_s];
+        y[..p_count * so * so * g.out_s]
+            .par_chunks_mut(so * so * g.out_s)
+            .enumerate()
+            .for_each(|(i, dst)| {
+                {
+                    let mut wide = vec![0f32; so * s * g.out_s];
+                    for j in 0..g.nb {
+                        let offsets: Vec<usize> = (0..k * k)
+                            .map(|t| {
+                                let (oy, ox) = g.shift(j, t);
+                                (i * s * s + oy * s + ox) * g.cin_s
+                            })
+                            .collect();
+                        let w = &weights[g.conv_of(j)];
+                        igemm(
+                            tier,
+                            so * s,
+                            xb.lhs(),
+                            g.cin_s,
+                            &offsets,
+                            w,
+                            &mut wide[j * g.cbp..],
+                            g.out_s,
+                        );
+                    }
+                    for yy in 0..so {
+                        dst[yy * so * g.out_s..(yy + 1) * so * g.out_s]
+                            .copy_from_slice(&wide[yy * s * g.out_s..(yy * s + so) * g.out_s]);
+                    }
+                }
+                super::bf16::bias_elu(dst, &bias, g.activation);
+            });
+        y
+    }
+
+    /// Backward through block `bi` given the gradient of its output `y`; adds the parameter
+    /// gradients to `grads` and returns the gradient of its input (empty for the first block).
+    #[allow(clippy::too_many_arguments)]
+    fn block_backward(
+        &self,
+        bi: usize,
+        g: &Geo,
+        x: &[f32],
+        y: &[f32],
+        mut dz: Vec<f32>,
+        p_count: usize,
+        grads: &mut [ConvParams],
+    ) -> Vec<f32> {
+        let (s, so, k, m) = (g.s_in, g.s_out, g.k, g.m);
+        let valid = p_count * so * so * g.out_s;
+        // Through ELU: dz = dy * (y > 0 ? 1 : y + alpha).
+        if g.activation {
+            dz[..valid]
+                .par_iter_mut()
+                .zip(&y[..valid])
+                .for_each(|(d, &v)| {
+                    if v <= 0.0 {
+                        *d *= v + ELU_ALPHA as f32;
+                    }
+                });
+        }
+        // Bias gradients.
+        for j in 0..g.nb {
+            let c = g.conv_of(j);
+            if grads[c].bias.is_empty() {
+                continue;
+            }
+            for px in dz[..valid].chunks_exact(g.out_s) {
+                for (gb, &v) in grads[c]
+                    .bias
+                    .iter_mut()
+                    .zip(&px[j * g.cbp..j * g.cbp + g.cb])
+                {
+                    *gb += v;
+                }
+            }
+        }
+        let taps = k * k;
+        if g.cin <= SMALL_CIN {
+            // Few input channels (the first block): a direct accumulation beats a GEMM whose
+            // M = channels would be padded to 64.
+            let shifts_of = |j: usize| -> Vec<usize> {
+                (0..taps)
+                    .map(|t| {
+                        let (oy, ox) = g.shift(j, t);
+                        oy * s + ox
+                    })
+                    .collect()
+            };
+            for j in 0..g.nb {
+                let shifts = shifts_of(j);
+                let acc = (0..p_count)
+                    .into_par_iter()
+                    .fold(
+                        || vec![0f32; taps * g.cin * g.cb],
+                        |mut acc, i| {
+                            dw_small_patch(
+                                &mut acc,
+                                &x[i * s * s * g.cin_s..(i + 1) * s * s * g.cin_s],
+                                &dz[i * so * so * g.out_s + j * g.cbp..(i + 1) * so * so * g.out_s],
+                                &shifts,
+                                [s, so, g.cin, g.cin_s, g.out_s, g.cb],
+                            );
+                            acc
+                        },
+                    )
+                    .reduce(
+                        || vec![0f32; taps * g.cin * g.cb],
+                        |mut a, b| {
+                            for (x, y) in a.iter_mut().zip(&b) {
+                                *x += y;
+                            }
+                            a
+                        },
+                    );
+                let gw = &mut grads[g.conv_of(j)].weight;
+                for t in 0..taps {
+                    for c in 0..g.cin {
+                        for jj in 0..g.cb {
+                            gw[(jj * g.cin + c) * taps + t] += acc[(t * g.cin + c) * g.cb + jj];
+                        }
+                    }
+                }
+            }
+        } else {
+            // Weight gradients on X^T, per patch `[channel][pixel]` (rows padded to 64 for the
+            // bf16 kernels' blocks; each row `lp` long, covering every shifted read).
+            let tier = self.tier;
+            let rows = if tier.is_bf16() {
+                round_up(g.cin_s, 64)
+            } else {
+                g.cin_s
+            };
+            let lp = round_up(s * s + 2 * m + matmul::K_ALIGN, matmul::K_ALIGN);
+            let patch_len = rows * lp;
+            let npx = s * s;
+            let xt = if tier.is_bf16() {
+                let mut v = vec![0u16; p_count * patch_len + TAIL];
+                v[..p_count * patch_len]
+                    .par_chunks_mut(patch_len)
+                    .enumerate()
+                    .for_each(|(i, d)| {
+                        transpose_patch(
+                            &x[i * npx * g.cin_s..(i + 1) * npx * g.cin_s],
+                            g.cin_s,
+                            d,
+                            lp,
+                            to_bf16,
+                        );
+                    });
+                Buf::Bf16(v)
+            } else {
+                let mut v = vec![0f32; p_count * patch_len + TAIL];
+                v[..p_count * patch_len]
+                    .par_chunks_mut(patch_len)
+                    .enumerate()
+                    .for_each(|(i, d)| {
+                        transpose_patch(
+                            &x[i * npx * g.cin_s..(i + 1) * npx * g.cin_s],
+                            g.cin_s,
+                            d,
+                            lp,
+                            |v| v,
+                        );
+                    });
+                Buf::F32(v)
+            };
+            let kw = so * s;
+            // Patch by patch (its X^T block stays in cache for all taps), each worker summing
+            // into its own per-branch, per-tap accumulators.
+            let cell = rows * g.cbp;
+            let size = g.nb * taps * cell;
+            let acc = (0..p_count)
+                .into_par_iter()
+                .fold(
+                    || (vec![0f32; size], vec![0f32; cell]),
+                    |(mut acc, mut c), i| {
+                        for j in 0..g.nb {
+                            // The patch's branch output gradient, S' x S wide (zero columns
+                            // >= S').
+                            let zi = &dz[i * so * so * g.out_s..];
+                            let b = Wts::new(tier, 1, kw, g.cbp, |_, kk, jj| {
+                                let (yy, xx) = (kk / s, kk % s);
+                                if xx < so {
+                                    zi[(yy * so + xx) * g.out_s + j * g.cbp + jj]
+                                } else {
+                                    0.0
+                                }
+                            });
+                            for t in 0..taps {
+                                let (oy, ox) = g.shift(j, t);
+                                let o = [i * patch_len + oy * s + ox];
+                                igemm(tier, rows, xt.lhs(), lp, &o, &b, &mut c, g.cbp);
+                                let dst =
+                                    &mut acc[(j * taps + t) * cell..(j * taps + t + 1) * cell];
+                                for (d, v) in dst.iter_mut().zip(&c) {
+                                    *d += v;
+                                }
+                            }
+                        }
+                        (acc, c)
+                    },
+                )
+                .map(|(acc, _)| acc)
+                .reduce(
+                    || vec![0f32; size],
+                    |mut a, b| {
+                        for (x, y) in a.iter_mut().zip(&b) {
+                            *x += y;
+                        }
+                        a
+                    },
+                );
+            for j in 0..g.nb {
+                let gw = &mut grads[g.conv_of(j)].weight;
+                for t in 0..taps {
+                    let c = &acc[(j * taps + t) * cell..(j * taps + t + 1) * cell];
+                    for (cp, real) in g.in_map.iter().enumerate() {
+                        let Some(ci) = *real else { continue };
+                        for jj in 0..g.cb {
+                            gw[(jj * g.cin + ci) * taps + t] += c[cp * g.cbp + jj];
+                        }
+                    }
+                }
+            }
+        }
+        if bi == 0 {
+            return Vec::new();
+        }
+        // Input gradient: per branch, the output gradient placed with a 2m-pixel lead, 2m zero
+        // rows above and below and zero columns >= S'.
+        // Channel stride of the placed gradient: a whole K block, so shifted views are read in
+        // place.
+        let gst = round_up(g.cbp, matmul::K_ALIGN);
+        let gs = 2 * m + (s + 2 * m) * s;
+        let glen = p_count * gs + TAIL;
+        let mut gbuf = vec![0f32; g.nb * glen * gst];
+        gbuf.par_chunks_mut(glen * gst)
+            .enumerate()
+            .for_each(|(j, gj)| {
+                for i in 0..p_count {
+                    for yy in 0..so {
+                        for xx in 0..so {
+                            let d = (i * gs + 2 * m + (yy + 2 * m) * s + xx) * gst;
+                            let src = ((i * so + yy) * so + xx) * g.out_s + j * g.cbp;
+                            gj[d..d + g.cb].copy_from_slice(&dz[src..src + g.cb]);
+                        }
+                    }
+                }
+            });
+        let tier = self.tier;
+        let gbuf = Buf::from_f32(tier, &gbuf);
+        let params = &self.params[bi];
+        let wt = Wts::new(tier, g.nb * taps, gst, g.cin_s, |jt, jj, cp| {
+            let (j, t) = (jt / taps, jt % taps);
+            match g.in_map[cp] {
+                Some(ci) if jj < g.cb => params[g.conv_of(j)].weight[(jj * g.cin + ci) * taps + t],
+                _ => 0.0,
+            }
+        });
+        let mut dx = vec![0f32; p_count * s * s * g.cin_s + TAIL * g.cin_s];
+        dx[..p_count * s * s * g.cin_s]
+            .par_chunks_mut(s * s * g.cin_s)
+            .enumerate()
+            .for_each(|(i, dst)| {
+                let offsets: Vec<usize> = (0..g.nb * taps)
+                    .map(|jt| {
+                        let (j, t) = (jt / taps, jt % taps);
+                        let (oy, ox) = g.shift(j, t);
+                        (j * glen + i * gs + 2 * m + (2 * m - oy) * s - ox) * gst
+                    })
+                    .collect();
+                igemm(tier, s * s, gbuf.lhs(), gst, &offsets, &wt, dst, g.cin_s);
+            });
+        dx
+    }
+}
+
+/// Zero pixels after every buffer (covers reads past the last patch).
+const TAIL: usize = 512;
+
+/// Blocks with at most this many input channels take the direct weight-gradient loop.
+const SMALL_CIN: usize = 4;
+
+/// `d[c * lp + p] = conv(src[p * cs + c])`: one patch's pixel-major activation, channel-major.
+fn transpose_patch<T: Copy>(
+    src: &[f32],
+    cs: usize,
+    d: &mut [T],
+    lp: usize,
+    conv: impl Fn(f32) -> T,
+) {
+    for (p, px) in src.chunks_exact(cs).enumerate() {
+        for (c, &v) in px.iter().enumerate() {
+            d[c * lp + p] = conv(v);
+        }
+    }
+}
+
+crate::simd::multiversion! {
+    /// One patch's weight gradient of a block with few input channels: `acc[(t cin + c) cb + j]
+    /// += x[(y s + x + shift_t) cs + c] * dz[(y so + x) dz_stride + j]`, with `dims` = `[s, so,
+    /// cin, cs, dz_stride, cb]`. Compiled for the widest SIMD the CPU has.
+    fn dw_small_patch, dw_small_patch_at(acc: &mut [f32], x: &[f32], dz: &[f32], shifts: &[usize], dims: [usize; 6]) {
+        let [s, so, cin, cs, dz_stride, cb] = dims;
+        for y in 0..so {
+            for xx in 0..so {
+                let dzp = &dz[(y * so + xx) * dz_stride..][..cb];
+                let base = y * s + xx;
+                for (t, &sh) in shifts.iter().enumerate() {
+                    let xp = &x[(base + sh) * cs..][..cin];
+                    for (c, &xv) in xp.iter().enumerate() {
+                        let a = &mut acc[(t * cin + c) * cb..][..cb];
+                        for (av, &d) in a.iter_mut().zip(dzp) {
+                            *av += xv * d;
+                        }
+                    }
+                }
+            }
+        }
+    }
+}
+
+fn geometry(net: &SdcNetConfig) -> Vec<Geo> {
+    let mut s = net.receptive_field();
+    let mut prev: Option<(usize, usize, usize)> = None;
+    let mut cin_s = matmul::K_ALIGN;
+    net.blocks
+        .iter()
+        .map(|c| {
+            let (k, cb) = (c.kernel_size, c.branch_channels);
+            let m = c.margin();
+            let cbp = round_up(cb, matmul::N_ALIGN);
+            let nb = c.dilations.len();
+            let out_s = round_up(nb * cbp, matmul::K_ALIGN);
+            let in_map: Vec<Option<usize>> = match prev {
+                None => (0..cin_s).map(|i| (i < 3).then_some(i)).collect(),
+                Some((pnb, pcb, pcbp)) => (0..cin_s)
+                    .map(|i| {
+                        let (j, cc) = (i / pcbp, i % pcbp);
+                        (j < pnb && cc < pcb).then_some(j * pcb + cc)
+                    })
+                    .collect(),
+            };
+            let g = Geo {
+                k,
+                dil: c.dilations.clone(),
+                m,
+                s_in: s,
+                s_out: s - 2 * m,
+                cb,
+                cbp,
+                nb,
+                cin: c.in_channels,
+                cin_s,
+                out_s,
+                in_map,
+                shared: c.share_weights,
+                activation: c.activation,
+            };
+            s -= 2 * m;
+            prev = Some((nb, cb, cbp));
+            cin_s = out_s;
+            g
+        })
+        .collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::nn::SdcBlockConfig;
+    use crate::train::Trainer;
+    use burn::tensor::{Tensor, TensorData};
+
+    fn rnd(i: usize) -> f32 {
+        let mut x = (i as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15) ^ 0x1234_5678;
+        x ^= x >> 31;
+        x = x.wrapping_mul(0xBF58_476D_1CE4_E5B9);
+        x ^= x >> 29;
+        (x >> 40) as f32 / (1u64 << 23) as f32 - 1.0
+    }
+
+    /// A small SDC-shaped net: 5x5 and 3x3 kernels, dilations, unpadded and padded widths.
+    fn net() -> SdcNetConfig {
+        SdcNetConfig::new(
+            "test".into(),
+            vec![
+                SdcBlockConfig::new(3, 8, 5, vec![1, 2]),
+                SdcBlockConfig::new(16, 10, 3, vec![1, 2, 3]),
+                SdcBlockConfig::new(30, 6, 3, vec![1, 2]).with_share_weights(true),
+            ],
+        )
+    }
+
+    fn batch(config: &SdcNetConfig, n: usize) -> Vec<PatchTriplet> {
+        let rf = config.receptive_field();
+        let patch = |seed: usize| {
+            (0..3 * rf * rf)
+                .map(|i| rnd(seed * 100_000 + i))
+                .collect::<Vec<f32>>()
+        };
+        (0..n)
+            .map(|i| PatchTriplet {
+                reference: patch(3 * i),
+                positive: patch(3 * i + 1),
+                negative: patch(3 * i + 2),
+            })
+            .collect()
+    }
+
+    /// burn autodiff's gradients of the same loss, per block and conv.
+    fn burn_grads(net: &SdcNet, config: &TrainConfig, batch: &[PatchTriplet]) -> (f32, Grads) {
+        let device = crate::nn::default_device().autodiff();
+        let rf = config.net.receptive_field();
+        let n = batch.len();
+        let mut data = Vec::new();
+        for part in 0..3 {
+            for t in batch {
+                data.extend_from_slice(match part {
+                    0 => &t.reference,
+                    1 => &t.positive,
+                    _ => &t.negative,
+                });
+            }
+        }
+        let fast = FastTrainer::from_net(net, config.clone(), Precision::Fp32).expect("fp32");
+        let net = fast.to_net(&device);
+        let x = Tensor::<4>::from_data(TensorData::new(data, [3 * n, 3, rf, rf]), &device);
+        let f = net.forward(x).flatten::<2>(1, 3);
+        let d = f.dims()[1];
+        let r = f.clone().slice([0..n, 0..d]);
+        let p = f.clone().slice([n..2 * n, 0..d]);
+        let q = f.slice([2 * n..3 * n, 0..d]);
+        let dp = (r.clone() - p).powi_scalar(2).sum_dim(1).flatten::<1>(0, 1);
+        let dn = (r - q).powi_scalar(2).sum_dim(1).flatten::<1>(0, 1);
+        let loss = (burn::tensor::activation::relu(dp.sub_scalar(config.tau))
+            + burn::tensor::activation::relu(dn.neg().add_scalar(config.margin + config.tau)))
+        .mean();
+        let value = to_vec(loss.clone())[0];
+        let g = loss.backward();
+        let grads = net
+            .blocks
+            .iter()
+            .map(|b| {
+                b.convs
+                    .iter()
+                    .map(|c| ConvParams {
+                        weight: to_vec(c.weight.val().grad(&g).expect("weight grad").flatten(0, 3)),
+                        bias: c.bias.as_ref().map_or_else(Vec::new, |b| {
+                            to_vec(b.val().grad(&g).expect("bias grad"))
+                        }),
+                    })
+                    .collect()
+            })
+            .collect();
+        (value, grads)
+    }
+
+    fn compare(a: &Grads, b: &Grads, check: impl Fn(&str, &[f32], &[f32])) {
+        for (bi, (ba, bb)) in a.iter().zip(b).enumerate() {
+            for (ci, (ca, cb)) in ba.iter().zip(bb).enumerate() {
+                check(
+                    &format!("block {bi} conv {ci} weight"),
+                    &ca.weight,
+                    &cb.weight,
+                );
+                check(&format!("block {bi} conv {ci} bias"), &ca.bias, &cb.bias);
+            }
+        }
+    }
+
+    #[test]
+    fn gradients_match_burn_autodiff() -> Result<(), NnError> {
+        let config = net();
+        let mut tc = TrainConfig::new(config.clone(), 100);
+        tc.batch = 5;
+        let device = crate::nn::default_device();
+        let burn_net = config.init_seeded(&device, 11);
+        let data = batch(&config, 5);
+        let (want_loss, want) = burn_grads(&burn_net, &tc, &data);
+        let fp32 = FastTrainer::from_net(&burn_net, tc.clone(), Precision::Fp32)?;
+        let (loss, got) = fp32.gradients(&data);
+        assert!(
+            (loss - want_loss).abs() <= 1e-5 * (1.0 + want_loss.abs()),
+            "loss {loss} vs {want_loss}"
+        );
+        compare(&got, &want, |name, g, w| {
+            let scale = w.iter().map(|v| v.abs()).fold(0.0, f32::max).max(1e-12);
+            let err = g
+                .iter()
+                .zip(w)
+                .map(|(a, b)| (a - b).abs())
+                .fold(0.0, f32::max)
+                / scale;
+            assert!(err <= 1e-4, "fp32 {name}: relative error {err}");
+        });
+        if let Ok(tier) = Precision::Bf16.tier() {
+            let bf16 = FastTrainer::from_net(&burn_net, tc, Precision::Bf16)?;
+            assert_eq!(bf16.tier(), tier);
+            let (_, got) = bf16.gradients(&data);
+            compare(&got, &want, |name, g, w| {
+                let dot: f64 = g
+                    .iter()
+                    .zip(w)
+                    .map(|(a, b)| f64::from(*a) * f64::from(*b))
+                    .sum();
+                let na: f64 = g.iter().map(|a| f64::from(*a).powi(2)).sum::<f64>().sqrt();
+                let nb: f64 = w.iter().map(|a| f64::from(*a).powi(2)).sum::<f64>().sqrt();
+                let cos = dot / (na * nb).max(1e-30);
+                assert!(cos >= 0.999, "bf16 ({tier}) {name}: cosine {cos}");
+            });
+        } else {
+            eprintln!("SKIP bf16 gradients: no bf16 unit on this CPU");
+        }
+        Ok(())
+    }
+
+    #[test]
+    fn tiny_trains_like_burn_over_200_steps() -> Result<(), NnError> {
+        // Same seed, same data: both lower the loss and end close to each other.
+        let config = SdcNetConfig::tiny();
+        let mut tc = TrainConfig::new(config.clone(), 200);
+        tc.batch = 8;
+        tc.seed = 5;
+        // Positives: the reference with noise; negatives: half the reference, half another
+        // patch (an untrained net maps them close, so the margin term is active).
+        let batches: Vec<Vec<PatchTriplet>> = (0..4)
+            .map(|b| {
+                let mut v = batch(&config, 8);
+                for (i, t) in v.iter_mut().enumerate() {
+                    let noise = |k: usize, salt: usize| rnd(b * 7919 + i * 131 + k * 3 + salt);
+                    t.positive = t
+                        .reference
+                        .iter()
+                        .enumerate()
+                        .map(|(k, &x)| x + 0.3 * noise(k, 1))
+                        .collect();
+                    t.negative = t
+                        .reference
+                        .iter()
+                        .zip(&t.negative)
+                        .map(|(&x, &o)| 0.6 * x + 0.6 * o)
+                        .collect();
+                }
+                v
+            })
+            .collect();
+        let mut burn = Trainer::new(tc.clone(), &crate::nn::default_device())?;
+        let precision = Precision::default_for_cpu();
+        let mut fast = FastTrainer::from_net(&burn.inference_net(), tc, precision)?;
+        let (mut first_b, mut first_f, mut last_b, mut last_f) = (0.0, 0.0, 0.0, 0.0);
+        let steps = 200;
+        for s in 0..steps {
+            let b = &batches[s % batches.len()];
+            let (lb, lf) = (burn.train_step(b), fast.train_step(b));
+            if s < 4 {
+                first_b += lb / 4.0;
+                first_f += lf / 4.0;
+            }
+            if s >= steps - 4 {
+                last_b += lb / 4.0;
+                last_f += lf / 4.0;
+            }
+        }
+        eprintln!("200 Tiny steps: burn {first_b:.4} -> {last_b:.4}, fast ({}) {first_f:.4} -> {last_f:.4}", fast.tier());
+        assert!(
+            (first_b - first_f).abs() < 1e-3,
+            "same start: {first_b} vs {first_f}"
+        );
+        assert!(
+            last_b < 0.5 * first_b && last_f < 0.5 * first_f,
+            "both learn"
+        );
+        assert!(
+            (last_b - last_f).abs() <= 0.05 + 0.25 * last_b.max(last_f),
+            "end: burn {last_b} fast {last_f}"
+        );
+        Ok(())
+    }
+}
