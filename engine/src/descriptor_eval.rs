@@ -450,6 +450,16 @@ pub fn evaluate_descriptors(
             crate::triplets::sample_triplets(s, &c)
         })
         .collect();
+    if sampled.iter().all(Vec::is_empty) {
+        // Accuracy 0 / AUC 0.5 of an empty set would look like a (terrible) measurement.
+        return Err(crate::descriptor::DescriptorError::NoTriplets {
+            scenes: scenes
+                .iter()
+                .map(|s| s.name.as_str())
+                .collect::<Vec<_>>()
+                .join(", "),
+        });
+    }
     let mut out = Vec::new();
     for d in descriptors {
         let mut acc = Accumulator::new(config);

@@ -166,14 +166,20 @@ pub fn default_max_disp(scene: &Scene) -> usize {
         return n.min(scene.width().saturating_sub(1)).max(1);
     }
     if let Some(gt) = &scene.gt {
+        // Only values a pixel can have (loaded scenes have the others invalidated already);
+        // saturating arithmetic, so no value can wrap the range around.
+        let w = scene.width() as f32;
         let max = gt
             .as_slice()
             .iter()
             .copied()
-            .filter(|v| v.is_finite())
+            .filter(|v| v.is_finite() && *v >= 0.0 && *v < w)
             .fold(0.0f32, f32::max);
         if max > 0.0 {
-            let n = (max.floor() as usize + 1).div_ceil(16) * 16;
+            let n = (max.floor() as usize)
+                .saturating_add(1)
+                .div_ceil(16)
+                .saturating_mul(16);
             return n.min(scene.width().saturating_sub(1)).max(1);
         }
     }

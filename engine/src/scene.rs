@@ -168,6 +168,23 @@ impl Scene {
     }
 }
 
+/// Marks stereo GT values that no pixel of the image can have — negative, at least the image
+/// width, or non-finite — as "no ground truth" (NaN); returns how many were marked. Such values
+/// come from broken or mis-scaled files; evaluating against them would only count impossible
+/// errors.
+pub fn invalidate_impossible_disparities(gt: &mut Image<f32>) -> usize {
+    let w = gt.width() as f32;
+    let mut n = 0;
+    for v in gt.as_mut_slice() {
+        let possible = v.is_finite() && *v >= 0.0 && *v < w;
+        if !v.is_nan() && !possible {
+            *v = f32::NAN;
+            n += 1;
+        }
+    }
+    n
+}
+
 /// Explicit paths for a scene; everything but the two images is optional.
 #[derive(Debug, Clone, Default)]
 pub struct ScenePaths {
@@ -390,13 +407,19 @@ impl Scene {
         };
         let noc = read_mask(&p.noc_mask, p.noc_encoding)?;
         let valid = read_mask(&p.valid_mask, p.valid_encoding)?;
+        let task = task.unwrap_or(Task::Stereo);
+        if task == Task::Stereo {
+            if let Some(g) = &mut gt {
+                invalidate_impossible_disparities(g);
+            }
+        }
         Ok(Scene {
             name: p
                 .first
                 .file_stem()
                 .map(|s| s.to_string_lossy().into_owned())
                 .unwrap_or_else(|| "scene".into()),
-            task: task.unwrap_or(Task::Stereo),
+            task,
             layout: Layout::Explicit,
             first,
             second,

@@ -545,6 +545,37 @@ impl TrainingRun {
                 "no training scene with ground truth".into(),
             ));
         }
+        // Some scene that can be drawn must yield triplets, or sampling could never fill a batch.
+        let weights = &config.scene_weights;
+        let weighted = weights.len() == train_scenes.len()
+            && weights.iter().any(|v| v.is_finite() && *v > 0.0);
+        let productive = train_scenes.iter().enumerate().any(|(i, s)| {
+            (!weighted || (weights[i].is_finite() && weights[i] > 0.0))
+                && !crate::triplets::sample_triplets(
+                    s,
+                    &crate::triplets::TripletConfig {
+                        count: 1,
+                        ..Default::default()
+                    },
+                )
+                .is_empty()
+        });
+        if !productive {
+            return Err(NnError::InvalidConfig(format!(
+                "no training triplet: no ground-truth pixel of {} has a visible correspondence \
+                 inside the image{}",
+                train_scenes
+                    .iter()
+                    .map(|s| s.name.as_str())
+                    .collect::<Vec<_>>()
+                    .join(", "),
+                if weighted {
+                    " (among the scenes with a positive weight)"
+                } else {
+                    ""
+                }
+            )));
+        }
         let net = config.train.net.clone();
         let pad = net.receptive_field() / 2 + 1;
         let train_scenes = train_scenes
@@ -639,7 +670,10 @@ impl TrainingRun {
         let mut rng = crate::imgproc::Rng::new(self.state.rng);
         let need = self.config.chunk_batches * self.config.train.batch;
         let mut chunk = Vec::with_capacity(need);
-        while chunk.len() < need {
+        // Bounded like the sampler (`new` checked that some drawable scene yields triplets).
+        let mut draws = 0usize;
+        while chunk.len() < need && draws < need.saturating_mul(1000) {
+            draws += 1;
             let i = self.pick_scene(&mut rng);
             let t = crate::triplets::sample_triplets(
                 &self.train_scenes[i].0,

@@ -115,7 +115,12 @@ pub fn sample_triplets(scene: &Scene, config: &TripletConfig) -> Vec<Triplet> {
     let (w, h) = gt.size();
     let mut rng = Rng::new(config.seed);
     let mut out = Vec::with_capacity(config.count);
-    while out.len() < config.count {
+    // Bounded: a reference whose every negative falls outside the image is drawn again, but a
+    // scene where that holds for (nearly) all of them must end, with fewer triplets.
+    let max_draws = config.count.saturating_mul(20).saturating_add(1000);
+    let mut draws = 0usize;
+    while out.len() < config.count && draws < max_draws {
+        draws += 1;
         let (x, y) = refs[rng.below(refs.len())];
         let pos = correspondence(scene.task, gt, x, y).expect("candidates have GT");
         let mut neg = None;

@@ -29,6 +29,9 @@ pub enum DescriptorError {
     Image(#[from] ImageError),
     #[error("{descriptor}: {message}")]
     Failed { descriptor: String, message: String },
+    /// An evaluation found no triplet to measure (no metric exists then).
+    #[error("no valid triplet in {scenes}: no ground-truth pixel has a visible correspondence inside the image")]
+    NoTriplets { scenes: String },
 }
 
 /// The distance a descriptor is meant to be compared with.

@@ -44,6 +44,9 @@ pub fn decode_flo(bytes: &[u8], limits: &Limits) -> Result<Image<f32>, FormatErr
     if actual < expected {
         return Err(FormatError::Truncated { expected, actual });
     }
+    if actual > expected {
+        return Err(FormatError::TrailingData { expected, actual });
+    }
     let mut out = Vec::with_capacity(n);
     for (i, b) in bytes[12..12 + n * 4].chunks_exact(4).enumerate() {
         let v = f32::from_le_bytes([b[0], b[1], b[2], b[3]]);
@@ -106,6 +109,26 @@ pub fn write_flo(path: &Path, flow: &Image<f32>, overwrite: bool) -> Result<(), 
 
 #[cfg(test)]
 mod tests {
+    #[test]
+    fn trailing_bytes_are_refused() {
+        let img =
+            crate::image::Image::from_fn(3, 2, 2, |x, y, c| (x + y + c) as f32).expect("size");
+        let mut bytes = super::encode_flo(&img).expect("encode");
+        assert!(super::decode_flo(&bytes, &crate::io::Limits::default()).is_ok());
+        bytes.push(0);
+        let err = super::decode_flo(&bytes, &crate::io::Limits::default()).expect_err("trailing");
+        assert!(
+            matches!(
+                err,
+                crate::io::FormatError::TrailingData {
+                    expected: 48,
+                    actual: 49
+                }
+            ),
+            "{err}"
+        );
+    }
+
     use super::*;
 
     #[test]

@@ -16,6 +16,27 @@ pub struct DecodedImage {
     pub depth: BitDepth,
 }
 
+/// The JPEG decoder fills the rows of a truncated file with guesses and reports success; a
+/// complete file has an end-of-image marker (`FF D9`) after its last start-of-scan (`FF DA`):
+/// entropy-coded data stuffs every `FF` byte, so neither pair can occur inside it, and scanning
+/// from the *last* scan skips EXIF thumbnails, which come before the image's own scans.
+fn check_jpeg_complete(bytes: &[u8]) -> Result<(), FormatError> {
+    let last = |marker: u8| {
+        bytes
+            .windows(2)
+            .rposition(|w| w[0] == 0xFF && w[1] == marker)
+    };
+    match (last(0xDA), last(0xD9)) {
+        (Some(sos), Some(eoi)) if eoi > sos => Ok(()),
+        (None, _) => Err(FormatError::Header(
+            "JPEG has no image data (no start-of-scan marker)".into(),
+        )),
+        _ => Err(FormatError::Codec(
+            "JPEG ends before its end-of-image marker (truncated file)".into(),
+        )),
+    }
+}
+
 /// Decodes with the header checked against `limits` first.
 pub(crate) fn decode_dynamic(bytes: &[u8], limits: &Limits) -> Result<DynamicImage, FormatError> {
     let reader = ImageReader::new(Cursor::new(bytes))
@@ -25,6 +46,9 @@ pub(crate) fn decode_dynamic(bytes: &[u8], limits: &Limits) -> Result<DynamicIma
         return Err(FormatError::Header(
             "not a PNG, JPEG or PPM/PGM image".into(),
         ));
+    }
+    if reader.format() == Some(image::ImageFormat::Jpeg) {
+        check_jpeg_complete(bytes)?;
     }
     let mut decoder = reader
         .into_decoder()
@@ -94,6 +118,26 @@ pub fn read_image(path: &Path, limits: &Limits) -> Result<DecodedImage, IoError>
     decode_image(&bytes, limits).map_err(|e| IoError::format(path, e))
 }
 
+/// Encodes an 8-bit gray (1 channel) or RGB (3 channels) image as baseline JPEG at `quality`
+/// (1-100).
+pub fn encode_jpeg_u8(img: &Image<u8>, quality: u8) -> Result<Vec<u8>, FormatError> {
+    let color = match img.channels() {
+        1 => image::ExtendedColorType::L8,
+        3 => image::ExtendedColorType::Rgb8,
+        c => return Err(FormatError::Unsupported(format!("{c}-channel JPEG"))),
+    };
+    let mut out = Vec::new();
+    image::codecs::jpeg::JpegEncoder::new_with_quality(&mut out, quality.clamp(1, 100))
+        .encode(
+            img.as_slice(),
+            img.width() as u32,
+            img.height() as u32,
+            color,
+        )
+        .map_err(|e| FormatError::Codec(e.to_string()))?;
+    Ok(out)
+}
+
 /// Encodes an 8-bit gray (1 channel) or RGB (3 channels) image as PNG.
 pub fn encode_png_u8(img: &Image<u8>) -> Result<Vec<u8>, FormatError> {
     let color = match img.channels() {
@@ -143,6 +187,26 @@ fn encode_png_bytes(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    fn jpeg(w: usize, h: usize) -> Vec<u8> {
+        let rgb: Vec<u8> = (0..w * h * 3).map(|i| ((i * 37) % 251) as u8).collect();
+        encode_jpeg_u8(&Image::from_vec(w, h, 3, rgb).expect("size"), 90).expect("jpeg")
+    }
+
+    #[test]
+    fn truncated_jpeg_is_an_error_and_a_complete_one_decodes() {
+        let full = jpeg(64, 48);
+        let d = decode_image(&full, &Limits::default()).expect("complete JPEG");
+        assert_eq!(d.image.size(), (64, 48));
+        // Bytes after the end-of-image marker do not make it incomplete.
+        let mut padded = full.clone();
+        padded.extend_from_slice(b"trailing");
+        assert!(decode_image(&padded, &Limits::default()).is_ok());
+        for cut in [full.len() / 2, full.len() - 2, full.len() - 1] {
+            let err = decode_image(&full[..cut], &Limits::default()).expect_err("truncated");
+            assert!(err.to_string().contains("truncated"), "cut {cut}: {err}");
+        }
+    }
 
     #[test]
     fn png_round_trip_gray_and_rgb() -> Result<(), Box<dyn std::error::Error>> {

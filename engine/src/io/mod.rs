@@ -124,6 +124,10 @@ pub enum FormatError {
     /// The file ends before the data its header announces.
     #[error("truncated: header announces {expected} bytes of data, file has {actual}")]
     Truncated { expected: u64, actual: u64 },
+    /// The file holds more bytes than its header announces (a wrong header, or a wrong
+    /// offset: reading on would give silently wrong values).
+    #[error("trailing data: header announces {expected} bytes of data, file has {actual}")]
+    TrailingData { expected: u64, actual: u64 },
     /// Header values exceed [`Limits`].
     #[error("image {width}x{height} refused: {reason}")]
     TooLarge {

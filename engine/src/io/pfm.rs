@@ -3,7 +3,8 @@
 //! Header `Pf` (1 channel) or `PF` (3 channels), then `W H`, then the scale (negative means
 //! little-endian), each followed by one whitespace byte, then `f32` rows **bottom to top**.
 //! `inf` (and NaN) mark pixels without ground truth; we decode them as NaN and write them as
-//! `inf`, as Middlebury does.
+//! `inf`, as Middlebury does. The data must have exactly the size the header announces (a
+//! `\r\n` after the scale is accepted when it does); fewer or more bytes are errors.
 
 use std::path::Path;
 
@@ -75,9 +76,22 @@ pub fn decode_pfm(bytes: &[u8], limits: &Limits) -> Result<Image<f32>, FormatErr
     let little = scale < 0.0;
     let n = width * height * channels;
     let expected = (n as u64) * 4;
+    let mut data_start = data_start;
+    // A Windows line end (`\r\n`) after the scale: the data starts after the `\n`. The header
+    // grammar allows one whitespace byte there, so this is accepted only when the size then
+    // matches exactly.
+    if bytes[data_start - 1] == b'\r'
+        && bytes.get(data_start) == Some(&b'\n')
+        && (bytes.len() - data_start - 1) as u64 == expected
+    {
+        data_start += 1;
+    }
     let actual = (bytes.len() - data_start) as u64;
     if actual < expected {
         return Err(FormatError::Truncated { expected, actual });
+    }
+    if actual > expected {
+        return Err(FormatError::TrailingData { expected, actual });
     }
     let data = &bytes[data_start..data_start + n * 4];
     let row_len = width * channels;
@@ -144,6 +158,40 @@ pub fn write_pfm(path: &Path, img: &Image<f32>, overwrite: bool) -> Result<(), I
 
 #[cfg(test)]
 mod tests {
+    #[test]
+    fn crlf_after_the_scale_is_read_at_the_right_offset_and_sizes_must_match() {
+        let limits = crate::io::Limits::default();
+        let img = crate::image::Image::from_fn(3, 2, 1, |x, y, _| (10 * y + x) as f32 + 0.5)
+            .expect("size");
+        let lf = super::encode_pfm(&img, super::Endian::Little).expect("encode");
+        // The same file written with Windows line ends.
+        let text_end = lf.len() - 3 * 2 * 4;
+        let mut crlf = Vec::new();
+        for &b in &lf[..text_end] {
+            if b == b'\n' {
+                crlf.push(b'\r');
+            }
+            crlf.push(b);
+        }
+        crlf.extend_from_slice(&lf[text_end..]);
+        let back = super::decode_pfm(&crlf, &limits).expect("crlf pfm");
+        assert_eq!(back.as_slice(), img.as_slice());
+        // One byte too many or too few is an error, never a shifted read.
+        let mut long = lf.clone();
+        long.push(0);
+        assert!(matches!(
+            super::decode_pfm(&long, &limits),
+            Err(crate::io::FormatError::TrailingData {
+                expected: 24,
+                actual: 25
+            })
+        ));
+        assert!(matches!(
+            super::decode_pfm(&lf[..lf.len() - 1], &limits),
+            Err(crate::io::FormatError::Truncated { .. })
+        ));
+    }
+
     use super::*;
 
     fn sample() -> Image<f32> {

@@ -1,0 +1,210 @@
+//! Regression tests for faults an adversarial probe found (generated inputs): inputs that used
+//! to give silently wrong results or hang must give the right result or a clear error.
+
+use std::path::{Path, PathBuf};
+use std::time::{Duration, Instant};
+
+use sdc_engine::io::image_io::encode_png_u8;
+use sdc_engine::io::pfm::{encode_pfm, Endian};
+use sdc_engine::Image;
+use sdc_tests::{json, sdc, sdc_bin};
+
+/// A textured gray pair (the second shifted by 4 px) and a PFM disparity of `gt_value`
+/// everywhere (`inf`: no ground truth), written into `dir`; returns (left, right, gt).
+fn pair(dir: &Path, gt_value: f32) -> (PathBuf, PathBuf, PathBuf) {
+    let (w, h) = (96, 64);
+    let tex = |x: usize, y: usize| (((x * 37 + y * 91) ^ (x * y)) % 251) as u8;
+    let left = Image::from_fn(w, h, 1, |x, y, _| tex(x, y)).expect("size");
+    let right = Image::from_fn(w, h, 1, |x, y, _| tex(x + 4, y)).expect("size");
+    let gt = Image::filled(w, h, 1, gt_value).expect("size");
+    let paths = (dir.join("l.png"), dir.join("r.png"), dir.join("gt.pfm"));
+    std::fs::write(&paths.0, encode_png_u8(&left).expect("png")).expect("write");
+    std::fs::write(&paths.1, encode_png_u8(&right).expect("png")).expect("write");
+    std::fs::write(&paths.2, encode_pfm(&gt, Endian::Little).expect("pfm")).expect("write");
+    paths
+}
+
+fn s(p: &Path) -> String {
+    p.display().to_string()
+}
+
+#[test]
+fn triplets_without_a_valid_triplet_is_an_error_not_a_metric() {
+    let dir = tempfile::tempdir().expect("temp dir");
+    let (l, r, gt) = pair(dir.path(), f32::INFINITY);
+    let run = sdc([
+        "triplets",
+        "--left",
+        &s(&l),
+        "--right",
+        &s(&r),
+        "--gt",
+        &s(&gt),
+        "--descriptors",
+        "census",
+        "--json",
+    ]);
+    assert!(!run.ok, "must fail: {}", run.stdout);
+    assert!(
+        run.stdout.trim().is_empty(),
+        "no metrics printed: {}",
+        run.stdout
+    );
+    assert!(run.stderr.contains("no valid triplet"), "{}", run.stderr);
+    assert_eq!(run.stderr.trim().lines().count(), 1, "{}", run.stderr);
+}
+
+#[test]
+fn train_without_a_valid_gt_pixel_stops_with_an_error() {
+    let dir = tempfile::tempdir().expect("temp dir");
+    let data = dir.path().join("data");
+    let scene = data.join("allinf");
+    std::fs::create_dir_all(&scene).expect("mkdir");
+    pair(&scene, f32::INFINITY);
+    std::fs::write(
+        scene.join("scene.toml"),
+        "task = \"stereo\"\nfirst = \"l.png\"\nsecond = \"r.png\"\ngt = \"gt.pfm\"\n",
+    )
+    .expect("toml");
+    // Spawned with a deadline: this used to spin forever at 100 % CPU.
+    let mut child = std::process::Command::new(sdc_bin())
+        .args([
+            "train",
+            "--preset",
+            "tiny",
+            "--data",
+            &s(&data),
+            "--steps",
+            "2",
+            "--out",
+            &s(&dir.path().join("out")),
+        ])
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .expect("spawn sdc");
+    let start = Instant::now();
+    let status = loop {
+        if let Some(st) = child.try_wait().expect("wait") {
+            break st;
+        }
+        if start.elapsed() > Duration::from_secs(120) {
+            let _ = child.kill();
+            panic!("sdc train did not stop within 120 s");
+        }
+        std::thread::sleep(Duration::from_millis(100));
+    };
+    let out = child.wait_with_output().expect("output");
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(!status.success());
+    assert!(
+        stderr.contains("no training triplet") && stderr.contains("allinf"),
+        "{stderr}"
+    );
+}
+
+#[test]
+fn pfm_with_windows_line_ends_reads_right_and_trailing_bytes_are_refused() {
+    let dir = tempfile::tempdir().expect("temp dir");
+    let (l, r, gt) = pair(dir.path(), 4.0);
+    let eval = |gt: &Path| {
+        sdc([
+            "eval",
+            "--left",
+            &s(&l),
+            "--right",
+            &s(&r),
+            "--gt",
+            &s(gt),
+            "--json",
+        ])
+    };
+    let want = json(&eval(&gt));
+    // The same PFM with `\r\n` line ends in its header.
+    let bytes = std::fs::read(&gt).expect("read");
+    let data_len = 96 * 64 * 4;
+    let (head, data) = bytes.split_at(bytes.len() - data_len);
+    let mut crlf: Vec<u8> = Vec::new();
+    for &b in head {
+        if b == b'\n' {
+            crlf.push(b'\r');
+        }
+        crlf.push(b);
+    }
+    crlf.extend_from_slice(data);
+    let gt_crlf = dir.path().join("gt_crlf.pfm");
+    std::fs::write(&gt_crlf, &crlf).expect("write");
+    let got = json(&eval(&gt_crlf));
+    for key in ["epe", "bad3", "bad3_all", "density"] {
+        assert_eq!(got[key], want[key], "{key}");
+    }
+    // One byte more than the header announces: an error naming the file, no metrics.
+    let mut long = bytes.clone();
+    long.push(0);
+    let gt_long = dir.path().join("gt_long.pfm");
+    std::fs::write(&gt_long, &long).expect("write");
+    let run = eval(&gt_long);
+    assert!(!run.ok);
+    assert!(
+        run.stderr.contains("gt_long.pfm") && run.stderr.contains("trailing data"),
+        "{}",
+        run.stderr
+    );
+}
+
+#[test]
+fn impossible_gt_disparities_are_no_ground_truth_and_keep_the_default_range() {
+    let dir = tempfile::tempdir().expect("temp dir");
+    let (l, r, gt) = pair(dir.path(), 4.0);
+    // One pixel at 1e20, one negative, one at the image width: none is a disparity a pixel of
+    // a 96-px-wide image can have.
+    let mut g = Image::filled(96, 64, 1, 4.0f32).expect("size");
+    for (i, v) in [(5usize, 1e20f32), (6, -2.0), (7, 96.0)] {
+        g.as_mut_slice()[i] = v;
+    }
+    let odd = dir.path().join("gt_odd.pfm");
+    std::fs::write(&odd, encode_pfm(&g, Endian::Little).expect("pfm")).expect("write");
+    let eval = |gt: &Path| {
+        json(&sdc([
+            "eval",
+            "--left",
+            &s(&l),
+            "--right",
+            &s(&r),
+            "--gt",
+            &s(gt),
+            "--json",
+        ]))
+    };
+    let (clean, got) = (eval(&gt), eval(&odd));
+    // GT max 4: the range is the next multiple of 16, not wrapped around to 1.
+    assert_eq!(got["max_disp"], 16, "{got}");
+    assert_eq!(got["max_disp"], clean["max_disp"]);
+    let n = |v: &serde_json::Value| v["evaluated_pixels"].as_u64().expect("count");
+    assert_eq!(
+        n(&got) + 3,
+        n(&clean),
+        "the three impossible values are not evaluated"
+    );
+}
+
+#[test]
+fn truncated_jpeg_input_is_an_error_naming_the_file() {
+    let dir = tempfile::tempdir().expect("temp dir");
+    let (w, h) = (96u32, 64u32);
+    let rgb: Vec<u8> = (0..w * h * 3).map(|i| ((i * 37) % 251) as u8).collect();
+    let img = Image::from_vec(w as usize, h as usize, 3, rgb).expect("size");
+    // A complete PNG left image and the right one as a JPEG cut at half its length.
+    let left = dir.path().join("l.png");
+    std::fs::write(&left, encode_png_u8(&img).expect("png")).expect("write");
+    let jpeg = sdc_engine::io::image_io::encode_jpeg_u8(&img, 90).expect("jpeg");
+    let right = dir.path().join("r_cut.jpg");
+    std::fs::write(&right, &jpeg[..jpeg.len() / 2]).expect("write");
+    let run = sdc(["eval", "--left", &s(&left), "--right", &s(&right), "--json"]);
+    assert!(!run.ok, "{}", run.stdout);
+    assert!(
+        run.stderr.contains("r_cut.jpg") && run.stderr.contains("truncated"),
+        "{}",
+        run.stderr
+    );
+}
