@@ -56,8 +56,26 @@ pub struct Bf16Sdc {
     tier: Tier,
 }
 
-fn round_up(x: usize, a: usize) -> usize {
+pub(super) fn round_up(x: usize, a: usize) -> usize {
     x.div_ceil(a) * a
+}
+
+/// The real input channel of each of a block's `stride` padded input indices (`None`:
+/// padding), given the previous block's `(branches, channels per branch, padded per branch)`
+/// (`None`: the network input, 3 channels).
+pub(super) fn padded_channel_map(
+    prev: Option<(usize, usize, usize)>,
+    stride: usize,
+) -> Vec<Option<usize>> {
+    match prev {
+        None => (0..stride).map(|i| (i < 3).then_some(i)).collect(),
+        Some((pnb, pcb, pcbp)) => (0..stride)
+            .map(|i| {
+                let (j, cc) = (i / pcbp, i % pcbp);
+                (j < pnb && cc < pcb).then_some(j * pcb + cc)
+            })
+            .collect(),
+    }
 }
 
 impl Bf16Sdc {
@@ -77,16 +95,7 @@ impl Bf16Sdc {
             let cbp = round_up(cb, N_ALIGN);
             let nb = c.dilations.len();
             let out_stride = round_up(nb * cbp, K_ALIGN);
-            // Real input channel of each padded input index (None: padding).
-            let in_map: Vec<Option<usize>> = match prev {
-                None => (0..in_stride).map(|i| (i < 3).then_some(i)).collect(),
-                Some((pnb, pcb, pcbp)) => (0..in_stride)
-                    .map(|i| {
-                        let (j, cc) = (i / pcbp, i % pcbp);
-                        (j < pnb && cc < pcb).then_some(j * pcb + cc)
-                    })
-                    .collect(),
-            };
+            let in_map = padded_channel_map(prev, in_stride);
             let weights = b
                 .convs
                 .iter()

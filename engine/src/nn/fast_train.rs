@@ -29,9 +29,7 @@ use super::NnError;
 use crate::matmul::{self, conv_gemm_bf16, gemm_f32, to_bf16, PackedWeights, Precision, Tier};
 use crate::train::{PatchTriplet, TrainConfig};
 
-fn round_up(x: usize, a: usize) -> usize {
-    x.div_ceil(a) * a
-}
+use super::bf16::round_up;
 
 /// Weights of one implicit GEMM in the tier's format.
 #[derive(Debug)]
@@ -665,36 +663,11 @@ impl FastTrainer {
             let lp = round_up(s * s + 2 * m + matmul::K_ALIGN, matmul::K_ALIGN);
             let patch_len = rows * lp;
             let npx = s * s;
+            let shape = [g.cin_s, npx, p_count, lp, patch_len];
             let xt = if tier.is_bf16() {
-                let mut v = vec![0u16; p_count * patch_len + TAIL];
-                v[..p_count * patch_len]
-                    .par_chunks_mut(patch_len)
-                    .enumerate()
-                    .for_each(|(i, d)| {
-                        transpose_patch(
-                            &x[i * npx * g.cin_s..(i + 1) * npx * g.cin_s],
-                            g.cin_s,
-                            d,
-                            lp,
-                            to_bf16,
-                        );
-                    });
-                Buf::Bf16(v)
+                Buf::Bf16(transpose_patches(x, shape, to_bf16))
             } else {
-                let mut v = vec![0f32; p_count * patch_len + TAIL];
-                v[..p_count * patch_len]
-                    .par_chunks_mut(patch_len)
-                    .enumerate()
-                    .for_each(|(i, d)| {
-                        transpose_patch(
-                            &x[i * npx * g.cin_s..(i + 1) * npx * g.cin_s],
-                            g.cin_s,
-                            d,
-                            lp,
-                            |v| v,
-                        );
-                    });
-                Buf::F32(v)
+                Buf::F32(transpose_patches(x, shape, |v| v))
             };
             let kw = so * s;
             // Patch by patch (its X^T block stays in cache for all taps), each worker summing
@@ -828,6 +801,24 @@ fn transpose_patch<T: Copy>(
     }
 }
 
+/// Every patch of a pixel-major stack, channel-major ([`transpose_patch`]); `shape` = `[cs,
+/// pixels per patch, patches, row length lp, patch length]`, plus a zero tail.
+fn transpose_patches<T: Copy + Default + Send>(
+    x: &[f32],
+    shape: [usize; 5],
+    conv: impl Fn(f32) -> T + Sync,
+) -> Vec<T> {
+    let [cs, npx, count, lp, patch_len] = shape;
+    let mut v = vec![T::default(); count * patch_len + TAIL];
+    v[..count * patch_len]
+        .par_chunks_mut(patch_len)
+        .enumerate()
+        .for_each(|(i, d)| {
+            transpose_patch(&x[i * npx * cs..(i + 1) * npx * cs], cs, d, lp, &conv);
+        });
+    v
+}
+
 crate::simd::multiversion! {
     /// One patch's weight gradient of a block with few input channels: `acc[(t cin + c) cb + j]
     /// += x[(y s + x + shift_t) cs + c] * dz[(y so + x) dz_stride + j]`, with `dims` = `[s, so,
@@ -864,15 +855,7 @@ fn geometry(net: &SdcNetConfig) -> Vec<Geo> {
             let cbp = round_up(cb, matmul::N_ALIGN);
             let nb = c.dilations.len();
             let out_s = round_up(nb * cbp, matmul::K_ALIGN);
-            let in_map: Vec<Option<usize>> = match prev {
-                None => (0..cin_s).map(|i| (i < 3).then_some(i)).collect(),
-                Some((pnb, pcb, pcbp)) => (0..cin_s)
-                    .map(|i| {
-                        let (j, cc) = (i / pcbp, i % pcbp);
-                        (j < pnb && cc < pcb).then_some(j * pcb + cc)
-                    })
-                    .collect(),
-            };
+            let in_map = super::bf16::padded_channel_map(prev, cin_s);
             let g = Geo {
                 k,
                 dil: c.dilations.clone(),
