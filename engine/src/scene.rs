@@ -348,6 +348,23 @@ pub fn read_ground_truth(
         Some(f) => f,
         None => detect_gt_format_in(path, &bytes, scale)?,
     };
+    // An explicit scale that the format does not use would be silently dropped: refuse it.
+    if let (Some(s), false) = (scale, matches!(format, GtFormat::Scaled(_))) {
+        return Err(SceneError::GroundTruth {
+            path: path.to_path_buf(),
+            message: format!(
+                "a ground-truth scale ({s}, --gt-scale / gt_scale) applies to 8-bit scaled \
+                 disparity files only; this file is {} and carries its own scale",
+                match format {
+                    GtFormat::Pfm => "a float PFM",
+                    GtFormat::Flo => "a .flo flow field",
+                    GtFormat::KittiDisparity => "a 16-bit KITTI disparity PNG (value / 256)",
+                    GtFormat::KittiFlow => "a 16-bit KITTI flow PNG",
+                    GtFormat::Scaled(_) => "scaled",
+                }
+            ),
+        });
+    }
     let img = decode_ground_truth(&bytes, format, limits).map_err(|e| IoError::format(path, e))?;
     Ok((img, format))
 }

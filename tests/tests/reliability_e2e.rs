@@ -208,3 +208,54 @@ fn truncated_jpeg_input_is_an_error_naming_the_file() {
         run.stderr
     );
 }
+
+#[test]
+fn a_gt_scale_the_file_does_not_use_is_an_error() {
+    let dir = tempfile::tempdir().expect("temp dir");
+    let (l, r, gt) = pair(dir.path(), 4.0);
+    // A 16-bit KITTI disparity PNG (value / 256) and a PFM both carry their own scale.
+    let kitti = dir.path().join("disp_kitti.png");
+    let d = Image::filled(96, 64, 1, 4u16 * 256).expect("size");
+    std::fs::write(
+        &kitti,
+        sdc_engine::io::image_io::encode_png_u16(&d).expect("png16"),
+    )
+    .expect("write");
+    for file in [&kitti, &gt] {
+        let run = sdc([
+            "eval",
+            "--left",
+            &s(&l),
+            "--right",
+            &s(&r),
+            "--gt",
+            &s(file),
+            "--gt-scale",
+            "4",
+            "--json",
+        ]);
+        let name = file
+            .file_name()
+            .expect("name")
+            .to_string_lossy()
+            .into_owned();
+        assert!(!run.ok, "{name}: {}", run.stdout);
+        assert!(
+            run.stderr.contains(&name) && run.stderr.contains("scale"),
+            "{}",
+            run.stderr
+        );
+        // Without the flag the same file evaluates.
+        let ok = sdc([
+            "eval",
+            "--left",
+            &s(&l),
+            "--right",
+            &s(&r),
+            "--gt",
+            &s(file),
+            "--json",
+        ]);
+        assert!(ok.ok, "{}", ok.stderr);
+    }
+}
