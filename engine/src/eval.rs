@@ -255,6 +255,15 @@ pub fn match_stereo(
     matcher: StereoMatcher,
     max_disp: usize,
 ) -> Result<Image<f32>, EvalError> {
+    // One range rule for every matcher, checked before any of them allocates.
+    let w = left.width();
+    if max_disp >= w {
+        return Err(MatchError::InvalidParameter {
+            name: "max_disp",
+            message: format!("{max_disp} must be below the image width {w}"),
+        }
+        .into());
+    }
     Ok(match matcher {
         StereoMatcher::Wta => {
             wta_stereo(left, right, &WtaConfig::default().with_max_disp(max_disp))?

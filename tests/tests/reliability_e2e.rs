@@ -259,3 +259,53 @@ fn a_gt_scale_the_file_does_not_use_is_an_error() {
         assert!(ok.ok, "{}", ok.stderr);
     }
 }
+
+#[test]
+fn every_matcher_refuses_a_range_beyond_the_image_alike() {
+    let dir = tempfile::tempdir().expect("temp dir");
+    let (l, r, gt) = pair(dir.path(), 4.0);
+    let mut messages = Vec::new();
+    for matcher in ["wta", "sgm", "elas"] {
+        let run = sdc([
+            "eval",
+            "--left",
+            &s(&l),
+            "--right",
+            &s(&r),
+            "--gt",
+            &s(&gt),
+            "--matcher",
+            matcher,
+            "--max-disp",
+            "100000",
+            "--json",
+        ]);
+        assert!(
+            !run.ok,
+            "{matcher} accepted --max-disp 100000: {}",
+            run.stdout
+        );
+        assert!(
+            run.stderr.contains("must be below the image width 96"),
+            "{}",
+            run.stderr
+        );
+        messages.push(run.stderr);
+    }
+    // In range, ELAS reports the range it was given.
+    let v = json(&sdc([
+        "eval",
+        "--left",
+        &s(&l),
+        "--right",
+        &s(&r),
+        "--gt",
+        &s(&gt),
+        "--matcher",
+        "elas",
+        "--max-disp",
+        "40",
+        "--json",
+    ]));
+    assert_eq!(v["max_disp"], 40);
+}

@@ -553,6 +553,13 @@ pub fn elas_stereo(
         ));
     }
     let (w, h) = (left.width(), left.height());
+    if config.disp_max >= w {
+        // The same rule as WTA and SGM: no silent clamping, the range asked for is the range run.
+        return Err(MatchError::InvalidParameter {
+            name: "max_disp",
+            message: format!("{} must be below the image width {w}", config.disp_max),
+        });
+    }
     if config.disp_max < config.disp_min || w < 2 || h < 2 {
         return Err(MatchError::InvalidParameter {
             name: "disp_max",
@@ -562,10 +569,7 @@ pub fn elas_stereo(
             ),
         });
     }
-    let cfg = ElasConfig {
-        disp_max: config.disp_max.min(w - 1),
-        ..*config
-    };
+    let cfg = *config;
     let c = Costs {
         left,
         right,
