@@ -1056,13 +1056,13 @@ fn bench_descriptor(args: &BenchDescriptorArgs) -> Result<()> {
         .map(|c| c.macs_per_pixel());
     let gflop = macs.map(|m| 2.0 * m as f64 * (args.width * args.height) as f64 / 1e9);
     let learned = macs.is_some();
-    let precision = args
-        .descriptor
-        .precision
-        .unwrap_or(match args.descriptor.backend {
-            InferenceBackend::Fast => Precision::default_for_cpu(),
-            InferenceBackend::Burn => Precision::Fp32,
-        });
+    // The same default as the descriptor just built.
+    let precision = DescriptorOptions {
+        backend: args.descriptor.backend,
+        precision: args.descriptor.precision,
+        ..DescriptorOptions::default()
+    }
+    .effective_precision();
     let report = BenchReport {
         descriptor: descriptor.name().to_string(),
         backend: format!("{:?}", args.descriptor.backend).to_lowercase(),

@@ -68,6 +68,17 @@ impl Default for DescriptorOptions {
     }
 }
 
+impl DescriptorOptions {
+    /// The precision a learned descriptor built with these options runs in: the one asked for,
+    /// else bf16 on the fast backend where the CPU has a bf16 unit, else fp32.
+    pub fn effective_precision(&self) -> nn::Precision {
+        self.precision.unwrap_or(match self.backend {
+            InferenceBackend::Fast => nn::Precision::default_for_cpu(),
+            InferenceBackend::Burn => nn::Precision::Fp32,
+        })
+    }
+}
+
 /// Names accepted by [`make_descriptor`].
 pub const DESCRIPTOR_NAMES: &str = "census, brief, sift, daisy, sobel, sdc, tiny";
 
@@ -106,10 +117,7 @@ pub fn make_descriptor(
                     ),
                 },
             };
-            let precision = options.precision.unwrap_or(match options.backend {
-                InferenceBackend::Fast => nn::Precision::default_for_cpu(),
-                InferenceBackend::Burn => nn::Precision::Fp32,
-            });
+            let precision = options.effective_precision();
             let dense = DenseSdc::new(config, net, device)
                 .with_backend(options.backend)
                 .with_tile(options.tile)

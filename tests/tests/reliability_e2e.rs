@@ -28,6 +28,22 @@ fn s(p: &Path) -> String {
     p.display().to_string()
 }
 
+/// `sdc eval` on an explicit pair with GT, plus `extra` arguments, with `--json`.
+fn eval_pair(l: &Path, r: &Path, gt: &Path, extra: &[&str]) -> sdc_tests::Run {
+    let mut a = vec![
+        "eval".to_string(),
+        "--left".into(),
+        s(l),
+        "--right".into(),
+        s(r),
+        "--gt".into(),
+        s(gt),
+    ];
+    a.extend(extra.iter().map(|x| x.to_string()));
+    a.push("--json".into());
+    sdc(a)
+}
+
 #[test]
 fn triplets_without_a_valid_triplet_is_an_error_not_a_metric() {
     let dir = tempfile::tempdir().expect("temp dir");
@@ -107,18 +123,7 @@ fn train_without_a_valid_gt_pixel_stops_with_an_error() {
 fn pfm_with_windows_line_ends_reads_right_and_trailing_bytes_are_refused() {
     let dir = tempfile::tempdir().expect("temp dir");
     let (l, r, gt) = pair(dir.path(), 4.0);
-    let eval = |gt: &Path| {
-        sdc([
-            "eval",
-            "--left",
-            &s(&l),
-            "--right",
-            &s(&r),
-            "--gt",
-            &s(gt),
-            "--json",
-        ])
-    };
+    let eval = |gt: &Path| eval_pair(&l, &r, gt, &[]);
     let want = json(&eval(&gt));
     // The same PFM with `\r\n` line ends in its header.
     let bytes = std::fs::read(&gt).expect("read");
@@ -164,18 +169,7 @@ fn impossible_gt_disparities_are_no_ground_truth_and_keep_the_default_range() {
     }
     let odd = dir.path().join("gt_odd.pfm");
     std::fs::write(&odd, encode_pfm(&g, Endian::Little).expect("pfm")).expect("write");
-    let eval = |gt: &Path| {
-        json(&sdc([
-            "eval",
-            "--left",
-            &s(&l),
-            "--right",
-            &s(&r),
-            "--gt",
-            &s(gt),
-            "--json",
-        ]))
-    };
+    let eval = |gt: &Path| json(&eval_pair(&l, &r, gt, &[]));
     let (clean, got) = (eval(&gt), eval(&odd));
     // GT max 4: the range is the next multiple of 16, not wrapped around to 1.
     assert_eq!(got["max_disp"], 16, "{got}");
@@ -222,18 +216,7 @@ fn a_gt_scale_the_file_does_not_use_is_an_error() {
     )
     .expect("write");
     for file in [&kitti, &gt] {
-        let run = sdc([
-            "eval",
-            "--left",
-            &s(&l),
-            "--right",
-            &s(&r),
-            "--gt",
-            &s(file),
-            "--gt-scale",
-            "4",
-            "--json",
-        ]);
+        let run = eval_pair(&l, &r, file, &["--gt-scale", "4"]);
         let name = file
             .file_name()
             .expect("name")
@@ -246,16 +229,7 @@ fn a_gt_scale_the_file_does_not_use_is_an_error() {
             run.stderr
         );
         // Without the flag the same file evaluates.
-        let ok = sdc([
-            "eval",
-            "--left",
-            &s(&l),
-            "--right",
-            &s(&r),
-            "--gt",
-            &s(file),
-            "--json",
-        ]);
+        let ok = eval_pair(&l, &r, file, &[]);
         assert!(ok.ok, "{}", ok.stderr);
     }
 }
@@ -264,22 +238,8 @@ fn a_gt_scale_the_file_does_not_use_is_an_error() {
 fn every_matcher_refuses_a_range_beyond_the_image_alike() {
     let dir = tempfile::tempdir().expect("temp dir");
     let (l, r, gt) = pair(dir.path(), 4.0);
-    let mut messages = Vec::new();
     for matcher in ["wta", "sgm", "elas"] {
-        let run = sdc([
-            "eval",
-            "--left",
-            &s(&l),
-            "--right",
-            &s(&r),
-            "--gt",
-            &s(&gt),
-            "--matcher",
-            matcher,
-            "--max-disp",
-            "100000",
-            "--json",
-        ]);
+        let run = eval_pair(&l, &r, &gt, &["--matcher", matcher, "--max-disp", "100000"]);
         assert!(
             !run.ok,
             "{matcher} accepted --max-disp 100000: {}",
@@ -290,22 +250,13 @@ fn every_matcher_refuses_a_range_beyond_the_image_alike() {
             "{}",
             run.stderr
         );
-        messages.push(run.stderr);
     }
     // In range, ELAS reports the range it was given.
-    let v = json(&sdc([
-        "eval",
-        "--left",
-        &s(&l),
-        "--right",
-        &s(&r),
-        "--gt",
-        &s(&gt),
-        "--matcher",
-        "elas",
-        "--max-disp",
-        "40",
-        "--json",
-    ]));
+    let v = json(&eval_pair(
+        &l,
+        &r,
+        &gt,
+        &["--matcher", "elas", "--max-disp", "40"],
+    ));
     assert_eq!(v["max_disp"], 40);
 }
