@@ -6,6 +6,11 @@ pixels, seconds), so one run shows ours beside OpenCV's:
   python bench/opencv_stereo.py --data ../shared/data --json
   ./target/release/sdc eval --data ../shared/data --matchers sgm,wta --descriptors census --json
 
+Disparity ranges: `sdc`'s `--max-disp D` is inclusive (0 ..= D, D + 1 disparities); OpenCV's
+numDisparities counts them and must be a multiple of 16. Over a data folder both use the same
+range (sdc's default, D + 1 = the GT maximum + 1 rounded up to 16); `--bench WxHxD` gives OpenCV
+the multiple of 16 at or above D + 1 (exactly D + 1 when that is one).
+
 Layouts read: Middlebury 2001 (im2/im6 + disp2.pgm at scale 8, tsukuba at 16), Middlebury 2003
 (im2/im6 + disp2.png at scale 4), Middlebury 2014 / ETH3D (im0/im1 + disp0*.pfm), KITTI
 (image_0|2, image_1|3, disp_noc*/ or disp_occ*/). Needs opencv-python-headless and numpy;
@@ -114,8 +119,11 @@ def main():
         left = cv2.imread(lp, cv2.IMREAD_GRAYSCALE)
         right = cv2.imread(rp, cv2.IMREAD_GRAYSCALE)
         valid = np.isfinite(gt)
-        max_disp = int((int(np.nanmax(gt)) + 1 + 15) // 16 * 16)
-        sgbm = cv2.StereoSGBM_create(minDisparity=0, numDisparities=max_disp, blockSize=5,
+        # The range of `sdc eval`'s default: `--max-disp` D (inclusive) is the GT maximum
+        # rounded up so that D + 1 is a multiple of 16; OpenCV counts them: numDisparities = D + 1.
+        num_disp = (int(np.nanmax(gt)) + 1 + 15) // 16 * 16
+        max_disp = num_disp - 1
+        sgbm = cv2.StereoSGBM_create(minDisparity=0, numDisparities=num_disp, blockSize=5,
                                      P1=8 * 25, P2=32 * 25, mode=cv2.STEREO_SGBM_MODE_HH)
         t = time.perf_counter()
         raw = sgbm.compute(left, right)

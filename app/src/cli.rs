@@ -23,6 +23,11 @@ pub struct Cli {
     pub command: Option<Command>,
     #[command(flatten)]
     pub gui: GuiArgs,
+    /// Memory budget for everything sized by the input (cost volumes, feature maps), e.g.
+    /// 1500M or 4G. Default: three quarters of the memory available at start. A request over
+    /// it is refused with what would fit (a smaller --max-disp, a downscale).
+    #[arg(long, global = true, value_name = "SIZE", value_parser = sdc_engine::budget::parse_size)]
+    pub memory_budget: Option<u64>,
 }
 
 /// Where a Rerun recording goes.
@@ -164,10 +169,21 @@ pub struct BenchMatcherArgs {
     /// Descriptor whose costs the matcher uses.
     #[arg(long, default_value = "census")]
     pub descriptor: String,
+    /// Width of the synthetic pair (ignored with --left / --right).
     #[arg(long, default_value_t = 1242)]
     pub width: usize,
+    /// Height of the synthetic pair (ignored with --left / --right).
     #[arg(long, default_value_t = 375)]
     pub height: usize,
+    /// A real left image to time instead of the synthetic pair (needs --right).
+    #[arg(long, requires = "right")]
+    pub left: Option<PathBuf>,
+    /// The right image of --left.
+    #[arg(long, requires = "left")]
+    pub right: Option<PathBuf>,
+    /// Largest disparity searched, inclusive: disparities 0 ..= max_disp, i.e. max_disp + 1 of
+    /// them (OpenCV's numDisparities counts them: `bench/opencv_stereo.py --bench WxHxD` uses
+    /// the multiple of 16 at or above D + 1).
     #[arg(long, default_value_t = 128)]
     pub max_disp: usize,
     /// Timed runs (after one warm-up run).
@@ -177,6 +193,14 @@ pub struct BenchMatcherArgs {
     /// the widest this CPU has).
     #[arg(long)]
     pub simd: Option<String>,
+    /// SGM only: force where the costs live, u8, u16 or on_the_fly (default: the fastest plan
+    /// within the memory budget).
+    #[arg(long)]
+    pub sgm_costs: Option<String>,
+    /// SGM only: force the band height of the down pass (default: the whole image when it
+    /// fits the budget).
+    #[arg(long)]
+    pub sgm_band: Option<usize>,
     /// Print one JSON object.
     #[arg(long)]
     pub json: bool,
@@ -344,8 +368,10 @@ pub struct SceneArgs {
 pub struct EvalArgs {
     #[command(flatten)]
     pub source: SceneArgs,
-    /// Largest disparity searched. Default: from the GT (next multiple of 16 above its maximum),
-    /// else the dataset's hint, else 64.
+    /// Largest disparity searched, inclusive (disparities 0 ..= max_disp; OpenCV's
+    /// numDisparities is max_disp + 1). Default: from the GT (its maximum rounded up so that
+    /// the range holds a multiple of 16 disparities, e.g. 63 for GT up to 55 px), else the
+    /// dataset's hint, else 64.
     #[arg(long)]
     pub max_disp: Option<usize>,
     #[command(flatten)]
@@ -440,6 +466,9 @@ fn parse_task(s: &str) -> Result<Task, String> {
 
 /// Runs a parsed command line.
 pub fn run(cli: Cli) -> Result<()> {
+    if let Some(bytes) = cli.memory_budget {
+        sdc_engine::budget::set_default(bytes);
+    }
     match cli.command {
         Some(Command::Eval(args)) => eval_cmd(&args),
         Some(Command::Triplets(args)) => crate::triplets_cmd::run(&args),
@@ -981,8 +1010,9 @@ struct BenchReport {
 }
 
 fn bench_matcher(args: &BenchMatcherArgs) -> Result<()> {
-    if args.width < 2 || args.height == 0 || args.repeat == 0 || args.max_disp >= args.width {
-        bail!("--width, --height, --repeat must be positive and --max-disp below --width");
+    use sdc_engine::matching::{sgm_stereo_planned, CostStorage, SgmConfig, SgmPlan};
+    if args.repeat == 0 {
+        bail!("--repeat must be positive");
     }
     let matcher = StereoMatcher::from_name(&args.matcher)?;
     if let Some(name) = &args.simd {
@@ -990,46 +1020,153 @@ fn bench_matcher(args: &BenchMatcherArgs) -> Result<()> {
             .with_context(|| format!("--simd {name}: not baseline, avx2 or avx512"))?;
         sdc_engine::simd::set_max_level(level);
     }
-    let (descriptor, _) = eval::make_descriptor(&args.descriptor, &DescriptorOptions::default())?;
-    // A textured pair with a constant shift of max_disp / 3.
-    let shift = args.max_disp / 3;
-    let tex = |x: usize, y: usize| (((x * 37 + y * 91) ^ (x * y)) % 251) as f32 / 250.0;
-    let left = sdc_engine::Image::from_fn(args.width, args.height, 1, |x, y, _| tex(x, y))?;
-    let right =
-        sdc_engine::Image::from_fn(args.width, args.height, 1, |x, y, _| tex(x + shift, y))?;
-    let (fl, fr) = (descriptor.describe(&left)?, descriptor.describe(&right)?);
-    eval::match_stereo(&fl, &fr, matcher, args.max_disp)?;
-    let mut times = Vec::with_capacity(args.repeat);
-    for _ in 0..args.repeat {
-        let t = std::time::Instant::now();
-        std::hint::black_box(eval::match_stereo(&fl, &fr, matcher, args.max_disp)?);
-        times.push(t.elapsed().as_secs_f64());
+    let forced_costs = match args.sgm_costs.as_deref() {
+        None => None,
+        Some("u8") => Some(CostStorage::U8),
+        Some("u16") => Some(CostStorage::U16),
+        Some("on_the_fly") => Some(CostStorage::OnTheFly),
+        Some(other) => bail!("--sgm-costs {other}: not u8, u16 or on_the_fly"),
+    };
+    if (forced_costs.is_some() || args.sgm_band.is_some()) && matcher != StereoMatcher::Sgm {
+        bail!("--sgm-costs and --sgm-band apply to --matcher sgm only");
     }
-    let mut sorted = times.clone();
-    sorted.sort_by(f64::total_cmp);
-    let median = sorted[sorted.len() / 2];
+    let (descriptor, _) = eval::make_descriptor(&args.descriptor, &DescriptorOptions::default())?;
+    let (left, right, source) = match (&args.left, &args.right) {
+        (Some(l), Some(r)) => {
+            let limits = Limits::default();
+            let read = |p: &Path| -> Result<sdc_engine::Image<f32>> {
+                Ok(sdc_engine::io::read_image(p, &limits)
+                    .with_context(|| p.display().to_string())?
+                    .image)
+            };
+            let (a, b) = (read(l)?, read(r)?);
+            if a.size() != b.size() {
+                bail!(
+                    "{}: {}x{} differs from {} ({}x{})",
+                    r.display(),
+                    b.width(),
+                    b.height(),
+                    l.display(),
+                    a.width(),
+                    a.height()
+                );
+            }
+            (a, b, l.display().to_string())
+        }
+        _ => {
+            if args.width < 2 || args.height == 0 {
+                bail!("--width and --height must be positive");
+            }
+            // The two images are allocated here: checked first like every input-sized buffer.
+            let bytes = sdc_engine::budget::bytes_of(&[args.width, args.height, 4, 2]);
+            sdc_engine::budget::check(
+                &format!("a {}x{} synthetic pair", args.width, args.height),
+                bytes,
+                None,
+                "",
+            )?;
+            // A textured pair with a constant shift of max_disp / 3.
+            let shift = args.max_disp / 3;
+            let tex = |x: usize, y: usize| (((x * 37 + y * 91) ^ (x * y)) % 251) as f32 / 250.0;
+            let left = sdc_engine::Image::from_fn(args.width, args.height, 1, |x, y, _| tex(x, y))?;
+            let right = sdc_engine::Image::from_fn(args.width, args.height, 1, |x, y, _| {
+                tex(x + shift, y)
+            })?;
+            (left, right, "synthetic".to_owned())
+        }
+    };
+    let (w, h) = left.size();
+    if args.max_disp >= w {
+        bail!(
+            "--max-disp {} must be below the image width {w}",
+            args.max_disp
+        );
+    }
+    let (fl, fr) = (descriptor.describe(&left)?, descriptor.describe(&right)?);
+    drop((left, right));
+    let sgm_config = SgmConfig {
+        max_disp: args.max_disp,
+        ..SgmConfig::default()
+    };
+    // The plan SGM picks within the budget, or the forced one.
+    let mut plan: Option<SgmPlan> = None;
+    let run = |plan: &mut Option<SgmPlan>| -> Result<()> {
+        if matcher == StereoMatcher::Sgm {
+            let forced = match (forced_costs, args.sgm_band) {
+                (None, None) => None,
+                (c, b) => Some(SgmPlan {
+                    costs: c.unwrap_or(CostStorage::U16),
+                    band_rows: b.unwrap_or(h),
+                }),
+            };
+            let (d, p) = sgm_stereo_planned(&fl, &fr, &sgm_config, forced)?;
+            std::hint::black_box(d);
+            *plan = Some(p);
+        } else {
+            std::hint::black_box(eval::match_stereo(&fl, &fr, matcher, args.max_disp)?);
+        }
+        Ok(())
+    };
+    run(&mut plan)?;
+    let times = time_runs(args.repeat, || run(&mut plan))?;
+    let median = median(&times);
+    let plan_text = plan.map(|p| p.describe(h));
     let report = serde_json::json!({
-        "matcher": matcher.name(), "descriptor": descriptor.name(), "width": args.width,
-        "height": args.height, "max_disp": args.max_disp,
+        "matcher": matcher.name(), "descriptor": descriptor.name(), "source": source,
+        "width": w, "height": h, "max_disp": args.max_disp, "disparities": args.max_disp + 1,
         "threads": std::thread::available_parallelism().map_or(1, |n| n.get()),
         "simd": sdc_engine::simd::level().name(),
+        "sgm_plan": plan, "sgm_plan_text": plan_text,
+        "sgm_plan_mb": plan.map(|p| sdc_engine::budget::mb(p.bytes(w, h, args.max_disp + 1, true))),
+        "peak_rss_mb": peak_rss_mb(),
         "seconds": median, "all_seconds": times,
     });
     if args.json {
         println!("{report}");
     } else {
         println!(
-            "{} + {} {}x{} at {} disparities ({}): {median:.3} s median of {}",
+            "{} + {} {w}x{h} ({source}) at disparities 0..={} ({}{}): {median:.3} s median of {}, peak RSS {} MB",
             matcher.name(),
             descriptor.name(),
-            args.width,
-            args.height,
             args.max_disp,
             sdc_engine::simd::level().name(),
-            args.repeat
+            plan_text.map(|t| format!(", {t}")).unwrap_or_default(),
+            args.repeat,
+            peak_rss_mb().map_or("?".to_owned(), |m| m.to_string()),
         );
     }
     Ok(())
+}
+
+/// Wall-clock seconds of `repeat` runs of `f`.
+fn time_runs(repeat: usize, mut f: impl FnMut() -> Result<()>) -> Result<Vec<f64>> {
+    let mut times = Vec::with_capacity(repeat);
+    for _ in 0..repeat {
+        let t = std::time::Instant::now();
+        f()?;
+        times.push(t.elapsed().as_secs_f64());
+    }
+    Ok(times)
+}
+
+/// The median of some timings (the upper one of an even count).
+fn median(times: &[f64]) -> f64 {
+    let mut sorted = times.to_vec();
+    sorted.sort_by(f64::total_cmp);
+    sorted.get(sorted.len() / 2).copied().unwrap_or(f64::NAN)
+}
+
+/// This process's peak resident memory (`VmHWM` in `/proc/self/status`), where Linux says it.
+fn peak_rss_mb() -> Option<u64> {
+    let status = std::fs::read_to_string("/proc/self/status").ok()?;
+    let kib: u64 = status
+        .lines()
+        .find_map(|l| l.strip_prefix("VmHWM:"))?
+        .split_whitespace()
+        .next()?
+        .parse()
+        .ok()?;
+    Some(kib.div_ceil(1024))
 }
 
 fn bench_descriptor(args: &BenchDescriptorArgs) -> Result<()> {
@@ -1037,21 +1174,24 @@ fn bench_descriptor(args: &BenchDescriptorArgs) -> Result<()> {
         bail!("--width, --height and --repeat must be positive");
     }
     let (descriptor, _) = args.descriptor.build()?;
+    // The RGB image is allocated here: checked first like every input-sized buffer (the
+    // descriptor checks its own output).
+    sdc_engine::budget::check(
+        &format!("a {}x{} RGB image", args.width, args.height),
+        sdc_engine::budget::bytes_of(&[args.width, args.height, 3, 4]),
+        None,
+        "",
+    )?;
     // A deterministic textured RGB image.
     let img = sdc_engine::Image::from_fn(args.width, args.height, 3, |x, y, c| {
         (((x * 37 + y * 91 + c * 17) ^ (x * y)) % 251) as f32 / 250.0
     })?;
     descriptor.describe(&img)?;
-    let mut times = Vec::with_capacity(args.repeat);
-    for _ in 0..args.repeat {
-        let t = std::time::Instant::now();
-        let f = descriptor.describe(&img)?;
-        times.push(t.elapsed().as_secs_f64());
-        std::hint::black_box(f);
-    }
-    let mut sorted = times.clone();
-    sorted.sort_by(f64::total_cmp);
-    let median = sorted[sorted.len() / 2];
+    let times = time_runs(args.repeat, || {
+        std::hint::black_box(descriptor.describe(&img)?);
+        Ok(())
+    })?;
+    let median = median(&times);
     let macs = sdc_engine::nn::SdcNetConfig::preset(&args.descriptor.descriptor)
         .map(|c| c.macs_per_pixel());
     let gflop = macs.map(|m| 2.0 * m as f64 * (args.width * args.height) as f64 / 1e9);
@@ -1146,15 +1286,11 @@ fn bench_train_step(args: &BenchTrainArgs) -> Result<()> {
             other => bail!("unknown --backend `{other}` (fast, burn)"),
         };
     step();
-    let mut times = Vec::new();
-    for _ in 0..args.repeat {
-        let t = std::time::Instant::now();
+    let times = time_runs(args.repeat, || {
         std::hint::black_box(step());
-        times.push(t.elapsed().as_secs_f64());
-    }
-    let mut sorted = times.clone();
-    sorted.sort_by(f64::total_cmp);
-    let median = sorted[sorted.len() / 2];
+        Ok(())
+    })?;
+    let median = median(&times);
     let report = serde_json::json!({
         "preset": args.preset, "batch": args.batch, "backend": backend, "precision": precision,
         "kernel": kernel, "threads": std::thread::available_parallelism().map_or(1, |n| n.get()),

@@ -167,8 +167,9 @@ impl StereoMatcher {
 }
 
 /// Disparity search range used when none is given: the scene's own `max_disp` (scene TOML);
-/// else, with GT, the smallest multiple of 16 above the largest GT disparity; else the dataset's
-/// hint (`ndisp`); else 64. Always below the image width.
+/// else, with GT, the largest GT disparity rounded up so that `0 ..= max_disp` holds a multiple
+/// of 16 disparities (OpenCV's `numDisparities` rule, and no padding lanes in SGM's volumes);
+/// else the dataset's hint (`ndisp`); else 64. Always below the image width.
 pub fn default_max_disp(scene: &Scene) -> usize {
     if let Some(n) = scene.max_disp {
         return n.min(scene.width().saturating_sub(1)).max(1);
@@ -187,7 +188,8 @@ pub fn default_max_disp(scene: &Scene) -> usize {
             let n = (max.floor() as usize)
                 .saturating_add(1)
                 .div_ceil(16)
-                .saturating_mul(16);
+                .saturating_mul(16)
+                - 1;
             return n.min(scene.width().saturating_sub(1)).max(1);
         }
     }
@@ -271,6 +273,32 @@ pub fn match_stereo(
             message: format!("{max_disp} must be below the image width {w}"),
         }
         .into());
+    }
+    // WTA and ELAS hold a few maps of the image's size (and WTA a row of costs per thread);
+    // SGM checks its own plan. Measured for ELAS: 270 MB peak on 1282x1110 (190 B/px).
+    let per_pixel = match matcher {
+        StereoMatcher::Wta => Some(16),
+        StereoMatcher::Elas => Some(256),
+        StereoMatcher::Sgm => None,
+    };
+    if let Some(per_pixel) = per_pixel {
+        let h = left.height();
+        let rows = crate::budget::bytes_of(&[rayon::current_num_threads(), w, max_disp + 1, 4]);
+        let needed = crate::budget::bytes_of(&[w, h, per_pixel]).saturating_add(rows);
+        crate::budget::check(
+            &format!(
+                "{} on {w}x{h} at {} disparities",
+                matcher.name(),
+                max_disp + 1
+            ),
+            needed,
+            None,
+            "downscale the images or raise --memory-budget",
+        )
+        .map_err(|e| MatchError::InvalidParameter {
+            name: "max_disp",
+            message: e.to_string(),
+        })?;
     }
     Ok(match matcher {
         StereoMatcher::Wta => {

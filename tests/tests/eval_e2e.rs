@@ -17,8 +17,8 @@ fn default_run_uses_the_embedded_sample_and_prints_one_json_object() {
     assert_eq!(v["matcher"], "wta");
     assert_eq!(v["width"], 450);
     assert_eq!(v["height"], 375);
-    // Cones GT reaches 55 px: the default range is the next multiple of 16.
-    assert_eq!(v["max_disp"], 64);
+    // Cones GT reaches 55 px: the default range holds the next multiple of 16 disparities.
+    assert_eq!(v["max_disp"], 63);
     for key in ["epe", "bad3", "bad3_all", "density"] {
         let x = num(&v, key);
         assert!(x.is_finite() && x >= 0.0, "{key} = {x}");
@@ -84,7 +84,7 @@ fn explicit_paths_with_guessed_scale_and_outputs() {
     let v = json(&sdc(args(&[])));
     assert_eq!(v["width"], 384);
     // Tsukuba GT (scale 16) tops out at 14 px.
-    assert_eq!(v["max_disp"], 16);
+    assert_eq!(v["max_disp"], 15);
     assert!(num(&v, "bad3") < 40.0, "census + WTA on tsukuba: {v}");
     for f in ["disparity.pfm", "disparity.png", "error.png", "report.json"] {
         assert!(out.join(f).is_file(), "{f} written");

@@ -171,8 +171,8 @@ fn impossible_gt_disparities_are_no_ground_truth_and_keep_the_default_range() {
     std::fs::write(&odd, encode_pfm(&g, Endian::Little).expect("pfm")).expect("write");
     let eval = |gt: &Path| json(&eval_pair(&l, &r, gt, &[]));
     let (clean, got) = (eval(&gt), eval(&odd));
-    // GT max 4: the range is the next multiple of 16, not wrapped around to 1.
-    assert_eq!(got["max_disp"], 16, "{got}");
+    // GT max 4: the range holds 16 disparities, not wrapped around to 1.
+    assert_eq!(got["max_disp"], 15, "{got}");
     assert_eq!(got["max_disp"], clean["max_disp"]);
     let n = |v: &serde_json::Value| v["evaluated_pixels"].as_u64().expect("count");
     assert_eq!(
@@ -259,4 +259,106 @@ fn every_matcher_refuses_a_range_beyond_the_image_alike() {
         &["--matcher", "elas", "--max-disp", "40"],
     ));
     assert_eq!(v["max_disp"], 40);
+}
+
+#[test]
+fn descriptors_over_the_memory_budget_are_refused_before_allocating() {
+    let dir = tempfile::tempdir().expect("temp dir");
+    // 2000x1500: tiny, sift and daisy need 1.5-2.9 GB, census 72 MB; the budget is 1 GB (the
+    // probe's case was 8000x6000 on a 24 GB machine: an abort allocating 23 GB).
+    let (w, h) = (2000, 1500);
+    let tex = |x: usize, y: usize| (((x * 37 + y * 91) ^ (x * y)) % 251) as u8;
+    let img = Image::from_fn(w, h, 1, |x, y, _| tex(x, y)).expect("size");
+    let l = dir.path().join("big.png");
+    std::fs::write(&l, encode_png_u8(&img).expect("png")).expect("write");
+    let eval = |d: &str| {
+        sdc([
+            "eval",
+            "--left",
+            &s(&l),
+            "--right",
+            &s(&l),
+            "--descriptor",
+            d,
+            "--max-disp",
+            "8",
+            "--memory-budget",
+            "1G",
+            "--json",
+        ])
+    };
+    for d in ["tiny", "sift", "daisy"] {
+        let run = eval(d);
+        assert!(!run.ok, "{d} must be refused: {}", run.stdout);
+        let e = run.stderr.trim();
+        assert_eq!(e.lines().count(), 1, "{e}");
+        assert!(
+            e.contains(&format!("describing a 2000x1500 image with {d} needs")),
+            "{e}"
+        );
+        assert!(e.contains("over the memory budget of 1024 MB with "), "{e}");
+        assert!(e.contains("downscale to "), "{e}");
+    }
+    // Within the budget the same run works.
+    let run = eval("census");
+    assert!(run.ok, "{}", run.stderr);
+}
+
+#[test]
+fn bench_sizes_are_checked_against_the_budget() {
+    for cmd in ["descriptor", "matcher"] {
+        let run = sdc([
+            "bench", cmd, "--width", "100000", "--height", "100000", "--repeat", "1",
+        ]);
+        assert!(!run.ok, "bench {cmd} must be refused");
+        let e = run.stderr.trim();
+        assert_eq!(e.lines().count(), 1, "{e}");
+        assert!(e.contains("a 100000x100000"), "{e}");
+        assert!(e.contains("over the memory budget"), "{e}");
+    }
+}
+
+#[test]
+fn sgm_over_the_budget_says_what_would_fit_and_that_range_works() {
+    let dir = tempfile::tempdir().expect("temp dir");
+    // 600x200 at 501 disparities: the lowest-memory plan needs ~38 MB besides the process's
+    // own ~15 MB, over a 40 MB budget.
+    let (w, h) = (600, 200);
+    let tex = |x: usize, y: usize| (((x * 37 + y * 91) ^ (x * y)) % 251) as u8;
+    let left = Image::from_fn(w, h, 1, |x, y, _| tex(x, y)).expect("size");
+    let right = Image::from_fn(w, h, 1, |x, y, _| tex(x + 4, y)).expect("size");
+    let (l, r) = (dir.path().join("l.png"), dir.path().join("r.png"));
+    std::fs::write(&l, encode_png_u8(&left).expect("png")).expect("write");
+    std::fs::write(&r, encode_png_u8(&right).expect("png")).expect("write");
+    let eval = |max_disp: &str| {
+        sdc([
+            "eval",
+            "--left",
+            &s(&l),
+            "--right",
+            &s(&r),
+            "--matcher",
+            "sgm",
+            "--max-disp",
+            max_disp,
+            "--memory-budget",
+            "40M",
+            "--json",
+        ])
+    };
+    let run = eval("500");
+    assert!(!run.ok, "{}", run.stdout);
+    let e = run.stderr.trim();
+    assert_eq!(e.lines().count(), 1, "{e}");
+    assert!(e.contains("SGM of 600x200 at 501 disparities"), "{e}");
+    assert!(e.contains("over the memory budget of 40 MB with "), "{e}");
+    let fits: String = e
+        .split("--max-disp ")
+        .nth(1)
+        .expect("a --max-disp suggestion")
+        .chars()
+        .take_while(char::is_ascii_digit)
+        .collect();
+    let v = json(&eval(&fits));
+    assert_eq!(v["max_disp"].as_u64(), fits.parse().ok());
 }

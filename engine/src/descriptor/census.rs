@@ -72,6 +72,65 @@ impl Census {
     }
 }
 
+impl Census {
+    /// Codes of at most 64 bits: the image padded once by edge replication, then per row and
+    /// per bit one straight loop over x (the compiler vectorises it), no clamping per pixel.
+    /// The same codes as the per-pixel definition (tested).
+    fn one_word(&self, gray: &Image<u8>) -> Result<FeatureMap, DescriptorError> {
+        use rayon::prelude::*;
+        let (w, h) = gray.size();
+        let (ru, rv) = (self.config.width / 2, self.config.height / 2);
+        let (pw, ph) = (w + 2 * ru, h + 2 * rv);
+        let src = gray.as_slice();
+        let mut padded = vec![0u8; pw * ph];
+        for (py, row) in padded.chunks_mut(pw).enumerate() {
+            let y = py.saturating_sub(rv).min(h - 1);
+            let s = &src[y * w..(y + 1) * w];
+            row[..ru].fill(s[0]);
+            row[ru..ru + w].copy_from_slice(s);
+            row[ru + w..].fill(s[w - 1]);
+        }
+        let mut out = vec![0u64; w * h];
+        out.par_chunks_mut(w).enumerate().for_each(|(y, codes)| {
+            census_row(&padded, pw, (ru, rv), &self.pairs, y, codes);
+        });
+        Ok(FeatureMap {
+            features: super::Features::Binary {
+                words: Image::from_vec(w, h, 1, out)?,
+                bits: self.bits(),
+            },
+            distance: Distance::Hamming,
+        })
+    }
+}
+
+crate::simd::multiversion! {
+    /// Row `y` of [`Census::one_word`] (`codes`: one word per pixel), compiled for the widest
+    /// SIMD the CPU has.
+    fn census_row, census_row_at(
+        padded: &[u8],
+        pw: usize,
+        radius: (usize, usize),
+        pairs: &[(isize, isize)],
+        y: usize,
+        codes: &mut [u64],
+    ) {
+        let (ru, rv) = radius;
+        let w = codes.len();
+        for (k, &(du, dv)) in pairs.iter().enumerate() {
+            // Pixel (x + du, y + dv) against its mirror (x - du, y - dv), in padded coordinates.
+            let a = ((y + rv) as isize + dv) as usize * pw;
+            let b = ((y + rv) as isize - dv) as usize * pw;
+            let ax = (ru as isize + du) as usize;
+            let bx = (ru as isize - du) as usize;
+            let (ra, rb) = (&padded[a + ax..a + ax + w], &padded[b + bx..b + bx + w]);
+            for ((c, &p), &q) in codes.iter_mut().zip(ra).zip(rb) {
+                *c |= u64::from(p > q) << k;
+            }
+        }
+    }
+}
+
 impl Default for Census {
     fn default() -> Self {
         Self::new(CensusConfig::default()).expect("the default window is valid")
@@ -91,8 +150,16 @@ impl Descriptor for Census {
         Distance::Hamming
     }
 
-    fn describe(&self, image: &Image<f32>) -> Result<FeatureMap, DescriptorError> {
+    fn peak_bytes_per_pixel(&self) -> usize {
+        // Measured 13 B/px (1000x750 vs 2000x1500): the words and a blurred gray image.
+        24
+    }
+
+    fn describe_unchecked(&self, image: &Image<f32>) -> Result<FeatureMap, DescriptorError> {
         let gray = image.to_gray_u8();
+        if self.bits() <= 64 && gray.width() > 0 && gray.height() > 0 {
+            return self.one_word(&gray);
+        }
         let (w, h) = gray.size();
         let src = gray.as_slice();
         let at = |x: isize, y: isize| -> u8 {
@@ -115,6 +182,35 @@ mod tests {
             (((x * 7 + y * 13) ^ (x * y)) % 97) as f32 / 97.0
         })
         .expect("valid size")
+    }
+
+    #[test]
+    fn the_row_loops_give_the_per_pixel_definition() -> Result<(), DescriptorError> {
+        for (w, h) in [(1, 1), (3, 2), (20, 15), (41, 9)] {
+            let img = textured(w, h, 3);
+            let c = Census::default();
+            let gray = img.to_gray_u8();
+            let src = gray.as_slice();
+            let at = |x: isize, y: isize| -> u8 {
+                src[y.clamp(0, h as isize - 1) as usize * w + x.clamp(0, w as isize - 1) as usize]
+            };
+            let want = super::super::binary_feature_map(w, h, c.bits(), |x, y, k| {
+                let (du, dv) = c.pairs[k];
+                at(x + du, y + dv) > at(x - du, y - dv)
+            })?;
+            let got = c.describe(&img)?;
+            match (&got.features, &want.features) {
+                (
+                    super::super::Features::Binary { words: a, bits: ba },
+                    super::super::Features::Binary { words: b, bits: bb },
+                ) => {
+                    assert_eq!(ba, bb);
+                    assert_eq!(a.as_slice(), b.as_slice(), "{w}x{h}");
+                }
+                _ => panic!("census is binary"),
+            }
+        }
+        Ok(())
     }
 
     #[test]

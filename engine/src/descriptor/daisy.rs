@@ -55,7 +55,13 @@ impl Descriptor for Daisy {
         Distance::L2
     }
 
-    fn describe(&self, image: &Image<f32>) -> Result<FeatureMap, DescriptorError> {
+    fn peak_bytes_per_pixel(&self) -> usize {
+        // Measured 929 B/px at the default (200 floats): the output, the orientation maps and
+        // their blurred levels.
+        4 * self.dim() + 4 * self.config.orientations * (self.config.rings + 2) + 16
+    }
+
+    fn describe_unchecked(&self, image: &Image<f32>) -> Result<FeatureMap, DescriptorError> {
         let c = self.config;
         if c.rings == 0 || c.ring_points == 0 || c.orientations == 0 || c.radius <= 0.0 {
             return Err(DescriptorError::Failed {

@@ -29,6 +29,8 @@ pub enum DescriptorError {
     Image(#[from] ImageError),
     #[error("{descriptor}: {message}")]
     Failed { descriptor: String, message: String },
+    #[error(transparent)]
+    OverBudget(#[from] crate::budget::OverBudget),
     /// An evaluation found no triplet to measure (no metric exists then).
     #[error("no valid triplet in {scenes}: no ground-truth pixel has a visible correspondence inside the image")]
     NoTriplets { scenes: String },
@@ -163,6 +165,50 @@ pub trait Descriptor: Send + Sync {
     fn dim(&self) -> usize;
     /// The distance the descriptor is meant to be compared with.
     fn distance(&self) -> Distance;
-    /// Describes every pixel of `image` (`[0, 1]` floats, gray or RGB).
-    fn describe(&self, image: &Image<f32>) -> Result<FeatureMap, DescriptorError>;
+    /// Bytes describing one pixel takes at the peak: the feature map plus the intermediate
+    /// maps alive at the same time (measured with `sdc bench descriptor` under
+    /// `/usr/bin/time -v`, rounded up). [`Descriptor::describe`] checks it against the budget.
+    fn peak_bytes_per_pixel(&self) -> usize;
+    /// [`Descriptor::describe`] without the memory check.
+    fn describe_unchecked(&self, image: &Image<f32>) -> Result<FeatureMap, DescriptorError>;
+    /// Describes every pixel of `image` (`[0, 1]` floats, gray or RGB), after checking that
+    /// its peak memory fits [`crate::budget::default_bytes`]: an image too large is refused
+    /// with the size that would fit, never attempted.
+    fn describe(&self, image: &Image<f32>) -> Result<FeatureMap, DescriptorError> {
+        check_budget(
+            self.name(),
+            self.peak_bytes_per_pixel(),
+            image.width(),
+            image.height(),
+        )?;
+        self.describe_unchecked(image)
+    }
+}
+
+/// The budget check of [`Descriptor::describe`]: `per_pixel` bytes for each of `w x h`
+/// pixels, refused with the largest image of the same aspect that would fit.
+pub fn check_budget(
+    name: &str,
+    per_pixel: usize,
+    w: usize,
+    h: usize,
+) -> Result<(), crate::budget::OverBudget> {
+    let needed = crate::budget::bytes_of(&[w, h, per_pixel.max(1)]);
+    let (free, _) = crate::budget::available(None);
+    let hint = if free == 0 {
+        "the process already holds its whole budget; raise --memory-budget".to_owned()
+    } else if needed > free && w > 0 && h > 0 {
+        // The same aspect, scaled by sqrt(free / needed), rounded down.
+        let f = (free as f64 / needed as f64).sqrt();
+        let (fw, fh) = ((w as f64 * f) as usize, (h as f64 * f) as usize);
+        format!("downscale to {fw}x{fh} or less, or raise --memory-budget")
+    } else {
+        String::new()
+    };
+    crate::budget::check(
+        &format!("describing a {w}x{h} image with {name}"),
+        needed,
+        None,
+        &hint,
+    )
 }

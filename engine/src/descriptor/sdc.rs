@@ -30,7 +30,13 @@ impl Descriptor for SdcDescriptor {
         Distance::L2
     }
 
-    fn describe(&self, image: &Image<f32>) -> Result<FeatureMap, DescriptorError> {
+    fn peak_bytes_per_pixel(&self) -> usize {
+        // Measured 487 B/px for Tiny (64 floats), 518 for SDC (128): the output and the
+        // network's per-pixel input buffers; the layers run in bounded tiles.
+        4 * self.dim() + 256
+    }
+
+    fn describe_unchecked(&self, image: &Image<f32>) -> Result<FeatureMap, DescriptorError> {
         if image.width() == 0 || image.height() == 0 {
             return Err(DescriptorError::Failed {
                 descriptor: self.name().to_string(),

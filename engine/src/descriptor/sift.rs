@@ -73,7 +73,12 @@ impl Descriptor for DenseSift {
         self.config.distance
     }
 
-    fn describe(&self, image: &Image<f32>) -> Result<FeatureMap, DescriptorError> {
+    fn peak_bytes_per_pixel(&self) -> usize {
+        // Measured 577 B/px: 128 floats and the orientation and cell maps.
+        600
+    }
+
+    fn describe_unchecked(&self, image: &Image<f32>) -> Result<FeatureMap, DescriptorError> {
         let cell = self.config.cell.max(1);
         let gray = gaussian_blur(&image.to_gray(), 0.5);
         let maps = orientation_maps(&gray);

@@ -72,7 +72,12 @@ impl Descriptor for SobelElas {
         Distance::L1
     }
 
-    fn describe(&self, image: &Image<f32>) -> Result<FeatureMap, DescriptorError> {
+    fn peak_bytes_per_pixel(&self) -> usize {
+        // Measured 69 B/px: 16 floats and the gradients.
+        80
+    }
+
+    fn describe_unchecked(&self, image: &Image<f32>) -> Result<FeatureMap, DescriptorError> {
         let (du, dv) = sobel_bytes(&image.to_gray_u8());
         let (w, h) = du.size();
         let get = |img: &Image<u8>, x: isize, y: isize| {

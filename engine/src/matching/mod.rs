@@ -18,7 +18,7 @@ pub use elas::{elas_stereo, ElasConfig, ElasOutput};
 pub use flow::{FeaturePyramid, FlowCost, FlowMatch};
 pub use flowfields::{flowfields, FlowFieldsConfig, FlowFieldsOutput};
 pub use interp::{epic_interpolate, gradient_edges, EpicConfig};
-pub use sgm::{sgm_stereo, CostMapping, SgmConfig};
+pub use sgm::{sgm_stereo, sgm_stereo_planned, CostMapping, CostStorage, SgmConfig, SgmPlan};
 pub use wta::{wta_stereo, WtaConfig};
 
 /// Errors from matchers.

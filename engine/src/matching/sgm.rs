@@ -8,11 +8,16 @@
 //! are mapped linearly so that the 95th percentile of a sample of matching costs lands on 31,
 //! the same range ([`CostMapping::Auto`]); a fixed scale can be given instead.
 //!
-//! Memory: the cost volume and the two scans' aggregated volumes (u16 each, the disparities
-//! padded to a multiple of 16 lanes), `3 * 2 * width * height * padded(max_disp + 1)` bytes
-//! (1242x375 with max_disp 128, i.e. 129 disparities padded to 144: 402 MB), plus two rows of
-//! path costs per path direction. A request over [`SgmConfig::max_memory_bytes`] is refused
-//! with an error, never attempted.
+//! Memory: bounded by a budget ([`SgmConfig::max_memory_bytes`], by default
+//! [`crate::budget::default_bytes`]) and laid out by an [`SgmPlan`], the fastest that fits:
+//! the cost volume as `u8` where the descriptor's costs allow (binary descriptors: census,
+//! BRIEF) else `u16`, or computed on the fly; one `u16` volume of path sums, which the down
+//! pass fills and the up pass completes in place (Hirschmüller's two passes, as OpenCV's
+//! MODE_HH, but one sum buffer instead of two), or only a band of it with the down pass
+//! recomputed from checkpoints. Every plan gives the same disparities (tested). Census on
+//! 1242x375 at 128 disparities (129, padded to 144 lanes): 3 bytes per pixel and lane, 201 MB;
+//! 1282x1110 at 256: 1.1 GB. A request no plan fits is refused with an error that says what
+//! would (a smaller `max_disp`), never attempted.
 //!
 //! Speed: the hot loops are plain Rust written so the compiler vectorises them (straight loops
 //! along d over padded, guarded rows; saturating `u16` arithmetic; packed minima) and are
@@ -56,8 +61,11 @@ pub struct SgmConfig {
     /// Parabola sub-pixel refinement. Default on.
     pub subpixel: bool,
     pub cost_mapping: CostMapping,
-    /// Refuse requests whose volumes exceed this. Default 2 GiB.
-    pub max_memory_bytes: u64,
+    /// Memory budget in bytes for the plan: the fastest [`SgmPlan`] within it is used, and a
+    /// request no plan fits is refused. Default `None`: the process's budget
+    /// ([`crate::budget::default_bytes`]: three quarters of the available memory, or
+    /// `--memory-budget`) less what the process already holds.
+    pub max_memory_bytes: Option<u64>,
 }
 
 impl Default for SgmConfig {
@@ -72,7 +80,7 @@ impl Default for SgmConfig {
             median: 3,
             subpixel: true,
             cost_mapping: CostMapping::Auto,
-            max_memory_bytes: 2 << 30,
+            max_memory_bytes: None,
         }
     }
 }
@@ -408,41 +416,281 @@ fn fused_step<const FIRST: bool, const N: usize>(
     m
 }
 
-crate::simd::multiversion! {
-    /// All path directions of one scan at once over the padded cost volume (`stride` per
-    /// pixel, see [`cost_volume`]). `down`: top to bottom with x rising, the paths
-    /// `(1, 0), (0, 1)` and with `eight` also `(1, 1), (-1, 1)`; else bottom to top with x
-    /// falling and the opposite directions. Returns the sum of their path costs: the cost
-    /// volume is read once and the sum written once per scan, instead of once per path.
-    /// Compiled for the widest SIMD the CPU has.
-    fn sweep, sweep_at(c: &[u16], s: Scan) -> Vec<u16> {
-        // Short rows get the stride as a constant (see [`fused_step`]). Direct calls, so that
-        // each is inlined into this function's SIMD variants.
-        match s.stride {
-            16 => scan::<16>(c, s),
-            32 => scan::<32>(c, s),
-            48 => scan::<48>(c, s),
-            64 => scan::<64>(c, s),
-            _ => scan::<0>(c, s),
+/// Where the matching costs live while the paths are aggregated (see [`SgmPlan`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum CostStorage {
+    /// One byte per cost: descriptors whose largest cost is at most [`U8_MAX_COST`] (binary
+    /// descriptors up to 253 bits at unit scale: census, BRIEF).
+    U8,
+    /// Two bytes per cost: every descriptor.
+    U16,
+    /// No volume: each row's costs are computed again whenever a pass reaches it (three times
+    /// with bands, twice without). Cheap for binary descriptors, slow for float ones.
+    OnTheFly,
+}
+
+/// Largest real cost [`CostStorage::U8`] stores; 254 stands for `MAX_COST` (left of `x = d`),
+/// 255 for the padding lanes (`u16::MAX`).
+pub const U8_MAX_COST: u16 = 253;
+
+/// How [`sgm_stereo`] lays out its memory. Every plan computes exactly the same disparities
+/// (the 8 or 4 paths of the reference, summed in `u16` with saturation, which is order-free);
+/// they differ in memory and time only:
+/// - the cost volume is stored as `u8` or `u16`, or not stored at all;
+/// - the sums of the paths from above (the down pass) are kept for `band_rows` rows at a
+///   time. With one band (`band_rows >= height`) the down pass fills the band and the up pass
+///   adds into it. With several, a first down pass keeps only the path costs of the row
+///   before each band (a checkpoint), and for each band from the bottom the down pass is
+///   recomputed from its checkpoint before the up pass goes through it: one more down pass
+///   (≈ 1.5x the aggregation time) for memory that no longer grows with `height * range`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+pub struct SgmPlan {
+    pub costs: CostStorage,
+    pub band_rows: usize,
+}
+
+impl SgmPlan {
+    /// The fastest plan for this request that fits `budget` bytes: one band before bands, and
+    /// stored costs before costs on the fly, except for one-word binary descriptors (census),
+    /// which are fastest on the fly. Refused with what would fit.
+    pub fn choose(
+        left: &FeatureMap,
+        nd: usize,
+        scale: f32,
+        eight: bool,
+        budget: u64,
+    ) -> Result<Self, crate::budget::OverBudget> {
+        let (w, h) = (left.width(), left.height());
+        // Measured (`sdc bench matcher --sgm-costs`, 1242x375 at 144 disparities): census
+        // (one 64-bit word) is faster with costs on the fly than from a u8 volume (0.13 s vs
+        // 0.16 s), a popcount being cheaper than the memory traffic; BRIEF (4 words) and float
+        // descriptors are faster stored (BRIEF 0.30 s vs 0.35–0.38 s, ELAS-Sobel 0.41 vs 0.56).
+        let one_word =
+            matches!(&left.features, Features::Binary { words, .. } if words.channels() == 1);
+        let stored = if one_word {
+            CostStorage::OnTheFly
+        } else if fits_u8(left, scale) {
+            CostStorage::U8
+        } else {
+            CostStorage::U16
+        };
+        let candidates = |nd: usize| {
+            let bands = std::iter::successors(Some(h.max(1)), |&b| (b > 16).then(|| b.div_ceil(2)));
+            let bands: Vec<usize> = bands.collect();
+            let storages = if stored == CostStorage::OnTheFly {
+                vec![CostStorage::OnTheFly]
+            } else {
+                vec![stored, CostStorage::OnTheFly]
+            };
+            storages
+                .into_iter()
+                .flat_map(move |costs| {
+                    bands
+                        .clone()
+                        .into_iter()
+                        .map(move |band_rows| SgmPlan { costs, band_rows })
+                })
+                .map(move |p| (p, p.bytes(w, h, nd, eight)))
+        };
+        if let Some((plan, _)) = candidates(nd).find(|&(_, b)| b <= budget) {
+            return Ok(plan);
+        }
+        let least = candidates(nd).map(|(_, b)| b).min().unwrap_or(u64::MAX);
+        // The largest range any plan fits, for the message.
+        let fits = |n: usize| candidates(n).any(|(_, b)| b <= budget);
+        let hint = if fits(1) {
+            let (mut lo, mut hi) = (1, nd);
+            while hi - lo > 1 {
+                let mid = lo + (hi - lo) / 2;
+                if fits(mid) {
+                    lo = mid
+                } else {
+                    hi = mid
+                }
+            }
+            format!(
+                "--max-disp {} would fit; or downscale the images, or raise --memory-budget",
+                lo - 1
+            )
+        } else {
+            "downscale the images or raise --memory-budget".to_owned()
+        };
+        Err(crate::budget::OverBudget {
+            what: format!("SGM of {w}x{h} at {nd} disparities (lowest-memory mode)"),
+            needed: least,
+            budget,
+            in_use: 0,
+            hint,
+        })
+    }
+
+    /// Bytes this plan allocates for a `w x h` pair at `nd` disparities (cost volume, band of
+    /// sums, checkpoints, the passes' path rows and row buffers, the disparity maps).
+    pub fn bytes(&self, w: usize, h: usize, nd: usize, eight: bool) -> u64 {
+        use crate::budget::bytes_of;
+        let (stride, slot) = (padded(nd), padded(nd) + 2);
+        let costs = match self.costs {
+            CostStorage::U8 => bytes_of(&[w, h, stride]),
+            CostStorage::U16 => bytes_of(&[w, h, stride, 2]),
+            CostStorage::OnTheFly => 0,
+        };
+        let band = self.band_rows.clamp(1, h.max(1));
+        let bands = h.div_ceil(band);
+        let rows = if eight { 3 } else { 1 };
+        // Path costs and minima of one pass's row paths for one row.
+        let state = bytes_of(&[rows, w, slot + 1, 2]);
+        let checkpoints = if bands > 1 {
+            state.saturating_mul(bands as u64)
+        } else {
+            0
+        };
+        let sums = bytes_of(&[band, w, stride, 2]);
+        // Two passes' previous and current rows, the diagonals' row of sums, a cost row.
+        let live = state
+            .saturating_mul(4)
+            .saturating_add(bytes_of(&[2, w, stride, 2]));
+        // The disparity map, its median-filtered copy.
+        let out = bytes_of(&[2, w, h, 4]);
+        [costs, checkpoints, sums, live, out]
+            .iter()
+            .fold(0u64, |a, &b| a.saturating_add(b))
+    }
+
+    /// Short name for reports: `u8`, `u16` or `on_the_fly` costs, and `banded` when the down
+    /// pass is recomputed.
+    pub fn describe(&self, h: usize) -> String {
+        let costs = match self.costs {
+            CostStorage::U8 => "u8 costs",
+            CostStorage::U16 => "u16 costs",
+            CostStorage::OnTheFly => "costs on the fly",
+        };
+        if self.band_rows >= h {
+            format!("{costs}, one band")
+        } else {
+            format!("{costs}, bands of {} rows", self.band_rows)
         }
     }
 }
 
-/// What one [`sweep`] scans: the volume's sizes (`stride` values per pixel), the paths
-/// (`eight` or 4), the direction (`down`) and the penalties.
+/// Whether every cost of this request fits [`CostStorage::U8`].
+fn fits_u8(left: &FeatureMap, scale: f32) -> bool {
+    match &left.features {
+        Features::Binary { bits, .. } => {
+            (*bits as f32 * scale + 0.5) < f32::from(U8_MAX_COST) + 1.0
+        }
+        Features::Float(_) => false,
+    }
+}
+
+/// The matching costs of every row, as [`CostStorage`] says.
+enum Costs<'a> {
+    U8(Vec<u8>),
+    U16(Vec<u16>),
+    OnTheFly {
+        left: &'a FeatureMap,
+        right: &'a FeatureMap,
+        nd: usize,
+        scale: f32,
+    },
+}
+
+impl<'a> Costs<'a> {
+    fn new(
+        left: &'a FeatureMap,
+        right: &'a FeatureMap,
+        nd: usize,
+        scale: f32,
+        storage: CostStorage,
+    ) -> Self {
+        match storage {
+            CostStorage::U16 => Costs::U16(cost_volume(left, right, nd, scale)),
+            CostStorage::U8 => {
+                let (w, h, stride) = (left.width(), left.height(), padded(nd));
+                let mut c = vec![0u8; w * h * stride];
+                c.par_chunks_mut(w * stride).enumerate().for_each_init(
+                    || vec![0u16; w * stride],
+                    |row, (y, out)| {
+                        cost_row(left, right, y, nd, scale, row);
+                        encode_u8(row, out);
+                    },
+                );
+                Costs::U8(c)
+            }
+            CostStorage::OnTheFly => Costs::OnTheFly {
+                left,
+                right,
+                nd,
+                scale,
+            },
+        }
+    }
+
+    /// Row `y` (`row_len` values), from the volume or decoded / computed into `buf`.
+    fn row<'b>(&'b self, y: usize, row_len: usize, buf: &'b mut [u16]) -> &'b [u16] {
+        match self {
+            Costs::U16(v) => &v[y * row_len..(y + 1) * row_len],
+            Costs::U8(v) => {
+                decode_u8(&v[y * row_len..(y + 1) * row_len], buf);
+                buf
+            }
+            Costs::OnTheFly {
+                left,
+                right,
+                nd,
+                scale,
+            } => {
+                cost_row(left, right, y, *nd, *scale, buf);
+                buf
+            }
+        }
+    }
+}
+
+/// `u16` costs (at most [`U8_MAX_COST`], `MAX_COST` or `u16::MAX`) as bytes.
+fn encode_u8(row: &[u16], out: &mut [u8]) {
+    for (o, &v) in out.iter_mut().zip(row) {
+        *o = match v {
+            u16::MAX => 255,
+            MAX_COST => 254,
+            v => v.min(U8_MAX_COST) as u8,
+        };
+    }
+}
+
+crate::simd::multiversion! {
+    /// The inverse of [`encode_u8`], compiled for the widest SIMD the CPU has.
+    fn decode_u8, decode_u8_at(row: &[u8], out: &mut [u16]) {
+        for (o, &b) in out.iter_mut().zip(row) {
+            let v = u16::from(b);
+            *o = if b == 255 {
+                u16::MAX
+            } else if b == 254 {
+                MAX_COST
+            } else {
+                v
+            };
+        }
+    }
+}
+
+/// One pass's sizes and direction: `stride` values per pixel, `down` (top to bottom with x
+/// rising: the paths `(1, 0), (0, 1)` and with 8 paths also `(1, 1), (-1, 1)`) or up (the
+/// opposite directions), and the penalties. The number of row paths is the state's.
 #[derive(Debug, Clone, Copy)]
 struct Scan {
     w: usize,
-    h: usize,
     stride: usize,
-    eight: bool,
     down: bool,
     p1: u16,
     p2: u16,
+    /// Widest SIMD the hot loops use (the tests run every level).
+    level: crate::simd::Level,
 }
 
 /// Path costs of one row for one direction (`slot` values per pixel: the disparities between
 /// two `u16::MAX` guards) and their minima per pixel.
+#[derive(Debug, Clone)]
 struct PathRow {
     costs: Vec<u16>,
     mins: Vec<u16>,
@@ -457,139 +705,321 @@ impl PathRow {
     }
 }
 
-/// The body of [`sweep`]; `N` > 0 is the stride as a constant.
+/// What a pass carries from one row to the next: the previous row's path costs of the row
+/// paths (vertical, then with eight paths the diagonal from `x - s` and the one from `x + s`,
+/// `s` the pass's x direction), and whether there was a previous row. The checkpoints of a
+/// banded plan are copies of it.
+#[derive(Debug, Clone)]
+struct PassState {
+    prev: Vec<PathRow>,
+    started: bool,
+}
+
+impl PassState {
+    fn new(w: usize, stride: usize, eight: bool) -> Self {
+        let rows = if eight { 3 } else { 1 };
+        Self {
+            prev: (0..rows).map(|_| PathRow::new(w, stride + 2)).collect(),
+            started: false,
+        }
+    }
+}
+
+/// Scratch of one pass: the current row's path rows, the horizontal path's two pixels, a row
+/// of costs (decoded or computed).
+struct PassScratch {
+    cur: Vec<PathRow>,
+    h_prev: Vec<u16>,
+    h_cur: Vec<u16>,
+    costs: Vec<u16>,
+}
+
+impl PassScratch {
+    fn new(w: usize, stride: usize, eight: bool) -> Self {
+        let rows = if eight { 3 } else { 1 };
+        Self {
+            cur: (0..rows).map(|_| PathRow::new(w, stride + 2)).collect(),
+            h_prev: vec![u16::MAX; stride + 2],
+            h_cur: vec![u16::MAX; stride + 2],
+            costs: vec![0; w * stride],
+        }
+    }
+}
+
+/// One pass over the rows `rows` (in the pass's direction) from `state`: all its paths at
+/// once per pixel, the cost row read once and the sum row written once. `sums` holds those
+/// rows from `rows.start`; the pass's path costs are written into it (`write`: its first
+/// contribution) or added.
+#[allow(clippy::too_many_arguments)] // costs, state, scratch, rows, sums, pass, write
+fn pass_rows(
+    costs: &Costs<'_>,
+    state: &mut PassState,
+    scratch: &mut PassScratch,
+    rows: std::ops::Range<usize>,
+    sums: &mut [u16],
+    s: Scan,
+    write: bool,
+) {
+    let row_len = s.w * s.stride;
+    let PassScratch {
+        cur,
+        h_prev,
+        h_cur,
+        costs: buf,
+    } = scratch;
+    let (y0, n) = (rows.start, rows.len());
+    for i in 0..n {
+        let y = if s.down { y0 + i } else { y0 + n - 1 - i };
+        let c = costs.row(y, row_len, buf);
+        let srow = &mut sums[(y - y0) * row_len..(y - y0 + 1) * row_len];
+        sweep_row_at(s.level, c, state, cur, h_prev, h_cur, srow, s, write);
+        std::mem::swap(&mut state.prev, cur);
+        state.started = true;
+    }
+}
+
+crate::simd::multiversion! {
+    /// One row of a pass (see [`pass_rows`]), compiled for the widest SIMD the CPU has.
+    #[allow(dead_code)] // called through `_at` with the pass's level
+    fn sweep_row, sweep_row_at(
+        c: &[u16],
+        state: &PassState,
+        cur: &mut [PathRow],
+        h_prev: &mut Vec<u16>,
+        h_cur: &mut Vec<u16>,
+        srow: &mut [u16],
+        s: Scan,
+        write: bool,
+    ) {
+        // Short rows get the stride as a constant (see [`fused_step`]). Direct calls, so that
+        // each is inlined into this function's SIMD variants.
+        match (s.stride, write) {
+            (16, true) => row_of::<16, true>(c, state, cur, h_prev, h_cur, srow, s),
+            (32, true) => row_of::<32, true>(c, state, cur, h_prev, h_cur, srow, s),
+            (48, true) => row_of::<48, true>(c, state, cur, h_prev, h_cur, srow, s),
+            (64, true) => row_of::<64, true>(c, state, cur, h_prev, h_cur, srow, s),
+            (_, true) => row_of::<0, true>(c, state, cur, h_prev, h_cur, srow, s),
+            (16, false) => row_of::<16, false>(c, state, cur, h_prev, h_cur, srow, s),
+            (32, false) => row_of::<32, false>(c, state, cur, h_prev, h_cur, srow, s),
+            (48, false) => row_of::<48, false>(c, state, cur, h_prev, h_cur, srow, s),
+            (64, false) => row_of::<64, false>(c, state, cur, h_prev, h_cur, srow, s),
+            (_, false) => row_of::<0, false>(c, state, cur, h_prev, h_cur, srow, s),
+        }
+    }
+}
+
+/// The body of [`sweep_row`]; `N` > 0 is the stride as a constant, `WRITE` whether the
+/// horizontal path writes the sum row (the pass's first contribution) or adds to it.
 #[inline(always)]
-fn scan<const N: usize>(c: &[u16], s: Scan) -> Vec<u16> {
-    let Scan {
+fn row_of<const N: usize, const WRITE: bool>(
+    c: &[u16],
+    state: &PassState,
+    cur: &mut [PathRow],
+    h_prev: &mut Vec<u16>,
+    h_cur: &mut Vec<u16>,
+    srow: &mut [u16],
+    s: Scan,
+) {
+    let (w, stride, slot) = (s.w, s.stride, s.stride + 2);
+    let mut h_min = 0;
+    for step_x in 0..w {
+        let x = if s.down { step_x } else { w - 1 - step_x };
+        // The row paths' previous pixels: x, x - s, x + s (None outside the image).
+        let behind = if s.down {
+            x.checked_sub(1)
+        } else {
+            (x + 1 < w).then_some(x + 1)
+        };
+        let ahead = if s.down {
+            (x + 1 < w).then_some(x + 1)
+        } else {
+            x.checked_sub(1)
+        };
+        let base = x * stride;
+        let cc = &c[base..base + stride];
+        let sum = &mut srow[base..base + stride];
+        let from = (step_x > 0).then_some((h_prev.as_slice(), h_min));
+        h_min = fused_step::<WRITE, N>(cc, from, h_cur, sum, s.p1, s.p2);
+        std::mem::swap(h_prev, h_cur);
+        let sources = [Some(x), behind, ahead];
+        for ((p, q), src_x) in state.prev.iter().zip(cur.iter_mut()).zip(sources) {
+            let from = src_x
+                .filter(|_| state.started)
+                .map(|px| (&p.costs[px * slot..(px + 1) * slot], p.mins[px]));
+            let out = &mut q.costs[x * slot..(x + 1) * slot];
+            q.mins[x] = fused_step::<false, N>(cc, from, out, sum, s.p1, s.p2);
+        }
+    }
+}
+
+/// All paths over the image by `plan`; `sink(y0, sums)` gets each band's total sums
+/// (`rows * w * stride`, rows from `y0`), bands from the bottom up.
+///
+/// Within a band the two passes run at once on disjoint halves: first the down pass over the
+/// top half and the up pass over the bottom half (each writing), then the down pass over the
+/// bottom half and the up pass over the top half (each adding). With several bands a first
+/// down pass (one thread) records the checkpoints.
+#[allow(clippy::too_many_arguments)] // costs, sizes, paths, penalties, plan, level, sink
+fn aggregate_bands(
+    costs: &Costs<'_>,
+    w: usize,
+    h: usize,
+    stride: usize,
+    eight: bool,
+    (p1, p2): (u16, u16),
+    band_rows: usize,
+    level: crate::simd::Level,
+    mut sink: impl FnMut(usize, &[u16]),
+) {
+    let row_len = w * stride;
+    let band = band_rows.clamp(1, h.max(1));
+    let bands = h.div_ceil(band);
+    let scan = |down| Scan {
         w,
-        h,
         stride,
-        eight,
         down,
         p1,
         p2,
-    } = s;
-    let mut sum = vec![0u16; w * h * stride];
-    let slot = stride + 2;
-    // The row paths: vertical, then (eight) the diagonal from x - s and the one from x + s,
-    // where s = 1 is the scan's x direction (-1 going up).
-    let rows = if eight { 3 } else { 1 };
-    let mut prev: Vec<PathRow> = (0..rows).map(|_| PathRow::new(w, slot)).collect();
-    let mut cur: Vec<PathRow> = (0..rows).map(|_| PathRow::new(w, slot)).collect();
-    // The horizontal path only needs the previous pixel of the row.
-    let (mut h_prev, mut h_cur) = (vec![u16::MAX; slot], vec![u16::MAX; slot]);
-    let mut h_min = 0;
-    for i in 0..h {
-        let y = if down { i } else { h - 1 - i };
-        for step_x in 0..w {
-            let x = if down { step_x } else { w - 1 - step_x };
-            // The row paths' previous pixels: x, x - s, x + s (None outside the image).
-            let behind = if down {
-                x.checked_sub(1)
-            } else {
-                (x + 1 < w).then_some(x + 1)
-            };
-            let ahead = if down {
-                (x + 1 < w).then_some(x + 1)
-            } else {
-                x.checked_sub(1)
-            };
-            let base = (y * w + x) * stride;
-            let cc = &c[base..base + stride];
-            let srow = &mut sum[base..base + stride];
-            let from = (step_x > 0).then_some((h_prev.as_slice(), h_min));
-            h_min = fused_step::<true, N>(cc, from, &mut h_cur, srow, p1, p2);
-            std::mem::swap(&mut h_prev, &mut h_cur);
-            let sources = [Some(x), behind, ahead];
-            for ((p, q), src_x) in prev.iter().zip(cur.iter_mut()).zip(sources) {
-                let from = src_x
-                    .filter(|_| i > 0)
-                    .map(|px| (&p.costs[px * slot..(px + 1) * slot], p.mins[px]));
-                let out = &mut q.costs[x * slot..(x + 1) * slot];
-                q.mins[x] = fused_step::<false, N>(cc, from, out, srow, p1, p2);
+        level,
+    };
+    let mut down_scratch = PassScratch::new(w, stride, eight);
+    let mut up_scratch = PassScratch::new(w, stride, eight);
+    // The down pass's state before each band; only the first one without a first pass.
+    let mut checkpoints = vec![PassState::new(w, stride, eight)];
+    if bands > 1 {
+        let mut state = checkpoints[0].clone();
+        let mut discard = vec![0u16; row_len];
+        for b in 0..bands - 1 {
+            for y in b * band..(b + 1) * band {
+                pass_rows(
+                    costs,
+                    &mut state,
+                    &mut down_scratch,
+                    y..y + 1,
+                    &mut discard,
+                    scan(true),
+                    true,
+                );
             }
+            checkpoints.push(state.clone());
         }
-        std::mem::swap(&mut prev, &mut cur);
     }
-    sum
+    let mut up = PassState::new(w, stride, eight);
+    let mut sums = vec![0u16; band.min(h) * row_len];
+    for b in (0..bands).rev() {
+        let (y0, y1) = (b * band, ((b + 1) * band).min(h));
+        let mid = y0 + (y1 - y0) / 2;
+        let mut down = checkpoints
+            .pop()
+            .unwrap_or_else(|| PassState::new(w, stride, eight));
+        let (top, bottom) = sums[..(y1 - y0) * row_len].split_at_mut((mid - y0) * row_len);
+        let (ds, us) = (&mut down_scratch, &mut up_scratch);
+        rayon::join(
+            || pass_rows(costs, &mut down, ds, y0..mid, top, scan(true), true),
+            || pass_rows(costs, &mut up, us, mid..y1, bottom, scan(false), true),
+        );
+        let (ds, us) = (&mut down_scratch, &mut up_scratch);
+        rayon::join(
+            || pass_rows(costs, &mut down, ds, mid..y1, bottom, scan(true), false),
+            || pass_rows(costs, &mut up, us, y0..mid, top, scan(false), false),
+        );
+        sink(y0, &sums[..(y1 - y0) * row_len]);
+    }
 }
 
-/// Semi-global matching of the left image (`x_right = x_left - d`); NaN = no estimate.
+/// Semi-global matching of the left image (`x_right = x_left - d`); NaN = no estimate. The
+/// memory plan is the fastest that fits [`SgmConfig::max_memory_bytes`] (see [`SgmPlan`]).
 pub fn sgm_stereo(
     left: &FeatureMap,
     right: &FeatureMap,
     config: &SgmConfig,
 ) -> Result<Image<f32>, MatchError> {
+    Ok(sgm_stereo_planned(left, right, config, None)?.0)
+}
+
+/// [`sgm_stereo`] with a given memory plan (`None`: chosen from the budget); also returns the
+/// plan used.
+pub fn sgm_stereo_planned(
+    left: &FeatureMap,
+    right: &FeatureMap,
+    config: &SgmConfig,
+    plan: Option<SgmPlan>,
+) -> Result<(Image<f32>, SgmPlan), MatchError> {
     if left.width() != right.width() || left.height() != right.height() {
         return Err(MatchError::Incompatible("image sizes".into()));
     }
     let (w, h) = (left.width(), left.height());
     config.validate(w)?;
     let (nd, stride) = (config.max_disp + 1, padded(config.max_disp + 1));
-    // Cost volume and the two scans' sums.
-    // In u64, so a huge request cannot wrap around before it is compared with the budget.
-    let bytes = [w, h, stride, 2 + 2 + 2]
-        .iter()
-        .fold(1u64, |b, &n| b.saturating_mul(n as u64));
-    if bytes > config.max_memory_bytes {
-        return Err(MatchError::InvalidParameter {
-            name: "max_disp",
-            message: format!(
-                "{w}x{h} at {nd} disparities needs {} MB, over the budget of {} MB",
-                bytes >> 20,
-                config.max_memory_bytes >> 20
-            ),
-        });
-    }
+    let eight = config.paths == 8;
     let scale = cost_scale(left, right, nd, config.cost_mapping);
-    let c = cost_volume(left, right, nd, scale);
-    // Two scans in parallel: the paths coming from above / the left, and those from below /
-    // the right; their sums are added in the winner-takes-all.
-    let (p1, p2, eight) = (config.p1, config.p2, config.paths == 8);
-    let scan = |down| Scan {
+    // An explicit budget bounds the plan; the default one the process (less what it holds).
+    let (budget, in_use) = crate::budget::available(config.max_memory_bytes);
+    let plan = match plan {
+        Some(p) if p.costs == CostStorage::U8 && !fits_u8(left, scale) => {
+            return Err(MatchError::InvalidParameter {
+                name: "plan",
+                message: "u8 costs need a binary descriptor of at most 253 bits".into(),
+            })
+        }
+        Some(p) => p,
+        None => SgmPlan::choose(left, nd, scale, eight, budget).map_err(|e| {
+            let e = crate::budget::OverBudget {
+                budget: config
+                    .max_memory_bytes
+                    .unwrap_or_else(crate::budget::default_bytes),
+                in_use,
+                ..e
+            };
+            MatchError::InvalidParameter {
+                name: "max_disp",
+                message: e.to_string(),
+            }
+        })?,
+    };
+    let costs = Costs::new(left, right, nd, scale, plan.costs);
+    let mut disp = vec![f32::NAN; w * h];
+    let row = w * stride;
+    aggregate_bands(
+        &costs,
         w,
         h,
         stride,
         eight,
-        down,
-        p1,
-        p2,
-    };
-    let (sum_down, sum_up) = rayon::join(|| sweep(&c, scan(true)), || sweep(&c, scan(false)));
-    drop(c);
-    // Winner-takes-all with uniqueness, left and right; rows in parallel, each read in order.
-    let mut disp = vec![f32::NAN; w * h];
-    let row = w * stride;
-    disp.par_chunks_mut(w)
-        .zip(sum_down.par_chunks(row).zip(sum_up.par_chunks(row)))
-        .for_each(|(drow, (down, up))| wta_row(down, up, nd, config, drow));
+        (config.p1, config.p2),
+        plan.band_rows,
+        crate::simd::level(),
+        |y0, sums| {
+            // Winner-takes-all with uniqueness, left and right; rows in parallel.
+            let rows = sums.len() / row;
+            disp[y0 * w..(y0 + rows) * w]
+                .par_chunks_mut(w)
+                .zip(sums.par_chunks(row))
+                .for_each(|(drow, srow)| wta_row(srow, nd, config, drow));
+        },
+    );
+    drop(costs);
     let out =
         Image::from_vec(w, h, 1, disp).map_err(|e| MatchError::Incompatible(e.to_string()))?;
-    Ok(if config.median >= 3 {
+    let out = if config.median >= 3 {
         super::median3(&out)
     } else {
         out
-    })
+    };
+    Ok((out, plan))
 }
 
 crate::simd::multiversion! {
-    /// Winner-takes-all with uniqueness and the left-right check on one row of the two scans'
-    /// sums (`w * padded(nd)` each) into `drow` (NaN stays where no disparity passes).
+    /// Winner-takes-all with uniqueness and the left-right check on one row of the summed
+    /// path costs (`w * padded(nd)`) into `drow` (NaN stays where no disparity passes).
     /// Compiled for the widest SIMD the CPU has.
     fn wta_row, wta_row_at(
-        down: &[u16],
-        up: &[u16],
+        srow: &[u16],
         nd: usize,
         config: &SgmConfig,
         drow: &mut [f32],
     ) {
         let (w, stride) = (drow.len(), padded(nd));
-        // This row of the total: the two scans' sums added here, never stored as a volume.
-        let srow: Vec<u16> = down
-            .iter()
-            .zip(up)
-            .map(|(a, b)| a.saturating_add(*b))
-            .collect();
         // Cost and disparity packed as `cost << 16 | d`: the minimum is the least cost, ties
         // going to the smallest d, and the loops below are plain vectorisable minima.
         let pack = |v: u16, d: usize| u32::from(v) << 16 | d as u32;
@@ -649,7 +1079,7 @@ crate::simd::multiversion! {
 
 #[cfg(test)]
 mod tests {
-    use super::{aggregate, padded, step, sweep_at};
+    use super::{aggregate, padded, step};
 
     /// `nd` values per pixel spread to the padded stride, `fill` in the padding.
     fn pad(v: &[u16], nd: usize, fill: u16) -> Vec<u16> {
@@ -662,8 +1092,9 @@ mod tests {
     }
 
     #[test]
-    fn fused_scans_equal_one_pass_per_direction() {
-        // Disparity counts below, at and past one block of lanes, and over several blocks.
+    fn every_plan_sums_the_paths_like_one_pass_per_direction() {
+        // Disparity counts below, at and past one block of lanes, and over several blocks;
+        // one band, bands that divide the height and bands that do not.
         for nd in [1, 2, 9, 16, 17, 40, 64, 70] {
             let (w, h) = (23, 17);
             let mut r = crate::imgproc::Rng::new(3);
@@ -675,34 +1106,70 @@ mod tests {
                 })
                 .collect();
             let padded_c = pad(&c, nd, u16::MAX);
-            for (eight, down, dirs) in [
-                (true, true, vec![(1, 0), (0, 1), (1, 1), (-1, 1)]),
-                (true, false, vec![(-1, 0), (0, -1), (-1, -1), (1, -1)]),
-                (false, true, vec![(1, 0), (0, 1)]),
-                (false, false, vec![(-1, 0), (0, -1)]),
+            for (eight, dirs) in [
+                (
+                    true,
+                    vec![
+                        (1, 0),
+                        (0, 1),
+                        (1, 1),
+                        (-1, 1),
+                        (-1, 0),
+                        (0, -1),
+                        (-1, -1),
+                        (1, -1),
+                    ],
+                ),
+                (false, vec![(1, 0), (0, 1), (-1, 0), (0, -1)]),
             ] {
                 let mut reference = vec![0u16; w * h * nd];
                 for &d in &dirs {
                     aggregate(&c, &mut reference, w, h, nd, d, 7, 50);
                 }
                 let want = pad(&reference, nd, u16::MAX);
+                let costs = Costs::U16(padded_c.clone());
                 for level in crate::simd::Level::ALL {
-                    let scan = super::Scan {
-                        w,
-                        h,
-                        stride: padded(nd),
-                        eight,
-                        down,
-                        p1: 7,
-                        p2: 50,
-                    };
-                    let got = sweep_at(level, &padded_c, scan);
-                    assert!(
-                        got == want,
-                        "nd = {nd}, eight = {eight}, down = {down}, {level:?}"
-                    );
+                    for band in [h, 100, 1, 4, 5, 16] {
+                        let mut got = vec![0u16; want.len()];
+                        let mut seen = Vec::new();
+                        aggregate_bands(
+                            &costs,
+                            w,
+                            h,
+                            padded(nd),
+                            eight,
+                            (7, 50),
+                            band,
+                            level,
+                            |y0, sums| {
+                                got[y0 * w * padded(nd)..][..sums.len()].copy_from_slice(sums);
+                                seen.push(y0);
+                            },
+                        );
+                        assert!(
+                            got == want,
+                            "nd = {nd}, eight = {eight}, band {band}, {level:?}"
+                        );
+                        let expected: Vec<usize> = (0..h.div_ceil(band.min(h)))
+                            .rev()
+                            .map(|b| b * band.min(h))
+                            .collect();
+                        assert_eq!(seen, expected, "bands from the bottom up");
+                    }
                 }
             }
+        }
+    }
+
+    #[test]
+    fn u8_costs_round_trip() {
+        let row: Vec<u16> = vec![0, 1, 200, U8_MAX_COST, MAX_COST, u16::MAX, 17];
+        let mut bytes = vec![0u8; row.len()];
+        encode_u8(&row, &mut bytes);
+        for level in crate::simd::Level::ALL {
+            let mut back = vec![0u16; row.len()];
+            decode_u8_at(level, &bytes, &mut back);
+            assert_eq!(back, row, "{level:?}");
         }
     }
 
@@ -789,7 +1256,7 @@ mod tests {
         let down: Vec<u16> = (0..w * nd).map(|_| r.below(6) as u16 * 10).collect();
         let up: Vec<u16> = (0..w * nd).map(|_| r.below(5) as u16 * 7).collect();
         let total: Vec<u16> = down.iter().zip(&up).map(|(a, b)| a + b).collect();
-        let (down, up) = (pad(&down, nd, u16::MAX), pad(&up, nd, u16::MAX));
+        let padded_total = pad(&total, nd, u16::MAX);
         for cfg in [
             SgmConfig::default(),
             SgmConfig {
@@ -802,7 +1269,7 @@ mod tests {
             let mut kept = 0;
             for level in crate::simd::Level::ALL {
                 let mut got = vec![f32::NAN; w];
-                wta_row_at(level, &down, &up, nd, &cfg, &mut got);
+                wta_row_at(level, &padded_total, nd, &cfg, &mut got);
                 for (x, (g, e)) in got.iter().zip(&want).enumerate() {
                     assert!(
                         g.to_bits() == e.to_bits(),
@@ -940,7 +1407,7 @@ mod tests {
         }
         let tight = SgmConfig {
             max_disp: 8,
-            max_memory_bytes: 100,
+            max_memory_bytes: Some(100),
             ..SgmConfig::default()
         };
         assert!(matches!(
@@ -950,6 +1417,150 @@ mod tests {
                 ..
             })
         ));
+        Ok(())
+    }
+
+    #[test]
+    fn every_memory_plan_gives_the_same_disparities() -> Result<(), Box<dyn std::error::Error>> {
+        let (w, h) = (70, 45);
+        let right = Image::from_fn(w, h, 1, |x, y, _| texture(x, y))?;
+        let left = Image::from_fn(w, h, 1, |x, y, _| texture(x.saturating_sub(5 + y / 10), y))?;
+        let census = Census::default();
+        let sobel = crate::descriptor::SobelElas;
+        for (desc, stored) in [
+            (&census as &dyn Descriptor, CostStorage::OnTheFly),
+            (&sobel as &dyn Descriptor, CostStorage::U16),
+        ] {
+            let (fl, fr) = (desc.describe(&left)?, desc.describe(&right)?);
+            for paths in [8, 4] {
+                let cfg = SgmConfig {
+                    max_disp: 20,
+                    paths,
+                    ..SgmConfig::default()
+                };
+                let (want, plan) = sgm_stereo_planned(&fl, &fr, &cfg, None)?;
+                assert_eq!(
+                    plan,
+                    SgmPlan {
+                        costs: stored,
+                        band_rows: h
+                    }
+                );
+                assert!(want.as_slice().iter().filter(|v| v.is_finite()).count() > w * h / 2);
+                let all: &[CostStorage] = if desc.name() == "census" {
+                    &[CostStorage::U8, CostStorage::U16, CostStorage::OnTheFly]
+                } else {
+                    &[CostStorage::U16, CostStorage::OnTheFly]
+                };
+                for &costs in all {
+                    for band_rows in [h, 7, 1] {
+                        let p = SgmPlan { costs, band_rows };
+                        let (got, _) = sgm_stereo_planned(&fl, &fr, &cfg, Some(p))?;
+                        let same = got
+                            .as_slice()
+                            .iter()
+                            .zip(want.as_slice())
+                            .all(|(a, b)| a.to_bits() == b.to_bits());
+                        assert!(same, "{} {p:?} paths {paths}", desc.name());
+                    }
+                }
+            }
+            if stored == CostStorage::U16 {
+                let u8_plan = SgmPlan {
+                    costs: CostStorage::U8,
+                    band_rows: h,
+                };
+                let cfg = SgmConfig {
+                    max_disp: 20,
+                    ..SgmConfig::default()
+                };
+                assert!(sgm_stereo_planned(&fl, &fr, &cfg, Some(u8_plan)).is_err());
+            }
+        }
+        Ok(())
+    }
+
+    #[test]
+    fn a_tight_budget_picks_bands_then_refuses_with_what_fits(
+    ) -> Result<(), Box<dyn std::error::Error>> {
+        let (w, h) = (200, 120);
+        let img = Image::from_fn(w, h, 1, |x, y, _| texture(x, y))?;
+        let f = crate::descriptor::SobelElas.describe(&img)?;
+        let nd = 101;
+        let full = SgmPlan {
+            costs: CostStorage::U16,
+            band_rows: h,
+        };
+        let full_bytes = full.bytes(w, h, nd, true);
+        // Stored u16 costs over one band: about 4 bytes per pixel and disparity.
+        let volume = (w * h * padded(nd)) as u64;
+        assert!(
+            full_bytes >= 4 * volume && full_bytes < 5 * volume,
+            "{full_bytes}"
+        );
+        assert_eq!(SgmPlan::choose(&f, nd, 1.0, true, full_bytes)?, full);
+        let banded = SgmPlan::choose(&f, nd, 1.0, true, full_bytes - 1)?;
+        assert_eq!(banded.costs, CostStorage::U16);
+        assert!(banded.band_rows < h);
+        assert!(banded.bytes(w, h, nd, true) < full_bytes);
+        let on_the_fly = SgmPlan::choose(&f, nd, 1.0, true, volume)?;
+        assert_eq!(on_the_fly.costs, CostStorage::OnTheFly);
+        // Census goes straight to costs on the fly (its fastest).
+        let census = Census::default().describe(&img)?;
+        let plan = SgmPlan::choose(&census, nd, 1.0, true, u64::MAX)?;
+        assert_eq!(plan.costs, CostStorage::OnTheFly);
+        let e = SgmPlan::choose(&f, nd, 1.0, true, volume / 3).expect_err("over budget");
+        let text = e.to_string();
+        println!("{text}");
+        assert!(
+            text.starts_with("SGM of 200x120 at 101 disparities (lowest-memory mode) needs "),
+            "{text}"
+        );
+        assert!(text.contains("over the memory budget of"), "{text}");
+        // The suggested range fits, one more does not.
+        let suggested: usize = text
+            .split("--max-disp ")
+            .nth(1)
+            .and_then(|t| t.split(' ').next())
+            .ok_or("no --max-disp suggestion")?
+            .parse()?;
+        assert!(suggested < nd - 1);
+        assert!(SgmPlan::choose(&f, suggested + 1, 1.0, true, volume / 3).is_ok());
+        assert!(SgmPlan::choose(&f, suggested + 2, 1.0, true, volume / 3).is_err());
+        Ok(())
+    }
+
+    #[test]
+    fn memory_plans_agree_on_a_real_pair() -> Result<(), Box<dyn std::error::Error>> {
+        // Middlebury 2003 cones (assets/), census and ELAS-Sobel, the default range of its GT.
+        let dir = concat!(env!("CARGO_MANIFEST_DIR"), "/../assets/cones/");
+        let limits = crate::io::Limits::default();
+        let read = |f: &str| -> Result<Image<f32>, Box<dyn std::error::Error>> {
+            Ok(crate::io::read_image(std::path::Path::new(&format!("{dir}{f}")), &limits)?.image)
+        };
+        let (left, right) = (read("im2.png")?, read("im6.png")?);
+        let cfg = SgmConfig {
+            max_disp: 63,
+            ..SgmConfig::default()
+        };
+        let h = left.height();
+        let sobel = crate::descriptor::SobelElas;
+        for desc in [&Census::default() as &dyn Descriptor, &sobel] {
+            let (fl, fr) = (desc.describe(&left)?, desc.describe(&right)?);
+            let (want, _) = sgm_stereo_planned(&fl, &fr, &cfg, None)?;
+            for costs in [CostStorage::U16, CostStorage::OnTheFly] {
+                for band_rows in [h, 50] {
+                    let p = SgmPlan { costs, band_rows };
+                    let (got, _) = sgm_stereo_planned(&fl, &fr, &cfg, Some(p))?;
+                    let same = got
+                        .as_slice()
+                        .iter()
+                        .zip(want.as_slice())
+                        .all(|(a, b)| a.to_bits() == b.to_bits());
+                    assert!(same, "{} {p:?}", desc.name());
+                }
+            }
+        }
         Ok(())
     }
 }

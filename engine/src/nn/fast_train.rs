@@ -182,6 +182,42 @@ pub struct ConvParams {
 /// Gradients (or Adam moments) of every convolution, per block.
 pub type Grads = Vec<Vec<ConvParams>>;
 
+/// Patches per part of [`sum_in_parts`]: fixed, so the summation order (and the result) is
+/// the same for any number of threads and any scheduling.
+const PATCHES_PER_PART: usize = 16;
+
+/// `add(acc, scratch, i)` for every patch `i < count`, summed into `len` floats: contiguous
+/// parts of [`PATCHES_PER_PART`] patches in parallel, each into its own accumulator (and
+/// `scratch()`), the parts then added in order. Deterministic, unlike a work-stealing fold.
+fn sum_in_parts<S>(
+    count: usize,
+    len: usize,
+    scratch: impl Fn() -> S + Sync,
+    add: impl Fn(&mut [f32], &mut S, usize) + Sync,
+) -> Vec<f32> {
+    let parts: Vec<Vec<f32>> = (0..count.div_ceil(PATCHES_PER_PART))
+        .into_par_iter()
+        .map(|p| {
+            let (mut acc, mut sc) = (vec![0f32; len], scratch());
+            for i in p * PATCHES_PER_PART..((p + 1) * PATCHES_PER_PART).min(count) {
+                add(&mut acc, &mut sc, i);
+            }
+            acc
+        })
+        .collect();
+    // Element by element the parts are added in order; the elements in parallel.
+    let mut total = vec![0f32; len];
+    const CHUNK: usize = 1 << 14;
+    total.par_chunks_mut(CHUNK).enumerate().for_each(|(k, t)| {
+        for part in &parts {
+            for (t, v) in t.iter_mut().zip(&part[k * CHUNK..]) {
+                *t += v;
+            }
+        }
+    });
+    total
+}
+
 /// The dedicated trainer: fp32 master weights, Adam state, the kernel tier.
 #[derive(Debug, Clone)]
 pub struct FastTrainer {
@@ -618,30 +654,20 @@ impl FastTrainer {
             };
             for j in 0..g.nb {
                 let shifts = shifts_of(j);
-                let acc = (0..p_count)
-                    .into_par_iter()
-                    .fold(
-                        || vec![0f32; taps * g.cin * g.cb],
-                        |mut acc, i| {
-                            dw_small_patch(
-                                &mut acc,
-                                &x[i * s * s * g.cin_s..(i + 1) * s * s * g.cin_s],
-                                &dz[i * so * so * g.out_s + j * g.cbp..(i + 1) * so * so * g.out_s],
-                                &shifts,
-                                [s, so, g.cin, g.cin_s, g.out_s, g.cb],
-                            );
-                            acc
-                        },
-                    )
-                    .reduce(
-                        || vec![0f32; taps * g.cin * g.cb],
-                        |mut a, b| {
-                            for (x, y) in a.iter_mut().zip(&b) {
-                                *x += y;
-                            }
-                            a
-                        },
-                    );
+                let acc = sum_in_parts(
+                    p_count,
+                    taps * g.cin * g.cb,
+                    || (),
+                    |acc, _, i| {
+                        dw_small_patch(
+                            acc,
+                            &x[i * s * s * g.cin_s..(i + 1) * s * s * g.cin_s],
+                            &dz[i * so * so * g.out_s + j * g.cbp..(i + 1) * so * so * g.out_s],
+                            &shifts,
+                            [s, so, g.cin, g.cin_s, g.out_s, g.cb],
+                        );
+                    },
+                );
                 let gw = &mut grads[g.conv_of(j)].weight;
                 for t in 0..taps {
                     for c in 0..g.cin {
@@ -674,47 +700,36 @@ impl FastTrainer {
             // into its own per-branch, per-tap accumulators.
             let cell = rows * g.cbp;
             let size = g.nb * taps * cell;
-            let acc = (0..p_count)
-                .into_par_iter()
-                .fold(
-                    || (vec![0f32; size], vec![0f32; cell]),
-                    |(mut acc, mut c), i| {
-                        for j in 0..g.nb {
-                            // The patch's branch output gradient, S' x S wide (zero columns
-                            // >= S').
-                            let zi = &dz[i * so * so * g.out_s..];
-                            let b = Wts::new(tier, 1, kw, g.cbp, |_, kk, jj| {
-                                let (yy, xx) = (kk / s, kk % s);
-                                if xx < so {
-                                    zi[(yy * so + xx) * g.out_s + j * g.cbp + jj]
-                                } else {
-                                    0.0
-                                }
-                            });
-                            for t in 0..taps {
-                                let (oy, ox) = g.shift(j, t);
-                                let o = [i * patch_len + oy * s + ox];
-                                igemm(tier, rows, xt.lhs(), lp, &o, &b, &mut c, g.cbp);
-                                let dst =
-                                    &mut acc[(j * taps + t) * cell..(j * taps + t + 1) * cell];
-                                for (d, v) in dst.iter_mut().zip(&c) {
-                                    *d += v;
-                                }
+            // Branches in parallel, each over every patch in order: every accumulator has one
+            // writer and a fixed summation order (deterministic for any thread count), and a
+            // patch's X^T block stays in cache for the branch's taps.
+            let mut acc = vec![0f32; size];
+            acc.par_chunks_mut(taps * cell).enumerate().for_each_init(
+                || vec![0f32; cell],
+                |c, (j, acc)| {
+                    for i in 0..p_count {
+                        // The patch's branch output gradient, S' x S wide (zero columns >= S').
+                        let zi = &dz[i * so * so * g.out_s..];
+                        let b = Wts::new(tier, 1, kw, g.cbp, |_, kk, jj| {
+                            let (yy, xx) = (kk / s, kk % s);
+                            if xx < so {
+                                zi[(yy * so + xx) * g.out_s + j * g.cbp + jj]
+                            } else {
+                                0.0
+                            }
+                        });
+                        for t in 0..taps {
+                            let (oy, ox) = g.shift(j, t);
+                            let o = [i * patch_len + oy * s + ox];
+                            igemm(tier, rows, xt.lhs(), lp, &o, &b, c, g.cbp);
+                            let dst = &mut acc[t * cell..(t + 1) * cell];
+                            for (d, v) in dst.iter_mut().zip(c.iter()) {
+                                *d += v;
                             }
                         }
-                        (acc, c)
-                    },
-                )
-                .map(|(acc, _)| acc)
-                .reduce(
-                    || vec![0f32; size],
-                    |mut a, b| {
-                        for (x, y) in a.iter_mut().zip(&b) {
-                            *x += y;
-                        }
-                        a
-                    },
-                );
+                    }
+                },
+            );
             for j in 0..g.nb {
                 let gw = &mut grads[g.conv_of(j)].weight;
                 for t in 0..taps {
@@ -982,6 +997,36 @@ mod tests {
                 check(&format!("block {bi} conv {ci} bias"), &ca.bias, &cb.bias);
             }
         }
+    }
+
+    #[test]
+    fn gradients_do_not_depend_on_the_thread_count() -> Result<(), Box<dyn std::error::Error>> {
+        // Work-stealing reductions sum in a schedule-dependent order; the trainer's must not,
+        // or a resumed run would drift from an uninterrupted one.
+        let config = net();
+        let mut tc = TrainConfig::new(config.clone(), 100);
+        tc.batch = 13;
+        let device = crate::nn::default_device();
+        let data = batch(&config, 13);
+        let burn_net = config.init_seeded(&device, 5);
+        for precision in [Precision::Fp32, Precision::default_for_cpu()] {
+            let t = FastTrainer::from_net(&burn_net, tc.clone(), precision)?;
+            let flat = |threads: usize| -> Result<Vec<u32>, Box<dyn std::error::Error>> {
+                let pool = rayon::ThreadPoolBuilder::new()
+                    .num_threads(threads)
+                    .build()?;
+                let (loss, g) = pool.install(|| t.gradients(&data));
+                let mut v = vec![loss.to_bits()];
+                for c in g.iter().flatten() {
+                    v.extend(c.weight.iter().chain(&c.bias).map(|x| x.to_bits()));
+                }
+                Ok(v)
+            };
+            let one = flat(1)?;
+            assert!(one == flat(3)?, "{precision:?}: 1 vs 3 threads");
+            assert!(one == flat(2)?, "{precision:?}: 1 vs 2 threads");
+        }
+        Ok(())
     }
 
     #[test]
