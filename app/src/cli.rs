@@ -62,6 +62,12 @@ impl RerunArgs {
         let t = if self.rerun {
             Some(RerunTarget::Spawn)
         } else if let Some(p) = &self.rerun_save {
+            if p.is_dir() {
+                bail!(
+                    "{}: is a folder; --rerun-save needs a file such as run.rrd",
+                    p.display()
+                );
+            }
             if p.exists() && !overwrite {
                 bail!("{}: exists (pass --overwrite to replace it)", p.display());
             }
@@ -91,6 +97,9 @@ pub struct GuiArgs {
     /// Ground truth of the pair (optional).
     #[arg(long, requires = "left")]
     pub gt: Option<PathBuf>,
+    /// Scale of an 8-bit disparity --gt (`d = value / scale`, e.g. 4 for Middlebury 2003).
+    #[arg(long, requires = "gt")]
+    pub gt_scale: Option<f32>,
     /// Comma-separated descriptors ticked at start.
     #[arg(long, value_delimiter = ',', default_value = "census,tiny")]
     pub descriptors: Vec<String>,
@@ -121,8 +130,8 @@ pub struct GuiArgs {
     )]
     pub views: Vec<String>,
     /// Pixel `X,Y` selected in the cost view (default: the image centre).
-    #[arg(long, value_delimiter = ',', num_args = 2)]
-    pub pixel: Vec<usize>,
+    #[arg(long, value_name = "X,Y", value_parser = parse_pixel)]
+    pub pixel: Option<(usize, usize)>,
     /// Window / screenshot size `WxH` in points for --headless.
     #[arg(long, default_value = "1400x1000")]
     pub size: String,
@@ -464,6 +473,21 @@ fn parse_task(s: &str) -> Result<Task, String> {
     }
 }
 
+/// `--pixel X,Y` (also `X Y` in one argument).
+pub fn parse_pixel(s: &str) -> Result<(usize, usize), String> {
+    let parts: Vec<&str> = s
+        .split(|c: char| c == ',' || c.is_whitespace())
+        .filter(|p| !p.is_empty())
+        .collect();
+    match parts.as_slice() {
+        [x, y] => match (x.parse(), y.parse()) {
+            (Ok(x), Ok(y)) => Ok((x, y)),
+            _ => Err(format!("`{s}` is not X,Y in whole pixels, e.g. 120,80")),
+        },
+        _ => Err(format!("`{s}` is not X,Y, e.g. 120,80")),
+    }
+}
+
 /// Runs a parsed command line.
 pub fn run(cli: Cli) -> Result<()> {
     if let Some(bytes) = cli.memory_budget {
@@ -491,6 +515,7 @@ fn gui_cmd(args: &GuiArgs) -> Result<()> {
             first: l.clone(),
             second: r.clone(),
             gt: args.gt.clone(),
+            gt_scale: args.gt_scale,
         },
         _ => SceneSource::Sample,
     };
@@ -521,11 +546,7 @@ fn gui_cmd(args: &GuiArgs) -> Result<()> {
         }
         weights.insert(k.to_string(), PathBuf::from(v));
     }
-    let pixel = match args.pixel.as_slice() {
-        [] => None,
-        [x, y] => Some((*x, *y)),
-        _ => bail!("--pixel takes X,Y"),
-    };
+    let pixel = args.pixel;
     let config = AppConfig {
         source,
         descriptors: args.descriptors.clone(),
@@ -675,6 +696,28 @@ impl AnyMatcher {
 
 fn flow_config(args: &EvalArgs) -> Result<FlowEvalConfig> {
     let threshold = eval_config(args)?.threshold;
+    // Checked before anything is computed.
+    if args.epic_k == 0 {
+        bail!("--epic-k must be at least 1");
+    }
+    if !(args.epic_kernel.is_finite() && args.epic_kernel > 0.0) {
+        bail!(
+            "--epic-kernel {} must be a positive number",
+            args.epic_kernel
+        );
+    }
+    if !(args.ffpp_consistency.is_finite() && args.ffpp_consistency >= 0.0) {
+        bail!(
+            "--ffpp-consistency {} must be a number of pixels, 0 or more",
+            args.ffpp_consistency
+        );
+    }
+    if !(args.cpm_check.is_finite() && args.cpm_check >= 0.0) {
+        bail!(
+            "--cpm-check {} must be a number of pixels, 0 or more",
+            args.cpm_check
+        );
+    }
     let mut c = FlowEvalConfig {
         threshold,
         ..FlowEvalConfig::default()
@@ -707,6 +750,31 @@ fn eval_cmd(args: &EvalArgs) -> Result<()> {
             StereoMatcher::NAMES,
             FlowMatcher::NAMES
         );
+    }
+    // Everything that can be refused is refused before computing: the output folder, the
+    // options.
+    if let Some(out) = &args.out {
+        match matcher {
+            AnyMatcher::Stereo(_) => {
+                report::check_outputs(out, &report::STEREO_OUTPUTS, args.overwrite)?
+            }
+            AnyMatcher::Flow(_) => {
+                report::check_outputs(out, &report::flow_output_names(), args.overwrite)?
+            }
+        }
+    }
+    if let AnyMatcher::Flow(_) = matcher {
+        flow_config(args)?;
+    }
+    let learned = |name: &str| sdc_engine::nn::SdcNetConfig::preset(name).is_some();
+    if let Some(w) = &args.descriptor.weights {
+        if !learned(&args.descriptor.descriptor) {
+            bail!(
+                "--weights {}: `{}` takes no weights (only sdc and tiny do)",
+                w.display(),
+                args.descriptor.descriptor
+            );
+        }
     }
     let (descriptor, weights) = args.descriptor.build()?;
     match matcher {
@@ -844,10 +912,22 @@ fn eval_data(args: &EvalArgs, dir: &Path) -> Result<()> {
     } else {
         args.descriptors.clone()
     };
+    let learned = |name: &str| sdc_engine::nn::SdcNetConfig::preset(name).is_some();
+    if let Some(w) = &args.descriptor.weights {
+        if !names.iter().any(|n| learned(n)) {
+            bail!(
+                "--weights {}: none of {} takes weights (only sdc and tiny do)",
+                w.display(),
+                names.join(", ")
+            );
+        }
+    }
     let mut descriptors = Vec::new();
     for n in &names {
         let d = DescriptorArgs {
             descriptor: n.clone(),
+            // Weights go to the learned descriptors only.
+            weights: args.descriptor.weights.clone().filter(|_| learned(n)),
             ..args.descriptor.clone()
         };
         descriptors.push(d.build()?);
@@ -857,51 +937,70 @@ fn eval_data(args: &EvalArgs, dir: &Path) -> Result<()> {
     let flow_cfg = flow_config(args)?;
     let mut stereo_reports = Vec::new();
     let mut flow_reports = Vec::new();
+    // A scene that fails is reported (stderr, and an error entry in the JSON) and the batch
+    // goes on; the exit status says that some failed.
+    let mut failures: Vec<(String, String)> = Vec::new();
     for path in scenes {
-        let scene = Scene::from_dir(&path, &limits)?;
-        if scene.gt.is_none() {
-            continue;
-        }
         let rel = path.strip_prefix(dir).unwrap_or(&path);
-        for &matcher in matchers.iter().filter(|m| m.task() == scene.task) {
-            for (descriptor, weights) in &descriptors {
-                let sub = args.out.as_ref().map(|out| {
-                    if grid {
-                        out.join(rel)
-                            .join(format!("{}-{}", matcher.name(), descriptor.name()))
-                    } else {
-                        out.join(rel)
-                    }
-                });
-                match matcher {
-                    AnyMatcher::Stereo(m) => {
-                        let mut run =
-                            eval::evaluate_stereo(&scene, descriptor.as_ref(), m, &stereo_config)?;
-                        run.report.scene = rel.display().to_string();
-                        run.report.weights.clone_from(weights);
-                        if let Some(sub) = &sub {
-                            report::write_stereo_outputs(sub, &scene, &run, args.overwrite)?;
+        let mut one_scene = || -> Result<()> {
+            let scene = Scene::from_dir(&path, &limits)?;
+            if scene.gt.is_none() {
+                return Ok(());
+            }
+            for &matcher in matchers.iter().filter(|m| m.task() == scene.task) {
+                for (descriptor, weights) in &descriptors {
+                    let sub = args.out.as_ref().map(|out| {
+                        if grid {
+                            out.join(rel)
+                                .join(format!("{}-{}", matcher.name(), descriptor.name()))
+                        } else {
+                            out.join(rel)
                         }
-                        if !args.json && !grid {
-                            print_human(&run.report, None);
+                    });
+                    match matcher {
+                        AnyMatcher::Stereo(m) => {
+                            let mut run = eval::evaluate_stereo(
+                                &scene,
+                                descriptor.as_ref(),
+                                m,
+                                &stereo_config,
+                            )?;
+                            run.report.scene = rel.display().to_string();
+                            run.report.weights.clone_from(weights);
+                            if let Some(sub) = &sub {
+                                report::write_stereo_outputs(sub, &scene, &run, args.overwrite)?;
+                            }
+                            if !args.json && !grid {
+                                print_human(&run.report, None);
+                            }
+                            stereo_reports.push(run.report);
                         }
-                        stereo_reports.push(run.report);
-                    }
-                    AnyMatcher::Flow(m) => {
-                        let mut run =
-                            flow_eval::evaluate_flow(&scene, descriptor.as_ref(), m, &flow_cfg)?;
-                        run.report.scene = rel.display().to_string();
-                        run.report.weights.clone_from(weights);
-                        if let Some(sub) = &sub {
-                            report::write_flow_outputs(sub, &scene, &run, args.overwrite)?;
+                        AnyMatcher::Flow(m) => {
+                            let mut run = flow_eval::evaluate_flow(
+                                &scene,
+                                descriptor.as_ref(),
+                                m,
+                                &flow_cfg,
+                            )?;
+                            run.report.scene = rel.display().to_string();
+                            run.report.weights.clone_from(weights);
+                            if let Some(sub) = &sub {
+                                report::write_flow_outputs(sub, &scene, &run, args.overwrite)?;
+                            }
+                            if !args.json && !grid {
+                                print_flow_human(&run.report, None);
+                            }
+                            flow_reports.push(run.report);
                         }
-                        if !args.json && !grid {
-                            print_flow_human(&run.report, None);
-                        }
-                        flow_reports.push(run.report);
                     }
                 }
             }
+            Ok(())
+        };
+        if let Err(e) = one_scene() {
+            let text = crate::error_text(&e);
+            eprintln!("error: {}: {text}", rel.display());
+            failures.push((rel.display().to_string(), text));
         }
     }
     if args.json {
@@ -912,6 +1011,9 @@ fn eval_data(args: &EvalArgs, dir: &Path) -> Result<()> {
         for r in &flow_reports {
             all.push(serde_json::to_value(r)?);
         }
+        for (scene, error) in &failures {
+            all.push(serde_json::json!({ "scene": scene, "error": error }));
+        }
         println!("{}", serde_json::to_string(&all)?);
     } else if grid {
         if !stereo_reports.is_empty() {
@@ -920,6 +1022,15 @@ fn eval_data(args: &EvalArgs, dir: &Path) -> Result<()> {
         if !flow_reports.is_empty() {
             print_flow_table(&flow_reports);
         }
+    }
+    if !failures.is_empty() {
+        let names: Vec<&str> = failures.iter().map(|(s, _)| s.as_str()).collect();
+        bail!(
+            "{} scene(s) of {} failed: {}",
+            failures.len(),
+            dir.display(),
+            names.join(", ")
+        );
     }
     Ok(())
 }

@@ -58,6 +58,28 @@ fn engine_png(img: &Image<u8>) -> Result<Vec<u8>> {
 }
 
 /// Runs the app offscreen and writes everything into `config.out`.
+/// The offscreen renderer's window-system libraries print `XDG_RUNTIME_DIR is invalid or not
+/// set` on every run without a session (CI, ssh): give them a private one (mode 0700, as the
+/// spec wants) when it is missing, before any renderer thread starts.
+fn quiet_runtime_dir() {
+    let valid = std::env::var_os("XDG_RUNTIME_DIR")
+        .map(std::path::PathBuf::from)
+        .is_some_and(|p| p.is_dir());
+    if valid {
+        return;
+    }
+    let dir = std::env::temp_dir().join(format!("sdc-runtime-{}", std::process::id()));
+    if std::fs::create_dir_all(&dir).is_err() {
+        return;
+    }
+    #[cfg(unix)]
+    {
+        use std::os::unix::fs::PermissionsExt;
+        let _ = std::fs::set_permissions(&dir, std::fs::Permissions::from_mode(0o700));
+    }
+    std::env::set_var("XDG_RUNTIME_DIR", &dir);
+}
+
 pub fn run(config: &HeadlessConfig) -> Result<HeadlessOutput> {
     if config.out.is_file() {
         bail!("{}: is a file, not a folder", config.out.display());
@@ -74,6 +96,7 @@ pub fn run(config: &HeadlessConfig) -> Result<HeadlessOutput> {
             );
         }
     }
+    quiet_runtime_dir();
     let app_config = AppConfig {
         compute_on_start: true,
         ..config.app.clone()
@@ -102,6 +125,10 @@ pub fn run(config: &HeadlessConfig) -> Result<HeadlessOutput> {
             "no scene loaded: {}",
             app.errors.last().cloned().unwrap_or_default()
         );
+    }
+    // An output that was asked for and could not be written is an error, not a warning.
+    if let Some(e) = app.errors.iter().find(|e| e.starts_with("Rerun:")) {
+        bail!("{e}");
     }
     for e in &app.errors {
         eprintln!("warning: {e}");

@@ -32,9 +32,23 @@ where
     match cli::run(cli) {
         Ok(()) => ExitCode::SUCCESS,
         Err(err) => {
-            let msg = format!("{err:#}").replace('\n', " ");
+            let msg = error_text(&err);
             eprintln!("error: {msg}");
             ExitCode::FAILURE
         }
     }
+}
+
+/// An error and its causes on one line, each cause once: many errors already name their
+/// source in their own text (`X: cannot read: …`), which `{:#}` would repeat.
+pub fn error_text(err: &anyhow::Error) -> String {
+    let mut msg = err.to_string();
+    for cause in err.chain().skip(1) {
+        let c = cause.to_string();
+        if !msg.contains(&c) {
+            msg.push_str(": ");
+            msg.push_str(&c);
+        }
+    }
+    msg.replace('\n', " ")
 }

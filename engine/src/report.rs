@@ -9,51 +9,136 @@ use crate::io::{self, IoError};
 use crate::scene::Scene;
 use crate::viz;
 
+/// The files [`write_stereo_outputs`] may write.
+pub const STEREO_OUTPUTS: [&str; 4] =
+    ["disparity.pfm", "disparity.png", "error.png", "report.json"];
+
 /// Writes `disparity.pfm`, `disparity.png`, `error.png` (when GT exists) and `report.json`
-/// into `dir` (created if missing). Returns the paths written.
+/// into `dir` (created if missing), as one run: see [`Staging`]. Returns the paths written.
 pub fn write_stereo_outputs(
     dir: &Path,
     scene: &Scene,
     run: &StereoRun,
     overwrite: bool,
 ) -> Result<Vec<PathBuf>, IoError> {
-    let names = ["disparity.pfm", "disparity.png", "error.png", "report.json"];
-    prepare_dir(dir, &names, overwrite)?;
+    let st = Staging::new(dir, &STEREO_OUTPUTS, overwrite)?;
     let mut written = Vec::new();
-    let p = dir.join(names[0]);
-    io::write_pfm(&p, &run.disparity, overwrite)?;
-    written.push(p);
+    let name = "disparity.pfm";
+    io::write_pfm(&st.path(name), &run.disparity, true)?;
+    written.push(name);
     let range = viz::Range::Fixed {
         min: 0.0,
         max: run.report.max_disp as f32,
     };
-    let p = dir.join(names[1]);
+    let name = "disparity.png";
     viz::write_png(
-        &p,
+        &st.path(name),
         &viz::colorize_disparity(&run.disparity, range),
-        overwrite,
+        true,
     )?;
-    written.push(p);
+    written.push(name);
     if let Some(gt) = &scene.gt {
-        let p = dir.join(names[2]);
+        let name = "error.png";
         viz::write_png(
-            &p,
+            &st.path(name),
             &viz::kitti_error_map(&run.disparity, gt, scene.noc.as_ref()),
-            overwrite,
+            true,
         )?;
-        written.push(p);
+        written.push(name);
     }
-    written.push(write_json(&dir.join(names[3]), &run.report, overwrite)?);
-    Ok(written)
+    write_json(&st.path("report.json"), &run.report, true)?;
+    written.push("report.json");
+    st.commit(&written, &STEREO_OUTPUTS)
 }
 
-/// Creates `dir` and, unless `overwrite`, refuses up front when any of `names` exists there, so
-/// a run never leaves a half-replaced set of outputs.
-fn prepare_dir(dir: &Path, names: &[impl AsRef<Path>], overwrite: bool) -> Result<(), IoError> {
-    std::fs::create_dir_all(dir).map_err(|source| IoError::Write {
-        path: dir.to_path_buf(),
-        source,
-    })?;
+/// One run's outputs, written into a hidden folder inside the target (`.sdc-partial-PID`)
+/// and moved into place only when all of them exist, `report.json` last; with `overwrite`,
+/// the previous run's files this run does not write are removed first. A run that fails
+/// part-way leaves the target as it was: a folder is either a whole run or the old one.
+#[derive(Debug)]
+pub struct Staging {
+    dir: PathBuf,
+    tmp: PathBuf,
+    committed: bool,
+}
+
+impl Staging {
+    /// Creates `dir` and the staging folder; unless `overwrite`, refuses up front when any of
+    /// `names` exists in `dir`.
+    pub fn new(dir: &Path, names: &[impl AsRef<Path>], overwrite: bool) -> Result<Self, IoError> {
+        check_outputs(dir, names, overwrite)?;
+        let write_err = |path: &Path| {
+            let path = path.to_path_buf();
+            move |source| IoError::Write { path, source }
+        };
+        std::fs::create_dir_all(dir).map_err(write_err(dir))?;
+        let tmp = dir.join(format!(".sdc-partial-{}", std::process::id()));
+        if tmp.exists() {
+            std::fs::remove_dir_all(&tmp).map_err(write_err(&tmp))?;
+        }
+        std::fs::create_dir(&tmp).map_err(write_err(&tmp))?;
+        Ok(Self {
+            dir: dir.to_path_buf(),
+            tmp,
+            committed: false,
+        })
+    }
+
+    /// Where to write output `name` now.
+    pub fn path(&self, name: &str) -> PathBuf {
+        self.tmp.join(name)
+    }
+
+    /// Moves `written` (in order, so `report.json` goes last) into place, after removing the
+    /// files of `all` that this run did not write; returns the final paths.
+    pub fn commit(
+        mut self,
+        written: &[impl AsRef<str>],
+        all: &[impl AsRef<str>],
+    ) -> Result<Vec<PathBuf>, IoError> {
+        let written: Vec<&str> = written.iter().map(|n| n.as_ref()).collect();
+        for stale in all.iter().map(|n| n.as_ref()) {
+            let p = self.dir.join(stale);
+            if !written.contains(&stale) && p.is_file() {
+                std::fs::remove_file(&p).map_err(|source| IoError::Write { path: p, source })?;
+            }
+        }
+        let mut out = Vec::new();
+        for name in written {
+            let (from, to) = (self.tmp.join(name), self.dir.join(name));
+            std::fs::rename(&from, &to).map_err(|source| IoError::Write {
+                path: to.clone(),
+                source,
+            })?;
+            out.push(to);
+        }
+        self.committed = true;
+        let _ = std::fs::remove_dir_all(&self.tmp);
+        Ok(out)
+    }
+}
+
+impl Drop for Staging {
+    fn drop(&mut self) {
+        if !self.committed {
+            let _ = std::fs::remove_dir_all(&self.tmp);
+        }
+    }
+}
+
+/// Unless `overwrite`, refuses when any of `names` exists in `dir` (and when `dir` is a file):
+/// called before computing, so a run never computes what it could not write.
+pub fn check_outputs(
+    dir: &Path,
+    names: &[impl AsRef<Path>],
+    overwrite: bool,
+) -> Result<(), IoError> {
+    if dir.exists() && !dir.is_dir() {
+        return Err(IoError::Write {
+            path: dir.to_path_buf(),
+            source: std::io::Error::other("is a file, not a folder"),
+        });
+    }
     if !overwrite {
         for n in names {
             let p = dir.join(n);
@@ -79,11 +164,21 @@ fn write_json(
     Ok(p.to_path_buf())
 }
 
-/// Writes a flow run's outputs into `dir` (created if missing): per stage (`matching`,
-/// `filtered` where the matcher has it, `interpolated`) the flow as `.flo`, its colour-wheel
-/// PNG and, with GT, the KITTI error map; `ground_truth.png`; `matches.txt` (the interpolated
-/// matches, `x1 y1 x2 y2` per line); and `report.json`. The colour wheel is scaled to the GT's
-/// largest motion (else the interpolated field's) so all stages compare. Returns the paths.
+/// The files [`write_flow_outputs`] may write.
+pub fn flow_output_names() -> Vec<String> {
+    let mut names = Vec::new();
+    for s in ["matching", "filtered", "interpolated"] {
+        names.push(format!("flow_{s}.flo"));
+        names.push(format!("flow_{s}.png"));
+        names.push(format!("error_{s}.png"));
+    }
+    names.extend(["ground_truth.png", "matches.txt", "report.json"].map(String::from));
+    names
+}
+
+/// Writes each stage's flow (`flow_<stage>.flo` + colour-wheel PNG), its KITTI error map when
+/// GT exists, the GT colour map, the matches and `report.json` into `dir`, as one run (see
+/// [`Staging`]). Returns the paths written.
 pub fn write_flow_outputs(
     dir: &Path,
     scene: &Scene,
@@ -96,20 +191,8 @@ pub fn write_flow_outputs(
         stages.push(("filtered", f));
     }
     stages.push(("interpolated", &o.interpolated));
-    let mut names: Vec<String> = Vec::new();
-    for (s, _) in &stages {
-        names.push(format!("flow_{s}.flo"));
-        names.push(format!("flow_{s}.png"));
-        if scene.gt.is_some() {
-            names.push(format!("error_{s}.png"));
-        }
-    }
-    if scene.gt.is_some() {
-        names.push("ground_truth.png".into());
-    }
-    names.push("matches.txt".into());
-    names.push("report.json".into());
-    prepare_dir(dir, &names, overwrite)?;
+    let all = flow_output_names();
+    let st = Staging::new(dir, &all, overwrite)?;
     let max_radius = |f: &crate::image::Image<f32>| {
         f.as_slice()
             .chunks_exact(2)
@@ -123,40 +206,90 @@ pub fn write_flow_outputs(
         .map(max_radius)
         .unwrap_or_else(|| max_radius(&o.interpolated))
         .max(1.0);
-    let mut written = Vec::new();
+    let mut written: Vec<String> = Vec::new();
     for (s, flow) in &stages {
-        let p = dir.join(format!("flow_{s}.flo"));
-        io::write_flo(&p, flow, overwrite)?;
-        written.push(p);
-        let p = dir.join(format!("flow_{s}.png"));
-        viz::write_png(&p, &viz::colorize_flow(flow, Some(radius)), overwrite)?;
-        written.push(p);
+        let name = format!("flow_{s}.flo");
+        io::write_flo(&st.path(&name), flow, true)?;
+        written.push(name);
+        let name = format!("flow_{s}.png");
+        viz::write_png(
+            &st.path(&name),
+            &viz::colorize_flow(flow, Some(radius)),
+            true,
+        )?;
+        written.push(name);
         if let Some(gt) = &scene.gt {
-            let p = dir.join(format!("error_{s}.png"));
+            let name = format!("error_{s}.png");
             viz::write_png(
-                &p,
+                &st.path(&name),
                 &viz::kitti_error_map(flow, gt, scene.noc.as_ref()),
-                overwrite,
+                true,
             )?;
-            written.push(p);
+            written.push(name);
         }
     }
     if let Some(gt) = &scene.gt {
-        let p = dir.join("ground_truth.png");
-        viz::write_png(&p, &viz::colorize_flow(gt, Some(radius)), overwrite)?;
-        written.push(p);
+        let name = "ground_truth.png".to_string();
+        viz::write_png(&st.path(&name), &viz::colorize_flow(gt, Some(radius)), true)?;
+        written.push(name);
     }
-    let p = dir.join("matches.txt");
+    let name = "matches.txt".to_string();
     io::write_atomic(
-        &p,
+        &st.path(&name),
         crate::matching::flow::matches_to_text(&o.matches).as_bytes(),
-        overwrite,
+        true,
     )?;
-    written.push(p);
-    written.push(write_json(
-        &dir.join("report.json"),
-        &run.report,
-        overwrite,
-    )?);
-    Ok(written)
+    written.push(name);
+    write_json(&st.path("report.json"), &run.report, true)?;
+    written.push("report.json".into());
+    st.commit(&written, &all)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_run_that_fails_part_way_leaves_the_old_one_and_stale_files_go(
+    ) -> Result<(), Box<dyn std::error::Error>> {
+        let dir = tempfile::tempdir()?;
+        let d = dir.path();
+        // The previous run: three files.
+        for (n, v) in [
+            ("a.txt", "old a"),
+            ("b.txt", "old b"),
+            ("report.json", "old"),
+        ] {
+            std::fs::write(d.join(n), v)?;
+        }
+        let all = ["a.txt", "b.txt", "report.json"];
+        // Without overwrite: refused up front.
+        assert!(matches!(
+            Staging::new(d, &all, false),
+            Err(IoError::Exists { .. })
+        ));
+        // A run that writes one file and then fails (dropped uncommitted).
+        {
+            let st = Staging::new(d, &all, true)?;
+            std::fs::write(st.path("a.txt"), "new a")?;
+        }
+        assert_eq!(std::fs::read_to_string(d.join("a.txt"))?, "old a");
+        assert_eq!(std::fs::read_to_string(d.join("report.json"))?, "old");
+        // A whole run that writes a and the report: b (not written by it) is removed.
+        let st = Staging::new(d, &all, true)?;
+        std::fs::write(st.path("a.txt"), "new a")?;
+        std::fs::write(st.path("report.json"), "new")?;
+        let out = st.commit(&["a.txt", "report.json"], &all)?;
+        assert_eq!(out, vec![d.join("a.txt"), d.join("report.json")]);
+        assert_eq!(std::fs::read_to_string(d.join("a.txt"))?, "new a");
+        assert!(!d.join("b.txt").exists(), "a stale file of the old run");
+        let names: Vec<String> = std::fs::read_dir(d)?
+            .map(|e| e.map(|e| e.file_name().to_string_lossy().into_owned()))
+            .collect::<Result<_, _>>()?;
+        assert!(
+            names.iter().all(|n| !n.starts_with(".sdc-partial")),
+            "{names:?}"
+        );
+        Ok(())
+    }
 }

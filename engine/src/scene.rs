@@ -78,7 +78,17 @@ pub enum SceneError {
     },
     #[error("{path}: {message}")]
     GroundTruth { path: PathBuf, message: String },
+    #[error("{path}: image {width}x{height} is too small to match (at least {MIN_SIDE}x{MIN_SIDE} pixels)")]
+    TooSmall {
+        path: PathBuf,
+        width: usize,
+        height: usize,
+    },
 }
+
+/// Smallest image side a scene accepts: below it no matcher has a disparity range or a patch
+/// to work with.
+pub const MIN_SIDE: usize = 4;
 
 /// The dataset layout a scene was loaded from.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
@@ -215,6 +225,13 @@ fn load_pair(
     limits: &Limits,
 ) -> Result<(Image<f32>, Image<f32>), SceneError> {
     let a = load_image(first, limits)?;
+    if a.width() < MIN_SIDE || a.height() < MIN_SIDE {
+        return Err(SceneError::TooSmall {
+            path: first.to_path_buf(),
+            width: a.width(),
+            height: a.height(),
+        });
+    }
     let b = load_image(second, limits)?;
     if a.size() != b.size() {
         return Err(SceneError::PairSizeMismatch {
@@ -291,6 +308,12 @@ fn detect_gt_format_in(
                 ),
             })
         }
+    }
+    if bytes.is_empty() {
+        return Err(SceneError::GroundTruth {
+            path: path.to_path_buf(),
+            message: "empty file".into(),
+        });
     }
     let reader = image::ImageReader::new(std::io::Cursor::new(bytes))
         .with_guessed_format()
@@ -457,10 +480,16 @@ impl Scene {
         if toml.is_file() {
             return Scene::from_toml(&toml, limits);
         }
+        if !dir.exists() {
+            return Err(SceneError::Layout {
+                dir: dir.to_path_buf(),
+                message: "no such file or folder".into(),
+            });
+        }
         if !dir.is_dir() {
             return Err(SceneError::Layout {
                 dir: dir.to_path_buf(),
-                message: "not a folder".into(),
+                message: "not a folder (a scene is a folder or a scene .toml)".into(),
             });
         }
         let name = dir
@@ -539,7 +568,13 @@ impl Scene {
         })?;
         let t = parse_scene_toml::<SceneToml>(text).map_err(|message| SceneError::Config {
             path: path.to_path_buf(),
-            message,
+            // In the user's words: stereo scenes say left / right.
+            message: message
+                .replace("missing field `first`", "missing key `left` (or `first`)")
+                .replace(
+                    "missing field `second`",
+                    "missing key `right` (or `second`)",
+                ),
         })?;
         let base = path.parent().unwrap_or(Path::new("."));
         let rel = |p: PathBuf| if p.is_absolute() { p } else { base.join(p) };

@@ -148,6 +148,7 @@ fn a_broken_scene_shows_an_error_instead_of_crashing() {
             first: left.clone(),
             second: left,
             gt: None,
+            gt_scale: None,
         },
         ..AppConfig::default()
     });
@@ -170,6 +171,7 @@ fn flow_scene_runs_cpm_and_ffpp_side_by_side() {
             first,
             second,
             gt: Some(gt),
+            gt_scale: None,
         },
         descriptors: vec!["census".into()],
         matchers: vec!["wta".into(), "cpm".into(), "ffpp".into()],

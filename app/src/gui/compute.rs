@@ -31,6 +31,9 @@ pub enum SceneSource {
         first: PathBuf,
         second: PathBuf,
         gt: Option<PathBuf>,
+        /// `--gt-scale` of an 8-bit disparity GT (`d = value / scale`).
+        #[serde(default)]
+        gt_scale: Option<f32>,
     },
 }
 
@@ -54,11 +57,17 @@ pub fn load(source: &SceneSource) -> Result<Scene, String> {
         SceneSource::Sample => crate::sample::sample_scene(),
         SceneSource::Dir(p) if p.is_file() => Scene::from_toml(p, &limits),
         SceneSource::Dir(p) => Scene::from_dir(p, &limits),
-        SceneSource::Files { first, second, gt } => Scene::from_paths(
+        SceneSource::Files {
+            first,
+            second,
+            gt,
+            gt_scale,
+        } => Scene::from_paths(
             &ScenePaths {
                 first: first.clone(),
                 second: second.clone(),
                 gt: gt.clone(),
+                gt_scale: *gt_scale,
                 ..ScenePaths::default()
             },
             &limits,

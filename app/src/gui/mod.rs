@@ -243,7 +243,7 @@ impl ExplorerApp {
             #[cfg(feature = "rerun")]
             match crate::rerun_out::RerunLog::open("sdc_explorer", target) {
                 Ok(r) => app.rerun = Some(r),
-                Err(e) => app.errors.push(format!("Rerun: {e:#}")),
+                Err(e) => app.errors.push(format!("Rerun: {}", crate::error_text(&e))),
             }
             #[cfg(not(feature = "rerun"))]
             app.errors.push(format!(
@@ -385,10 +385,17 @@ impl ExplorerApp {
                 self.loading = None;
                 match r {
                     Ok(scene) => {
-                        if self
-                            .pixel
-                            .is_none_or(|(x, y)| x >= scene.width() || y >= scene.height())
-                        {
+                        if let Some((x, y)) = self.pixel {
+                            if x >= scene.width() || y >= scene.height() {
+                                self.errors.push(format!(
+                                    "--pixel {x},{y} is outside the {}x{} image; using its centre",
+                                    scene.width(),
+                                    scene.height()
+                                ));
+                                self.pixel = None;
+                            }
+                        }
+                        if self.pixel.is_none() {
                             self.pixel = Some((scene.width() / 2, scene.height() / 2));
                         }
                         #[cfg(feature = "rerun")]
@@ -1551,6 +1558,7 @@ pub fn source_from_paths(mut paths: Vec<PathBuf>) -> Option<SceneSource> {
         first: imgs.remove(0),
         second: imgs.remove(0),
         gt: gt.pop(),
+        gt_scale: None,
     })
 }
 
@@ -1581,7 +1589,16 @@ pub fn run_native(config: AppConfig) -> anyhow::Result<()> {
         options,
         Box::new(move |cc| Ok(Box::new(ExplorerApp::new(cc, config)))),
     )
-    .map_err(|e| anyhow::anyhow!("could not open the window: {e}"))
+    .map_err(|e| {
+        let text = e.to_string();
+        if text.contains("DISPLAY") {
+            anyhow::anyhow!(
+                "could not open the window: no display (neither DISPLAY nor WAYLAND_DISPLAY is set); render offscreen with --headless --out DIR"
+            )
+        } else {
+            anyhow::anyhow!("could not open the window: {text}")
+        }
+    })
 }
 
 #[cfg(test)]
@@ -1600,7 +1617,8 @@ mod tests {
             Some(SceneSource::Files {
                 first: p("a.png"),
                 second: p("b.png"),
-                gt: Some(p("disp0.pfm"))
+                gt: Some(p("disp0.pfm")),
+                gt_scale: None,
             })
         );
         assert_eq!(source_from_paths(vec![p("a.png"), p("gt.pfm")]), None);

@@ -39,6 +39,9 @@ fn check_jpeg_complete(bytes: &[u8]) -> Result<(), FormatError> {
 
 /// Decodes with the header checked against `limits` first.
 pub(crate) fn decode_dynamic(bytes: &[u8], limits: &Limits) -> Result<DynamicImage, FormatError> {
+    if bytes.is_empty() {
+        return Err(FormatError::Header("empty file".into()));
+    }
     let reader = ImageReader::new(Cursor::new(bytes))
         .with_guessed_format()
         .map_err(|e| FormatError::Codec(e.to_string()))?;

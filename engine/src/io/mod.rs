@@ -159,7 +159,7 @@ pub enum IoError {
         path: PathBuf,
         source: std::io::Error,
     },
-    #[error("{path}: refusing to overwrite an existing file (pass the overwrite option)")]
+    #[error("{path}: refusing to overwrite an existing file (pass --overwrite to replace it)")]
     Exists { path: PathBuf },
     #[error("{path}: {source}")]
     Format { path: PathBuf, source: FormatError },

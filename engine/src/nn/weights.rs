@@ -83,7 +83,12 @@ pub fn save_weights(
 /// Reads an [`SdcNetConfig`] from a `config.json`.
 pub fn read_config(path: &Path) -> Result<SdcNetConfig, NnError> {
     let bytes = io::read_bytes(path, &io::Limits::default())?;
-    let config: SdcNetConfig = serde_json::from_slice(&bytes).map_err(|e| NnError::Config {
+    parse_config(&bytes, path)
+}
+
+/// Parses and validates a `config.json`'s bytes (`path` names them in errors).
+pub fn parse_config(bytes: &[u8], path: &Path) -> Result<SdcNetConfig, NnError> {
+    let config: SdcNetConfig = serde_json::from_slice(bytes).map_err(|e| NnError::Config {
         path: path.to_path_buf(),
         message: e.to_string(),
     })?;
@@ -92,6 +97,26 @@ pub fn read_config(path: &Path) -> Result<SdcNetConfig, NnError> {
         message,
     })?;
     Ok(config)
+}
+
+/// A network's shape in a few words: per block the output channels and dilations, `shared`
+/// for Tiny's one kernel per block.
+fn shape(c: &SdcNetConfig) -> String {
+    let blocks: Vec<String> = c
+        .blocks
+        .iter()
+        .map(|b| {
+            let d: Vec<String> = b.dilations.iter().map(|d| d.to_string()).collect();
+            format!(
+                "{}x{}{} d{}",
+                b.dilations.len(),
+                b.branch_channels,
+                if b.share_weights { " shared" } else { "" },
+                d.join("/")
+            )
+        })
+        .collect();
+    format!("[{}]", blocks.join(", "))
 }
 
 /// Loads weights (see the module docs for the accepted forms). `preset` gives the architecture
@@ -113,11 +138,22 @@ pub fn load_weights(
         let c = read_config(&config_path)?;
         if let Some(p) = preset {
             if p.blocks != c.blocks {
+                // The architecture decides, not the name: say what differs.
+                let named = if c.name == p.name {
+                    format!("is named `{}` but is not its architecture", c.name)
+                } else {
+                    format!(
+                        "describes network `{}`, not the requested `{}`",
+                        c.name, p.name
+                    )
+                };
                 return Err(NnError::Config {
                     path: config_path,
                     message: format!(
-                        "describes network `{}`, which is not the requested `{}`",
-                        c.name, p.name
+                        "{named}: blocks {} here, {} in `{}`",
+                        shape(&c),
+                        shape(p),
+                        p.name
                     ),
                 });
             }
@@ -157,8 +193,7 @@ pub fn load_weights(
         }
         "safetensors" => {
             let bytes = io::read_bytes(&file, &io::Limits::default())?;
-            let mut store = SafetensorsStore::from_bytes(Some(bytes));
-            net.load_from(&mut store).map_err(|e| weights_err(&file, e.to_string()))?
+            return load_safetensors_bytes(bytes, &config, &file, device).map(|n| (n, config));
         }
         "pt" | "pth" => {
             let mut store = PytorchStore::from_file(&file);
@@ -204,6 +239,24 @@ pub fn load_burnpack_bytes(
     config.validate().map_err(NnError::InvalidConfig)?;
     let mut net = config.init(device);
     let mut store = BurnpackStore::from_bytes(Some(burn::tensor::Bytes::from_bytes_vec(bytes)));
+    let result = net
+        .load_from(&mut store)
+        .map_err(|e| weights_err(label, e.to_string()))?;
+    check_applied(&result, label)?;
+    Ok(net)
+}
+
+/// A network of architecture `config` with weights from safetensors `bytes` (`label` names
+/// their origin in errors).
+pub fn load_safetensors_bytes(
+    bytes: Vec<u8>,
+    config: &SdcNetConfig,
+    label: &Path,
+    device: &Device,
+) -> Result<SdcNet, NnError> {
+    config.validate().map_err(NnError::InvalidConfig)?;
+    let mut net = config.init(device);
+    let mut store = SafetensorsStore::from_bytes(Some(bytes));
     let result = net
         .load_from(&mut store)
         .map_err(|e| weights_err(label, e.to_string()))?;
