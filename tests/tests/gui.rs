@@ -200,3 +200,89 @@ fn flow_scene_runs_cpm_and_ffpp_side_by_side() {
     h.get_by_label("census ffpp error");
     assert!(h.query_by_label_contains("filtered: bad3").is_some());
 }
+
+/// A textured gray pair of `w x h` with long file names (as a CLI-given pair has) in `dir`.
+fn long_named_pair(
+    dir: &std::path::Path,
+    w: usize,
+    h: usize,
+) -> (std::path::PathBuf, std::path::PathBuf) {
+    use sdc_engine::io::image_io::encode_png_u8;
+    let tex = |x: usize, y: usize| (((x * 37 + y * 91) ^ (x * y)) % 251) as u8;
+    let l = sdc_engine::Image::from_fn(w, h, 1, |x, y, _| tex(x, y)).expect("size");
+    let r = sdc_engine::Image::from_fn(w, h, 1, |x, y, _| tex(x + 5, y)).expect("size");
+    let deep = dir
+        .join("a_rather_long_folder_name_as_people_have")
+        .join("and_another_one_below_it");
+    std::fs::create_dir_all(&deep).expect("mkdir");
+    let paths = (
+        deep.join(format!("left_image_of_the_pair_{w}x{h}.png")),
+        deep.join(format!("right_image_of_the_pair_{w}x{h}.png")),
+    );
+    std::fs::write(&paths.0, encode_png_u8(&l).expect("png")).expect("write");
+    std::fs::write(&paths.1, encode_png_u8(&r).expect("png")).expect("write");
+    paths
+}
+
+#[test]
+fn the_views_get_most_of_the_width_idle_and_while_computing() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let middlebury = long_named_pair(dir.path(), 741, 500);
+    let kitti = long_named_pair(dir.path(), 1242, 375);
+    let sources = [
+        ("sample", sdc_app::gui::compute::SceneSource::Sample),
+        (
+            "741x500 pair",
+            sdc_app::gui::compute::SceneSource::Files {
+                first: middlebury.0.clone(),
+                second: middlebury.1.clone(),
+                gt: None,
+                gt_scale: None,
+            },
+        ),
+        (
+            "KITTI-shaped pair",
+            sdc_app::gui::compute::SceneSource::Files {
+                first: kitti.0.clone(),
+                second: kitti.1.clone(),
+                gt: None,
+                gt_scale: None,
+            },
+        ),
+    ];
+    for (w, h) in [(1400.0, 1000.0), (1242.0, 600.0)] {
+        for (name, source) in sources.clone() {
+            let config = AppConfig {
+                source,
+                descriptors: vec!["census".into()],
+                matchers: vec!["wta".into()],
+                compute_on_start: true,
+                ..AppConfig::default()
+            };
+            let mut hn = Harness::builder()
+                .with_size(egui::Vec2::new(w, h))
+                .wgpu()
+                .build_eframe(|cc| ExplorerApp::new(cc, config));
+            // While loading / computing: the first frames.
+            let mut seen_busy = false;
+            for _ in 0..4 {
+                hn.step();
+                seen_busy |= hn.state().busy();
+                let c = hn.state().central_width();
+                assert!(c > 0.65 * w, "{name} at {w}x{h}, busy: central view {c} px");
+            }
+            assert!(seen_busy, "{name}: a job was running in the first frames");
+            settle(&mut hn);
+            // (Pairs without GT get a note that curves need it; nothing else may fail.)
+            let errors: Vec<&String> = hn
+                .state()
+                .errors
+                .iter()
+                .filter(|e| !e.contains("curves need it"))
+                .collect();
+            assert!(errors.is_empty(), "{name}: {errors:?}");
+            let c = hn.state().central_width();
+            assert!(c > 0.65 * w, "{name} at {w}x{h}, idle: central view {c} px");
+        }
+    }
+}

@@ -38,6 +38,23 @@ pub enum SceneSource {
 }
 
 impl SceneSource {
+    /// File and folder names only (job labels in the side panel).
+    pub fn short_label(&self) -> String {
+        let name = |p: &std::path::Path| {
+            p.file_name().map_or_else(
+                || p.display().to_string(),
+                |n| n.to_string_lossy().into_owned(),
+            )
+        };
+        match self {
+            SceneSource::Sample => crate::sample::SAMPLE_NAME.to_string(),
+            SceneSource::Dir(p) => name(p),
+            SceneSource::Files { first, second, .. } => {
+                format!("{} + {}", name(first), name(second))
+            }
+        }
+    }
+
     /// Short text for menus.
     pub fn label(&self) -> String {
         match self {

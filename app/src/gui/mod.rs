@@ -24,6 +24,9 @@ use jobs::{Job, Poll};
 use widgets::{image_view, ViewXform};
 
 /// Every descriptor the app offers, in menu order.
+/// Widest the controls panel gets (points).
+pub const CONTROLS_MAX_WIDTH: f32 = 320.0;
+
 pub const DESCRIPTORS: &[&str] = &["sdc", "tiny", "census", "brief", "sift", "daisy", "sobel"];
 /// Stereo matchers offered in the panel.
 pub const STEREO_MATCHERS: &[&str] = &["wta", "sgm", "elas"];
@@ -156,6 +159,8 @@ pub struct ExplorerApp {
     curves_job: Option<Job<Curves>>,
     failed: BTreeSet<String>,
     pub errors: Vec<String>,
+    /// Width of the central view in the last frame (tests check the views get the room).
+    central_width: f32,
     /// Selected pixel of the first image (cost view).
     pub pixel: Option<(usize, usize)>,
     /// Pixel under the pointer in the cost view's first image (shown live; a click pins it).
@@ -225,6 +230,7 @@ impl ExplorerApp {
             curves_job: None,
             failed: BTreeSet::new(),
             errors: Vec::new(),
+            central_width: 0.0,
             pixel: config.pixel,
             hover: None,
             xform: ViewXform::default(),
@@ -265,6 +271,11 @@ impl ExplorerApp {
     }
 
     /// Any job running (or anything requested and not yet done)?
+    /// Width of the central view (images, maps, plots) in the last frame drawn.
+    pub fn central_width(&self) -> f32 {
+        self.central_width
+    }
+
     pub fn busy(&self) -> bool {
         self.loading.is_some()
             || !self.describing.is_empty()
@@ -325,7 +336,7 @@ impl ExplorerApp {
         self.source = source.clone();
         let wake = self.wake.clone();
         self.loading = Some(Job::spawn(
-            format!("loading {}", source.label()),
+            format!("loading {}", source.short_label()),
             move || wake(),
             move |_| compute::load(&source),
         ));
@@ -625,9 +636,13 @@ impl ExplorerApp {
         self.poll();
         self.handle_drops(ui.ctx());
         egui::Panel::top("top").show(ui, |ui| self.top_bar(ui));
+        // The controls never take the views' room: a fixed range (resizable within it), and
+        // every label in them truncates instead of widening the panel (a long file path in a
+        // job label used to push it past half the window, and egui keeps a panel's width).
         egui::Panel::left("controls")
             .resizable(true)
             .default_size(230.0)
+            .size_range(180.0..=CONTROLS_MAX_WIDTH)
             .show(ui, |ui| {
                 egui::ScrollArea::vertical().show(ui, |ui| self.controls(ui));
             });
@@ -635,6 +650,7 @@ impl ExplorerApp {
             egui::Panel::bottom("errors").show(ui, |ui| self.error_panel(ui));
         }
         egui::CentralPanel::default().show(ui, |ui| {
+            self.central_width = ui.max_rect().width();
             if self.scene.is_none() {
                 ui.centered_and_justified(|ui| {
                     if self.loading.is_some() {
@@ -850,7 +866,8 @@ impl ExplorerApp {
             any = true;
             ui.horizontal(|ui| {
                 ui.spinner();
-                ui.label(&j.label);
+                ui.add(egui::Label::new(&j.label).truncate())
+                    .on_hover_text(&j.label);
             });
         }
         for k in cancel {
@@ -872,8 +889,11 @@ impl ExplorerApp {
         ui.separator();
         ui.strong("Computed");
         for (name, d) in &self.described {
-            ui.label(format!("{name}: {}-d, {:.2} s", d.first.dim(), d.seconds))
-                .on_hover_text(d.weights.clone().unwrap_or_else(|| "hand-crafted".into()));
+            ui.add(
+                egui::Label::new(format!("{name}: {}-d, {:.2} s", d.first.dim(), d.seconds))
+                    .truncate(),
+            )
+            .on_hover_text(d.weights.clone().unwrap_or_else(|| "hand-crafted".into()));
         }
     }
 
@@ -1514,7 +1534,8 @@ fn metrics_line(m: Option<&ErrorMetrics>) -> String {
 /// One job with a progress bar; returns true when Cancel was pressed.
 fn job_row(ui: &mut Ui, label: &str, p: &jobs::Progress, started: std::time::Instant) -> bool {
     let (f, stage) = p.get();
-    ui.label(label);
+    ui.add(egui::Label::new(label).truncate())
+        .on_hover_text(label);
     let mut cancel = false;
     ui.horizontal(|ui| {
         ui.add(
