@@ -2,14 +2,15 @@
 //!
 //! `main.rs` only forwards `argv` to [`main_with_args`], so tests drive the very same code.
 
+pub mod args;
 pub mod cli;
+pub mod commands;
+pub mod compute;
 pub mod gui;
 pub mod headless;
-#[cfg(feature = "rerun")]
+pub mod jobs;
 pub mod rerun_out;
 pub mod sample;
-mod train_cmd;
-mod triplets_cmd;
 
 use std::ffi::OsString;
 use std::process::ExitCode;

@@ -144,7 +144,7 @@ fn a_broken_scene_shows_an_error_instead_of_crashing() {
     let left = dir.path().join("left.png");
     std::fs::write(&left, b"not a png").expect("write");
     let mut h = harness(AppConfig {
-        source: sdc_app::gui::compute::SceneSource::Files {
+        source: sdc_app::compute::SceneSource::Files {
             first: left.clone(),
             second: left,
             gt: None,
@@ -167,7 +167,7 @@ fn flow_scene_runs_cpm_and_ffpp_side_by_side() {
     let dir = tempfile::tempdir().expect("tempdir");
     let (first, second, gt) = sdc_tests::write_shifted_flow_pair(dir.path());
     let mut h = harness(AppConfig {
-        source: sdc_app::gui::compute::SceneSource::Files {
+        source: sdc_app::compute::SceneSource::Files {
             first,
             second,
             gt: Some(gt),
@@ -230,10 +230,10 @@ fn the_views_get_most_of_the_width_idle_and_while_computing() {
     let middlebury = long_named_pair(dir.path(), 741, 500);
     let kitti = long_named_pair(dir.path(), 1242, 375);
     let sources = [
-        ("sample", sdc_app::gui::compute::SceneSource::Sample),
+        ("sample", sdc_app::compute::SceneSource::Sample),
         (
             "741x500 pair",
-            sdc_app::gui::compute::SceneSource::Files {
+            sdc_app::compute::SceneSource::Files {
                 first: middlebury.0.clone(),
                 second: middlebury.1.clone(),
                 gt: None,
@@ -242,7 +242,7 @@ fn the_views_get_most_of_the_width_idle_and_while_computing() {
         ),
         (
             "KITTI-shaped pair",
-            sdc_app::gui::compute::SceneSource::Files {
+            sdc_app::compute::SceneSource::Files {
                 first: kitti.0.clone(),
                 second: kitti.1.clone(),
                 gt: None,

@@ -242,7 +242,7 @@ fn headless_refuses_a_recording_it_cannot_write_and_takes_gt_scale() {
 
 #[test]
 fn pixel_takes_x_comma_y() {
-    use sdc_app::cli::parse_pixel;
+    use sdc_app::args::parse_pixel;
     assert_eq!(parse_pixel("120,80"), Ok((120, 80)));
     assert_eq!(parse_pixel("120 80"), Ok((120, 80)));
     assert!(parse_pixel("120").is_err());

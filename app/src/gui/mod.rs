@@ -2,8 +2,6 @@
 //! [`jobs`]; the UI only polls results, so no frame waits on compute. The same [`ExplorerApp`]
 //! is rendered offscreen by `--headless` (see [`crate::headless`]).
 
-pub mod compute;
-pub mod jobs;
 pub mod widgets;
 
 use std::collections::{BTreeMap, BTreeSet};
@@ -19,8 +17,8 @@ use sdc_engine::metrics::ErrorMetrics;
 use sdc_engine::scene::{Scene, Task};
 use sdc_engine::viz;
 
-use compute::{Described, Matched, SceneSource};
-use jobs::{Job, Poll};
+use crate::compute::{self, Described, Matched, SceneSource};
+use crate::jobs::{self, Job, Poll};
 use widgets::{image_view, ViewXform};
 
 /// Every descriptor the app offers, in menu order.
@@ -115,7 +113,7 @@ pub struct AppConfig {
     /// Triplets for the curves.
     pub curve_triplets: usize,
     /// Stream results to Rerun.
-    pub rerun: Option<crate::cli::RerunTarget>,
+    pub rerun: Option<crate::rerun_out::RerunTarget>,
 }
 
 impl Default for AppConfig {
@@ -171,10 +169,8 @@ pub struct ExplorerApp {
     diff: (Option<MatchKey>, Option<MatchKey>),
     diff_cache: Option<(MatchKey, MatchKey, Image<u8>, analysis::DifferenceCounts)>,
     flow_radius: usize,
-    #[cfg(feature = "rerun")]
     rerun: Option<crate::rerun_out::RerunLog>,
     /// Pixel whose cost curves were last streamed to Rerun.
-    #[cfg(feature = "rerun")]
     rerun_pixel: Option<(usize, usize)>,
 }
 
@@ -239,22 +235,15 @@ impl ExplorerApp {
             diff: (None, None),
             diff_cache: None,
             flow_radius: 24,
-            #[cfg(feature = "rerun")]
             rerun: None,
-            #[cfg(feature = "rerun")]
             rerun_pixel: None,
             config,
         };
         if let Some(target) = &app.config.rerun {
-            #[cfg(feature = "rerun")]
             match crate::rerun_out::RerunLog::open("sdc_explorer", target) {
                 Ok(r) => app.rerun = Some(r),
                 Err(e) => app.errors.push(format!("Rerun: {}", crate::error_text(&e))),
             }
-            #[cfg(not(feature = "rerun"))]
-            app.errors.push(format!(
-                "Rerun ({target:?}): built without the `rerun` feature"
-            ));
         }
         app.load(app.source.clone());
         if app.config.compute_on_start {
@@ -409,7 +398,6 @@ impl ExplorerApp {
                         if self.pixel.is_none() {
                             self.pixel = Some((scene.width() / 2, scene.height() / 2));
                         }
-                        #[cfg(feature = "rerun")]
                         if let Some(r) = &self.rerun {
                             r.scene(&scene);
                         }
@@ -438,7 +426,6 @@ impl ExplorerApp {
         for (k, r) in take_finished(&mut self.describing) {
             match r {
                 Ok(d) => {
-                    #[cfg(feature = "rerun")]
                     if let Some(r) = &self.rerun {
                         r.described(&d);
                         self.rerun_pixel = None;
@@ -454,7 +441,6 @@ impl ExplorerApp {
         for (k, r) in take_finished(&mut self.matching) {
             match r {
                 Ok(m) => {
-                    #[cfg(feature = "rerun")]
                     if let Some(r) = &self.rerun {
                         r.matched(&m);
                     }
@@ -479,12 +465,10 @@ impl ExplorerApp {
             }
         }
         self.schedule();
-        #[cfg(feature = "rerun")]
         self.stream_costs();
     }
 
     /// Streams the selected pixel's cost curves (stereo) when the pixel or the descriptors change.
-    #[cfg(feature = "rerun")]
     fn stream_costs(&mut self) {
         let (Some(r), Some(scene), Some((x, y))) = (&self.rerun, &self.scene, self.pixel) else {
             return;
@@ -508,7 +492,6 @@ impl ExplorerApp {
 
     /// Writes out what was streamed to Rerun (headless runs end with this).
     pub fn flush_rerun(&self) {
-        #[cfg(feature = "rerun")]
         if let Some(r) = &self.rerun {
             r.flush();
         }

@@ -13,7 +13,52 @@ use sdc_engine::scene::{self, Scene};
 use sdc_engine::triplets::TripletConfig;
 use sdc_engine::viz;
 
-use crate::cli::{load_scene, TripletsArgs};
+use crate::args::{load_scene, parse_backend, SceneArgs};
+use sdc_engine::nn::{InferenceBackend, Precision};
+
+#[derive(Debug, clap::Args)]
+pub struct TripletsArgs {
+    #[command(flatten)]
+    pub source: SceneArgs,
+    /// Triplets over all scenes.
+    #[arg(long, default_value_t = 2000)]
+    pub count: usize,
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Comma-separated descriptors.
+    #[arg(
+        long,
+        default_value = "census,brief,sift,daisy,sobel",
+        value_delimiter = ','
+    )]
+    pub descriptors: Vec<String>,
+    /// Weights for the learned descriptors: `PATH` (when one of sdc/tiny is listed) or
+    /// `sdc=PATH` / `tiny=PATH`; repeatable. Without: the shipped weights (tiny), else untrained.
+    #[arg(long)]
+    pub weights: Vec<String>,
+    /// Seeded random weights for sdc / tiny even where trained weights ship.
+    #[arg(long)]
+    pub untrained: bool,
+    /// Inference implementation of sdc / tiny.
+    #[arg(long, default_value = "fast", value_parser = parse_backend)]
+    pub backend: InferenceBackend,
+    /// Arithmetic of sdc / tiny on the fast backend (bf16 or fp32; default: bf16 where the
+    /// CPU has a bf16 unit).
+    #[arg(long)]
+    pub precision: Option<Precision>,
+    /// Largest robustness radius in pixels.
+    #[arg(long, default_value_t = 100)]
+    pub max_radius: usize,
+    /// Print exactly one JSON object.
+    #[arg(long)]
+    pub json: bool,
+    /// Write ROC and robustness plots (PNG), their CSV and report.json into this folder.
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+    /// Replace existing files in --out.
+    #[arg(long)]
+    pub overwrite: bool,
+}
 
 /// What `--json` prints.
 #[derive(Debug, serde::Serialize)]

@@ -1,17 +1,12 @@
-//! Streaming results to the Rerun viewer (cargo feature `rerun`, on by default): input images,
-//! ground truth, feature PCA, disparity and error maps, cost curves, and metrics as scalars
-//! (training streams its loss the same way). A recording can be saved (`--rerun-save`), sent
-//! to a viewer it spawns (`--rerun`, needs `rerun` on the PATH: `pip install rerun-sdk==0.36.3`),
-//! or to a running viewer (`--rerun-connect URL`).
+//! [`RerunLog`] on the rerun SDK (feature `rerun`).
 
 use anyhow::{Context, Result};
 use sdc_engine::image::Image;
 use sdc_engine::scene::{Scene, Task};
 use sdc_engine::viz;
 
-use crate::gui::compute::{Described, Matched};
-
-pub use crate::cli::RerunTarget;
+use super::RerunTarget;
+use crate::compute::{Described, Matched};
 
 /// A recording stream with our entity layout.
 #[derive(Debug, Clone)]

@@ -1,4 +1,4 @@
-//! The explorer's computations, as plain functions run inside [`super::jobs::Job`]s: loading a
+//! The explorer's computations, as plain functions run inside [`crate::jobs::Job`]s: loading a
 //! scene, describing it with one descriptor (plus its PCA view), running one matcher on cached
 //! feature maps, and the triplet curves. No egui here.
 
@@ -17,7 +17,7 @@ use sdc_engine::metrics::{RegionMetrics, DEFAULT_THRESHOLD_PX};
 use sdc_engine::scene::{Scene, ScenePaths, Task};
 use sdc_engine::viz;
 
-use super::jobs::Progress;
+use crate::jobs::Progress;
 
 /// Where a scene comes from.
 #[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]

@@ -83,7 +83,7 @@ pub struct TrainArgs {
     pub precision: Option<sdc_engine::nn::Precision>,
     /// Stream the loss and validation accuracy to Rerun.
     #[command(flatten)]
-    pub rerun: crate::cli::RerunArgs,
+    pub rerun: crate::rerun_out::RerunArgs,
 }
 
 /// Scenes under `dirs`: those with ground truth, and the others (image sources for synthetic
@@ -287,20 +287,16 @@ pub fn run(args: &TrainArgs) -> Result<()> {
         .append(true)
         .open(args.out.join("log.csv"))?;
     let rerun_target = args.rerun.target(args.overwrite)?;
-    #[cfg(feature = "rerun")]
     let rerun = rerun_target
         .as_ref()
         .map(|t| crate::rerun_out::RerunLog::open("sdc_train", t))
         .transpose()?;
-    #[cfg(not(feature = "rerun"))]
-    let _ = rerun_target;
     let t0 = std::time::Instant::now();
     let mut recent = Vec::new();
     while run.state.step < args.steps {
         let loss = run.step();
         recent.push(loss);
         let step = run.state.step;
-        #[cfg(feature = "rerun")]
         if let Some(r) = &rerun {
             r.train_step(step, &[("loss", f64::from(loss))]);
         }
@@ -309,7 +305,6 @@ pub fn run(args: &TrainArgs) -> Result<()> {
             recent.clear();
             let (vl, va) = run.validate().map_or((f32::NAN, f64::NAN), |(l, a)| (l, a));
             let lr = config.train.learning_rate_at(step);
-            #[cfg(feature = "rerun")]
             if let Some(r) = &rerun {
                 r.train_step(
                     step,
@@ -333,7 +328,6 @@ pub fn run(args: &TrainArgs) -> Result<()> {
             run.checkpoint(&ckpt)?;
         }
     }
-    #[cfg(feature = "rerun")]
     if let Some(r) = &rerun {
         r.flush();
     }

@@ -1,0 +1,199 @@
+//! Argument pieces shared by the commands: scene arguments and loading, descriptor
+//! arguments and construction, the small value parsers.
+
+use std::path::PathBuf;
+
+use anyhow::{bail, Context, Result};
+use sdc_engine::descriptor::Descriptor;
+use sdc_engine::eval::{self, DescriptorOptions};
+use sdc_engine::io::{Limits, MaskEncoding};
+use sdc_engine::nn::{InferenceBackend, Precision};
+use sdc_engine::scene::{Scene, ScenePaths, Task};
+
+/// Where the scene(s) come from; shared by `eval` and `triplets`.
+#[derive(Debug, Clone, clap::Args)]
+pub struct SceneArgs {
+    /// stereo or flow; inferred from the ground truth when left out (.flo / KITTI flow = flow).
+    #[arg(long, value_parser = parse_task)]
+    pub task: Option<Task>,
+    /// Left (stereo) or first (flow) image.
+    #[arg(long, visible_alias = "first", requires = "right")]
+    pub left: Option<PathBuf>,
+    /// Right (stereo) or second (flow) image.
+    #[arg(long, visible_alias = "second", requires = "left")]
+    pub right: Option<PathBuf>,
+    /// Ground truth: .pfm, .flo, KITTI 16-bit PNG, or 8-bit scaled disparity PNG/PGM.
+    #[arg(long)]
+    pub gt: Option<PathBuf>,
+    /// Scale of an 8-bit disparity GT (d = value / scale); guessed for the Middlebury layouts.
+    #[arg(long)]
+    pub gt_scale: Option<f32>,
+    /// Non-occlusion mask (non-zero = not occluded): adds noc / occ metrics.
+    #[arg(long, conflicts_with = "occ")]
+    pub mask: Option<PathBuf>,
+    /// Occlusion mask (non-zero = occluded, as Sintel's `occlusions/`): adds noc / occ metrics.
+    #[arg(long)]
+    pub occ: Option<PathBuf>,
+    /// Invalid-pixel mask (non-zero = exclude, as Sintel's `invalid/`).
+    #[arg(long)]
+    pub invalid: Option<PathBuf>,
+    /// A scene folder (layout auto-detected) or a scene .toml file.
+    #[arg(long, conflicts_with_all = ["left", "right", "gt", "data"])]
+    pub scene: Option<PathBuf>,
+    /// Every scene under this folder (those with ground truth are used).
+    #[arg(long, conflicts_with_all = ["left", "right", "gt"])]
+    pub data: Option<PathBuf>,
+}
+
+pub(crate) fn load_scene(
+    args: &SceneArgs,
+    max_disp: Option<usize>,
+    limits: &Limits,
+) -> Result<Scene> {
+    let scene = if let Some(s) = &args.scene {
+        if s.is_file() {
+            Scene::from_toml(s, limits)?
+        } else {
+            Scene::from_dir(s, limits)?
+        }
+    } else if let (Some(l), Some(r)) = (&args.left, &args.right) {
+        Scene::from_paths(
+            &ScenePaths {
+                task: args.task,
+                first: l.clone(),
+                second: r.clone(),
+                gt: args.gt.clone(),
+                gt_scale: args.gt_scale,
+                noc_mask: args.mask.clone().or_else(|| args.occ.clone()),
+                noc_encoding: args.occ.as_ref().map(|_| MaskEncoding::Zero),
+                valid_mask: args.invalid.clone(),
+                valid_encoding: args.invalid.as_ref().map(|_| MaskEncoding::Zero),
+                max_disp,
+                ..ScenePaths::default()
+            },
+            limits,
+        )?
+    } else {
+        if args.gt.is_some() || args.mask.is_some() || args.occ.is_some() || args.invalid.is_some()
+        {
+            bail!("--gt, --mask, --occ and --invalid need --left and --right");
+        }
+        crate::sample::sample_scene().context("embedded sample")?
+    };
+    if let Some(t) = args.task {
+        if t != scene.task {
+            bail!(
+                "scene `{}` is a {} scene but --task {t} was given",
+                scene.name,
+                scene.task
+            );
+        }
+    }
+    Ok(scene)
+}
+
+/// Options that build a descriptor.
+#[derive(Debug, Clone, clap::Args)]
+pub struct DescriptorArgs {
+    /// Descriptor: census, sdc, tiny.
+    #[arg(long, default_value = "census")]
+    pub descriptor: String,
+    /// Weights of sdc / tiny: a folder (model.bpk + config.json), a .bpk, or a PyTorch
+    /// .pt/.pth / .safetensors state_dict. Without it: the shipped weights (tiny), else untrained
+    /// random weights (sdc, with a warning).
+    #[arg(long)]
+    pub weights: Option<PathBuf>,
+    /// Seed of the random weights (with --untrained, or for a preset without shipped weights).
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Use seeded random weights even where trained weights ship (`tiny` ships trained weights;
+    /// `sdc` does not yet).
+    #[arg(long, conflicts_with = "weights")]
+    pub untrained: bool,
+    /// Inference implementation: fast (dedicated CPU path) or burn (burn's forward).
+    #[arg(long, default_value = "fast", value_parser = parse_backend)]
+    pub backend: InferenceBackend,
+    /// burn device for --backend burn: flex (CPU) or wgpu (needs the `wgpu` cargo feature).
+    #[arg(long, default_value = "flex")]
+    pub device: String,
+    /// Arithmetic of sdc / tiny on the fast backend: bf16 (AMX or AVX512-BF16 matrix units,
+    /// fp32 accumulation) or fp32. Default: bf16 where the CPU has a bf16 unit, else fp32.
+    #[arg(long)]
+    pub precision: Option<Precision>,
+    /// Output pixels per tile of dense inference (bounds memory; results do not depend on it).
+    #[arg(long, default_value_t = sdc_engine::nn::dense::DEFAULT_TILE)]
+    pub tile_pixels: usize,
+}
+
+impl DescriptorArgs {
+    pub fn build(&self) -> Result<(Box<dyn Descriptor>, Option<String>)> {
+        if self.tile_pixels == 0 {
+            bail!("--tile-pixels must be positive");
+        }
+        let (d, weights) = eval::make_descriptor(
+            &self.descriptor,
+            &DescriptorOptions {
+                weights: self.weights.clone(),
+                seed: self.seed,
+                backend: self.backend,
+                tile: self.tile_pixels,
+                device: self.device.clone(),
+                untrained: self.untrained,
+                precision: self.precision,
+            },
+        )?;
+        if let Some(w) = &weights {
+            if w.starts_with("untrained") {
+                eprintln!(
+                    "warning: {} has {w} weights; pass --weights for a trained network",
+                    d.name()
+                );
+            }
+        }
+        Ok((d, weights))
+    }
+}
+
+/// Makes `precision` the process-wide default of the learned descriptors (the explorer builds
+/// them with default options): fp32 caps the kernel tier; bf16 is checked against the CPU.
+pub(crate) fn apply_precision(precision: Option<Precision>) -> Result<()> {
+    match precision {
+        None => {}
+        Some(Precision::Fp32) => sdc_engine::matmul::set_max_tier(sdc_engine::nn::Tier::Fp32),
+        Some(p @ Precision::Bf16) => {
+            p.tier().map_err(anyhow::Error::msg)?;
+        }
+    }
+    Ok(())
+}
+
+pub(crate) fn parse_backend(s: &str) -> Result<InferenceBackend, String> {
+    match s {
+        "fast" => Ok(InferenceBackend::Fast),
+        "burn" => Ok(InferenceBackend::Burn),
+        _ => Err(format!("`{s}` is not a backend (fast, burn)")),
+    }
+}
+
+pub(crate) fn parse_task(s: &str) -> Result<Task, String> {
+    match s {
+        "stereo" => Ok(Task::Stereo),
+        "flow" => Ok(Task::Flow),
+        _ => Err(format!("`{s}` is not a task (stereo, flow)")),
+    }
+}
+
+/// `--pixel X,Y` (also `X Y` in one argument).
+pub fn parse_pixel(s: &str) -> Result<(usize, usize), String> {
+    let parts: Vec<&str> = s
+        .split(|c: char| c == ',' || c.is_whitespace())
+        .filter(|p| !p.is_empty())
+        .collect();
+    match parts.as_slice() {
+        [x, y] => match (x.parse(), y.parse()) {
+            (Ok(x), Ok(y)) => Ok((x, y)),
+            _ => Err(format!("`{s}` is not X,Y in whole pixels, e.g. 120,80")),
+        },
+        _ => Err(format!("`{s}` is not X,Y, e.g. 120,80")),
+    }
+}

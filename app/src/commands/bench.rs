@@ -1,0 +1,419 @@
+//! `sdc bench`: descriptor, matcher and training-step timings (speed is measured here, never
+//! in tests).
+
+use std::path::{Path, PathBuf};
+
+use anyhow::{bail, Context, Result};
+use sdc_engine::eval::{self, DescriptorOptions, StereoMatcher};
+use sdc_engine::io::Limits;
+use sdc_engine::nn::Precision;
+
+use crate::args::DescriptorArgs;
+
+#[derive(Debug, clap::Args)]
+pub struct BenchMatcherArgs {
+    /// wta, sgm or elas.
+    #[arg(long, default_value = "sgm")]
+    pub matcher: String,
+    /// Descriptor whose costs the matcher uses.
+    #[arg(long, default_value = "census")]
+    pub descriptor: String,
+    /// Width of the synthetic pair (ignored with --left / --right).
+    #[arg(long, default_value_t = 1242)]
+    pub width: usize,
+    /// Height of the synthetic pair (ignored with --left / --right).
+    #[arg(long, default_value_t = 375)]
+    pub height: usize,
+    /// A real left image to time instead of the synthetic pair (needs --right).
+    #[arg(long, requires = "right")]
+    pub left: Option<PathBuf>,
+    /// The right image of --left.
+    #[arg(long, requires = "left")]
+    pub right: Option<PathBuf>,
+    /// Largest disparity searched, inclusive: disparities 0 ..= max_disp, i.e. max_disp + 1 of
+    /// them (OpenCV's numDisparities counts them: `bench/opencv_stereo.py --bench WxHxD` uses
+    /// the multiple of 16 at or above D + 1).
+    #[arg(long, default_value_t = 128)]
+    pub max_disp: usize,
+    /// Timed runs (after one warm-up run).
+    #[arg(long, default_value_t = 3)]
+    pub repeat: usize,
+    /// Widest SIMD level the matcher's hot loops may use: baseline, avx2 or avx512 (default:
+    /// the widest this CPU has).
+    #[arg(long)]
+    pub simd: Option<String>,
+    /// SGM only: force where the costs live, u8, u16 or on_the_fly (default: the fastest plan
+    /// within the memory budget).
+    #[arg(long)]
+    pub sgm_costs: Option<String>,
+    /// SGM only: force the band height of the down pass (default: the whole image when it
+    /// fits the budget).
+    #[arg(long)]
+    pub sgm_band: Option<usize>,
+    /// Print one JSON object.
+    #[arg(long)]
+    pub json: bool,
+}
+
+#[derive(Debug, clap::Args)]
+pub struct BenchTrainArgs {
+    /// Network: sdc or tiny.
+    #[arg(long, default_value = "tiny")]
+    pub preset: String,
+    /// Triplets per step.
+    #[arg(long, default_value_t = 32)]
+    pub batch: usize,
+    /// Timed steps (after one warm-up step).
+    #[arg(long, default_value_t = 3)]
+    pub repeat: usize,
+    /// Training implementation: fast (the dedicated bf16/fp32 trainer on the CPU's matrix
+    /// units) or burn (burn's autodiff on flex, the reference).
+    #[arg(long, default_value = "fast")]
+    pub backend: String,
+    /// Arithmetic of the fast trainer (bf16 or fp32; default: bf16 where the CPU has a bf16
+    /// unit).
+    #[arg(long)]
+    pub precision: Option<Precision>,
+    /// Print one JSON object.
+    #[arg(long)]
+    pub json: bool,
+}
+
+#[derive(Debug, clap::Args)]
+pub struct BenchDescriptorArgs {
+    #[command(flatten)]
+    pub descriptor: DescriptorArgs,
+    #[arg(long, default_value_t = 620)]
+    pub width: usize,
+    #[arg(long, default_value_t = 375)]
+    pub height: usize,
+    /// Timed runs (after one warm-up run).
+    #[arg(long, default_value_t = 3)]
+    pub repeat: usize,
+    /// Print one JSON object.
+    #[arg(long)]
+    pub json: bool,
+}
+
+/// What `sdc bench descriptor --json` prints.
+#[derive(Debug, serde::Serialize)]
+struct BenchReport {
+    descriptor: String,
+    backend: String,
+    /// Arithmetic of a learned descriptor (`bf16` / `fp32`; `null` for hand-made ones).
+    precision: Option<&'static str>,
+    /// Kernel tier of a learned descriptor: `amx`, `avx512bf16` or `fp32`.
+    kernel: Option<&'static str>,
+    width: usize,
+    height: usize,
+    threads: usize,
+    /// Median over the timed runs.
+    seconds: f64,
+    all_seconds: Vec<f64>,
+    /// Work per image: 2 x multiply-accumulates x pixels (learned descriptors only).
+    gflop: Option<f64>,
+    /// Rate: `gflop / seconds`.
+    gflops: Option<f64>,
+}
+
+pub fn matcher(args: &BenchMatcherArgs) -> Result<()> {
+    use sdc_engine::matching::{sgm_stereo_planned, CostStorage, SgmConfig, SgmPlan};
+    if args.repeat == 0 {
+        bail!("--repeat must be positive");
+    }
+    let matcher = StereoMatcher::from_name(&args.matcher)?;
+    if let Some(name) = &args.simd {
+        let level = sdc_engine::simd::Level::from_name(name)
+            .with_context(|| format!("--simd {name}: not baseline, avx2 or avx512"))?;
+        sdc_engine::simd::set_max_level(level);
+    }
+    let forced_costs = match args.sgm_costs.as_deref() {
+        None => None,
+        Some("u8") => Some(CostStorage::U8),
+        Some("u16") => Some(CostStorage::U16),
+        Some("on_the_fly") => Some(CostStorage::OnTheFly),
+        Some(other) => bail!("--sgm-costs {other}: not u8, u16 or on_the_fly"),
+    };
+    if (forced_costs.is_some() || args.sgm_band.is_some()) && matcher != StereoMatcher::Sgm {
+        bail!("--sgm-costs and --sgm-band apply to --matcher sgm only");
+    }
+    let (descriptor, _) = eval::make_descriptor(&args.descriptor, &DescriptorOptions::default())?;
+    let (left, right, source) = match (&args.left, &args.right) {
+        (Some(l), Some(r)) => {
+            let limits = Limits::default();
+            let read = |p: &Path| -> Result<sdc_engine::Image<f32>> {
+                Ok(sdc_engine::io::read_image(p, &limits)
+                    .with_context(|| p.display().to_string())?
+                    .image)
+            };
+            let (a, b) = (read(l)?, read(r)?);
+            if a.size() != b.size() {
+                bail!(
+                    "{}: {}x{} differs from {} ({}x{})",
+                    r.display(),
+                    b.width(),
+                    b.height(),
+                    l.display(),
+                    a.width(),
+                    a.height()
+                );
+            }
+            (a, b, l.display().to_string())
+        }
+        _ => {
+            if args.width < 2 || args.height == 0 {
+                bail!("--width and --height must be positive");
+            }
+            // The two images are allocated here: checked first like every input-sized buffer.
+            let bytes = sdc_engine::budget::bytes_of(&[args.width, args.height, 4, 2]);
+            sdc_engine::budget::check(
+                &format!("a {}x{} synthetic pair", args.width, args.height),
+                bytes,
+                None,
+                "",
+            )?;
+            // A textured pair with a constant shift of max_disp / 3.
+            let shift = args.max_disp / 3;
+            let tex = |x: usize, y: usize| (((x * 37 + y * 91) ^ (x * y)) % 251) as f32 / 250.0;
+            let left = sdc_engine::Image::from_fn(args.width, args.height, 1, |x, y, _| tex(x, y))?;
+            let right = sdc_engine::Image::from_fn(args.width, args.height, 1, |x, y, _| {
+                tex(x + shift, y)
+            })?;
+            (left, right, "synthetic".to_owned())
+        }
+    };
+    let (w, h) = left.size();
+    if args.max_disp >= w {
+        bail!(
+            "--max-disp {} must be below the image width {w}",
+            args.max_disp
+        );
+    }
+    let (fl, fr) = (descriptor.describe(&left)?, descriptor.describe(&right)?);
+    drop((left, right));
+    let sgm_config = SgmConfig {
+        max_disp: args.max_disp,
+        ..SgmConfig::default()
+    };
+    // The plan SGM picks within the budget, or the forced one.
+    let mut plan: Option<SgmPlan> = None;
+    let run = |plan: &mut Option<SgmPlan>| -> Result<()> {
+        if matcher == StereoMatcher::Sgm {
+            let forced = match (forced_costs, args.sgm_band) {
+                (None, None) => None,
+                (c, b) => Some(SgmPlan {
+                    costs: c.unwrap_or(CostStorage::U16),
+                    band_rows: b.unwrap_or(h),
+                }),
+            };
+            let (d, p) = sgm_stereo_planned(&fl, &fr, &sgm_config, forced)?;
+            std::hint::black_box(d);
+            *plan = Some(p);
+        } else {
+            std::hint::black_box(eval::match_stereo(&fl, &fr, matcher, args.max_disp)?);
+        }
+        Ok(())
+    };
+    run(&mut plan)?;
+    let times = time_runs(args.repeat, || run(&mut plan))?;
+    let median = median(&times);
+    let plan_text = plan.map(|p| p.describe(h));
+    let report = serde_json::json!({
+        "matcher": matcher.name(), "descriptor": descriptor.name(), "source": source,
+        "width": w, "height": h, "max_disp": args.max_disp, "disparities": args.max_disp + 1,
+        "threads": std::thread::available_parallelism().map_or(1, |n| n.get()),
+        "simd": sdc_engine::simd::level().name(),
+        "sgm_plan": plan, "sgm_plan_text": plan_text,
+        "sgm_plan_mb": plan.map(|p| sdc_engine::budget::mb(p.bytes(w, h, args.max_disp + 1, true))),
+        "peak_rss_mb": peak_rss_mb(),
+        "seconds": median, "all_seconds": times,
+    });
+    if args.json {
+        println!("{report}");
+    } else {
+        println!(
+            "{} + {} {w}x{h} ({source}) at disparities 0..={} ({}{}): {median:.3} s median of {}, peak RSS {} MB",
+            matcher.name(),
+            descriptor.name(),
+            args.max_disp,
+            sdc_engine::simd::level().name(),
+            plan_text.map(|t| format!(", {t}")).unwrap_or_default(),
+            args.repeat,
+            peak_rss_mb().map_or("?".to_owned(), |m| m.to_string()),
+        );
+    }
+    Ok(())
+}
+
+/// Wall-clock seconds of `repeat` runs of `f`.
+fn time_runs(repeat: usize, mut f: impl FnMut() -> Result<()>) -> Result<Vec<f64>> {
+    let mut times = Vec::with_capacity(repeat);
+    for _ in 0..repeat {
+        let t = std::time::Instant::now();
+        f()?;
+        times.push(t.elapsed().as_secs_f64());
+    }
+    Ok(times)
+}
+
+/// The median of some timings (the upper one of an even count).
+fn median(times: &[f64]) -> f64 {
+    let mut sorted = times.to_vec();
+    sorted.sort_by(f64::total_cmp);
+    sorted.get(sorted.len() / 2).copied().unwrap_or(f64::NAN)
+}
+
+/// This process's peak resident memory (`VmHWM` in `/proc/self/status`), where Linux says it.
+fn peak_rss_mb() -> Option<u64> {
+    let status = std::fs::read_to_string("/proc/self/status").ok()?;
+    let kib: u64 = status
+        .lines()
+        .find_map(|l| l.strip_prefix("VmHWM:"))?
+        .split_whitespace()
+        .next()?
+        .parse()
+        .ok()?;
+    Some(kib.div_ceil(1024))
+}
+
+pub fn descriptor(args: &BenchDescriptorArgs) -> Result<()> {
+    if args.width == 0 || args.height == 0 || args.repeat == 0 {
+        bail!("--width, --height and --repeat must be positive");
+    }
+    let (descriptor, _) = args.descriptor.build()?;
+    // The RGB image is allocated here: checked first like every input-sized buffer (the
+    // descriptor checks its own output).
+    sdc_engine::budget::check(
+        &format!("a {}x{} RGB image", args.width, args.height),
+        sdc_engine::budget::bytes_of(&[args.width, args.height, 3, 4]),
+        None,
+        "",
+    )?;
+    // A deterministic textured RGB image.
+    let img = sdc_engine::Image::from_fn(args.width, args.height, 3, |x, y, c| {
+        (((x * 37 + y * 91 + c * 17) ^ (x * y)) % 251) as f32 / 250.0
+    })?;
+    descriptor.describe(&img)?;
+    let times = time_runs(args.repeat, || {
+        std::hint::black_box(descriptor.describe(&img)?);
+        Ok(())
+    })?;
+    let median = median(&times);
+    let macs = sdc_engine::nn::SdcNetConfig::preset(&args.descriptor.descriptor)
+        .map(|c| c.macs_per_pixel());
+    let gflop = macs.map(|m| 2.0 * m as f64 * (args.width * args.height) as f64 / 1e9);
+    let learned = macs.is_some();
+    // The same default as the descriptor just built.
+    let precision = DescriptorOptions {
+        backend: args.descriptor.backend,
+        precision: args.descriptor.precision,
+        ..DescriptorOptions::default()
+    }
+    .effective_precision();
+    let report = BenchReport {
+        descriptor: descriptor.name().to_string(),
+        backend: format!("{:?}", args.descriptor.backend).to_lowercase(),
+        precision: learned.then(|| precision.name()),
+        kernel: learned.then(|| precision.tier().map_or("fp32", |t| t.name())),
+        width: args.width,
+        height: args.height,
+        threads: std::thread::available_parallelism().map_or(1, |n| n.get()),
+        seconds: median,
+        all_seconds: times,
+        gflop,
+        gflops: gflop.map(|g| g / median),
+    };
+    if args.json {
+        println!("{}", serde_json::to_string(&report)?);
+    } else {
+        println!(
+            "{} ({}{}) {}x{}: {:.3} s median of {}{}",
+            report.descriptor,
+            report.backend,
+            report.kernel.map_or(String::new(), |k| format!(", {k}")),
+            report.width,
+            report.height,
+            report.seconds,
+            args.repeat,
+            report
+                .gflops
+                .map_or(String::new(), |g| format!(", {g:.1} GFLOP/s"))
+        );
+    }
+    Ok(())
+}
+
+pub fn train_step(args: &BenchTrainArgs) -> Result<()> {
+    use sdc_engine::train::{scene_patches, TrainConfig, Trainer};
+    use sdc_engine::triplets::{sample_triplets, TripletConfig};
+    let Some(net) = sdc_engine::nn::SdcNetConfig::preset(&args.preset) else {
+        bail!("unknown preset `{}` (sdc, tiny)", args.preset);
+    };
+    if args.batch == 0 || args.repeat == 0 {
+        bail!("--batch and --repeat must be positive");
+    }
+    let scene = crate::sample::sample_scene()?;
+    let triplets = sample_triplets(
+        &scene,
+        &TripletConfig {
+            count: args.batch,
+            ..TripletConfig::default()
+        },
+    );
+    let patches = scene_patches(&scene, &net, &triplets);
+    let mut config = TrainConfig::new(net.clone(), 1000);
+    config.batch = args.batch;
+    let (backend, precision, kernel, mut step): (&str, &str, &str, Box<dyn FnMut() -> f32>) =
+        match args.backend.as_str() {
+            "burn" => {
+                if args.precision == Some(Precision::Bf16) {
+                    bail!("--precision bf16 needs --backend fast (burn trains in fp32)");
+                }
+                let mut trainer = Trainer::new(config, &sdc_engine::nn::default_device())?;
+                let patches = patches.clone();
+                (
+                    "burn-flex-autodiff",
+                    "fp32",
+                    "fp32",
+                    Box::new(move || trainer.train_step(&patches)),
+                )
+            }
+            "fast" => {
+                let precision = args.precision.unwrap_or_else(Precision::default_for_cpu);
+                let mut trainer = sdc_engine::nn::fast_train::FastTrainer::new(config, precision)?;
+                let kernel = trainer.tier().name();
+                let patches = patches.clone();
+                (
+                    "fast",
+                    precision.name(),
+                    kernel,
+                    Box::new(move || trainer.train_step(&patches)),
+                )
+            }
+            other => bail!("unknown --backend `{other}` (fast, burn)"),
+        };
+    step();
+    let times = time_runs(args.repeat, || {
+        std::hint::black_box(step());
+        Ok(())
+    })?;
+    let median = median(&times);
+    let report = serde_json::json!({
+        "preset": args.preset, "batch": args.batch, "backend": backend, "precision": precision,
+        "kernel": kernel, "threads": std::thread::available_parallelism().map_or(1, |n| n.get()),
+        "patch": net.receptive_field(), "seconds": median, "all_seconds": times,
+    });
+    if args.json {
+        println!("{report}");
+    } else {
+        println!(
+            "{} training step ({backend}, {kernel}), batch {} ({}x{} patches): {median:.3} s median of {}",
+            args.preset,
+            args.batch,
+            net.receptive_field(),
+            net.receptive_field(),
+            args.repeat
+        );
+    }
+    Ok(())
+}

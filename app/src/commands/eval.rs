@@ -1,0 +1,520 @@
+//! `sdc eval`: describe, match and compare with the ground truth, one scene or a folder of
+//! them (the paper's Tables 2-4 layouts).
+
+use std::path::{Path, PathBuf};
+
+use anyhow::{bail, Result};
+use sdc_engine::eval::{self, StereoEvalConfig, StereoMatcher, StereoReport};
+use sdc_engine::flow_eval::{self, FlowEvalConfig, FlowMatcher, FlowReport};
+use sdc_engine::io::Limits;
+use sdc_engine::report;
+use sdc_engine::scene::{self, Scene, Task};
+
+use crate::args::{load_scene, DescriptorArgs, SceneArgs};
+
+#[derive(Debug, clap::Args)]
+pub struct EvalArgs {
+    #[command(flatten)]
+    pub source: SceneArgs,
+    /// Largest disparity searched, inclusive (disparities 0 ..= max_disp; OpenCV's
+    /// numDisparities is max_disp + 1). Default: from the GT (its maximum rounded up so that
+    /// the range holds a multiple of 16 disparities, e.g. 63 for GT up to 55 px), else the
+    /// dataset's hint, else 64.
+    #[arg(long)]
+    pub max_disp: Option<usize>,
+    #[command(flatten)]
+    pub descriptor: DescriptorArgs,
+    /// Matcher: wta, sgm or elas (stereo); cpm or ffpp (optical flow). Default: wta for
+    /// stereo, cpm for flow.
+    #[arg(long)]
+    pub matcher: Option<String>,
+    /// With --data: comma-separated matchers for a matcher x descriptor table.
+    #[arg(long, value_delimiter = ',', requires = "data")]
+    pub matchers: Vec<String>,
+    /// With --data: comma-separated descriptors for a matcher x descriptor table.
+    #[arg(long, value_delimiter = ',', requires = "data")]
+    pub descriptors: Vec<String>,
+    /// Outlier threshold in pixels.
+    #[arg(long, default_value_t = 3.0)]
+    pub threshold: f32,
+    /// Flow: nearest matches per affine fit of the interpolation (EpicFlow's k).
+    #[arg(long, default_value_t = 100)]
+    pub epic_k: usize,
+    /// Flow: kernel coefficient `a` of the interpolation weights `exp(-a d)`.
+    #[arg(long, default_value_t = 1.0)]
+    pub epic_kernel: f32,
+    /// Flow: FlowFields++ forward-backward consistency threshold in pixels.
+    #[arg(long, default_value_t = 1.5)]
+    pub ffpp_consistency: f32,
+    /// Flow: CPM forward-backward check threshold in pixels.
+    #[arg(long, default_value_t = 3.0)]
+    pub cpm_check: f32,
+    /// Print exactly one JSON object (a JSON array with --data) on stdout.
+    #[arg(long)]
+    pub json: bool,
+    /// Write disparity (PFM + PNG), error map and report into this folder.
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+    /// Replace existing files in --out.
+    #[arg(long)]
+    pub overwrite: bool,
+}
+
+fn eval_config(args: &EvalArgs) -> Result<StereoEvalConfig> {
+    if !(args.threshold.is_finite() && args.threshold > 0.0) {
+        bail!("--threshold must be a positive number of pixels");
+    }
+    Ok(StereoEvalConfig {
+        max_disp: args.max_disp,
+        threshold: args.threshold,
+    })
+}
+
+/// A matcher for either task, by name.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum AnyMatcher {
+    Stereo(StereoMatcher),
+    Flow(FlowMatcher),
+}
+
+impl AnyMatcher {
+    fn from_name(name: &str) -> Result<Self> {
+        if let Ok(m) = StereoMatcher::from_name(name) {
+            return Ok(Self::Stereo(m));
+        }
+        if let Ok(m) = FlowMatcher::from_name(name) {
+            return Ok(Self::Flow(m));
+        }
+        bail!(
+            "unknown matcher `{name}` (stereo: {}; flow: {})",
+            StereoMatcher::NAMES,
+            FlowMatcher::NAMES
+        )
+    }
+
+    fn name(self) -> &'static str {
+        match self {
+            Self::Stereo(m) => m.name(),
+            Self::Flow(m) => m.name(),
+        }
+    }
+
+    fn task(self) -> Task {
+        match self {
+            Self::Stereo(_) => Task::Stereo,
+            Self::Flow(_) => Task::Flow,
+        }
+    }
+
+    fn default_for(task: Task) -> Self {
+        match task {
+            Task::Flow => Self::Flow(FlowMatcher::Cpm),
+            _ => Self::Stereo(StereoMatcher::Wta),
+        }
+    }
+}
+
+fn flow_config(args: &EvalArgs) -> Result<FlowEvalConfig> {
+    let threshold = eval_config(args)?.threshold;
+    // Checked before anything is computed.
+    if args.epic_k == 0 {
+        bail!("--epic-k must be at least 1");
+    }
+    if !(args.epic_kernel.is_finite() && args.epic_kernel > 0.0) {
+        bail!(
+            "--epic-kernel {} must be a positive number",
+            args.epic_kernel
+        );
+    }
+    if !(args.ffpp_consistency.is_finite() && args.ffpp_consistency >= 0.0) {
+        bail!(
+            "--ffpp-consistency {} must be a number of pixels, 0 or more",
+            args.ffpp_consistency
+        );
+    }
+    if !(args.cpm_check.is_finite() && args.cpm_check >= 0.0) {
+        bail!(
+            "--cpm-check {} must be a number of pixels, 0 or more",
+            args.cpm_check
+        );
+    }
+    let mut c = FlowEvalConfig {
+        threshold,
+        ..FlowEvalConfig::default()
+    };
+    c.epic.k = args.epic_k;
+    c.epic.kernel = args.epic_kernel;
+    c.ffpp.consistency = args.ffpp_consistency;
+    c.cpm.check_threshold = args.cpm_check;
+    c.ffpp.init.check_threshold = args.cpm_check;
+    Ok(c)
+}
+
+pub fn run(args: &EvalArgs) -> Result<()> {
+    if let Some(dir) = &args.source.data {
+        return eval_data(args, dir);
+    }
+    let limits = Limits::default();
+    let scene = load_scene(&args.source, args.max_disp, &limits)?;
+    let matcher = match &args.matcher {
+        Some(m) => AnyMatcher::from_name(m)?,
+        None => AnyMatcher::default_for(scene.task),
+    };
+    if matcher.task() != scene.task {
+        bail!(
+            "scene `{}` is a {} scene but matcher `{}` is for {} (stereo: {}; flow: {})",
+            scene.name,
+            scene.task,
+            matcher.name(),
+            matcher.task(),
+            StereoMatcher::NAMES,
+            FlowMatcher::NAMES
+        );
+    }
+    // Everything that can be refused is refused before computing: the output folder, the
+    // options.
+    if let Some(out) = &args.out {
+        match matcher {
+            AnyMatcher::Stereo(_) => {
+                report::check_outputs(out, &report::STEREO_OUTPUTS, args.overwrite)?
+            }
+            AnyMatcher::Flow(_) => {
+                report::check_outputs(out, &report::flow_output_names(), args.overwrite)?
+            }
+        }
+    }
+    if let AnyMatcher::Flow(_) = matcher {
+        flow_config(args)?;
+    }
+    let learned = |name: &str| sdc_engine::nn::SdcNetConfig::preset(name).is_some();
+    if let Some(w) = &args.descriptor.weights {
+        if !learned(&args.descriptor.descriptor) {
+            bail!(
+                "--weights {}: `{}` takes no weights (only sdc and tiny do)",
+                w.display(),
+                args.descriptor.descriptor
+            );
+        }
+    }
+    let (descriptor, weights) = args.descriptor.build()?;
+    match matcher {
+        AnyMatcher::Stereo(m) => {
+            let config = eval_config(args)?;
+            let mut run = eval::evaluate_stereo(&scene, descriptor.as_ref(), m, &config)?;
+            run.report.weights = weights;
+            if let Some(out) = &args.out {
+                report::write_stereo_outputs(out, &scene, &run, args.overwrite)?;
+            }
+            if args.json {
+                println!("{}", serde_json::to_string(&run.report)?);
+            } else {
+                print_human(&run.report, args.out.as_deref());
+            }
+        }
+        AnyMatcher::Flow(m) => {
+            let config = flow_config(args)?;
+            let mut run = flow_eval::evaluate_flow(&scene, descriptor.as_ref(), m, &config)?;
+            run.report.weights = weights;
+            if let Some(out) = &args.out {
+                report::write_flow_outputs(out, &scene, &run, args.overwrite)?;
+            }
+            if args.json {
+                println!("{}", serde_json::to_string(&run.report)?);
+            } else {
+                print_flow_human(&run.report, args.out.as_deref());
+            }
+        }
+    }
+    Ok(())
+}
+
+fn print_flow_human(r: &FlowReport, out: Option<&Path>) {
+    println!(
+        "{}: {} + {}, {}x{} (optical flow)",
+        r.scene, r.descriptor, r.matcher, r.width, r.height
+    );
+    let stages = [
+        ("matching", Some(&r.stages.matching)),
+        ("filtered", r.stages.filtered.as_ref()),
+        ("interpolated", Some(&r.stages.interpolated)),
+    ];
+    for (name, st) in stages {
+        let Some(st) = st else { continue };
+        let noc = st.regions.noc.map_or_else(String::new, |n| {
+            format!(", noc bad{} {} %", r.threshold, fmt_opt(n.bad, 2))
+        });
+        let matches = st
+            .matches
+            .map_or_else(String::new, |n| format!(", {n} matches"));
+        println!(
+            "  {name:<12} EPE {} px, bad{} {} %, density {} %{noc}{matches}",
+            fmt_opt(st.epe, 3),
+            r.threshold,
+            fmt_opt(st.bad3, 2),
+            fmt_opt(st.density, 1),
+        );
+    }
+    println!(
+        "  time: describe {:.3} s, match {:.3} s, interpolate {:.3} s",
+        r.seconds.describe, r.seconds.matching, r.seconds.interpolate
+    );
+    if let Some(o) = out {
+        println!("  outputs in {}", o.display());
+    }
+}
+
+fn fmt_opt(v: Option<f64>, digits: usize) -> String {
+    v.map_or_else(|| "-".into(), |x| format!("{x:.digits$}"))
+}
+
+fn print_human(r: &StereoReport, out: Option<&Path>) {
+    println!(
+        "{}: {} + {}, {}x{}, disparities 0..={}",
+        r.scene, r.descriptor, r.matcher, r.width, r.height, r.max_disp
+    );
+    println!(
+        "  all: EPE {} px, bad{} {} %, bad{}_all {} %, density {} %  ({} px evaluated)",
+        fmt_opt(r.epe, 3),
+        r.threshold,
+        fmt_opt(r.bad3, 2),
+        r.threshold,
+        fmt_opt(r.bad3_all, 2),
+        fmt_opt(r.density, 1),
+        r.evaluated_pixels
+    );
+    if let Some(n) = r.regions.noc {
+        println!(
+            "  noc: EPE {} px, bad{} {} %, bad{}_all {:.2} %, density {:.1} %",
+            fmt_opt(n.epe, 3),
+            r.threshold,
+            fmt_opt(n.bad, 2),
+            r.threshold,
+            n.bad_all,
+            n.density
+        );
+    }
+    println!(
+        "  time: describe {:.3} s, match {:.3} s",
+        r.seconds.describe, r.seconds.matching
+    );
+    if let Some(o) = out {
+        println!("  outputs in {}", o.display());
+    }
+}
+
+fn eval_data(args: &EvalArgs, dir: &Path) -> Result<()> {
+    let limits = Limits::default();
+    let scenes = scene::discover(dir);
+    if scenes.is_empty() {
+        bail!("{}: no scenes found", dir.display());
+    }
+    // The grid: --matchers x --descriptors when given, else the single --matcher/--descriptor,
+    // else the default matcher of --task (stereo when no task is given).
+    let matchers: Vec<AnyMatcher> = if !args.matchers.is_empty() {
+        args.matchers
+            .iter()
+            .map(|m| AnyMatcher::from_name(m))
+            .collect::<Result<_>>()?
+    } else if let Some(m) = &args.matcher {
+        vec![AnyMatcher::from_name(m)?]
+    } else {
+        vec![AnyMatcher::default_for(
+            args.source.task.unwrap_or(Task::Stereo),
+        )]
+    };
+    if let Some(t) = args.source.task {
+        if let Some(m) = matchers.iter().find(|m| m.task() != t) {
+            bail!("--task {t} but matcher `{}` is for {}", m.name(), m.task());
+        }
+    }
+    let names = if args.descriptors.is_empty() {
+        vec![args.descriptor.descriptor.clone()]
+    } else {
+        args.descriptors.clone()
+    };
+    let learned = |name: &str| sdc_engine::nn::SdcNetConfig::preset(name).is_some();
+    if let Some(w) = &args.descriptor.weights {
+        if !names.iter().any(|n| learned(n)) {
+            bail!(
+                "--weights {}: none of {} takes weights (only sdc and tiny do)",
+                w.display(),
+                names.join(", ")
+            );
+        }
+    }
+    let mut descriptors = Vec::new();
+    for n in &names {
+        let d = DescriptorArgs {
+            descriptor: n.clone(),
+            // Weights go to the learned descriptors only.
+            weights: args.descriptor.weights.clone().filter(|_| learned(n)),
+            ..args.descriptor.clone()
+        };
+        descriptors.push(d.build()?);
+    }
+    let grid = matchers.len() * descriptors.len() > 1;
+    let stereo_config = eval_config(args)?;
+    let flow_cfg = flow_config(args)?;
+    let mut stereo_reports = Vec::new();
+    let mut flow_reports = Vec::new();
+    // A scene that fails is reported (stderr, and an error entry in the JSON) and the batch
+    // goes on; the exit status says that some failed.
+    let mut failures: Vec<(String, String)> = Vec::new();
+    for path in scenes {
+        let rel = path.strip_prefix(dir).unwrap_or(&path);
+        let mut one_scene = || -> Result<()> {
+            let scene = Scene::from_dir(&path, &limits)?;
+            if scene.gt.is_none() {
+                return Ok(());
+            }
+            for &matcher in matchers.iter().filter(|m| m.task() == scene.task) {
+                for (descriptor, weights) in &descriptors {
+                    let sub = args.out.as_ref().map(|out| {
+                        if grid {
+                            out.join(rel)
+                                .join(format!("{}-{}", matcher.name(), descriptor.name()))
+                        } else {
+                            out.join(rel)
+                        }
+                    });
+                    match matcher {
+                        AnyMatcher::Stereo(m) => {
+                            let mut run = eval::evaluate_stereo(
+                                &scene,
+                                descriptor.as_ref(),
+                                m,
+                                &stereo_config,
+                            )?;
+                            run.report.scene = rel.display().to_string();
+                            run.report.weights.clone_from(weights);
+                            if let Some(sub) = &sub {
+                                report::write_stereo_outputs(sub, &scene, &run, args.overwrite)?;
+                            }
+                            if !args.json && !grid {
+                                print_human(&run.report, None);
+                            }
+                            stereo_reports.push(run.report);
+                        }
+                        AnyMatcher::Flow(m) => {
+                            let mut run = flow_eval::evaluate_flow(
+                                &scene,
+                                descriptor.as_ref(),
+                                m,
+                                &flow_cfg,
+                            )?;
+                            run.report.scene = rel.display().to_string();
+                            run.report.weights.clone_from(weights);
+                            if let Some(sub) = &sub {
+                                report::write_flow_outputs(sub, &scene, &run, args.overwrite)?;
+                            }
+                            if !args.json && !grid {
+                                print_flow_human(&run.report, None);
+                            }
+                            flow_reports.push(run.report);
+                        }
+                    }
+                }
+            }
+            Ok(())
+        };
+        if let Err(e) = one_scene() {
+            let text = crate::error_text(&e);
+            eprintln!("error: {}: {text}", rel.display());
+            failures.push((rel.display().to_string(), text));
+        }
+    }
+    if args.json {
+        let mut all: Vec<serde_json::Value> = Vec::new();
+        for r in &stereo_reports {
+            all.push(serde_json::to_value(r)?);
+        }
+        for r in &flow_reports {
+            all.push(serde_json::to_value(r)?);
+        }
+        for (scene, error) in &failures {
+            all.push(serde_json::json!({ "scene": scene, "error": error }));
+        }
+        println!("{}", serde_json::to_string(&all)?);
+    } else if grid {
+        if !stereo_reports.is_empty() {
+            print_table(&stereo_reports);
+        }
+        if !flow_reports.is_empty() {
+            print_flow_table(&flow_reports);
+        }
+    }
+    if !failures.is_empty() {
+        let names: Vec<&str> = failures.iter().map(|(s, _)| s.as_str()).collect();
+        bail!(
+            "{} scene(s) of {} failed: {}",
+            failures.len(),
+            dir.display(),
+            names.join(", ")
+        );
+    }
+    Ok(())
+}
+
+/// The paper's Tables 3 / 4 layout: per scene and matcher x descriptor, EPE and bad-3 % after
+/// matching, after filtering (with the density of GT pixels covered) and after interpolation.
+/// CPM's matches are already checked, so its "filtered" column repeats them.
+fn print_flow_table(reports: &[FlowReport]) {
+    println!(
+        "{:<22} {:<14} {:>15} {:>22} {:>15}",
+        "scene", "matcher+desc", "match EPE/bad3", "filtered EPE/bad3/dens", "interp EPE/bad3"
+    );
+    let st = |s: &flow_eval::StageReport| format!("{}/{}", fmt_opt(s.epe, 2), fmt_opt(s.bad3, 1));
+    for r in reports {
+        let matching = &r.stages.matching;
+        let filt = r.stages.filtered.as_ref().unwrap_or(matching);
+        println!(
+            "{:<22} {:<14} {:>15} {:>22} {:>15}",
+            r.scene,
+            format!("{}+{}", r.matcher, r.descriptor),
+            st(matching),
+            format!("{}/{}", st(filt), fmt_opt(filt.density, 1)),
+            st(&r.stages.interpolated)
+        );
+    }
+}
+
+/// The paper's Table 2 layout: one row per scene, per matcher x descriptor the bad-3 % over
+/// non-occluded / all GT pixels (pixels without an estimate count as outliers) and the EPE.
+fn print_table(reports: &[StereoReport]) {
+    let mut cols: Vec<(String, String)> = Vec::new();
+    for r in reports {
+        let c = (r.matcher.clone(), r.descriptor.clone());
+        if !cols.contains(&c) {
+            cols.push(c);
+        }
+    }
+    print!("{:<26}", "scene (bad3_all noc/all %, EPE)");
+    for (m, d) in &cols {
+        print!(" {:>22}", format!("{m}+{d}"));
+    }
+    println!();
+    let mut scenes: Vec<&str> = Vec::new();
+    for r in reports {
+        if !scenes.contains(&r.scene.as_str()) {
+            scenes.push(&r.scene);
+        }
+    }
+    for s in scenes {
+        print!("{s:<26}");
+        for (m, d) in &cols {
+            let cell = reports
+                .iter()
+                .find(|r| r.scene == s && &r.matcher == m && &r.descriptor == d)
+                .map(|r| {
+                    let noc = r
+                        .regions
+                        .noc
+                        .map_or_else(|| "-".to_string(), |n| format!("{:.1}", n.bad_all));
+                    format!("{noc}/{} {}", fmt_opt(r.bad3_all, 1), fmt_opt(r.epe, 2))
+                })
+                .unwrap_or_default();
+            print!(" {cell:>22}");
+        }
+        println!();
+    }
+}

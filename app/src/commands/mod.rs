@@ -1,0 +1,9 @@
+//! One file per command, each with its arguments (`XArgs`) and its `run` (as rerun's
+//! `commands/`). Dependencies run one way: commands → {gui, headless, rerun_out, compute,
+//! args}; gui → {compute, rerun_out}; rerun_out → compute.
+
+pub mod bench;
+pub mod eval;
+pub mod explore;
+pub mod train;
+pub mod triplets;
