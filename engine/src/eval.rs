@@ -28,6 +28,8 @@ pub enum EvalError {
     Nn(#[from] NnError),
     #[error("unknown matcher `{0}` for {1} (available: {2})")]
     UnknownMatcher(String, Task, &'static str),
+    #[error("unknown matcher `{0}` (stereo: {1}; flow: {2})")]
+    UnknownMatcherAny(String, &'static str, &'static str),
     #[error("{0}")]
     Unsupported(String),
     #[error("metrics: {0}")]
@@ -130,7 +132,9 @@ pub fn make_descriptor(
 }
 
 /// Stereo matchers by command-line name.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[derive(
+    Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord, serde::Serialize, serde::Deserialize,
+)]
 #[serde(rename_all = "lowercase")]
 pub enum StereoMatcher {
     /// Winner-takes-all with left-right check ([`wta_stereo`]).

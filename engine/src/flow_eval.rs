@@ -18,7 +18,9 @@ use crate::metrics::{RegionMetrics, DEFAULT_THRESHOLD_PX};
 use crate::scene::{Scene, Task};
 
 /// Optical-flow matchers by command-line name.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[derive(
+    Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord, serde::Serialize, serde::Deserialize,
+)]
 #[serde(rename_all = "lowercase")]
 pub enum FlowMatcher {
     /// Coarse-to-fine PatchMatch: sparse matches, one per 3×3 block ([`cpm`]).

@@ -20,6 +20,7 @@ pub mod matmul;
 pub mod metrics;
 pub mod nn;
 pub mod plot;
+pub mod registry;
 pub mod report;
 pub mod scene;
 pub mod simd;

@@ -249,3 +249,32 @@ fn pixel_takes_x_comma_y() {
     assert!(parse_pixel("a,b").is_err());
     assert!(parse_pixel("1,2,3").is_err());
 }
+
+#[test]
+fn one_matcher_registry_for_eval_and_the_explorer() {
+    let dir = tempfile::tempdir().expect("temp dir");
+    // `flowfields` is an alias of ffpp in `sdc eval`; the explorer takes it too.
+    let run = sdc([
+        "--headless",
+        "--out",
+        &s(&dir.path().join("out")),
+        "--descriptors",
+        "census",
+        "--matchers",
+        "wta,flowfields",
+        "--views",
+        "images",
+    ]);
+    assert!(run.ok, "{}", run.stderr);
+    let run = sdc([
+        "--headless",
+        "--out",
+        &s(&dir.path().join("o2")),
+        "--matchers",
+        "nope",
+    ]);
+    one_clear_line(
+        &run,
+        &["unknown matcher `nope` (stereo: wta, sgm, elas; flow: cpm, ffpp)"],
+    );
+}

@@ -10,6 +10,8 @@ use sdc_engine::io::Limits;
 use sdc_engine::report;
 use sdc_engine::scene::{self, Scene, Task};
 
+use sdc_engine::registry::{DescriptorKind, Matcher};
+
 use crate::args::{load_scene, DescriptorArgs, SceneArgs};
 
 #[derive(Debug, clap::Args)]
@@ -70,50 +72,6 @@ fn eval_config(args: &EvalArgs) -> Result<StereoEvalConfig> {
     })
 }
 
-/// A matcher for either task, by name.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-enum AnyMatcher {
-    Stereo(StereoMatcher),
-    Flow(FlowMatcher),
-}
-
-impl AnyMatcher {
-    fn from_name(name: &str) -> Result<Self> {
-        if let Ok(m) = StereoMatcher::from_name(name) {
-            return Ok(Self::Stereo(m));
-        }
-        if let Ok(m) = FlowMatcher::from_name(name) {
-            return Ok(Self::Flow(m));
-        }
-        bail!(
-            "unknown matcher `{name}` (stereo: {}; flow: {})",
-            StereoMatcher::NAMES,
-            FlowMatcher::NAMES
-        )
-    }
-
-    fn name(self) -> &'static str {
-        match self {
-            Self::Stereo(m) => m.name(),
-            Self::Flow(m) => m.name(),
-        }
-    }
-
-    fn task(self) -> Task {
-        match self {
-            Self::Stereo(_) => Task::Stereo,
-            Self::Flow(_) => Task::Flow,
-        }
-    }
-
-    fn default_for(task: Task) -> Self {
-        match task {
-            Task::Flow => Self::Flow(FlowMatcher::Cpm),
-            _ => Self::Stereo(StereoMatcher::Wta),
-        }
-    }
-}
-
 fn flow_config(args: &EvalArgs) -> Result<FlowEvalConfig> {
     let threshold = eval_config(args)?.threshold;
     // Checked before anything is computed.
@@ -157,8 +115,8 @@ pub fn run(args: &EvalArgs) -> Result<()> {
     let limits = Limits::default();
     let scene = load_scene(&args.source, args.max_disp, &limits)?;
     let matcher = match &args.matcher {
-        Some(m) => AnyMatcher::from_name(m)?,
-        None => AnyMatcher::default_for(scene.task),
+        Some(m) => Matcher::from_name(m)?,
+        None => Matcher::default_for(scene.task),
     };
     if matcher.task() != scene.task {
         bail!(
@@ -175,18 +133,18 @@ pub fn run(args: &EvalArgs) -> Result<()> {
     // options.
     if let Some(out) = &args.out {
         match matcher {
-            AnyMatcher::Stereo(_) => {
+            Matcher::Stereo(_) => {
                 report::check_outputs(out, &report::STEREO_OUTPUTS, args.overwrite)?
             }
-            AnyMatcher::Flow(_) => {
+            Matcher::Flow(_) => {
                 report::check_outputs(out, &report::flow_output_names(), args.overwrite)?
             }
         }
     }
-    if let AnyMatcher::Flow(_) = matcher {
+    if let Matcher::Flow(_) = matcher {
         flow_config(args)?;
     }
-    let learned = |name: &str| sdc_engine::nn::SdcNetConfig::preset(name).is_some();
+    let learned = DescriptorKind::is_learned_name;
     if let Some(w) = &args.descriptor.weights {
         if !learned(&args.descriptor.descriptor) {
             bail!(
@@ -198,7 +156,7 @@ pub fn run(args: &EvalArgs) -> Result<()> {
     }
     let (descriptor, weights) = args.descriptor.build()?;
     match matcher {
-        AnyMatcher::Stereo(m) => {
+        Matcher::Stereo(m) => {
             let config = eval_config(args)?;
             let mut run = eval::evaluate_stereo(&scene, descriptor.as_ref(), m, &config)?;
             run.report.weights = weights;
@@ -211,7 +169,7 @@ pub fn run(args: &EvalArgs) -> Result<()> {
                 print_human(&run.report, args.out.as_deref());
             }
         }
-        AnyMatcher::Flow(m) => {
+        Matcher::Flow(m) => {
             let config = flow_config(args)?;
             let mut run = flow_eval::evaluate_flow(&scene, descriptor.as_ref(), m, &config)?;
             run.report.weights = weights;
@@ -310,15 +268,15 @@ fn eval_data(args: &EvalArgs, dir: &Path) -> Result<()> {
     }
     // The grid: --matchers x --descriptors when given, else the single --matcher/--descriptor,
     // else the default matcher of --task (stereo when no task is given).
-    let matchers: Vec<AnyMatcher> = if !args.matchers.is_empty() {
+    let matchers: Vec<Matcher> = if !args.matchers.is_empty() {
         args.matchers
             .iter()
-            .map(|m| AnyMatcher::from_name(m))
+            .map(|m| Ok::<_, anyhow::Error>(Matcher::from_name(m)?))
             .collect::<Result<_>>()?
     } else if let Some(m) = &args.matcher {
-        vec![AnyMatcher::from_name(m)?]
+        vec![Matcher::from_name(m)?]
     } else {
-        vec![AnyMatcher::default_for(
+        vec![Matcher::default_for(
             args.source.task.unwrap_or(Task::Stereo),
         )]
     };
@@ -332,7 +290,7 @@ fn eval_data(args: &EvalArgs, dir: &Path) -> Result<()> {
     } else {
         args.descriptors.clone()
     };
-    let learned = |name: &str| sdc_engine::nn::SdcNetConfig::preset(name).is_some();
+    let learned = DescriptorKind::is_learned_name;
     if let Some(w) = &args.descriptor.weights {
         if !names.iter().any(|n| learned(n)) {
             bail!(
@@ -378,7 +336,7 @@ fn eval_data(args: &EvalArgs, dir: &Path) -> Result<()> {
                         }
                     });
                     match matcher {
-                        AnyMatcher::Stereo(m) => {
+                        Matcher::Stereo(m) => {
                             let mut run = eval::evaluate_stereo(
                                 &scene,
                                 descriptor.as_ref(),
@@ -395,7 +353,7 @@ fn eval_data(args: &EvalArgs, dir: &Path) -> Result<()> {
                             }
                             stereo_reports.push(run.report);
                         }
-                        AnyMatcher::Flow(m) => {
+                        Matcher::Flow(m) => {
                             let mut run = flow_eval::evaluate_flow(
                                 &scene,
                                 descriptor.as_ref(),

@@ -73,7 +73,8 @@ pub struct GuiArgs {
 }
 
 pub fn run(args: &GuiArgs) -> Result<()> {
-    use crate::gui::{AppConfig, View, DESCRIPTORS, FLOW_MATCHERS, STEREO_MATCHERS};
+    use crate::gui::{AppConfig, View};
+    use sdc_engine::registry::{DescriptorKind, Matcher};
     apply_precision(args.precision)?;
     let source = match (&args.scene_dir, &args.left, &args.right) {
         (Some(d), _, _) => SceneSource::Dir(d.clone()),
@@ -86,22 +87,19 @@ pub fn run(args: &GuiArgs) -> Result<()> {
         _ => SceneSource::Sample,
     };
     for d in &args.descriptors {
-        if !DESCRIPTORS.contains(&d.as_str()) {
+        if DescriptorKind::from_name(d).is_none() {
             bail!(
                 "unknown descriptor `{d}` (known: {})",
-                DESCRIPTORS.join(", ")
+                DescriptorKind::names()
             );
         }
     }
-    for m in &args.matchers {
-        if !STEREO_MATCHERS.contains(&m.as_str()) && !FLOW_MATCHERS.contains(&m.as_str()) {
-            bail!(
-                "unknown matcher `{m}` (stereo: {}; flow: {})",
-                STEREO_MATCHERS.join(", "),
-                FLOW_MATCHERS.join(", ")
-            );
-        }
-    }
+    // Canonical names (`flowfields` is `ffpp`), as `sdc eval` accepts them.
+    let matchers: Vec<String> = args
+        .matchers
+        .iter()
+        .map(|m| Ok(Matcher::from_name(m)?.name().to_string()))
+        .collect::<Result<_>>()?;
     let mut weights = std::collections::BTreeMap::new();
     for w in &args.weights {
         let Some((k, v)) = w.split_once('=') else {
@@ -116,7 +114,7 @@ pub fn run(args: &GuiArgs) -> Result<()> {
     let config = AppConfig {
         source,
         descriptors: args.descriptors.clone(),
-        matchers: args.matchers.clone(),
+        matchers,
         weights,
         compute_on_start: false,
         pixel,

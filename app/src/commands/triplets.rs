@@ -74,12 +74,12 @@ fn weights_for(args: &TripletsArgs) -> Result<BTreeMap<String, PathBuf>> {
     let learned: Vec<&String> = args
         .descriptors
         .iter()
-        .filter(|d| *d == "sdc" || *d == "tiny")
+        .filter(|d| sdc_engine::registry::DescriptorKind::is_learned_name(d))
         .collect();
     let mut out = BTreeMap::new();
     for w in &args.weights {
         match w.split_once('=') {
-            Some((name, path)) if name == "sdc" || name == "tiny" => {
+            Some((name, path)) if sdc_engine::registry::DescriptorKind::is_learned_name(name) => {
                 out.insert(name.to_string(), PathBuf::from(path));
             }
             _ if learned.len() == 1 => {

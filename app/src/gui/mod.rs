@@ -14,6 +14,7 @@ use sdc_engine::descriptor_eval::DescriptorReport;
 use sdc_engine::eval::{self, DescriptorOptions};
 use sdc_engine::image::Image;
 use sdc_engine::metrics::ErrorMetrics;
+use sdc_engine::registry::{DescriptorKind, Matcher};
 use sdc_engine::scene::{Scene, Task};
 use sdc_engine::viz;
 
@@ -21,22 +22,13 @@ use crate::compute::{self, Described, Matched, SceneSource};
 use crate::jobs::{self, Job, Poll};
 use widgets::{image_view, ViewXform};
 
-/// Every descriptor the app offers, in menu order.
 /// Widest the controls panel gets (points).
 pub const CONTROLS_MAX_WIDTH: f32 = 320.0;
 
-pub const DESCRIPTORS: &[&str] = &["sdc", "tiny", "census", "brief", "sift", "daisy", "sobel"];
-/// Stereo matchers offered in the panel.
-pub const STEREO_MATCHERS: &[&str] = &["wta", "sgm", "elas"];
-/// Optical-flow matchers offered in the panel (each followed by the interpolation).
-pub const FLOW_MATCHERS: &[&str] = &["cpm", "ffpp"];
-
-/// The matchers that apply to a task.
-pub fn matchers_for(task: Task) -> &'static [&'static str] {
-    match task {
-        Task::Flow => FLOW_MATCHERS,
-        _ => STEREO_MATCHERS,
-    }
+/// The matchers that apply to a task, by name, in menu order (the engine's registry; flow
+/// matchers are each followed by the interpolation).
+pub fn matchers_for(task: Task) -> Vec<&'static str> {
+    Matcher::for_task(task).map(Matcher::name).collect()
 }
 
 /// Colours per descriptor, used consistently in plots and markers.
@@ -762,7 +754,7 @@ impl ExplorerApp {
 
     fn controls(&mut self, ui: &mut Ui) {
         ui.strong("Descriptors");
-        for d in DESCRIPTORS {
+        for d in DescriptorKind::ALL.map(DescriptorKind::name).iter() {
             let mut on = self.selected_descriptors.contains(*d);
             let label = RichText::new(*d).color(descriptor_colour(d));
             if ui.checkbox(&mut on, label).changed() {
@@ -772,7 +764,7 @@ impl ExplorerApp {
                     self.selected_descriptors.remove(*d);
                 }
             }
-            if (*d == "sdc" || *d == "tiny") && on {
+            if DescriptorKind::is_learned_name(d) && on {
                 ui.horizontal(|ui| {
                     ui.label("weights");
                     let text = self.weights_text.entry(d.to_string()).or_default();
@@ -791,12 +783,12 @@ impl ExplorerApp {
         ui.strong("Matchers to run");
         let task = self.scene.as_ref().map_or(Task::Stereo, |s| s.task);
         for m in matchers_for(task) {
-            let mut on = self.selected_matchers.contains(*m);
-            if ui.checkbox(&mut on, *m).changed() {
+            let mut on = self.selected_matchers.contains(m);
+            if ui.checkbox(&mut on, m).changed() {
                 if on {
                     self.selected_matchers.insert(m.to_string());
                 } else {
-                    self.selected_matchers.remove(*m);
+                    self.selected_matchers.remove(m);
                 }
             }
         }

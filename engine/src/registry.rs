@@ -1,0 +1,160 @@
+//! The one list of matchers and descriptor kinds by name: the CLI, the explorer, the headless
+//! report and Rerun use only these, so a name accepted in one place is accepted in all
+//! (aliases such as `flowfields` included).
+
+use crate::eval::{EvalError, StereoMatcher};
+use crate::flow_eval::FlowMatcher;
+use crate::scene::Task;
+
+/// A matcher of either task.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord)]
+pub enum Matcher {
+    Stereo(StereoMatcher),
+    Flow(FlowMatcher),
+}
+
+impl Matcher {
+    /// Every matcher, stereo first, in the order menus show them.
+    pub const ALL: [Matcher; 5] = [
+        Matcher::Stereo(StereoMatcher::Wta),
+        Matcher::Stereo(StereoMatcher::Sgm),
+        Matcher::Stereo(StereoMatcher::Elas),
+        Matcher::Flow(FlowMatcher::Cpm),
+        Matcher::Flow(FlowMatcher::Ffpp),
+    ];
+
+    /// The matchers of `task` (stereo for any task that is not flow).
+    pub fn for_task(task: Task) -> impl Iterator<Item = Matcher> {
+        Self::ALL.into_iter().filter(move |m| {
+            m.task()
+                == if task == Task::Flow {
+                    Task::Flow
+                } else {
+                    Task::Stereo
+                }
+        })
+    }
+
+    /// By command-line name or alias (`ffpp`, `flowfields`, `ff++`).
+    pub fn from_name(name: &str) -> Result<Self, EvalError> {
+        if let Ok(m) = StereoMatcher::from_name(name) {
+            return Ok(Self::Stereo(m));
+        }
+        FlowMatcher::from_name(name).map(Self::Flow).map_err(|_| {
+            EvalError::UnknownMatcherAny(name.to_string(), StereoMatcher::NAMES, FlowMatcher::NAMES)
+        })
+    }
+
+    /// The canonical name.
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Stereo(m) => m.name(),
+            Self::Flow(m) => m.name(),
+        }
+    }
+
+    pub fn task(self) -> Task {
+        match self {
+            Self::Stereo(_) => Task::Stereo,
+            Self::Flow(_) => Task::Flow,
+        }
+    }
+
+    /// What `sdc eval` runs when no matcher is named: WTA for stereo, CPM for flow.
+    pub fn default_for(task: Task) -> Self {
+        match task {
+            Task::Flow => Self::Flow(FlowMatcher::Cpm),
+            _ => Self::Stereo(StereoMatcher::Wta),
+        }
+    }
+}
+
+/// The descriptors by name.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord)]
+pub enum DescriptorKind {
+    Sdc,
+    Tiny,
+    Census,
+    Brief,
+    Sift,
+    Daisy,
+    Sobel,
+}
+
+impl DescriptorKind {
+    /// Every descriptor, the learned ones first, in the order menus show them.
+    pub const ALL: [DescriptorKind; 7] = [
+        Self::Sdc,
+        Self::Tiny,
+        Self::Census,
+        Self::Brief,
+        Self::Sift,
+        Self::Daisy,
+        Self::Sobel,
+    ];
+
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Sdc => "sdc",
+            Self::Tiny => "tiny",
+            Self::Census => "census",
+            Self::Brief => "brief",
+            Self::Sift => "sift",
+            Self::Daisy => "daisy",
+            Self::Sobel => "sobel",
+        }
+    }
+
+    pub fn from_name(name: &str) -> Option<Self> {
+        Self::ALL.into_iter().find(|d| d.name() == name)
+    }
+
+    /// Networks with weights (`--weights`, `--precision` apply to these only).
+    pub fn is_learned(self) -> bool {
+        matches!(self, Self::Sdc | Self::Tiny)
+    }
+
+    /// Whether `name` is a learned descriptor.
+    pub fn is_learned_name(name: &str) -> bool {
+        Self::from_name(name).is_some_and(Self::is_learned)
+    }
+
+    /// All names, comma-separated (for messages).
+    pub fn names() -> String {
+        Self::ALL.map(Self::name).join(", ")
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn names_round_trip_and_aliases_resolve() {
+        for m in Matcher::ALL {
+            assert_eq!(Matcher::from_name(m.name()).ok(), Some(m));
+        }
+        assert_eq!(
+            Matcher::from_name("flowfields").ok(),
+            Some(Matcher::Flow(FlowMatcher::Ffpp))
+        );
+        let e = Matcher::from_name("nope").expect_err("unknown");
+        assert!(e.to_string().contains("wta, sgm, elas"), "{e}");
+        assert_eq!(Matcher::for_task(Task::Flow).count(), 2);
+        assert_eq!(Matcher::for_task(Task::Stereo).count(), 3);
+        for d in DescriptorKind::ALL {
+            assert_eq!(DescriptorKind::from_name(d.name()), Some(d));
+        }
+        assert!(DescriptorKind::is_learned_name("tiny"));
+        assert!(!DescriptorKind::is_learned_name("census"));
+        assert!(!DescriptorKind::is_learned_name("nope"));
+        // Every name the engine can build is listed.
+        for d in DescriptorKind::ALL {
+            assert!(
+                crate::eval::DESCRIPTOR_NAMES.contains(d.name()),
+                "{}",
+                d.name()
+            );
+        }
+    }
+}
