@@ -160,8 +160,13 @@ pub fn run(config: &HeadlessConfig) -> Result<HeadlessOutput> {
             out.maps.push(f);
         }
     }
+    // Flow results are named as flow (`flow_*`), stereo ones as disparity.
+    let kind = match scene.task {
+        sdc_engine::scene::Task::Flow => "flow",
+        _ => "disparity",
+    };
     for ((d, m), r) in app.matched() {
-        let f = format!("disparity_{d}_{m}.png");
+        let f = format!("{kind}_{d}_{m}.png");
         write(&f, &engine_png(&r.colour)?)?;
         out.maps.push(f);
         if let Some(e) = &r.error {
@@ -201,11 +206,16 @@ fn metrics_json(app: &ExplorerApp) -> serde_json::Value {
         .matched()
         .iter()
         .map(|((d, m), r)| {
-            serde_json::json!({
-                "descriptor": d, "matcher": m, "max_disp": r.max_disp,
+            let mut v = serde_json::json!({
+                "descriptor": d, "matcher": m,
                 "all": r.regions.all, "noc": r.regions.noc, "occ": r.regions.occ,
                 "seconds": r.seconds,
-            })
+            });
+            // A disparity range only means something for stereo.
+            if scene.is_some_and(|s| s.task != sdc_engine::scene::Task::Flow) {
+                v["max_disp"] = serde_json::json!(r.max_disp);
+            }
+            v
         })
         .collect();
     let descriptors: Vec<serde_json::Value> = app

@@ -86,3 +86,38 @@ fn headless_rejects_bad_options_clearly() {
     let r = sdc(["--headless"]);
     assert!(!r.ok, "--headless without --out");
 }
+
+#[test]
+fn headless_names_flow_results_as_flow_and_gives_them_no_disparity_range() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let (first, second, gt) = sdc_tests::write_shifted_flow_pair(dir.path());
+    let out = dir.path().join("report");
+    let p = |x: &std::path::Path| x.to_str().expect("utf-8 path").to_string();
+    let run = sdc([
+        "--headless".to_string(),
+        "--out".into(),
+        p(&out),
+        "--left".into(),
+        p(&first),
+        "--right".into(),
+        p(&second),
+        "--gt".into(),
+        p(&gt),
+        "--descriptors".into(),
+        "census".into(),
+        "--matchers".into(),
+        "cpm".into(),
+        "--views".into(),
+        "images".into(),
+    ]);
+    assert!(run.ok, "{}", run.stderr);
+    assert!(out.join("flow_census_cpm.png").is_file(), "{}", run.stdout);
+    assert!(out.join("error_census_cpm.png").is_file());
+    assert!(!out.join("disparity_census_cpm.png").exists());
+    let m: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(out.join("metrics.json")).expect("json"))
+            .expect("json");
+    let r = &m["matchers"][0];
+    assert_eq!(r["matcher"], "cpm");
+    assert!(r.get("max_disp").is_none(), "{r}");
+}
