@@ -41,31 +41,14 @@ fn reader_errors_name_the_file_once_and_the_cause_once() {
     let run = sdc(["eval", "--left", &s(&missing), "--right", &s(&r)]);
     one_clear_line(&run, &["nothere.png", "No such file or directory"]);
 
+    let with_gt = |gt: &Path| sdc(["eval", "--left", &s(&l), "--right", &s(&r), "--gt", &s(gt)]);
     let big = dir.path().join("big.pfm");
     std::fs::write(&big, b"PF\n3000000 2\n-1\n").expect("write");
-    let run = sdc([
-        "eval",
-        "--left",
-        &s(&l),
-        "--right",
-        &s(&r),
-        "--gt",
-        &s(&big),
-    ]);
-    one_clear_line(&run, &["big.pfm", "width over the limit 32768"]);
+    one_clear_line(&with_gt(&big), &["big.pfm", "width over the limit 32768"]);
 
     let empty = dir.path().join("empty.png");
     std::fs::write(&empty, b"").expect("write");
-    let run = sdc([
-        "eval",
-        "--left",
-        &s(&l),
-        "--right",
-        &s(&r),
-        "--gt",
-        &s(&empty),
-    ]);
-    one_clear_line(&run, &["empty.png: empty file"]);
+    one_clear_line(&with_gt(&empty), &["empty.png: empty file"]);
     let run = sdc(["eval", "--left", &s(&empty), "--right", &s(&r)]);
     one_clear_line(&run, &["empty.png", "empty file"]);
 }

@@ -1420,6 +1420,34 @@ mod tests {
         Ok(())
     }
 
+    /// Asserts that every plan of `costs` x `bands` gives `want` bit for bit.
+    fn same_for_plans(
+        fl: &FeatureMap,
+        fr: &FeatureMap,
+        cfg: &SgmConfig,
+        want: &Image<f32>,
+        costs: &[CostStorage],
+        bands: &[usize],
+        what: &str,
+    ) -> Result<(), MatchError> {
+        for &c in costs {
+            for &band_rows in bands {
+                let p = SgmPlan {
+                    costs: c,
+                    band_rows,
+                };
+                let (got, _) = sgm_stereo_planned(fl, fr, cfg, Some(p))?;
+                let same = got
+                    .as_slice()
+                    .iter()
+                    .zip(want.as_slice())
+                    .all(|(a, b)| a.to_bits() == b.to_bits());
+                assert!(same, "{what} {p:?}");
+            }
+        }
+        Ok(())
+    }
+
     #[test]
     fn every_memory_plan_gives_the_same_disparities() -> Result<(), Box<dyn std::error::Error>> {
         let (w, h) = (70, 45);
@@ -1452,18 +1480,8 @@ mod tests {
                 } else {
                     &[CostStorage::U16, CostStorage::OnTheFly]
                 };
-                for &costs in all {
-                    for band_rows in [h, 7, 1] {
-                        let p = SgmPlan { costs, band_rows };
-                        let (got, _) = sgm_stereo_planned(&fl, &fr, &cfg, Some(p))?;
-                        let same = got
-                            .as_slice()
-                            .iter()
-                            .zip(want.as_slice())
-                            .all(|(a, b)| a.to_bits() == b.to_bits());
-                        assert!(same, "{} {p:?} paths {paths}", desc.name());
-                    }
-                }
+                let what = format!("{} paths {paths}", desc.name());
+                same_for_plans(&fl, &fr, &cfg, &want, all, &[h, 7, 1], &what)?;
             }
             if stored == CostStorage::U16 {
                 let u8_plan = SgmPlan {
@@ -1548,18 +1566,8 @@ mod tests {
         for desc in [&Census::default() as &dyn Descriptor, &sobel] {
             let (fl, fr) = (desc.describe(&left)?, desc.describe(&right)?);
             let (want, _) = sgm_stereo_planned(&fl, &fr, &cfg, None)?;
-            for costs in [CostStorage::U16, CostStorage::OnTheFly] {
-                for band_rows in [h, 50] {
-                    let p = SgmPlan { costs, band_rows };
-                    let (got, _) = sgm_stereo_planned(&fl, &fr, &cfg, Some(p))?;
-                    let same = got
-                        .as_slice()
-                        .iter()
-                        .zip(want.as_slice())
-                        .all(|(a, b)| a.to_bits() == b.to_bits());
-                    assert!(same, "{} {p:?}", desc.name());
-                }
-            }
+            let all = [CostStorage::U16, CostStorage::OnTheFly];
+            same_for_plans(&fl, &fr, &cfg, &want, &all, &[h, 50], desc.name())?;
         }
         Ok(())
     }

@@ -236,14 +236,8 @@ pub fn load_burnpack_bytes(
     label: &Path,
     device: &Device,
 ) -> Result<SdcNet, NnError> {
-    config.validate().map_err(NnError::InvalidConfig)?;
-    let mut net = config.init(device);
-    let mut store = BurnpackStore::from_bytes(Some(burn::tensor::Bytes::from_bytes_vec(bytes)));
-    let result = net
-        .load_from(&mut store)
-        .map_err(|e| weights_err(label, e.to_string()))?;
-    check_applied(&result, label)?;
-    Ok(net)
+    let store = BurnpackStore::from_bytes(Some(burn::tensor::Bytes::from_bytes_vec(bytes)));
+    load_from_store(store, config, label, device)
 }
 
 /// A network of architecture `config` with weights from safetensors `bytes` (`label` names
@@ -254,9 +248,28 @@ pub fn load_safetensors_bytes(
     label: &Path,
     device: &Device,
 ) -> Result<SdcNet, NnError> {
+    load_from_store(
+        SafetensorsStore::from_bytes(Some(bytes)),
+        config,
+        label,
+        device,
+    )
+}
+
+/// A network of architecture `config` with every tensor from `store`, or an error naming
+/// `label` and what is missing, unexpected or malformed.
+fn load_from_store<S>(
+    mut store: S,
+    config: &SdcNetConfig,
+    label: &Path,
+    device: &Device,
+) -> Result<SdcNet, NnError>
+where
+    S: burn::store::ModuleStore,
+    S::Error: std::fmt::Display,
+{
     config.validate().map_err(NnError::InvalidConfig)?;
     let mut net = config.init(device);
-    let mut store = SafetensorsStore::from_bytes(Some(bytes));
     let result = net
         .load_from(&mut store)
         .map_err(|e| weights_err(label, e.to_string()))?;
