@@ -1,0 +1,65 @@
+//! Descriptor curves: ROC and robustness of the ticked descriptors on GT triplets.
+
+use super::super::*;
+
+impl ExplorerApp {
+    pub(in crate::gui) fn curves_view(&mut self, ui: &mut Ui) {
+        let Some(curves) = self.curves.clone() else {
+            if self.curves_job.is_some() || self.want_curves {
+                ui.horizontal(|ui| {
+                    ui.spinner();
+                    ui.label("computing triplet curves…");
+                });
+            } else {
+                ui.label("Press Compute curves to sample triplets from the ground truth and score the ticked descriptors.");
+            }
+            return;
+        };
+        egui::Grid::new("curve-table").striped(true).show(ui, |ui| {
+            for h in ["descriptor", "accuracy %", "AUC", "FPR@95", "triplets"] {
+                ui.strong(h);
+            }
+            ui.end_row();
+            for (name, r) in &curves {
+                ui.colored_label(descriptor_colour(name), name.as_str());
+                ui.label(format!("{:.2}", r.accuracy));
+                ui.label(format!("{:.4}", r.auc));
+                ui.label(format!("{:.4}", r.fpr95));
+                ui.label(r.triplets.to_string());
+                ui.end_row();
+            }
+        });
+        let w = (ui.available_width() / 2.0 - 8.0).max(200.0);
+        let roc: Vec<(String, Vec<[f64; 2]>)> = curves
+            .iter()
+            .map(|(n, r)| (n.clone(), r.roc.iter().map(|(a, b)| [*a, *b]).collect()))
+            .collect();
+        let robustness: Vec<(String, Vec<[f64; 2]>)> = curves
+            .iter()
+            .map(|(n, r)| {
+                let pts = r
+                    .robustness_at
+                    .iter()
+                    .map(|(a, b)| [*a as f64, *b])
+                    .collect();
+                (n.clone(), pts)
+            })
+            .collect();
+        ui.horizontal(|ui| {
+            curve_plot(
+                ui,
+                "ROC",
+                w,
+                ("false positive rate", "true positive rate"),
+                &roc,
+            );
+            curve_plot(
+                ui,
+                "Robustness (candidates at distance r beaten by the match)",
+                w,
+                ("r (px)", "%"),
+                &robustness,
+            );
+        });
+    }
+}

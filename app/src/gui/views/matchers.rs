@@ -1,0 +1,212 @@
+//! The matcher grid (maps, error maps, metrics) and the fixed / broken difference of two results.
+
+use super::super::*;
+
+impl ExplorerApp {
+    pub(in crate::gui) fn matchers_view(&mut self, ui: &mut Ui) {
+        let Some(scene) = self.scene.clone() else {
+            return;
+        };
+        if self.matched.is_empty() {
+            ui.label("No matcher run yet: tick descriptors and matchers and press Compute.");
+            return;
+        }
+        let ctx = ui.ctx().clone();
+        let descs: Vec<String> = self
+            .matched
+            .keys()
+            .map(|k| k.0.clone())
+            .collect::<BTreeSet<_>>()
+            .into_iter()
+            .collect();
+        let ms: Vec<String> = self
+            .matched
+            .keys()
+            .map(|k| k.1.clone())
+            .collect::<BTreeSet<_>>()
+            .into_iter()
+            .collect();
+        let cell_w = ((ui.available_width() - 120.0) / (ms.len() * 2).max(1) as f32 - 8.0)
+            .clamp(64.0, 420.0);
+        let size = (scene.width(), scene.height());
+        egui::Grid::new("matcher-grid")
+            .spacing([8.0, 8.0])
+            .show(ui, |ui| {
+                ui.label("");
+                for m in &ms {
+                    let what = if scene.task == Task::Flow {
+                        "interpolated flow"
+                    } else {
+                        "disparity"
+                    };
+                    ui.strong(format!("{m}: {what}"));
+                    ui.strong(format!("{m}: error"));
+                }
+                ui.end_row();
+                for d in &descs {
+                    ui.colored_label(descriptor_colour(d), RichText::new(d).strong());
+                    for m in &ms {
+                        let key = (d.clone(), m.clone());
+                        match self.matched.get(&key).cloned() {
+                            Some(r) => {
+                                let t = self
+                                    .texture(&ctx, &format!("disp:{d}:{m}"), || r.colour.clone());
+                                ui.vertical(|ui| {
+                                    let v = image_view(
+                                        ui,
+                                        &t,
+                                        size,
+                                        cell_w,
+                                        &mut self.xform,
+                                        &format!(
+                                            "{d} {m} {}",
+                                            if scene.task == Task::Flow {
+                                                "flow"
+                                            } else {
+                                                "disparity"
+                                            }
+                                        ),
+                                    );
+                                    v.response
+                                        .on_hover_text(metrics_line(r.regions.all.as_ref()));
+                                    ui.label(metrics_line(r.regions.all.as_ref()));
+                                    for (stage, reg) in &r.stages {
+                                        ui.label(
+                                            RichText::new(format!(
+                                                "{stage}: {}",
+                                                metrics_line(reg.all.as_ref())
+                                            ))
+                                            .small(),
+                                        );
+                                    }
+                                });
+                                match &r.error {
+                                    Some(e) => {
+                                        let t = self
+                                            .texture(&ctx, &format!("err:{d}:{m}"), || e.clone());
+                                        // Top-aligned like the disparity cell beside it.
+                                        ui.vertical(|ui| {
+                                            image_view(
+                                                ui,
+                                                &t,
+                                                size,
+                                                cell_w,
+                                                &mut self.xform,
+                                                &format!("{d} {m} error"),
+                                            );
+                                        });
+                                    }
+                                    None => {
+                                        ui.label("no GT");
+                                    }
+                                }
+                            }
+                            None => {
+                                ui.label("…");
+                                ui.label("");
+                            }
+                        }
+                    }
+                    ui.end_row();
+                }
+            });
+        ui.separator();
+        ui.strong("Metrics (3 px threshold)");
+        egui::Grid::new("metrics-table")
+            .striped(true)
+            .show(ui, |ui| {
+                for h in [
+                    "descriptor",
+                    "matcher",
+                    "EPE all",
+                    "bad3 all %",
+                    "bad3 noc %",
+                    "density %",
+                    "match s",
+                ] {
+                    ui.strong(h);
+                }
+                ui.end_row();
+                for ((d, m), r) in &self.matched {
+                    let all = r.regions.all.as_ref();
+                    ui.colored_label(descriptor_colour(d), d.as_str());
+                    ui.label(m.as_str());
+                    ui.label(fmt_opt(all.and_then(|a| a.epe), 3));
+                    ui.label(fmt_opt(all.map(|a| a.bad_all), 2));
+                    ui.label(fmt_opt(r.regions.noc.as_ref().map(|a| a.bad_all), 2));
+                    ui.label(fmt_opt(all.map(|a| a.density), 1));
+                    ui.label(format!("{:.2}", r.seconds));
+                    ui.end_row();
+                }
+            });
+        if scene.gt.is_some() && self.matched.len() >= 2 {
+            self.difference_view(ui, &scene);
+        }
+    }
+
+    pub(in crate::gui) fn difference_view(&mut self, ui: &mut Ui, scene: &Scene) {
+        ui.separator();
+        ui.strong("Difference: where B fixed (green) or broke (red) pixels of A");
+        let keys: Vec<MatchKey> = self.matched.keys().cloned().collect();
+        if self.diff.0.is_none() {
+            self.diff.0 = keys.first().cloned();
+        }
+        if self.diff.1.is_none() {
+            self.diff.1 = keys.get(1).cloned();
+        }
+        ui.horizontal(|ui| {
+            for (label, slot) in [("A", &mut self.diff.0), ("B", &mut self.diff.1)] {
+                let text = slot
+                    .as_ref()
+                    .map(|k| format!("{} + {}", k.0, k.1))
+                    .unwrap_or_default();
+                egui::ComboBox::from_label(label)
+                    .selected_text(text)
+                    .show_ui(ui, |ui| {
+                        for k in &keys {
+                            ui.selectable_value(
+                                slot,
+                                Some(k.clone()),
+                                format!("{} + {}", k.0, k.1),
+                            );
+                        }
+                    });
+            }
+        });
+        let (Some(a), Some(b)) = (self.diff.0.clone(), self.diff.1.clone()) else {
+            return;
+        };
+        let (Some(ra), Some(rb), Some(gt)) = (
+            self.matched.get(&a),
+            self.matched.get(&b),
+            scene.gt.as_ref(),
+        ) else {
+            return;
+        };
+        let fresh = !matches!(&self.diff_cache, Some((ca, cb, _, _)) if *ca == a && *cb == b);
+        if fresh {
+            let (img, counts) =
+                analysis::difference_map(&ra.map, &rb.map, gt, scene.valid.as_ref(), 3.0);
+            self.textures.remove("diff");
+            self.diff_cache = Some((a.clone(), b.clone(), img, counts));
+        }
+        let Some((_, _, img, counts)) = self.diff_cache.clone() else {
+            return;
+        };
+        ui.label(format!(
+            "B fixed {} px, broke {} px; both right {}, both wrong {}",
+            counts.fixed, counts.broken, counts.both_good, counts.both_bad
+        ));
+        let ctx = ui.ctx().clone();
+        let t = self.texture(&ctx, "diff", || img);
+        let w = (ui.available_width() / 2.0).max(64.0);
+        image_view(
+            ui,
+            &t,
+            (scene.width(), scene.height()),
+            w,
+            &mut self.xform,
+            "difference",
+        );
+    }
+}
