@@ -70,7 +70,7 @@ impl<T: Send + 'static> Job<T> {
         wake: impl Fn() + Send + 'static,
         work: impl FnOnce(&Progress) -> Result<T, String> + Send + 'static,
     ) -> Self {
-        let (tx, rx) = mpsc::channel();
+        let (tx, rx) = mpsc::sync_channel(1);
         let progress = Progress::default();
         let p = progress.clone();
         let label = label.into();
@@ -93,7 +93,7 @@ impl<T: Send + 'static> Job<T> {
         let rx = match spawned {
             Ok(_) => rx,
             Err(e) => {
-                let (tx, rx) = mpsc::channel();
+                let (tx, rx) = mpsc::sync_channel(1);
                 let _ = tx.send(Err(format!("could not start a thread: {e}")));
                 rx
             }
@@ -144,7 +144,7 @@ mod tests {
         assert_eq!(ok.progress.get().1, "half");
         let bad: Job<i32> = Job::spawn("panics", || {}, |_| panic!("boom"));
         assert!(wait(&bad).is_err_and(|e| e.contains("boom")));
-        let (go_tx, go_rx) = mpsc::channel::<()>();
+        let (go_tx, go_rx) = mpsc::sync_channel::<()>(1);
         let c: Job<i32> = Job::spawn(
             "cancel",
             || {},
