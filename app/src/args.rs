@@ -142,14 +142,7 @@ impl DescriptorArgs {
                 precision: self.precision,
             },
         )?;
-        if let Some(w) = &weights {
-            if w.starts_with("untrained") {
-                eprintln!(
-                    "warning: {} has {w} weights; pass --weights for a trained network",
-                    d.name()
-                );
-            }
-        }
+        crate::compute::warn_if_untrained(d.name(), weights.as_deref());
         Ok((d, weights))
     }
 }

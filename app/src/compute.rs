@@ -294,3 +294,32 @@ pub fn gt_at(scene: &Scene, x: usize, y: usize) -> Option<Vec<f32>> {
     let v = gt.pixel(x, y).to_vec();
     v.iter().all(|a| a.is_finite()).then_some(v)
 }
+
+/// The scene's ground truth in colour, the same in the window, the headless report and Rerun:
+/// Turbo over the scene's disparity range (stereo) or the flow colour wheel.
+pub fn colorize_ground_truth(scene: &Scene) -> Option<Image<u8>> {
+    let gt = scene.gt.as_ref()?;
+    Some(match scene.task {
+        sdc_engine::scene::Task::Flow => viz::colorize_flow(gt, None),
+        _ => viz::colorize_disparity(
+            gt,
+            viz::Range::Fixed {
+                min: 0.0,
+                max: sdc_engine::eval::default_max_disp(scene) as f32,
+            },
+        ),
+    })
+}
+
+/// A metric with `digits` decimals, `-` where there is none.
+pub fn fmt_opt(v: Option<f64>, digits: usize) -> String {
+    v.map_or_else(|| "-".into(), |x| format!("{x:.digits$}"))
+}
+
+/// The warning for a learned descriptor running untrained weights (`weights` as the engine
+/// describes them), printed once per descriptor.
+pub fn warn_if_untrained(name: &str, weights: Option<&str>) {
+    if let Some(w) = weights.filter(|w| w.starts_with("untrained")) {
+        eprintln!("warning: {name} has {w} weights; pass --weights for a trained network");
+    }
+}

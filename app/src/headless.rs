@@ -10,7 +10,6 @@ use anyhow::{bail, Context, Result};
 use egui_kittest::Harness;
 use sdc_engine::image::Image;
 use sdc_engine::io::write_atomic;
-use sdc_engine::viz;
 
 use crate::gui::{AppConfig, ExplorerApp, View};
 
@@ -175,17 +174,7 @@ pub fn run(config: &HeadlessConfig) -> Result<HeadlessOutput> {
             out.maps.push(f);
         }
     }
-    if let Some(gt) = &scene.gt {
-        let img = match scene.task {
-            sdc_engine::scene::Task::Stereo => viz::colorize_disparity(
-                gt,
-                viz::Range::Fixed {
-                    min: 0.0,
-                    max: sdc_engine::eval::default_max_disp(scene) as f32,
-                },
-            ),
-            sdc_engine::scene::Task::Flow => viz::colorize_flow(gt, None),
-        };
+    if let Some(img) = crate::compute::colorize_ground_truth(scene) {
         write("ground_truth.png", &engine_png(&img)?)?;
         out.maps.push("ground_truth.png".into());
     }

@@ -221,9 +221,7 @@ fn print_flow_human(r: &FlowReport, out: Option<&Path>) {
     }
 }
 
-fn fmt_opt(v: Option<f64>, digits: usize) -> String {
-    v.map_or_else(|| "-".into(), |x| format!("{x:.digits$}"))
-}
+use crate::compute::fmt_opt;
 
 fn print_human(r: &StereoReport, out: Option<&Path>) {
     println!(

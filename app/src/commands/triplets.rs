@@ -140,10 +140,8 @@ pub fn run(args: &TripletsArgs) -> Result<()> {
                 ..DescriptorOptions::default()
             },
         )?;
+        crate::compute::warn_if_untrained(name, w.as_deref());
         if let Some(w) = w {
-            if w.starts_with("untrained") {
-                eprintln!("warning: {name} has {w} weights; pass --weights for a trained network");
-            }
             weight_notes.insert(name.clone(), w);
         }
         built.push(d);

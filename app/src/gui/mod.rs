@@ -455,9 +455,7 @@ fn match_id(k: &MatchKey) -> String {
     format!("{}+{}", k.0, k.1)
 }
 
-fn fmt_opt(v: Option<f64>, digits: usize) -> String {
-    v.map_or("-".into(), |v| format!("{v:.digits$}"))
-}
+use crate::compute::fmt_opt;
 
 fn metrics_line(m: Option<&ErrorMetrics>) -> String {
     match m {

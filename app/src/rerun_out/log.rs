@@ -2,8 +2,7 @@
 
 use anyhow::{Context, Result};
 use sdc_engine::image::Image;
-use sdc_engine::scene::{Scene, Task};
-use sdc_engine::viz;
+use sdc_engine::scene::Scene;
 
 use super::RerunTarget;
 use crate::compute::{Described, Matched};
@@ -73,17 +72,7 @@ impl RerunLog {
         let to_u8 = |i: &Image<f32>| i.map(|v| (v.clamp(0.0, 1.0) * 255.0).round() as u8);
         self.log("scene/first", &rerun_image(&to_u8(&scene.first)));
         self.log("scene/second", &rerun_image(&to_u8(&scene.second)));
-        if let Some(gt) = &scene.gt {
-            let img = match scene.task {
-                Task::Stereo => viz::colorize_disparity(
-                    gt,
-                    viz::Range::Fixed {
-                        min: 0.0,
-                        max: sdc_engine::eval::default_max_disp(scene) as f32,
-                    },
-                ),
-                Task::Flow => viz::colorize_flow(gt, None),
-            };
+        if let Some(img) = crate::compute::colorize_ground_truth(scene) {
             self.log("scene/ground_truth", &rerun_image(&img));
         }
         self.log(

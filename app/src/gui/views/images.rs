@@ -25,18 +25,8 @@ impl ExplorerApp {
                 image_view(ui, &t2, size, w, &mut self.xform, "second image");
             });
         });
-        if let Some(gt) = &scene.gt {
-            let max_disp = eval::default_max_disp(&scene) as f32;
-            let tex = self.texture(&ctx, "img:gt", || match scene.task {
-                Task::Stereo => viz::colorize_disparity(
-                    gt,
-                    viz::Range::Fixed {
-                        min: 0.0,
-                        max: max_disp,
-                    },
-                ),
-                Task::Flow => viz::colorize_flow(gt, None),
-            });
+        if let Some(gt_colour) = compute::colorize_ground_truth(&scene) {
+            let tex = self.texture(&ctx, "img:gt", || gt_colour);
             ui.label("ground truth");
             image_view(ui, &tex, size, w, &mut self.xform, "ground truth");
         }
