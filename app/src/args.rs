@@ -190,3 +190,89 @@ pub fn parse_pixel(s: &str) -> Result<(usize, usize), String> {
         _ => Err(format!("`{s}` is not X,Y, e.g. 120,80")),
     }
 }
+
+/// `--size WxH` of the headless window, each side 200 to 8192 points.
+pub fn parse_window_size(s: &str) -> Result<(f32, f32)> {
+    s.split_once('x')
+        .and_then(|(w, h)| Some((w.parse::<f32>().ok()?, h.parse::<f32>().ok()?)))
+        .filter(|(w, h)| (200.0..=8192.0).contains(w) && (200.0..=8192.0).contains(h))
+        .with_context(|| format!("--size {s}: expected WxH between 200 and 8192"))
+}
+
+/// `--dataset-weights NAME=W,...`: a sampling weight (finite, at least 0) per dataset.
+pub fn parse_dataset_weights(list: &[String]) -> Result<std::collections::BTreeMap<String, f64>> {
+    let mut out = std::collections::BTreeMap::new();
+    for w in list {
+        let parsed = w
+            .split_once('=')
+            .and_then(|(k, v)| Some((k.to_string(), v.parse::<f64>().ok()?)))
+            .filter(|(k, v)| !k.is_empty() && v.is_finite() && *v >= 0.0);
+        let Some((k, v)) = parsed else {
+            bail!("--dataset-weights {w}: expected NAME=WEIGHT with a weight >= 0");
+        };
+        out.insert(k, v);
+    }
+    Ok(out)
+}
+
+/// `--weights` of the learned descriptors: `sdc=PATH` / `tiny=PATH`, or a bare `PATH` when
+/// exactly one learned descriptor is among `listed` (the one parser of every command).
+pub fn parse_named_weights(
+    list: &[String],
+    listed: &[String],
+) -> Result<std::collections::BTreeMap<String, PathBuf>> {
+    use sdc_engine::registry::DescriptorKind;
+    let learned: Vec<&String> = listed
+        .iter()
+        .filter(|d| DescriptorKind::is_learned_name(d))
+        .collect();
+    let mut out = std::collections::BTreeMap::new();
+    for w in list {
+        match w.split_once('=') {
+            Some((name, path)) if DescriptorKind::is_learned_name(name) => {
+                out.insert(name.to_string(), PathBuf::from(path));
+            }
+            Some((name, _)) if DescriptorKind::from_name(name).is_some() => {
+                bail!("--weights {w}: only sdc and tiny take weights")
+            }
+            _ if learned.len() == 1 => {
+                out.insert(learned[0].clone(), PathBuf::from(w));
+            }
+            _ => bail!(
+                "--weights {w}: say which network it is for (sdc=PATH or tiny=PATH) when not exactly one of sdc/tiny is listed"
+            ),
+        }
+    }
+    Ok(out)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_small_parsers_accept_what_the_help_says_and_nothing_else() {
+        assert_eq!(parse_pixel("3,4"), Ok((3, 4)));
+        assert!(parse_pixel("3;4").is_err());
+        assert_eq!(parse_window_size("1400x1000").ok(), Some((1400.0, 1000.0)));
+        for bad in ["1400", "100x1000", "1400x9000", "axb", "1400x"] {
+            assert!(parse_window_size(bad).is_err(), "{bad}");
+        }
+        let dw =
+            parse_dataset_weights(&["kitti2012=2".into(), "sintel=0.5".into()]).expect("valid");
+        assert_eq!(dw.get("kitti2012"), Some(&2.0));
+        assert_eq!(dw.get("sintel"), Some(&0.5));
+        for bad in ["kitti", "kitti=-1", "kitti=nan", "=1", "kitti=x"] {
+            assert!(parse_dataset_weights(&[bad.into()]).is_err(), "{bad}");
+        }
+        let s = |v: &[&str]| v.iter().map(|x| x.to_string()).collect::<Vec<_>>();
+        let w = parse_named_weights(&s(&["sdc=a/b"]), &s(&["census", "sdc"])).expect("named");
+        assert_eq!(w.get("sdc"), Some(&PathBuf::from("a/b")));
+        let w = parse_named_weights(&s(&["a/b"]), &s(&["tiny", "census"])).expect("bare");
+        assert_eq!(w.get("tiny"), Some(&PathBuf::from("a/b")));
+        assert!(parse_named_weights(&s(&["a/b"]), &s(&["tiny", "sdc"])).is_err());
+        assert!(parse_named_weights(&s(&["census=a"]), &s(&["census"])).is_err());
+        assert_eq!(parse_task("flow"), Ok(Task::Flow));
+        assert!(parse_task("depth").is_err());
+    }
+}

@@ -100,16 +100,7 @@ pub fn run(args: &GuiArgs) -> Result<()> {
         .iter()
         .map(|m| Ok(Matcher::from_name(m)?.name().to_string()))
         .collect::<Result<_>>()?;
-    let mut weights = std::collections::BTreeMap::new();
-    for w in &args.weights {
-        let Some((k, v)) = w.split_once('=') else {
-            bail!("--weights {w}: expected sdc=PATH or tiny=PATH");
-        };
-        if k != "sdc" && k != "tiny" {
-            bail!("--weights {w}: only sdc and tiny take weights");
-        }
-        weights.insert(k.to_string(), PathBuf::from(v));
-    }
+    let weights = crate::args::parse_named_weights(&args.weights, &args.descriptors)?;
     let pixel = args.pixel;
     let config = AppConfig {
         source,
@@ -133,12 +124,7 @@ pub fn run(args: &GuiArgs) -> Result<()> {
             )
         })?);
     }
-    let size = args
-        .size
-        .split_once('x')
-        .and_then(|(w, h)| Some((w.parse::<f32>().ok()?, h.parse::<f32>().ok()?)))
-        .filter(|(w, h)| (200.0..=8192.0).contains(w) && (200.0..=8192.0).contains(h))
-        .with_context(|| format!("--size {}: expected WxH between 200 and 8192", args.size))?;
+    let size = crate::args::parse_window_size(&args.size)?;
     let out = args.out.clone().context("--headless needs --out")?;
     let written = crate::headless::run(&crate::headless::HeadlessConfig {
         app: config,

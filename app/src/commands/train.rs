@@ -189,17 +189,7 @@ pub fn run(args: &TrainArgs) -> Result<()> {
             photometric(s, args.seed.wrapping_add(i as u64));
         }
     }
-    let mut dataset_weight = std::collections::BTreeMap::new();
-    for w in &args.dataset_weights {
-        let parsed = w
-            .split_once('=')
-            .and_then(|(k, v)| Some((k.to_string(), v.parse::<f64>().ok()?)))
-            .filter(|(_, v)| v.is_finite() && *v >= 0.0);
-        let Some((k, v)) = parsed else {
-            bail!("--dataset-weights {w}: expected NAME=WEIGHT with a weight >= 0");
-        };
-        dataset_weight.insert(k, v);
-    }
+    let dataset_weight = crate::args::parse_dataset_weights(&args.dataset_weights)?;
     let mut per_dataset = std::collections::BTreeMap::new();
     for s in &train {
         *per_dataset

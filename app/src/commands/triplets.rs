@@ -71,26 +71,7 @@ struct Report<'a> {
 }
 
 fn weights_for(args: &TripletsArgs) -> Result<BTreeMap<String, PathBuf>> {
-    let learned: Vec<&String> = args
-        .descriptors
-        .iter()
-        .filter(|d| sdc_engine::registry::DescriptorKind::is_learned_name(d))
-        .collect();
-    let mut out = BTreeMap::new();
-    for w in &args.weights {
-        match w.split_once('=') {
-            Some((name, path)) if sdc_engine::registry::DescriptorKind::is_learned_name(name) => {
-                out.insert(name.to_string(), PathBuf::from(path));
-            }
-            _ if learned.len() == 1 => {
-                out.insert(learned[0].clone(), PathBuf::from(w));
-            }
-            _ => bail!(
-                "--weights {w}: say which network it is for (sdc=PATH or tiny=PATH) when not exactly one of sdc/tiny is listed"
-            ),
-        }
-    }
-    Ok(out)
+    crate::args::parse_named_weights(&args.weights, &args.descriptors)
 }
 
 fn scenes(args: &TripletsArgs) -> Result<Vec<Scene>> {
