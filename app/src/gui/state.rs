@@ -298,3 +298,60 @@ impl ExplorerApp {
         }
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Polls until no job runs (the state alone: no frame is drawn).
+    fn settle(app: &mut ExplorerApp) {
+        let t0 = std::time::Instant::now();
+        loop {
+            app.poll();
+            if !app.busy() {
+                break;
+            }
+            assert!(
+                t0.elapsed() < std::time::Duration::from_secs(120),
+                "jobs did not finish"
+            );
+            std::thread::sleep(std::time::Duration::from_millis(10));
+        }
+    }
+
+    #[test]
+    fn requests_flow_through_jobs_into_results_without_a_frame() {
+        let config = AppConfig {
+            descriptors: vec!["census".into()],
+            matchers: vec!["wta".into(), "cpm".into()],
+            ..AppConfig::default()
+        };
+        let mut app = ExplorerApp::with_wake(config, Arc::new(|| {}));
+        settle(&mut app);
+        assert!(app.scene().is_some(), "the sample loads: {:?}", app.errors);
+        assert!(app.described().is_empty(), "nothing before it is asked");
+        app.request_compute();
+        settle(&mut app);
+        assert!(app.errors.is_empty(), "{:?}", app.errors);
+        assert!(app.described().contains_key("census"));
+        let keys: Vec<&MatchKey> = app.matched().keys().collect();
+        // The flow matcher ticked at start is not run on the stereo sample.
+        assert_eq!(keys, vec![&("census".to_string(), "wta".to_string())]);
+        // Asking again computes nothing new (results are cached).
+        app.request_compute();
+        assert!(!app.busy(), "cached results start no job");
+        // A scene that does not load is an error naming the file, and no scene.
+        app.load(SceneSource::Files {
+            first: "nothere_left.png".into(),
+            second: "nothere_right.png".into(),
+            gt: None,
+            gt_scale: None,
+        });
+        settle(&mut app);
+        assert!(
+            app.errors.iter().any(|e| e.contains("nothere_left.png")),
+            "{:?}",
+            app.errors
+        );
+    }
+}
