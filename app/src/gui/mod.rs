@@ -127,6 +127,14 @@ impl Default for AppConfig {
 }
 
 type MatchKey = (String, String);
+
+/// One cached flow cost map: what it was computed for (pixel, radius, the feature maps'
+/// address), the map and its texture.
+struct FlowCost {
+    key: (usize, usize, usize, usize),
+    map: Image<f32>,
+    texture: TextureHandle,
+}
 type Curves = Vec<(String, DescriptorReport)>;
 
 /// The explorer's state.
@@ -160,6 +168,9 @@ pub struct ExplorerApp {
     hover: Option<(usize, usize)>,
     xform: ViewXform,
     textures: BTreeMap<String, TextureHandle>,
+    /// Flow cost maps per descriptor for the last pixel / radius / feature map: computed and
+    /// uploaded once, not every frame.
+    flow_costs: BTreeMap<String, FlowCost>,
     recent: Vec<SceneSource>,
     diff: (Option<MatchKey>, Option<MatchKey>),
     diff_cache: Option<(MatchKey, MatchKey, Image<u8>, analysis::DifferenceCounts)>,
@@ -226,6 +237,7 @@ impl ExplorerApp {
             hover: None,
             xform: ViewXform::default(),
             textures: BTreeMap::new(),
+            flow_costs: BTreeMap::new(),
             recent: Vec::new(),
             diff: (None, None),
             diff_cache: None,

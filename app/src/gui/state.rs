@@ -37,6 +37,7 @@ impl ExplorerApp {
         self.curves_job = None;
         self.failed.clear();
         self.textures.clear();
+        self.flow_costs.clear();
         self.diff = (None, None);
         self.diff_cache = None;
         self.xform = ViewXform::default();
@@ -91,6 +92,7 @@ impl ExplorerApp {
 
     pub(in crate::gui) fn forget_descriptor(&mut self, name: &str) {
         self.described.remove(name);
+        self.flow_costs.remove(name);
         self.matched.retain(|k, _| k.0 != name);
         self.textures
             .retain(|k, _| !k.contains(&format!(":{name}:")));
@@ -149,6 +151,7 @@ impl ExplorerApp {
                         r.described(&d);
                         self.rerun_pixel = None;
                     }
+                    self.flow_costs.remove(&k);
                     self.described.insert(k, Arc::new(d));
                 }
                 Err(e) => {

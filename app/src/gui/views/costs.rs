@@ -19,7 +19,7 @@ impl ExplorerApp {
         let max_disp = eval::default_max_disp(&scene);
         // Best match per descriptor.
         let mut curves: Vec<(String, Vec<f32>)> = Vec::new();
-        let mut maps: Vec<(String, Image<f32>)> = Vec::new();
+        let mut maps: Vec<(String, Image<f32>, TextureHandle)> = Vec::new();
         if let Some((x, y)) = pixel {
             for (name, d) in &self.described {
                 match scene.task {
@@ -27,10 +27,33 @@ impl ExplorerApp {
                         name.clone(),
                         analysis::stereo_cost_curve(&d.first, &d.second, x, y, max_disp),
                     )),
-                    Task::Flow => maps.push((
-                        name.clone(),
-                        analysis::flow_cost_map(&d.first, &d.second, x, y, self.flow_radius),
-                    )),
+                    Task::Flow => {
+                        // Computed and uploaded when the pixel, radius or features change.
+                        let key = (x, y, self.flow_radius, Arc::as_ptr(d) as usize);
+                        let fresh = self.flow_costs.get(name).is_some_and(|c| c.key == key);
+                        if !fresh {
+                            let map = analysis::flow_cost_map(
+                                &d.first,
+                                &d.second,
+                                x,
+                                y,
+                                self.flow_radius,
+                            );
+                            let texture = ctx.load_texture(
+                                format!("costmap:{name}"),
+                                widgets::color_image(
+                                    &viz::colorize_disparity(&map, viz::Range::Auto),
+                                    4096,
+                                ),
+                                TextureOptions::NEAREST,
+                            );
+                            self.flow_costs
+                                .insert(name.clone(), FlowCost { key, map, texture });
+                        }
+                        if let Some(c) = self.flow_costs.get(name) {
+                            maps.push((name.clone(), c.map.clone(), c.texture.clone()));
+                        }
+                    }
                 }
             }
         }
@@ -45,7 +68,7 @@ impl ExplorerApp {
                 .collect(),
             Task::Flow => maps
                 .iter()
-                .filter_map(|(n, m)| {
+                .filter_map(|(n, m, _)| {
                     let (i, _) = analysis::argmin(m.as_slice())?;
                     let (x, y) = pixel?;
                     let r = self.flow_radius as f32;
@@ -166,19 +189,13 @@ impl ExplorerApp {
                     ui.add(egui::Slider::new(&mut self.flow_radius, 4..=64));
                 });
                 ui.horizontal_wrapped(|ui| {
-                    for (name, m) in &maps {
-                        let img = viz::colorize_disparity(m, viz::Range::Auto);
-                        let tex = ctx.load_texture(
-                            format!("costmap:{name}"),
-                            widgets::color_image(&img, 4096),
-                            TextureOptions::NEAREST,
-                        );
+                    for (name, m, tex) in &maps {
                         ui.vertical(|ui| {
                             ui.colored_label(descriptor_colour(name), name.as_str());
                             let mut x = ViewXform::default();
                             let v = image_view(
                                 ui,
-                                &tex,
+                                tex,
                                 (m.width(), m.height()),
                                 160.0,
                                 &mut x,
