@@ -199,6 +199,10 @@ fn flow_scene_runs_cpm_and_ffpp_side_by_side() {
     h.get_by_label("census cpm flow");
     h.get_by_label("census ffpp error");
     assert!(h.query_by_label_contains("filtered: bad3").is_some());
+    // The flow cost maps of the selected pixel, drawn over several frames from the cache.
+    h.get_by_label("Match costs").click();
+    settle(&mut h);
+    h.get_by_label("census cost map");
 }
 
 /// A textured gray pair of `w x h` with long file names (as a CLI-given pair has) in `dir`.
