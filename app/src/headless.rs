@@ -132,11 +132,12 @@ pub fn run(config: &HeadlessConfig) -> Result<HeadlessOutput> {
     for e in &app.errors {
         eprintln!("warning: {e}");
     }
+    // Everything is encoded in memory first, then written as one run (`report::Staging`):
+    // every name is checked against --overwrite before anything is written, the files go into
+    // a staging folder and are moved into place with report.html last, so a run that fails
+    // part-way leaves the previous report as it was.
     let mut out = HeadlessOutput::default();
-    let write = |name: &str, bytes: &[u8]| -> Result<()> {
-        write_atomic(&config.out.join(name), bytes, config.overwrite)
-            .map_err(|e| anyhow::anyhow!("{e}"))
-    };
+    let mut files: Vec<(String, Vec<u8>)> = Vec::new();
     for view in &config.views {
         harness.state_mut().view = *view;
         // A few frames: layout settles, textures upload, plots fit their bounds.
@@ -147,16 +148,18 @@ pub fn run(config: &HeadlessConfig) -> Result<HeadlessOutput> {
             .render()
             .map_err(|e| anyhow::anyhow!("rendering the {} view: {e}", view.name()))?;
         let name = format!("view_{}.png", view.name());
-        write(&name, &png_bytes(&shot)?)?;
+        files.push((name.clone(), png_bytes(&shot)?));
         out.screenshots.push(name);
     }
     let app = harness.state();
     let scene = app.scene().context("scene")?;
+    let mut map = |name: String, bytes: Vec<u8>| {
+        out.maps.push(name.clone());
+        files.push((name, bytes));
+    };
     for (name, d) in app.described() {
         for (i, img) in d.pca.iter().enumerate() {
-            let f = format!("pca_{name}_{}.png", i + 1);
-            write(&f, &engine_png(img)?)?;
-            out.maps.push(f);
+            map(format!("pca_{name}_{}.png", i + 1), engine_png(img)?);
         }
     }
     // Flow results are named as flow (`flow_*`), stereo ones as disparity.
@@ -165,26 +168,32 @@ pub fn run(config: &HeadlessConfig) -> Result<HeadlessOutput> {
         _ => "disparity",
     };
     for ((d, m), r) in app.matched() {
-        let f = format!("{kind}_{d}_{m}.png");
-        write(&f, &engine_png(&r.colour)?)?;
-        out.maps.push(f);
+        map(format!("{kind}_{d}_{m}.png"), engine_png(&r.colour)?);
         if let Some(e) = &r.error {
-            let f = format!("error_{d}_{m}.png");
-            write(&f, &engine_png(e)?)?;
-            out.maps.push(f);
+            map(format!("error_{d}_{m}.png"), engine_png(e)?);
         }
     }
     if let Some(img) = crate::compute::colorize_ground_truth(scene) {
-        write("ground_truth.png", &engine_png(&img)?)?;
-        out.maps.push("ground_truth.png".into());
+        map("ground_truth.png".into(), engine_png(&img)?);
+    }
+    let mut names: Vec<String> = files.iter().map(|(n, _)| n.clone()).collect();
+    names.extend(["metrics.json".into(), "report.html".into()]);
+    let st = sdc_engine::report::Staging::new(&config.out, &names, config.overwrite)?;
+    let write = |name: &str, bytes: &[u8]| -> Result<()> {
+        write_atomic(&st.path(name), bytes, true).map_err(|e| anyhow::anyhow!("{e}"))
+    };
+    for (name, bytes) in &files {
+        write(name, bytes)?;
     }
     let metrics = metrics_json(app);
     write(
         "metrics.json",
         &serde_json::to_vec_pretty(&metrics).context("metrics")?,
     )?;
-    let html = report_html(&config.out, app, &metrics, &out)?;
+    // The report embeds the images just written into the staging folder.
+    let html = report_html(&st.path(""), app, &metrics, &out)?;
     write("report.html", html.as_bytes())?;
+    st.commit(&names, &names)?;
     app.flush_rerun();
     Ok(out)
 }
