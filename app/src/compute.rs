@@ -234,13 +234,10 @@ fn run_flow_matcher(
     }
     let final_regions = regions(&out.interpolated)?;
     stages.push(("interpolated".to_string(), final_regions));
-    let radius = scene.gt.as_ref().map(|gt| {
-        gt.as_slice()
-            .chunks_exact(2)
-            .filter(|v| v[0].is_finite() && v[1].is_finite())
-            .map(|v| v[0].hypot(v[1]))
-            .fold(1.0f32, f32::max)
-    });
+    let radius = scene
+        .gt
+        .as_ref()
+        .map(|gt| viz::max_flow_radius(gt).max(1.0));
     let colour = viz::colorize_flow(&out.interpolated, radius);
     let error = scene
         .gt

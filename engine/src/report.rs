@@ -193,18 +193,11 @@ pub fn write_flow_outputs(
     stages.push(("interpolated", &o.interpolated));
     let all = flow_output_names();
     let st = Staging::new(dir, &all, overwrite)?;
-    let max_radius = |f: &crate::image::Image<f32>| {
-        f.as_slice()
-            .chunks_exact(2)
-            .filter(|p| p[0].is_finite() && p[1].is_finite())
-            .map(|p| p[0].hypot(p[1]))
-            .fold(0.0f32, f32::max)
-    };
     let radius = scene
         .gt
         .as_ref()
-        .map(max_radius)
-        .unwrap_or_else(|| max_radius(&o.interpolated))
+        .map(viz::max_flow_radius)
+        .unwrap_or_else(|| viz::max_flow_radius(&o.interpolated))
         .max(1.0);
     let mut written: Vec<String> = Vec::new();
     for (s, flow) in &stages {

@@ -85,18 +85,22 @@ fn color_wheel() -> Vec<[f32; 3]> {
     w
 }
 
+/// The largest finite vector magnitude of a 2-channel flow field (0 for none): the colour
+/// wheel's default scale.
+pub fn max_flow_radius(flow: &Image<f32>) -> f32 {
+    flow.as_slice()
+        .chunks_exact(2)
+        .filter(|p| p[0].is_finite() && p[1].is_finite())
+        .map(|p| p[0].hypot(p[1]))
+        .fold(0.0f32, f32::max)
+}
+
 /// Colours a flow field with the Middlebury wheel: hue = direction, saturation = magnitude /
 /// `max_radius` (`None`: the largest finite magnitude). Unknown vectors are black.
 pub fn colorize_flow(flow: &Image<f32>, max_radius: Option<f32>) -> Image<u8> {
     let wheel = color_wheel();
     let n = wheel.len() as f32;
-    let maxr = max_radius.unwrap_or_else(|| {
-        flow.as_slice()
-            .chunks_exact(2)
-            .filter(|p| p[0].is_finite() && p[1].is_finite())
-            .map(|p| p[0].hypot(p[1]))
-            .fold(0.0f32, f32::max)
-    });
+    let maxr = max_radius.unwrap_or_else(|| max_flow_radius(flow));
     let maxr = maxr.max(1e-6);
     let mut out = Vec::with_capacity(flow.len_pixels() * 3);
     for p in flow.as_slice().chunks_exact(flow.channels().max(1)) {

@@ -546,12 +546,7 @@ pub fn elas_stereo(
     right: &FeatureMap,
     config: &ElasConfig,
 ) -> Result<ElasOutput, MatchError> {
-    if left.width() != right.width() || left.height() != right.height() || left.dim() != right.dim()
-    {
-        return Err(MatchError::Incompatible(
-            "image sizes or descriptor dimensions".into(),
-        ));
-    }
+    left.check_compatible(right)?;
     let (w, h) = (left.width(), left.height());
     if config.disp_max >= w {
         // The same rule as WTA and SGM: no silent clamping, the range asked for is the range run.

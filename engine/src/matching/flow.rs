@@ -51,18 +51,7 @@ impl<'a> PairCost<'a> {
         second: &'a FeatureMap,
         cost: FlowCost,
     ) -> Result<Self, MatchError> {
-        let same_kind = matches!(
-            (&first.features, &second.features),
-            (Features::Float(_), Features::Float(_))
-                | (Features::Binary { .. }, Features::Binary { .. })
-        );
-        if !same_kind || first.dim() != second.dim() {
-            return Err(MatchError::Incompatible(format!(
-                "descriptor dimensions {} and {} (or float vs binary)",
-                first.dim(),
-                second.dim()
-            )));
-        }
+        first.check_same_kind(second)?;
         Ok(Self {
             first,
             second,

@@ -13,6 +13,8 @@ pub mod wta;
 
 use thiserror::Error;
 
+use crate::descriptor::{FeatureMap, Features};
+
 pub use cpm::{cpm, CpmConfig, CpmOutput};
 pub use elas::{elas_stereo, ElasConfig, ElasOutput};
 pub use flow::{FeaturePyramid, FlowCost, FlowMatch};
@@ -24,10 +26,63 @@ pub use wta::{wta_stereo, WtaConfig};
 /// Errors from matchers.
 #[derive(Debug, Error, Clone, PartialEq)]
 pub enum MatchError {
+    /// The two feature maps are not of the same image size.
+    #[error("feature maps differ in size: {first_width}x{first_height} and {second_width}x{second_height}")]
+    SizeMismatch {
+        first_width: usize,
+        first_height: usize,
+        second_width: usize,
+        second_height: usize,
+    },
+    /// The two feature maps are not of the same descriptor (kind, dimension or distance).
+    #[error("feature maps are of different descriptors: {first} and {second}")]
+    KindMismatch { first: String, second: String },
     #[error("feature maps differ: {0}")]
     Incompatible(String),
     #[error("invalid parameter {name}: {message}")]
     InvalidParameter { name: &'static str, message: String },
+}
+
+impl FeatureMap {
+    /// The descriptor in a few words: `float 128-d (L2)`, `binary 31-bit (Hamming)`.
+    pub fn kind_text(&self) -> String {
+        match &self.features {
+            Features::Float(i) => format!("float {}-d ({:?})", i.channels(), self.distance),
+            Features::Binary { bits, .. } => format!("binary {bits}-bit ({:?})", self.distance),
+        }
+    }
+
+    /// Whether `other` is of the same descriptor: float or binary, dimension, distance (the
+    /// check of matchers whose two maps may differ in size, e.g. pyramid levels).
+    pub fn check_same_kind(&self, other: &FeatureMap) -> Result<(), MatchError> {
+        let same = match (&self.features, &other.features) {
+            (Features::Float(a), Features::Float(b)) => a.channels() == b.channels(),
+            (Features::Binary { words: a, bits: x }, Features::Binary { words: b, bits: y }) => {
+                a.channels() == b.channels() && x == y
+            }
+            _ => false,
+        };
+        if !same || self.distance != other.distance {
+            return Err(MatchError::KindMismatch {
+                first: self.kind_text(),
+                second: other.kind_text(),
+            });
+        }
+        Ok(())
+    }
+
+    /// The first check of every matcher: the same image size and the same descriptor.
+    pub fn check_compatible(&self, other: &FeatureMap) -> Result<(), MatchError> {
+        if (self.width(), self.height()) != (other.width(), other.height()) {
+            return Err(MatchError::SizeMismatch {
+                first_width: self.width(),
+                first_height: self.height(),
+                second_width: other.width(),
+                second_height: other.height(),
+            });
+        }
+        self.check_same_kind(other)
+    }
 }
 
 /// Paeth's 19 compare-exchanges that leave the median of 9 values at index 4 (Devillard's
@@ -203,6 +258,60 @@ pub fn remove_speckles(img: &mut crate::image::Image<f32>, sim: f32, size: usize
 #[cfg(test)]
 mod tests {
     use super::median9;
+
+    #[test]
+    fn every_matcher_refuses_mismatched_maps_with_a_typed_error(
+    ) -> Result<(), Box<dyn std::error::Error>> {
+        use super::*;
+        use crate::descriptor::{Census, Descriptor, SobelElas};
+        let tex = |w: usize, h: usize| {
+            crate::image::Image::from_fn(w, h, 1, |x, y, _| crate::imgproc::noise(x, y, 0))
+        };
+        let (a, b) = (tex(40, 30)?, tex(44, 30)?);
+        let census = Census::default().describe(&a)?;
+        let census_wide = Census::default().describe(&b)?;
+        let sobel = SobelElas.describe(&a)?;
+        type Run = fn(&FeatureMap, &FeatureMap) -> Result<(), MatchError>;
+        let runs: [(&str, Run); 3] = [
+            ("wta", |l, r| {
+                wta_stereo(l, r, &WtaConfig::default().with_max_disp(8)).map(|_| ())
+            }),
+            ("sgm", |l, r| {
+                let c = SgmConfig {
+                    max_disp: 8,
+                    ..SgmConfig::default()
+                };
+                sgm_stereo(l, r, &c).map(|_| ())
+            }),
+            ("elas", |l, r| {
+                let c = ElasConfig {
+                    disp_max: 8,
+                    ..ElasConfig::middlebury()
+                };
+                elas_stereo(l, r, &c).map(|_| ())
+            }),
+        ];
+        for (name, run) in runs {
+            assert!(
+                matches!(run(&census, &sobel), Err(MatchError::KindMismatch { .. })),
+                "{name}: census vs sobel"
+            );
+            let e = run(&census, &census_wide).expect_err("sizes differ");
+            assert!(matches!(e, MatchError::SizeMismatch { .. }), "{name}: {e}");
+            assert_eq!(
+                e.to_string(),
+                "feature maps differ in size: 40x30 and 44x30",
+                "{name}"
+            );
+        }
+        let e = census.check_same_kind(&sobel).expect_err("kinds differ");
+        assert_eq!(
+            e.to_string(),
+            "feature maps are of different descriptors: binary 31-bit (Hamming) and float 16-d (L1)"
+        );
+        assert!(census.check_compatible(&census).is_ok());
+        Ok(())
+    }
 
     #[test]
     fn median_of_nine_equals_the_middle_of_a_sort() {

@@ -945,9 +945,7 @@ pub fn sgm_stereo_planned(
     config: &SgmConfig,
     plan: Option<SgmPlan>,
 ) -> Result<(Image<f32>, SgmPlan), MatchError> {
-    if left.width() != right.width() || left.height() != right.height() {
-        return Err(MatchError::Incompatible("image sizes".into()));
-    }
+    left.check_compatible(right)?;
     let (w, h) = (left.width(), left.height());
     config.validate(w)?;
     let (nd, stride) = (config.max_disp + 1, padded(config.max_disp + 1));

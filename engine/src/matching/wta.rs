@@ -97,27 +97,7 @@ pub fn wta_stereo(
     right: &FeatureMap,
     config: &WtaConfig,
 ) -> Result<Image<f32>, MatchError> {
-    if left.width() != right.width() || left.height() != right.height() {
-        return Err(MatchError::Incompatible(format!(
-            "sizes {}x{} and {}x{}",
-            left.width(),
-            left.height(),
-            right.width(),
-            right.height()
-        )));
-    }
-    let same_kind = matches!(
-        (&left.features, &right.features),
-        (Features::Float(a), Features::Float(b)) if a.channels() == b.channels()
-    ) || matches!(
-        (&left.features, &right.features),
-        (Features::Binary { words: a, .. }, Features::Binary { words: b, .. }) if a.channels() == b.channels()
-    );
-    if !same_kind || left.distance != right.distance {
-        return Err(MatchError::Incompatible(
-            "descriptor kind, dimension or distance".into(),
-        ));
-    }
+    left.check_compatible(right)?;
     let (w, h) = (left.width(), left.height());
     if config.max_disp >= w {
         return Err(MatchError::InvalidParameter {
