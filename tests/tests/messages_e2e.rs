@@ -261,3 +261,47 @@ fn one_matcher_registry_for_eval_and_the_explorer() {
         &["unknown matcher `nope` (stereo: wta, sgm, elas; flow: cpm, ffpp)"],
     );
 }
+
+#[test]
+fn no_display_and_no_session_are_said_plainly_or_not_at_all() {
+    use std::process::Command;
+    let dir = tempfile::tempdir().expect("temp dir");
+    // The window without a display: one line that says what to do, no internal paths.
+    let out = Command::new(sdc_tests::sdc_bin())
+        .env_remove("DISPLAY")
+        .env_remove("WAYLAND_DISPLAY")
+        .env_remove("WAYLAND_SOCKET")
+        .output()
+        .expect("runs");
+    let run = sdc_tests::Run::from(out);
+    one_clear_line(&run, &["no display", "--headless --out DIR"]);
+    assert!(!run.stderr.contains(".cargo"), "{}", run.stderr);
+    // Headless without a session: no XDG_RUNTIME_DIR noise, and a pixel outside the image is
+    // a warning naming it.
+    let out = Command::new(sdc_tests::sdc_bin())
+        .env_remove("XDG_RUNTIME_DIR")
+        .args([
+            "--headless",
+            "--out",
+            &s(&dir.path().join("out")),
+            "--descriptors",
+            "census",
+            "--matchers",
+            "wta",
+            "--views",
+            "images",
+            "--pixel",
+            "5000,10",
+        ])
+        .output()
+        .expect("runs");
+    let run = sdc_tests::Run::from(out);
+    assert!(run.ok, "{}", run.stderr);
+    assert!(!run.stderr.contains("XDG_RUNTIME_DIR"), "{}", run.stderr);
+    assert!(
+        run.stderr
+            .contains("--pixel 5000,10 is outside the 450x375 image; using its centre"),
+        "{}",
+        run.stderr
+    );
+}
