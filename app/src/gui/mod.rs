@@ -4,6 +4,8 @@
 
 mod panels;
 mod state;
+mod textures;
+pub mod theme;
 mod views;
 pub mod widgets;
 
@@ -23,6 +25,7 @@ use sdc_engine::viz;
 
 use crate::compute::{self, Described, Matched, SceneSource};
 use crate::jobs::{self, Job, Poll};
+use theme::descriptor_colour;
 use widgets::{image_view, ViewXform};
 
 /// Widest the controls panel gets (points).
@@ -32,19 +35,6 @@ pub const CONTROLS_MAX_WIDTH: f32 = 320.0;
 /// matchers are each followed by the interpolation).
 pub fn matchers_for(task: Task) -> Vec<&'static str> {
     Matcher::for_task(task).map(Matcher::name).collect()
-}
-
-/// Colours per descriptor, used consistently in plots and markers.
-pub fn descriptor_colour(name: &str) -> Color32 {
-    match name {
-        "sdc" => Color32::from_rgb(230, 60, 60),
-        "tiny" => Color32::from_rgb(240, 150, 40),
-        "census" => Color32::from_rgb(70, 130, 240),
-        "brief" => Color32::from_rgb(150, 90, 230),
-        "sift" => Color32::from_rgb(40, 190, 90),
-        "daisy" => Color32::from_rgb(30, 190, 200),
-        _ => Color32::from_rgb(200, 200, 80),
-    }
 }
 
 /// The main views.
@@ -290,39 +280,6 @@ impl ExplorerApp {
 
     pub fn curves(&self) -> Option<&Curves> {
         self.curves.as_ref()
-    }
-
-    // ----- textures -----
-
-    fn texture(
-        &mut self,
-        ctx: &egui::Context,
-        key: &str,
-        img: impl FnOnce() -> Image<u8>,
-    ) -> TextureHandle {
-        if let Some(t) = self.textures.get(key) {
-            return t.clone();
-        }
-        let max = ctx.input(|i| i.max_texture_side).max(256);
-        let tex = ctx.load_texture(
-            key,
-            widgets::color_image(&img(), max),
-            TextureOptions::NEAREST,
-        );
-        self.textures.insert(key.to_string(), tex.clone());
-        tex
-    }
-
-    /// Textures of the scene's two input images.
-    fn pair_textures(
-        &mut self,
-        ctx: &egui::Context,
-        scene: &Scene,
-    ) -> (TextureHandle, TextureHandle) {
-        (
-            self.texture(ctx, "img:first", || widgets::to_u8(&scene.first)),
-            self.texture(ctx, "img:second", || widgets::to_u8(&scene.second)),
-        )
     }
 
     // ----- UI -----

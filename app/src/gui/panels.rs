@@ -187,13 +187,13 @@ impl ExplorerApp {
     pub(in crate::gui) fn error_panel(&mut self, ui: &mut Ui) {
         let mut clear = false;
         ui.horizontal(|ui| {
-            ui.colored_label(Color32::from_rgb(230, 80, 80), "Errors");
+            ui.colored_label(theme::ERROR_HEADING, "Errors");
             if ui.small_button("dismiss").clicked() {
                 clear = true;
             }
         });
         for e in self.errors.iter().rev().take(4) {
-            ui.label(RichText::new(e).color(Color32::from_rgb(230, 120, 120)));
+            ui.label(RichText::new(e).color(theme::ERROR_TEXT));
         }
         if clear {
             self.errors.clear();

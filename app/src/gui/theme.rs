@@ -1,0 +1,22 @@
+//! The explorer's colours: one per descriptor (plots, markers, labels) and the error panel's.
+
+use egui::Color32;
+
+/// Colours per descriptor, used consistently in plots and markers.
+pub fn descriptor_colour(name: &str) -> Color32 {
+    match name {
+        "sdc" => Color32::from_rgb(230, 60, 60),
+        "tiny" => Color32::from_rgb(240, 150, 40),
+        "census" => Color32::from_rgb(70, 130, 240),
+        "brief" => Color32::from_rgb(150, 90, 230),
+        "sift" => Color32::from_rgb(40, 190, 90),
+        "daisy" => Color32::from_rgb(30, 190, 200),
+        _ => Color32::from_rgb(200, 200, 80),
+    }
+}
+
+/// The error panel's heading.
+pub const ERROR_HEADING: Color32 = Color32::from_rgb(230, 80, 80);
+
+/// The error panel's messages.
+pub const ERROR_TEXT: Color32 = Color32::from_rgb(230, 120, 120);
