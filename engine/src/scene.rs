@@ -497,37 +497,44 @@ impl Scene {
             .map(|s| s.to_string_lossy().into_owned())
             .unwrap_or_else(|| "scene".into());
         let has = |f: &str| dir.join(f).is_file();
-        let mut scene = if has("im2.ppm") && has("im6.ppm") {
-            middlebury_2001(dir, limits)?
-        } else if has("scene1.row3.col3.ppm") && has("scene1.row3.col4.ppm") {
-            let mut s = Scene::from_paths(
-                &ScenePaths {
-                    task: Some(Task::Stereo),
-                    first: dir.join("scene1.row3.col3.ppm"),
-                    second: dir.join("scene1.row3.col4.ppm"),
-                    gt: has("truedisp.row3.col3.pgm").then(|| dir.join("truedisp.row3.col3.pgm")),
-                    gt_format: Some(GtFormat::Scaled(16.0)),
-                    ..ScenePaths::default()
-                },
-                limits,
-            )?;
-            s.layout = Layout::Middlebury2001;
-            s
-        } else if has("im2.png") && has("im6.png") {
-            middlebury_2003(dir, limits)?
-        } else if has("im0.png") && has("im1.png") {
-            middlebury_2014(dir, limits)?
-        } else if dir.join("image_0").is_dir() || dir.join("image_2").is_dir() {
-            kitti(dir, limits)?
-        } else if dir.join("clean").is_dir() || dir.join("final").is_dir() {
-            sintel(dir, limits)?
-        } else if let Some(s) = flying_chairs(dir, limits)? {
-            s
-        } else {
+        let Some(found) = detect_layout(dir) else {
             return Err(SceneError::Layout {
                 dir: dir.to_path_buf(),
                 message: "no known dataset layout (Middlebury 2001/2003/2014, ETH3D, KITTI, Sintel, FlyingChairs) and no scene.toml".into(),
             });
+        };
+        let mut scene = match found {
+            Detected::SceneToml => return Scene::from_toml(&toml, limits),
+            Detected::Middlebury2001 => middlebury_2001(dir, limits)?,
+            Detected::Tsukuba => {
+                let mut s = Scene::from_paths(
+                    &ScenePaths {
+                        task: Some(Task::Stereo),
+                        first: dir.join("scene1.row3.col3.ppm"),
+                        second: dir.join("scene1.row3.col4.ppm"),
+                        gt: has("truedisp.row3.col3.pgm")
+                            .then(|| dir.join("truedisp.row3.col3.pgm")),
+                        gt_format: Some(GtFormat::Scaled(16.0)),
+                        ..ScenePaths::default()
+                    },
+                    limits,
+                )?;
+                s.layout = Layout::Middlebury2001;
+                s
+            }
+            Detected::Middlebury2003 => middlebury_2003(dir, limits)?,
+            Detected::Middlebury2014 => middlebury_2014(dir, limits)?,
+            Detected::Kitti => kitti(dir, limits)?,
+            Detected::Sintel => sintel(dir, limits)?,
+            Detected::FlyingChairs => match flying_chairs(dir, limits)? {
+                Some(s) => s,
+                None => {
+                    return Err(SceneError::Layout {
+                        dir: dir.to_path_buf(),
+                        message: "FlyingChairs files incomplete".into(),
+                    })
+                }
+            },
         };
         scene.name = name;
         Ok(scene)
@@ -968,23 +975,49 @@ fn flying_chairs(dir: &Path, limits: &Limits) -> Result<Option<Scene>, SceneErro
     Ok(Some(s))
 }
 
+/// The layouts a folder can have, by the files that mark them.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Detected {
+    SceneToml,
+    Middlebury2001,
+    Tsukuba,
+    Middlebury2003,
+    Middlebury2014,
+    Kitti,
+    Sintel,
+    FlyingChairs,
+}
+
+/// The one layout detector, used by [`Scene::from_dir`] and by [`discover`] alike (they used
+/// to differ: discovery alone required Sintel's `flow/`).
+fn detect_layout(d: &Path) -> Option<Detected> {
+    let has = |f: &str| d.join(f).is_file();
+    Some(if has("scene.toml") {
+        Detected::SceneToml
+    } else if has("im2.ppm") && has("im6.ppm") {
+        Detected::Middlebury2001
+    } else if has("scene1.row3.col3.ppm") && has("scene1.row3.col4.ppm") {
+        Detected::Tsukuba
+    } else if has("im2.png") && has("im6.png") {
+        Detected::Middlebury2003
+    } else if has("im0.png") && has("im1.png") {
+        Detected::Middlebury2014
+    } else if d.join("image_0").is_dir() || d.join("image_2").is_dir() {
+        Detected::Kitti
+    } else if d.join("clean").is_dir() || d.join("final").is_dir() {
+        Detected::Sintel
+    } else if single_file(d, "-img0.ppm").is_ok() {
+        Detected::FlyingChairs
+    } else {
+        return None;
+    })
+}
+
 /// Every folder under `root` (itself included, up to 4 levels deep) that holds a scene of a
 /// known layout, sorted. Folders that fail to load are skipped by the caller's choice.
 pub fn discover(root: &Path) -> Vec<PathBuf> {
-    fn looks_like_scene(d: &Path) -> bool {
-        let has = |f: &str| d.join(f).is_file();
-        has("scene.toml")
-            || (has("im2.ppm") && has("im6.ppm"))
-            || has("scene1.row3.col3.ppm")
-            || (has("im2.png") && has("im6.png"))
-            || (has("im0.png") && has("im1.png"))
-            || d.join("image_0").is_dir()
-            || d.join("image_2").is_dir()
-            || (d.join("flow").is_dir() && (d.join("clean").is_dir() || d.join("final").is_dir()))
-            || single_file(d, "-img0.ppm").is_ok()
-    }
     fn walk(d: &Path, depth: usize, out: &mut Vec<PathBuf>) {
-        if looks_like_scene(d) {
+        if detect_layout(d).is_some() {
             out.push(d.to_path_buf());
             return;
         }
@@ -1011,6 +1044,25 @@ pub fn discover(root: &Path) -> Vec<PathBuf> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn discovery_and_loading_agree_on_a_sintel_folder_without_flow(
+    ) -> Result<(), Box<dyn std::error::Error>> {
+        // clean/ frames only (no GT): discovery used to require flow/, loading did not.
+        let dir = tempfile::tempdir()?;
+        let scene = dir.path().join("cave_9");
+        std::fs::create_dir_all(scene.join("clean"))?;
+        let img = crate::image::Image::from_fn(16, 12, 1, |x, y, _| ((x * 7 + y * 3) % 255) as u8)?;
+        let png = crate::io::image_io::encode_png_u8(&img)?;
+        for f in ["frame_0001.png", "frame_0002.png"] {
+            std::fs::write(scene.join("clean").join(f), &png)?;
+        }
+        assert_eq!(discover(dir.path()), vec![scene.clone()]);
+        let s = Scene::from_dir(&scene, &crate::io::Limits::default())?;
+        assert_eq!((s.task, s.layout), (Task::Flow, Layout::Sintel));
+        assert!(s.gt.is_none());
+        Ok(())
+    }
 
     #[test]
     fn scale_guesses() {
