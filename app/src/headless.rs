@@ -59,24 +59,33 @@ fn engine_png(img: &Image<u8>) -> Result<Vec<u8>> {
 /// Runs the app offscreen and writes everything into `config.out`.
 /// The offscreen renderer's window-system libraries print `XDG_RUNTIME_DIR is invalid or not
 /// set` on every run without a session (CI, ssh): give them a private one (mode 0700, as the
-/// spec wants) when it is missing, before any renderer thread starts.
-fn quiet_runtime_dir() {
+/// spec wants) when it is missing, before any renderer thread starts. The folder is removed
+/// when the returned guard drops (end of the run).
+fn quiet_runtime_dir() -> Option<RuntimeDir> {
     let valid = std::env::var_os("XDG_RUNTIME_DIR")
         .map(std::path::PathBuf::from)
         .is_some_and(|p| p.is_dir());
     if valid {
-        return;
+        return None;
     }
     let dir = std::env::temp_dir().join(format!("sdc-runtime-{}", std::process::id()));
-    if std::fs::create_dir_all(&dir).is_err() {
-        return;
-    }
+    std::fs::create_dir_all(&dir).ok()?;
     #[cfg(unix)]
     {
         use std::os::unix::fs::PermissionsExt;
         let _ = std::fs::set_permissions(&dir, std::fs::Permissions::from_mode(0o700));
     }
     std::env::set_var("XDG_RUNTIME_DIR", &dir);
+    Some(RuntimeDir(dir))
+}
+
+/// The private runtime folder of [`quiet_runtime_dir`], removed on drop.
+struct RuntimeDir(std::path::PathBuf);
+
+impl Drop for RuntimeDir {
+    fn drop(&mut self) {
+        let _ = std::fs::remove_dir_all(&self.0);
+    }
 }
 
 pub fn run(config: &HeadlessConfig) -> Result<HeadlessOutput> {
@@ -95,7 +104,7 @@ pub fn run(config: &HeadlessConfig) -> Result<HeadlessOutput> {
             );
         }
     }
-    quiet_runtime_dir();
+    let _runtime_dir = quiet_runtime_dir();
     let app_config = AppConfig {
         compute_on_start: true,
         ..config.app.clone()

@@ -194,21 +194,22 @@ pub fn check_budget(
     h: usize,
 ) -> Result<(), crate::budget::OverBudget> {
     let needed = crate::budget::bytes_of(&[w, h, per_pixel.max(1)]);
-    let (free, _) = crate::budget::available(None);
-    let hint = if free == 0 {
-        "the process already holds its whole budget; raise --memory-budget".to_owned()
-    } else if needed > free && w > 0 && h > 0 {
-        // The same aspect, scaled by sqrt(free / needed), rounded down.
-        let f = (free as f64 / needed as f64).sqrt();
-        let (fw, fh) = ((w as f64 * f) as usize, (h as f64 * f) as usize);
-        format!("downscale to {fw}x{fh} or less, or raise --memory-budget")
-    } else {
-        String::new()
-    };
     crate::budget::check(
         &format!("describing a {w}x{h} image with {name}"),
         needed,
         None,
-        &hint,
+        "",
     )
+    .map_err(|mut e| {
+        // What would fit: the same aspect, scaled by sqrt(free / needed), rounded down.
+        let free = e.budget.saturating_sub(e.in_use);
+        e.hint = if free == 0 {
+            "the process already holds its whole budget; raise --memory-budget".to_owned()
+        } else {
+            let f = (free as f64 / needed as f64).sqrt();
+            let (fw, fh) = ((w as f64 * f) as usize, (h as f64 * f) as usize);
+            format!("downscale to {fw}x{fh} or less, or raise --memory-budget")
+        };
+        e
+    })
 }

@@ -186,35 +186,26 @@ pub type Grads = Vec<Vec<ConvParams>>;
 /// the same for any number of threads and any scheduling.
 const PATCHES_PER_PART: usize = 16;
 
-/// `add(acc, scratch, i)` for every patch `i < count`, summed into `len` floats: contiguous
-/// parts of [`PATCHES_PER_PART`] patches in parallel, each into its own accumulator (and
-/// `scratch()`), the parts then added in order. Deterministic, unlike a work-stealing fold.
-fn sum_in_parts<S>(
-    count: usize,
-    len: usize,
-    scratch: impl Fn() -> S + Sync,
-    add: impl Fn(&mut [f32], &mut S, usize) + Sync,
-) -> Vec<f32> {
+/// `add(acc, i)` for every patch `i < count`, summed into `len` floats (a small
+/// accumulator): contiguous parts of [`PATCHES_PER_PART`] patches in parallel, each into its
+/// own accumulator, the parts then added in order. Deterministic, unlike a work-stealing fold.
+fn sum_in_parts(count: usize, len: usize, add: impl Fn(&mut [f32], usize) + Sync) -> Vec<f32> {
     let parts: Vec<Vec<f32>> = (0..count.div_ceil(PATCHES_PER_PART))
         .into_par_iter()
         .map(|p| {
-            let (mut acc, mut sc) = (vec![0f32; len], scratch());
+            let mut acc = vec![0f32; len];
             for i in p * PATCHES_PER_PART..((p + 1) * PATCHES_PER_PART).min(count) {
-                add(&mut acc, &mut sc, i);
+                add(&mut acc, i);
             }
             acc
         })
         .collect();
-    // Element by element the parts are added in order; the elements in parallel.
     let mut total = vec![0f32; len];
-    const CHUNK: usize = 1 << 14;
-    total.par_chunks_mut(CHUNK).enumerate().for_each(|(k, t)| {
-        for part in &parts {
-            for (t, v) in t.iter_mut().zip(&part[k * CHUNK..]) {
-                *t += v;
-            }
+    for part in &parts {
+        for (t, v) in total.iter_mut().zip(part) {
+            *t += v;
         }
-    });
+    }
     total
 }
 
@@ -654,20 +645,15 @@ impl FastTrainer {
             };
             for j in 0..g.nb {
                 let shifts = shifts_of(j);
-                let acc = sum_in_parts(
-                    p_count,
-                    taps * g.cin * g.cb,
-                    || (),
-                    |acc, _, i| {
-                        dw_small_patch(
-                            acc,
-                            &x[i * s * s * g.cin_s..(i + 1) * s * s * g.cin_s],
-                            &dz[i * so * so * g.out_s + j * g.cbp..(i + 1) * so * so * g.out_s],
-                            &shifts,
-                            [s, so, g.cin, g.cin_s, g.out_s, g.cb],
-                        );
-                    },
-                );
+                let acc = sum_in_parts(p_count, taps * g.cin * g.cb, |acc, i| {
+                    dw_small_patch(
+                        acc,
+                        &x[i * s * s * g.cin_s..(i + 1) * s * s * g.cin_s],
+                        &dz[i * so * so * g.out_s + j * g.cbp..(i + 1) * so * so * g.out_s],
+                        &shifts,
+                        [s, so, g.cin, g.cin_s, g.out_s, g.cb],
+                    );
+                });
                 let gw = &mut grads[g.conv_of(j)].weight;
                 for t in 0..taps {
                     for c in 0..g.cin {
