@@ -54,7 +54,7 @@ pub(crate) fn load_scene(
         if s.is_file() {
             Scene::from_toml(s, limits)?
         } else {
-            Scene::from_dir(s, limits)?
+            Scene::from_dir_task(s, args.task, limits)?
         }
     } else if let (Some(l), Some(r)) = (&args.left, &args.right) {
         Scene::from_paths(

@@ -1,5 +1,7 @@
 //! Readers and writers on real files: the shipped assets always, `../shared/data` when present.
 
+use std::path::Path;
+
 use sdc_engine::io::{self, Limits, MaskEncoding};
 use sdc_engine::scene::{Layout, Scene, Task};
 use sdc_engine::Image;
@@ -168,9 +170,59 @@ fn every_shared_scene_loads_with_its_layout() {
             (512, 384),
             1.0,
         ),
+        (
+            "middlebury2005/art",
+            Layout::Middlebury2005,
+            Task::Stereo,
+            (463, 370),
+            0.999,
+        ),
+        (
+            "flyingthings3d/A-0032-0006",
+            Layout::FlyingThings3D,
+            Task::Stereo,
+            (960, 540),
+            1.0,
+        ),
+        (
+            "middlebury_flow/Venus",
+            Layout::MiddleburyFlow,
+            Task::Flow,
+            (420, 380),
+            1.0,
+        ),
+        (
+            "middlebury_flow/Hydrangea",
+            Layout::MiddleburyFlow,
+            Task::Flow,
+            (584, 388),
+            0.934,
+        ),
+        (
+            "kitti2012/000008",
+            Layout::Kitti,
+            Task::Flow,
+            (1241, 376),
+            0.279,
+        ),
+        (
+            "kitti2015/000002",
+            Layout::Kitti,
+            Task::Stereo,
+            (1242, 375),
+            0.216,
+        ),
+        (
+            "kitti2015_stereo/000046",
+            Layout::Kitti,
+            Task::Stereo,
+            (1242, 375),
+            0.118,
+        ),
     ];
     for (dir, layout, task, size, valid) in cases {
-        let s = Scene::from_dir(&data.join(dir), &l).unwrap_or_else(|e| panic!("{dir}: {e}"));
+        let s = Scene::from_dir_task(&data.join(dir), Some(task), &l)
+            .unwrap_or_else(|e| panic!("{dir}: {e}"));
         assert_eq!(s.layout, layout, "{dir}");
         assert_eq!(s.task, task, "{dir}");
         assert_eq!((s.width(), s.height()), size, "{dir}");
@@ -226,4 +278,51 @@ fn real_flow_ground_truth_round_trips() {
     let p = dir.path().join("e.pfm");
     io::write_pfm(&p, &e, false).expect("write");
     assert!(same(&io::read_pfm(&p, &l).expect("read"), &e));
+}
+
+#[test]
+fn every_shared_scene_is_discovered_with_its_tasks() {
+    let Some(data) = shared_data("every_shared_scene_is_discovered_with_its_tasks") else {
+        return;
+    };
+    let found = sdc_engine::scene::discover_scenes(&data);
+    let with =
+        |name: &str, task: Task| found.iter().any(|f| f.name == name && f.task == Some(task));
+    // MANIFEST.md: 63 KITTI 2012 quadruplets (000008 with flow too), 3 KITTI 2015 scene-flow
+    // scenes (stereo and flow GT), 1 KITTI 2015 stereo, Middlebury 2001 (6), 2003 (2), 2005 Art,
+    // ETH3D, FlyingThings3D, FlyingChairs (2), Sintel (7), Middlebury flow (7 with GT).
+    let count = |prefix: &str, task: Task| {
+        found
+            .iter()
+            .filter(|f| f.name.starts_with(prefix) && f.task == Some(task))
+            .count()
+    };
+    assert_eq!(count("kitti2012/", Task::Stereo), 63);
+    assert_eq!(count("kitti2012/", Task::Flow), 1);
+    assert_eq!(count("kitti2015/", Task::Stereo), 3);
+    assert_eq!(count("kitti2015/", Task::Flow), 3);
+    assert_eq!(count("kitti2015_stereo/", Task::Stereo), 1);
+    assert_eq!(count("middlebury2001/", Task::Stereo), 6);
+    assert_eq!(count("middlebury2003/", Task::Stereo), 2);
+    assert_eq!(count("sintel/", Task::Flow), 7);
+    assert_eq!(count("flyingchairs/", Task::Flow), 2);
+    assert_eq!(count("middlebury_flow/", Task::Flow), 7);
+    for (name, task) in [
+        ("middlebury2005/art", Task::Stereo),
+        ("flyingthings3d/A-0032-0006", Task::Stereo),
+        ("eth3d/playground", Task::Stereo),
+        ("kitti2012/000008", Task::Stereo),
+        ("kitti2012/000008", Task::Flow),
+    ] {
+        assert!(with(name, task), "{name} ({task}) not discovered");
+    }
+    // Every pair found loads, and a folder with two tasks loads each of them.
+    let l = Limits::default();
+    for (f, s) in sdc_engine::scene::load_all(&data.join("kitti2015"), None, &l) {
+        let s = s.unwrap_or_else(|e| panic!("{}: {e}", f.name));
+        assert_eq!(Some(s.task), f.task, "{}", f.name);
+        assert!(s.gt.is_some(), "{}: GT", f.name);
+        assert_eq!(f.tasks_in_folder, 2);
+        assert!(f.out_dir(Path::new("out")).ends_with(s.task.to_string()));
+    }
 }

@@ -8,7 +8,7 @@ use sdc_engine::eval::{self, StereoEvalConfig, StereoMatcher, StereoReport};
 use sdc_engine::flow_eval::{self, FlowEvalConfig, FlowMatcher, FlowReport};
 use sdc_engine::io::Limits;
 use sdc_engine::report;
-use sdc_engine::scene::{self, Scene, Task};
+use sdc_engine::scene::{self, Task};
 
 use sdc_engine::registry::{DescriptorKind, Matcher};
 
@@ -260,7 +260,7 @@ fn print_human(r: &StereoReport, out: Option<&Path>) {
 
 fn eval_data(args: &EvalArgs, dir: &Path) -> Result<()> {
     let limits = Limits::default();
-    let scenes = scene::discover(dir);
+    let scenes = scene::discover_scenes(dir);
     if scenes.is_empty() {
         bail!("{}: no scenes found", dir.display());
     }
@@ -316,21 +316,26 @@ fn eval_data(args: &EvalArgs, dir: &Path) -> Result<()> {
     // A scene that fails is reported (stderr, and an error entry in the JSON) and the batch
     // goes on; the exit status says that some failed.
     let mut failures: Vec<(String, String)> = Vec::new();
-    for path in scenes {
-        let rel = path.strip_prefix(dir).unwrap_or(&path);
+    // Scenes are loaded one at a time (all of them would not fit in memory together); the
+    // pairs of a task no matcher runs are not loaded.
+    for found in scenes.iter().filter(|f| {
+        f.task
+            .is_none_or(|t| matchers.iter().any(|m| m.task() == t))
+    }) {
+        let rel = found.name.as_str();
         let mut one_scene = || -> Result<()> {
-            let scene = Scene::from_dir(&path, &limits)?;
+            let scene = found.load(&limits)?;
             if scene.gt.is_none() {
                 return Ok(());
             }
             for &matcher in matchers.iter().filter(|m| m.task() == scene.task) {
                 for (descriptor, weights) in &descriptors {
                     let sub = args.out.as_ref().map(|out| {
+                        let base = found.out_dir(out);
                         if grid {
-                            out.join(rel)
-                                .join(format!("{}-{}", matcher.name(), descriptor.name()))
+                            base.join(format!("{}-{}", matcher.name(), descriptor.name()))
                         } else {
-                            out.join(rel)
+                            base
                         }
                     });
                     match matcher {
@@ -341,7 +346,7 @@ fn eval_data(args: &EvalArgs, dir: &Path) -> Result<()> {
                                 m,
                                 &stereo_config,
                             )?;
-                            run.report.scene = rel.display().to_string();
+                            run.report.scene = rel.to_string();
                             run.report.weights.clone_from(weights);
                             if let Some(sub) = &sub {
                                 report::write_stereo_outputs(sub, &scene, &run, args.overwrite)?;
@@ -358,7 +363,7 @@ fn eval_data(args: &EvalArgs, dir: &Path) -> Result<()> {
                                 m,
                                 &flow_cfg,
                             )?;
-                            run.report.scene = rel.display().to_string();
+                            run.report.scene = rel.to_string();
                             run.report.weights.clone_from(weights);
                             if let Some(sub) = &sub {
                                 report::write_flow_outputs(sub, &scene, &run, args.overwrite)?;
@@ -375,8 +380,8 @@ fn eval_data(args: &EvalArgs, dir: &Path) -> Result<()> {
         };
         if let Err(e) = one_scene() {
             let text = crate::error_text(&e);
-            eprintln!("error: {}: {text}", rel.display());
-            failures.push((rel.display().to_string(), text));
+            eprintln!("error: {rel}: {text}");
+            failures.push((rel.to_string(), text));
         }
     }
     if args.json {

@@ -92,9 +92,8 @@ fn load_scenes(dirs: &[PathBuf]) -> Result<(Vec<Scene>, Vec<Scene>)> {
     let limits = Limits::default();
     let (mut with, mut without) = (Vec::new(), Vec::new());
     for dir in dirs {
-        for p in scene::discover(dir) {
-            let mut s = Scene::from_dir(&p, &limits)?;
-            s.name = p.strip_prefix(dir).unwrap_or(&p).display().to_string();
+        for (_, scene) in scene::load_all(dir, None, &limits) {
+            let s = scene?;
             if s.gt.is_none() {
                 without.push(s);
             } else {

@@ -80,14 +80,11 @@ fn scenes(args: &TripletsArgs) -> Result<Vec<Scene>> {
     let list = match &src.data {
         Some(dir) => {
             let mut v = Vec::new();
-            for p in scene::discover(dir) {
-                let s = Scene::from_dir(&p, &limits)?;
-                if s.gt.is_none() || src.task.is_some_and(|t| t != s.task) {
-                    continue;
+            for (_, s) in scene::load_all(dir, src.task, &limits) {
+                let s = s?;
+                if s.gt.is_some() {
+                    v.push(s);
                 }
-                let mut s = s;
-                s.name = p.strip_prefix(dir).unwrap_or(&p).display().to_string();
-                v.push(s);
             }
             v
         }
