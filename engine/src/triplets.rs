@@ -8,8 +8,9 @@
 //!   at sub-pixel precision (consumers sample bilinearly or round).
 //! * **Negative**: the positive moved by a random offset whose magnitude is uniform in `[2, 10]`
 //!   px with probability 3/4 and uniform in `(10, 100]` px with probability 1/4; horizontal
-//!   (sign random) for stereo, in a uniformly random direction for flow; redrawn until it lands
-//!   inside the image.
+//!   (sign random) for stereo, in a uniformly random direction for flow. When it falls outside
+//!   the image, the direction is redrawn (then the reference), never the magnitude, so the
+//!   near/far shares stay the paper's near the borders too.
 //!
 //! Deterministic for a given seed.
 
@@ -119,34 +120,47 @@ pub fn sample_triplets(scene: &Scene, config: &TripletConfig) -> Vec<Triplet> {
     // scene where that holds for (nearly) all of them must end, with fewer triplets.
     let max_draws = config.count.saturating_mul(20).saturating_add(1000);
     let mut draws = 0usize;
+    // The magnitude is drawn once per triplet and kept: only the direction is redrawn when the
+    // negative falls outside the image, then the reference. Redrawing the magnitude too (as
+    // this sampler once did) rejects far offsets more often than near ones near the borders, so
+    // far negatives ended up under-represented (see `far_negatives_keep_their_share`).
+    let mut magnitude = None;
     while out.len() < config.count && draws < max_draws {
         draws += 1;
+        let r = *magnitude.get_or_insert_with(|| negative_magnitude(&mut rng, config));
         let (x, y) = refs[rng.below(refs.len())];
         let pos = correspondence(scene.task, gt, x, y).expect("candidates have GT");
         let mut neg = None;
-        for _ in 0..100 {
-            let r = negative_magnitude(&mut rng, config);
-            let n = match scene.task {
-                Task::Stereo => {
-                    let s = if rng.uniform() < 0.5 { -1.0 } else { 1.0 };
-                    (pos.0 + s * r, pos.1)
-                }
-                Task::Flow => {
+        match scene.task {
+            Task::Stereo => {
+                let s = if rng.uniform() < 0.5 { -1.0 } else { 1.0 };
+                neg = [s, -s]
+                    .into_iter()
+                    .map(|s| (pos.0 + s * r, pos.1))
+                    .find(|&n| inside(n, w, h));
+            }
+            Task::Flow => {
+                for _ in 0..16 {
                     let a = rng.uniform() as f32 * std::f32::consts::TAU;
-                    (pos.0 + r * a.cos(), pos.1 + r * a.sin())
+                    let n = (pos.0 + r * a.cos(), pos.1 + r * a.sin());
+                    if inside(n, w, h) {
+                        neg = Some(n);
+                        break;
+                    }
                 }
-            };
-            if inside(n, w, h) {
-                neg = Some(n);
-                break;
             }
         }
         if let Some(negative) = neg {
+            magnitude = None;
             out.push(Triplet {
                 reference: (x as f32, y as f32),
                 positive: pos,
                 negative,
             });
+        } else if draws.is_multiple_of(64) {
+            // No reference found room for this magnitude in 64 tries: the scene is too small
+            // for it; draw another rather than looping to the bound.
+            magnitude = None;
         }
     }
     out
@@ -263,5 +277,33 @@ mod tests {
             }
         }
         assert!(vertical > 600, "directions cover the circle: {vertical}");
+    }
+
+    #[test]
+    fn far_negatives_keep_their_share() {
+        // A narrow stereo scene (120 px): offsets of up to 100 px fit only in one direction
+        // from most references, and not at all from the middle. The share of far negatives must
+        // still be the paper's 1/4 (redrawing the magnitude gave 0.15 for stereo here).
+        for task in [Task::Stereo, Task::Flow] {
+            let s = scene(task, 120, 40);
+            let t = sample_triplets(
+                &s,
+                &TripletConfig {
+                    count: 4000,
+                    seed: 3,
+                    ..Default::default()
+                },
+            );
+            assert_eq!(t.len(), 4000);
+            let far = t
+                .iter()
+                .filter(|t| {
+                    let d = (t.negative.0 - t.positive.0).hypot(t.negative.1 - t.positive.1);
+                    d > 10.0
+                })
+                .count() as f64
+                / t.len() as f64;
+            assert!((far - 0.25).abs() < 0.025, "{task}: far share {far}");
+        }
     }
 }

@@ -9,9 +9,38 @@ use sdc_engine::nn::{self, SdcNetConfig};
 use sdc_engine::scene::{self, Scene};
 use sdc_engine::train::{RunConfig, TrainConfig, TrainingRun};
 
-/// Scenes held out for validation when present (never trained on).
-pub const DEFAULT_VALIDATION: &[&str] =
-    &["middlebury2003/teddy", "kitti2012/000100", "sintel/cave_2"];
+/// Scenes held out for validation when present (never trained on): at least one of each
+/// family of `../shared/data` (all tasks of a held-out folder are held out). ETH3D and
+/// FlyingThings3D have one scene there, so those families are validation only.
+pub const DEFAULT_VALIDATION: &[&str] = &[
+    "middlebury2003/teddy",
+    "kitti2012/000100",
+    "kitti2015/000007",
+    "sintel/cave_2",
+    "middlebury_flow/RubberWhale",
+    "eth3d/playground",
+    "flyingchairs/0000004",
+    "flyingthings3d/A-0032-0006",
+];
+
+/// The paper's sampling probabilities per dataset family (supplement, "Training Data"): KITTI
+/// 0.5, Sintel 0.175, Middlebury flow 0.025, Middlebury stereo 0.05, HD1K 0.175, ETH3D 0.075.
+/// Families the paper did not use (FlyingChairs, FlyingThings3D, synthetic pairs) weigh 0.05,
+/// any other dataset 0.1. Normalised over the families present (HD1K is not in the data).
+pub const FAMILY_WEIGHTS: &[(&str, f64)] = &[
+    ("kitti", 0.5),
+    ("sintel", 0.175),
+    ("middlebury_flow", 0.025),
+    ("middlebury_stereo", 0.05),
+    ("hd1k", 0.175),
+    ("eth3d", 0.075),
+    ("flyingchairs", 0.05),
+    ("flyingthings3d", 0.05),
+    ("synthetic", 0.05),
+];
+
+/// Weight of a dataset family not in [`FAMILY_WEIGHTS`].
+const OTHER_FAMILY_WEIGHT: f64 = 0.1;
 
 #[derive(Debug, clap::Args)]
 pub struct TrainArgs {
@@ -42,9 +71,12 @@ pub struct TrainArgs {
     /// scenes without ground truth, added to the training set.
     #[arg(long, default_value_t = 0)]
     pub synthetic: usize,
-    /// Sampling weight per dataset, `NAME=W` comma-separated (dataset = first folder of a scene
-    /// name, `synthetic` for synthetic pairs); each dataset is drawn with probability
-    /// proportional to its weight, its scenes uniformly. Unlisted datasets weigh 1.
+    /// Sampling weight per dataset family, `NAME=W` comma-separated: kitti (kitti2012,
+    /// kitti2015*), middlebury_stereo (middlebury2001/2003/2005/2014), middlebury_flow, sintel,
+    /// eth3d, flyingchairs, flyingthings3d, synthetic, or the first folder of other scene names.
+    /// A family is drawn with probability proportional to its weight, then its next image pair
+    /// (each pair once per pass), then one of the pair's tasks. Unlisted families keep the
+    /// paper's weights (FAMILY_WEIGHTS in the source: kitti 0.5, sintel 0.175, ...).
     #[arg(long, value_delimiter = ',')]
     pub dataset_weights: Vec<String>,
     /// Photometric augmentation (random gain / bias / gamma of each second image). Off by
@@ -104,10 +136,17 @@ fn load_scenes(dirs: &[PathBuf]) -> Result<(Vec<Scene>, Vec<Scene>)> {
     Ok((with, without))
 }
 
-/// The dataset a scene belongs to: the first component of its name (`kitti2012/000000` →
-/// `kitti2012`; synthetic pairs → `synthetic`).
-fn dataset_of(name: &str) -> &str {
-    name.split('/').next().unwrap_or(name)
+/// The dataset family of a scene, by the first component of its name: `kitti2012/000000` →
+/// `kitti`, `middlebury2003/cones` → `middlebury_stereo`; other names keep that component
+/// (`synthetic/0001` → `synthetic`).
+pub fn family_of(name: &str) -> &str {
+    let first = name.split('/').next().unwrap_or(name);
+    match first {
+        f if f.starts_with("kitti") => "kitti",
+        "middlebury2001" | "middlebury2003" | "middlebury2005" | "middlebury2006"
+        | "middlebury2014" => "middlebury_stereo",
+        f => f,
+    }
 }
 
 /// `n` synthetic pairs (alternating stereo / flow) warped from `sources`' images.
@@ -188,27 +227,55 @@ pub fn run(args: &TrainArgs) -> Result<()> {
             photometric(s, args.seed.wrapping_add(i as u64));
         }
     }
-    let dataset_weight = crate::args::parse_dataset_weights(&args.dataset_weights)?;
-    let mut per_dataset = std::collections::BTreeMap::new();
+    let given = crate::args::parse_dataset_weights(&args.dataset_weights)?;
+    let mut per_family = std::collections::BTreeMap::new();
     for s in &train {
-        *per_dataset
-            .entry(dataset_of(&s.name).to_string())
+        *per_family
+            .entry(family_of(&s.name).to_string())
             .or_insert(0usize) += 1;
     }
-    for k in dataset_weight.keys() {
-        if !per_dataset.contains_key(k) {
+    for k in given.keys() {
+        if !per_family.contains_key(k) {
             bail!(
-                "--dataset-weights: no training dataset `{k}` (have: {})",
-                per_dataset.keys().cloned().collect::<Vec<_>>().join(", ")
+                "--dataset-weights: no training family `{k}` (have: {})",
+                per_family.keys().cloned().collect::<Vec<_>>().join(", ")
             );
         }
     }
-    let scene_weights: Vec<f64> = train
-        .iter()
-        .map(|s| {
-            let d = dataset_of(&s.name);
-            dataset_weight.get(d).copied().unwrap_or(1.0) / per_dataset[d] as f64
+    let dataset_weights: std::collections::BTreeMap<String, f64> = per_family
+        .keys()
+        .map(|f| {
+            let paper = FAMILY_WEIGHTS
+                .iter()
+                .find(|(n, _)| n == f)
+                .map_or(OTHER_FAMILY_WEIGHT, |(_, w)| *w);
+            (f.clone(), given.get(f).copied().unwrap_or(paper))
         })
+        .collect();
+    let total: f64 = dataset_weights.values().sum();
+    if total <= 0.0 {
+        bail!("--dataset-weights: every training family weighs 0");
+    }
+    let mix: Vec<String> = dataset_weights
+        .iter()
+        .map(|(f, w)| {
+            let pairs: std::collections::BTreeSet<&str> = train
+                .iter()
+                .filter(|s| family_of(&s.name) == f)
+                .map(|s| s.name.as_str())
+                .collect();
+            format!(
+                "{f} {:.1} % ({} image pairs, {} with tasks)",
+                100.0 * w / total,
+                pairs.len(),
+                per_family[f]
+            )
+        })
+        .collect();
+    eprintln!("sampling: {}", mix.join(", "));
+    let scene_datasets: Vec<String> = train
+        .iter()
+        .map(|s| family_of(&s.name).to_string())
         .collect();
     let mut train_cfg = TrainConfig::new(net.clone(), args.steps);
     train_cfg.batch = args.batch;
@@ -226,8 +293,10 @@ pub fn run(args: &TrainArgs) -> Result<()> {
         triplets_per_image: 100,
         chunk_batches: (3200 / args.batch).max(1),
         val_every: args.val_every,
-        val_triplets: 500,
-        scene_weights,
+        val_triplets: 1000,
+        scene_weights: Vec::new(),
+        scene_datasets,
+        dataset_weights,
     };
     let names = |v: &[Scene]| v.iter().map(|s| s.name.clone()).collect::<Vec<_>>();
     let (train_names, val_names) = (names(&train), names(&val));
@@ -282,10 +351,23 @@ pub fn run(args: &TrainArgs) -> Result<()> {
         .transpose()?;
     let t0 = std::time::Instant::now();
     let mut recent = Vec::new();
+    // A progress bar on a terminal (hidden when stderr is not one: logs get the lines below).
+    let bar = indicatif::ProgressBar::new(args.steps as u64);
+    bar.set_style(
+        indicatif::ProgressStyle::with_template(
+            "{bar:30} {pos}/{len} steps · {per_sec} · ETA {eta} · {msg}",
+        )
+        .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
+    );
+    bar.set_position(run.state.step as u64);
+    bar.reset_eta();
+    let mut last_val = String::from("no validation yet");
     while run.state.step < args.steps {
         let loss = run.step();
         recent.push(loss);
         let step = run.state.step;
+        bar.set_position(step as u64);
+        bar.set_message(format!("loss {loss:.4} · {last_val}"));
         if let Some(r) = &rerun {
             r.train_step(step, &[("loss", f64::from(loss))]);
         }
@@ -309,14 +391,18 @@ pub fn run(args: &TrainArgs) -> Result<()> {
                 "{step},{lr},{mean},{vl},{va},{:.1}",
                 t0.elapsed().as_secs_f64()
             )?;
-            eprintln!(
-                "step {step}/{}: loss {mean:.4}, validation loss {vl:.4}, accuracy {va:.2} %, {:.0} s",
-                args.steps,
-                t0.elapsed().as_secs_f64()
-            );
+            last_val = format!("validation {va:.2} %");
+            bar.suspend(|| {
+                eprintln!(
+                    "step {step}/{}: loss {mean:.4}, validation loss {vl:.4}, accuracy {va:.2} %, {:.0} s",
+                    args.steps,
+                    t0.elapsed().as_secs_f64()
+                );
+            });
             run.checkpoint(&ckpt)?;
         }
     }
+    bar.finish_and_clear();
     if let Some(r) = &rerun {
         r.flush();
     }
@@ -337,4 +423,47 @@ fn write_done(out: &Path, val: &[String]) -> Result<()> {
         }
     );
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn families_group_datasets_and_every_paper_family_has_a_weight() {
+        assert_eq!(family_of("kitti2012/000000"), "kitti");
+        assert_eq!(family_of("kitti2015_stereo/000046"), "kitti");
+        assert_eq!(family_of("middlebury2005/art"), "middlebury_stereo");
+        assert_eq!(family_of("middlebury_flow/Venus"), "middlebury_flow");
+        assert_eq!(family_of("synthetic/0003"), "synthetic");
+        assert_eq!(family_of("mine"), "mine");
+        let paper: f64 = [
+            "kitti",
+            "sintel",
+            "middlebury_flow",
+            "middlebury_stereo",
+            "hd1k",
+            "eth3d",
+        ]
+        .iter()
+        .map(|f| {
+            FAMILY_WEIGHTS
+                .iter()
+                .find(|(n, _)| n == f)
+                .expect("listed")
+                .1
+        })
+        .sum();
+        assert!(
+            (paper - 1.0).abs() < 1e-12,
+            "the paper's weights sum to {paper}"
+        );
+        // Every default validation scene's family is a known one.
+        for v in DEFAULT_VALIDATION {
+            assert!(
+                FAMILY_WEIGHTS.iter().any(|(n, _)| *n == family_of(v)),
+                "{v}"
+            );
+        }
+    }
 }
