@@ -131,14 +131,14 @@ pub fn run(config: &HeadlessConfig) -> Result<HeadlessOutput> {
     if app.scene().is_none() {
         bail!(
             "no scene loaded: {}",
-            app.errors.last().cloned().unwrap_or_default()
+            app.errors().last().cloned().unwrap_or_default()
         );
     }
     // An output that was asked for and could not be written is an error, not a warning.
-    if let Some(e) = app.errors.iter().find(|e| e.starts_with("Rerun:")) {
+    if let Some(e) = app.errors().iter().find(|e| e.starts_with("Rerun:")) {
         bail!("{e}");
     }
-    for e in &app.errors {
+    for e in app.errors() {
         eprintln!("warning: {e}");
     }
     // Everything is encoded in memory first, then written as one run (`report::Staging`):
@@ -251,7 +251,7 @@ fn metrics_json(app: &ExplorerApp) -> serde_json::Value {
         "descriptors": descriptors,
         "matchers": matchers,
         "triplets": curves,
-        "errors": app.errors,
+        "errors": app.errors(),
     })
 }
 

@@ -60,7 +60,7 @@ fn explorer_loads_computes_clicks_and_compares() {
 
     h.get_by_label("Compute").click();
     settle(&mut h);
-    assert!(h.state().errors.is_empty(), "{:?}", h.state().errors);
+    assert!(h.state().errors().is_empty(), "{:?}", h.state().errors());
     let census = &h.state().described()["census"];
     assert_eq!(census.first.dim(), 31, "9x7 centre-symmetric census");
     assert_eq!(h.state().matched().len(), 2, "census x (wta, sgm)");
@@ -76,7 +76,7 @@ fn explorer_loads_computes_clicks_and_compares() {
     let img = h.get_by_label("first image").rect();
     h.get_by_label("first image").click();
     settle(&mut h);
-    let (x, y) = h.state().pixel.expect("a pixel is selected");
+    let (x, y) = h.state().pixel().expect("a pixel is selected");
     assert!(
         (200..250).contains(&x) && (165..210).contains(&y),
         "clicked ({x}, {y}) in {img:?}"
@@ -154,7 +154,7 @@ fn a_broken_scene_shows_an_error_instead_of_crashing() {
     });
     settle(&mut h);
     assert!(h.state().scene().is_none());
-    let e = h.state().errors.join(" ");
+    let e = h.state().errors().join(" ");
     assert!(e.contains("left.png"), "{e}");
     assert!(
         h.query_by_label_contains("left.png").is_some(),
@@ -184,7 +184,7 @@ fn flow_scene_runs_cpm_and_ffpp_side_by_side() {
     );
     h.get_by_label("Compute").click();
     settle(&mut h);
-    assert!(h.state().errors.is_empty(), "{:?}", h.state().errors);
+    assert!(h.state().errors().is_empty(), "{:?}", h.state().errors());
     // The stereo matcher ticked at start is not run on a flow scene.
     let m = h.state().matched();
     assert_eq!(m.len(), 2, "census x (cpm, ffpp)");
@@ -280,7 +280,7 @@ fn the_views_get_most_of_the_width_idle_and_while_computing() {
             // (Pairs without GT get a note that curves need it; nothing else may fail.)
             let errors: Vec<&String> = hn
                 .state()
-                .errors
+                .errors()
                 .iter()
                 .filter(|e| !e.contains("curves need it"))
                 .collect();

@@ -1,27 +1,64 @@
 //! Match costs: per-pixel cost curves (stereo) or cost maps (flow) of each descriptor.
 
-use super::super::*;
+use std::collections::BTreeMap;
+use std::sync::Arc;
 
-impl ExplorerApp {
-    pub(in crate::gui) fn costs_view(&mut self, ui: &mut Ui) {
-        let Some(scene) = self.scene.clone() else {
-            return;
-        };
+use egui::{Color32, RichText, TextureHandle, Ui};
+use sdc_engine::analysis;
+use sdc_engine::eval;
+use sdc_engine::image::Image;
+use sdc_engine::scene::Task;
+use sdc_engine::viz;
+
+use super::{ViewCx, ViewUi};
+use crate::compute;
+use crate::gui::theme::descriptor_colour;
+use crate::gui::widgets::{image_view, ViewXform};
+use crate::gui::Command;
+
+/// What a flow cost map was computed for: pixel, search radius, the feature maps' address.
+type FlowCostKey = (usize, usize, usize, usize);
+
+/// The cost view's own state.
+#[derive(Debug)]
+pub(crate) struct CostsView {
+    /// Pixel under the pointer in the first image (shown live; a click pins it).
+    hover: Option<(usize, usize)>,
+    /// Search radius of the flow cost maps.
+    flow_radius: usize,
+    /// Flow cost map per descriptor with what it was computed for (pixel, radius, the
+    /// feature maps' address): computed once, not every frame.
+    flow_costs: BTreeMap<String, (FlowCostKey, Image<f32>)>,
+}
+
+impl Default for CostsView {
+    fn default() -> Self {
+        Self {
+            hover: None,
+            flow_radius: 24,
+            flow_costs: BTreeMap::new(),
+        }
+    }
+}
+
+impl ViewUi for CostsView {
+    fn ui(&mut self, ui: &mut Ui, cx: &mut ViewCx<'_>) {
+        let scene = cx.scene.clone();
         let ctx = ui.ctx().clone();
         let w = (ui.available_width() / 2.0 - 8.0).max(64.0);
         let size = (scene.width(), scene.height());
-        let (t1, t2) = self.pair_textures(&ctx, &scene);
+        let (t1, t2) = cx.textures.pair(&ctx, &scene);
         ui.label(
             "Hover over the first image for a pixel's matching costs per computed descriptor; click to pin it.",
         );
-        let pixel = self.hover.or(self.pixel);
+        let pixel = self.hover.or(cx.state.pixel());
         let gt = pixel.and_then(|(x, y)| compute::gt_at(&scene, x, y));
         let max_disp = eval::default_max_disp(&scene);
         // Best match per descriptor.
         let mut curves: Vec<(String, Vec<f32>)> = Vec::new();
         let mut maps: Vec<(String, Image<f32>, TextureHandle)> = Vec::new();
         if let Some((x, y)) = pixel {
-            for (name, d) in &self.described {
+            for (name, d) in cx.state.described() {
                 match scene.task {
                     Task::Stereo => curves.push((
                         name.clone(),
@@ -30,7 +67,7 @@ impl ExplorerApp {
                     Task::Flow => {
                         // Computed and uploaded when the pixel, radius or features change.
                         let key = (x, y, self.flow_radius, Arc::as_ptr(d) as usize);
-                        let fresh = self.flow_costs.get(name).is_some_and(|c| c.key == key);
+                        let fresh = self.flow_costs.get(name).is_some_and(|c| c.0 == key);
                         if !fresh {
                             let map = analysis::flow_cost_map(
                                 &d.first,
@@ -39,19 +76,17 @@ impl ExplorerApp {
                                 y,
                                 self.flow_radius,
                             );
-                            let texture = ctx.load_texture(
-                                format!("costmap:{name}"),
-                                widgets::color_image(
-                                    &viz::colorize_disparity(&map, viz::Range::Auto),
-                                    4096,
-                                ),
-                                TextureOptions::NEAREST,
-                            );
-                            self.flow_costs
-                                .insert(name.clone(), FlowCost { key, map, texture });
+                            self.flow_costs.insert(name.clone(), (key, map));
                         }
-                        if let Some(c) = self.flow_costs.get(name) {
-                            maps.push((name.clone(), c.map.clone(), c.texture.clone()));
+                        if let Some((key, map)) = self.flow_costs.get(name) {
+                            // One texture slot per descriptor, re-made only when the map is.
+                            let texture = cx.textures.slot(
+                                &ctx,
+                                &format!("costmap:{name}"),
+                                &format!("{key:?}"),
+                                || viz::colorize_disparity(map, viz::Range::Auto),
+                            );
+                            maps.push((name.clone(), map.clone(), texture));
                         }
                     }
                 }
@@ -82,14 +117,14 @@ impl ExplorerApp {
         };
         ui.horizontal(|ui| {
             ui.vertical(|ui| {
-                let v = image_view(ui, &t1, size, w, &mut self.xform, "first image");
+                let v = image_view(ui, &t1, size, w, cx.xform, "first image");
                 if v.response.clicked() {
                     if let Some(p) = v
                         .response
                         .interact_pointer_pos()
                         .and_then(|p| v.pixel_at(p))
                     {
-                        self.pixel = Some(p);
+                        cx.commands.push(Command::SetPixel(p));
                     }
                 }
                 let hovered = v.hovered_pixel();
@@ -97,7 +132,7 @@ impl ExplorerApp {
                     self.hover = hovered;
                     ui.ctx().request_repaint();
                 }
-                if let (Some((x, y)), Some(_)) = (self.pixel, hovered) {
+                if let (Some((x, y)), Some(_)) = (cx.state.pixel(), hovered) {
                     v.mark(ui, x as f32, y as f32, Color32::from_gray(150));
                 }
                 if let Some((x, y)) = pixel {
@@ -105,7 +140,7 @@ impl ExplorerApp {
                 }
             });
             ui.vertical(|ui| {
-                let v = image_view(ui, &t2, size, w, &mut self.xform, "second image");
+                let v = image_view(ui, &t2, size, w, cx.xform, "second image");
                 if let (Some((x, y)), Some(g)) = (pixel, &gt) {
                     let (gx, gy) = match scene.task {
                         Task::Stereo => (x as f32 - g[0], y as f32),
@@ -138,7 +173,7 @@ impl ExplorerApp {
                 ui.label("no pixel selected");
             }
         }
-        if self.described.is_empty() {
+        if cx.state.described().is_empty() {
             ui.label("No descriptor computed yet: tick descriptors and press Compute.");
             return;
         }

@@ -1,11 +1,17 @@
 //! Descriptor curves: ROC and robustness of the ticked descriptors on GT triplets.
 
-use super::super::*;
+use egui::Ui;
 
-impl ExplorerApp {
-    pub(in crate::gui) fn curves_view(&mut self, ui: &mut Ui) {
-        let Some(curves) = self.curves.clone() else {
-            if self.curves_job.is_some() || self.want_curves {
+use super::{ViewCx, ViewUi};
+use crate::gui::theme::descriptor_colour;
+
+#[derive(Debug, Default)]
+pub(crate) struct CurvesView;
+
+impl ViewUi for CurvesView {
+    fn ui(&mut self, ui: &mut Ui, cx: &mut ViewCx<'_>) {
+        let Some(curves) = cx.state.curves() else {
+            if cx.state.curves_pending() {
                 ui.horizontal(|ui| {
                     ui.spinner();
                     ui.label("computing triplet curves…");
@@ -20,7 +26,7 @@ impl ExplorerApp {
                 ui.strong(h);
             }
             ui.end_row();
-            for (name, r) in &curves {
+            for (name, r) in curves {
                 ui.colored_label(descriptor_colour(name), name.as_str());
                 ui.label(format!("{:.2}", r.accuracy));
                 ui.label(format!("{:.4}", r.auc));
@@ -62,4 +68,32 @@ impl ExplorerApp {
             );
         });
     }
+}
+
+/// A titled line plot with one coloured series per descriptor.
+fn curve_plot(
+    ui: &mut Ui,
+    title: &str,
+    width: f32,
+    axes: (&str, &str),
+    series: &[(String, Vec<[f64; 2]>)],
+) {
+    use egui_plot::{Legend, Line, Plot, PlotPoints};
+    ui.vertical(|ui| {
+        ui.strong(title);
+        Plot::new(title)
+            .legend(Legend::default())
+            .width(width)
+            .height(300.0)
+            .x_axis_label(axes.0)
+            .y_axis_label(axes.1)
+            .show(ui, |p| {
+                for (name, pts) in series {
+                    p.line(
+                        Line::new(name.clone(), PlotPoints::from(pts.clone()))
+                            .color(descriptor_colour(name)),
+                    );
+                }
+            });
+    });
 }

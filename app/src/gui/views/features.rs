@@ -1,13 +1,18 @@
 //! Feature PCA: the leading principal components of each descriptor as RGB.
 
-use super::super::*;
+use egui::{RichText, Ui};
 
-impl ExplorerApp {
-    pub(in crate::gui) fn features_view(&mut self, ui: &mut Ui) {
-        let Some(scene) = self.scene.clone() else {
-            return;
-        };
-        if self.described.is_empty() {
+use super::{ViewCx, ViewUi};
+use crate::gui::theme::descriptor_colour;
+use crate::gui::widgets::image_view;
+
+#[derive(Debug, Default)]
+pub(crate) struct FeaturesView;
+
+impl ViewUi for FeaturesView {
+    fn ui(&mut self, ui: &mut Ui, cx: &mut ViewCx<'_>) {
+        let scene = cx.scene.clone();
+        if cx.state.described().is_empty() {
             ui.label("No descriptor computed yet: tick descriptors and press Compute.");
             return;
         }
@@ -15,31 +20,21 @@ impl ExplorerApp {
         let ctx = ui.ctx().clone();
         let w = (ui.available_width() / 2.0 - 8.0).max(64.0);
         let size = (scene.width(), scene.height());
-        for (name, d) in self.described.clone() {
+        for (name, d) in cx.state.described() {
             ui.label(
                 RichText::new(format!("{name} ({}-d)", d.first.dim()))
-                    .color(descriptor_colour(&name))
+                    .color(descriptor_colour(name))
                     .strong(),
             );
-            let t1 = self.texture(&ctx, &format!("pca:{name}:0"), || d.pca[0].clone());
-            let t2 = self.texture(&ctx, &format!("pca:{name}:1"), || d.pca[1].clone());
+            let t1 = cx
+                .textures
+                .get(&ctx, &format!("pca:{name}:0"), || d.pca[0].clone());
+            let t2 = cx
+                .textures
+                .get(&ctx, &format!("pca:{name}:1"), || d.pca[1].clone());
             ui.horizontal(|ui| {
-                image_view(
-                    ui,
-                    &t1,
-                    size,
-                    w,
-                    &mut self.xform,
-                    &format!("{name} PCA first"),
-                );
-                image_view(
-                    ui,
-                    &t2,
-                    size,
-                    w,
-                    &mut self.xform,
-                    &format!("{name} PCA second"),
-                );
+                image_view(ui, &t1, size, w, cx.xform, &format!("{name} PCA first"));
+                image_view(ui, &t2, size, w, cx.xform, &format!("{name} PCA second"));
             });
         }
     }

@@ -1,26 +1,42 @@
 //! The matcher grid (maps, error maps, metrics) and the fixed / broken difference of two results.
 
-use super::super::*;
+use std::collections::BTreeSet;
 
-impl ExplorerApp {
-    pub(in crate::gui) fn matchers_view(&mut self, ui: &mut Ui) {
-        let Some(scene) = self.scene.clone() else {
-            return;
-        };
-        if self.matched.is_empty() {
+use egui::{RichText, Ui};
+use sdc_engine::analysis;
+use sdc_engine::image::Image;
+use sdc_engine::metrics::ErrorMetrics;
+use sdc_engine::scene::{Scene, Task};
+
+use super::{ViewCx, ViewUi};
+use crate::compute::fmt_opt;
+use crate::gui::theme::descriptor_colour;
+use crate::gui::widgets::image_view;
+use crate::gui::MatchKey;
+
+/// The matcher view's own state: the two results compared, and their difference map.
+#[derive(Debug, Default)]
+pub(crate) struct MatchersView {
+    diff: (Option<MatchKey>, Option<MatchKey>),
+    diff_cache: Option<(MatchKey, MatchKey, Image<u8>, analysis::DifferenceCounts)>,
+}
+
+impl ViewUi for MatchersView {
+    fn ui(&mut self, ui: &mut Ui, cx: &mut ViewCx<'_>) {
+        let scene = cx.scene.clone();
+        let matched = cx.state.matched();
+        if matched.is_empty() {
             ui.label("No matcher run yet: tick descriptors and matchers and press Compute.");
             return;
         }
         let ctx = ui.ctx().clone();
-        let descs: Vec<String> = self
-            .matched
+        let descs: Vec<String> = matched
             .keys()
             .map(|k| k.0.clone())
             .collect::<BTreeSet<_>>()
             .into_iter()
             .collect();
-        let ms: Vec<String> = self
-            .matched
+        let ms: Vec<String> = matched
             .keys()
             .map(|k| k.1.clone())
             .collect::<BTreeSet<_>>()
@@ -47,17 +63,18 @@ impl ExplorerApp {
                     ui.colored_label(descriptor_colour(d), RichText::new(d).strong());
                     for m in &ms {
                         let key = (d.clone(), m.clone());
-                        match self.matched.get(&key).cloned() {
+                        match matched.get(&key).cloned() {
                             Some(r) => {
-                                let t = self
-                                    .texture(&ctx, &format!("disp:{d}:{m}"), || r.colour.clone());
+                                let t = cx
+                                    .textures
+                                    .get(&ctx, &format!("disp:{d}:{m}"), || r.colour.clone());
                                 ui.vertical(|ui| {
                                     let v = image_view(
                                         ui,
                                         &t,
                                         size,
                                         cell_w,
-                                        &mut self.xform,
+                                        cx.xform,
                                         &format!(
                                             "{d} {m} {}",
                                             if scene.task == Task::Flow {
@@ -82,8 +99,9 @@ impl ExplorerApp {
                                 });
                                 match &r.error {
                                     Some(e) => {
-                                        let t = self
-                                            .texture(&ctx, &format!("err:{d}:{m}"), || e.clone());
+                                        let t =
+                                            cx.textures
+                                                .get(&ctx, &format!("err:{d}:{m}"), || e.clone());
                                         // Top-aligned like the disparity cell beside it.
                                         ui.vertical(|ui| {
                                             image_view(
@@ -91,7 +109,7 @@ impl ExplorerApp {
                                                 &t,
                                                 size,
                                                 cell_w,
-                                                &mut self.xform,
+                                                cx.xform,
                                                 &format!("{d} {m} error"),
                                             );
                                         });
@@ -127,7 +145,7 @@ impl ExplorerApp {
                     ui.strong(h);
                 }
                 ui.end_row();
-                for ((d, m), r) in &self.matched {
+                for ((d, m), r) in matched {
                     let all = r.regions.all.as_ref();
                     ui.colored_label(descriptor_colour(d), d.as_str());
                     ui.label(m.as_str());
@@ -139,15 +157,18 @@ impl ExplorerApp {
                     ui.end_row();
                 }
             });
-        if scene.gt.is_some() && self.matched.len() >= 2 {
-            self.difference_view(ui, &scene);
+        if scene.gt.is_some() && matched.len() >= 2 {
+            self.difference_ui(ui, cx, &scene);
         }
     }
+}
 
-    pub(in crate::gui) fn difference_view(&mut self, ui: &mut Ui, scene: &Scene) {
+impl MatchersView {
+    fn difference_ui(&mut self, ui: &mut Ui, cx: &mut ViewCx<'_>, scene: &Scene) {
+        let matched = cx.state.matched();
         ui.separator();
         ui.strong("Difference: where B fixed (green) or broke (red) pixels of A");
-        let keys: Vec<MatchKey> = self.matched.keys().cloned().collect();
+        let keys: Vec<MatchKey> = matched.keys().cloned().collect();
         if self.diff.0.is_none() {
             self.diff.0 = keys.first().cloned();
         }
@@ -176,18 +197,14 @@ impl ExplorerApp {
         let (Some(a), Some(b)) = (self.diff.0.clone(), self.diff.1.clone()) else {
             return;
         };
-        let (Some(ra), Some(rb), Some(gt)) = (
-            self.matched.get(&a),
-            self.matched.get(&b),
-            scene.gt.as_ref(),
-        ) else {
+        let (Some(ra), Some(rb), Some(gt)) = (matched.get(&a), matched.get(&b), scene.gt.as_ref())
+        else {
             return;
         };
         let fresh = !matches!(&self.diff_cache, Some((ca, cb, _, _)) if *ca == a && *cb == b);
         if fresh {
             let (img, counts) =
                 analysis::difference_map(&ra.map, &rb.map, gt, scene.valid.as_ref(), 3.0);
-            self.textures.remove("diff");
             self.diff_cache = Some((a.clone(), b.clone(), img, counts));
         }
         let Some((_, _, img, counts)) = self.diff_cache.clone() else {
@@ -198,15 +215,28 @@ impl ExplorerApp {
             counts.fixed, counts.broken, counts.both_good, counts.both_bad
         ));
         let ctx = ui.ctx().clone();
-        let t = self.texture(&ctx, "diff", || img);
+        let version = format!("{}+{} {}+{}", a.0, a.1, b.0, b.1);
+        let t = cx.textures.slot(&ctx, "diff", &version, || img);
         let w = (ui.available_width() / 2.0).max(64.0);
         image_view(
             ui,
             &t,
             (scene.width(), scene.height()),
             w,
-            &mut self.xform,
+            cx.xform,
             "difference",
         );
+    }
+}
+
+fn metrics_line(m: Option<&ErrorMetrics>) -> String {
+    match m {
+        Some(m) => format!(
+            "bad3 {} % · EPE {} · density {:.1} %",
+            fmt_opt(Some(m.bad_all), 2),
+            fmt_opt(m.epe, 2),
+            m.density
+        ),
+        None => "no ground truth".into(),
     }
 }

@@ -1,0 +1,126 @@
+//! The controls: descriptors (with the weights of the learned ones), the matchers of the
+//! scene's task, Compute, the running jobs with their progress, what was computed.
+
+use std::collections::BTreeMap;
+
+use egui::{RichText, Ui};
+use sdc_engine::registry::DescriptorKind;
+use sdc_engine::scene::Task;
+
+use crate::gui::theme::descriptor_colour;
+use crate::gui::{matchers_for, Command, State, View};
+use crate::jobs::Progress;
+
+/// The controls' own UI state: the weights fields being edited (sent when they lose focus).
+#[derive(Debug, Default)]
+pub(crate) struct Controls {
+    weights_edit: BTreeMap<String, String>,
+}
+
+impl Controls {
+    pub(crate) fn controls_ui(&mut self, ui: &mut Ui, state: &State, commands: &mut Vec<Command>) {
+        ui.strong("Descriptors");
+        for d in DescriptorKind::ALL.map(DescriptorKind::name) {
+            let mut on = state.is_descriptor_selected(d);
+            let label = RichText::new(d).color(descriptor_colour(d));
+            if ui.checkbox(&mut on, label).changed() {
+                commands.push(Command::SetDescriptor(d.to_string(), on));
+            }
+            if DescriptorKind::is_learned_name(d) && on {
+                ui.horizontal(|ui| {
+                    ui.label("weights");
+                    let text = self
+                        .weights_edit
+                        .entry(d.to_string())
+                        .or_insert_with(|| state.weights_text(d).to_string());
+                    let r = ui.add(
+                        egui::TextEdit::singleline(text)
+                            .hint_text(if d == "tiny" { "shipped" } else { "untrained" })
+                            .desired_width(120.0),
+                    );
+                    if r.lost_focus() {
+                        commands.push(Command::SetWeights(d.to_string(), text.clone()));
+                    }
+                });
+            }
+        }
+        ui.separator();
+        ui.strong("Matchers to run");
+        let task = state.scene().map_or(Task::Stereo, |s| s.task);
+        for m in matchers_for(task) {
+            let mut on = state.is_matcher_selected(m);
+            if ui.checkbox(&mut on, m).changed() {
+                commands.push(Command::SetMatcher(m.to_string(), on));
+            }
+        }
+        if task == Task::Flow {
+            ui.label(RichText::new("each followed by edge-preserving interpolation").weak());
+        }
+        ui.separator();
+        ui.horizontal(|ui| {
+            let enabled = state.scene().is_some() && state.any_descriptor_selected();
+            if ui
+                .add_enabled(enabled, egui::Button::new("Compute"))
+                .clicked()
+            {
+                commands.push(Command::Compute);
+            }
+            if ui
+                .add_enabled(enabled, egui::Button::new("Compute curves"))
+                .clicked()
+            {
+                commands.push(Command::ComputeCurves);
+                commands.push(Command::ShowView(View::Curves));
+            }
+        });
+        ui.separator();
+        ui.strong("Jobs");
+        let jobs = state.jobs();
+        for j in &jobs {
+            match &j.cancel {
+                Some(cancel) => {
+                    if job_row_ui(ui, j.label, j.progress, j.started) {
+                        commands.push(cancel.clone());
+                    }
+                }
+                None => {
+                    ui.horizontal(|ui| {
+                        ui.spinner();
+                        ui.add(egui::Label::new(j.label).truncate())
+                            .on_hover_text(j.label);
+                    });
+                }
+            }
+        }
+        if jobs.is_empty() {
+            ui.label(RichText::new("idle").weak());
+        }
+        ui.separator();
+        ui.strong("Computed");
+        for (name, d) in state.described() {
+            ui.add(
+                egui::Label::new(format!("{name}: {}-d, {:.2} s", d.first.dim(), d.seconds))
+                    .truncate(),
+            )
+            .on_hover_text(d.weights.clone().unwrap_or_else(|| "hand-crafted".into()));
+        }
+    }
+}
+
+/// One job with a progress bar; returns true when Cancel was pressed.
+fn job_row_ui(ui: &mut Ui, label: &str, p: &Progress, started: std::time::Instant) -> bool {
+    let (f, stage) = p.get();
+    ui.add(egui::Label::new(label).truncate())
+        .on_hover_text(label);
+    let mut cancel = false;
+    ui.horizontal(|ui| {
+        ui.add(
+            egui::ProgressBar::new(f)
+                .desired_width(130.0)
+                .text(format!("{stage} {:.0} s", started.elapsed().as_secs_f32()))
+                .animate(true),
+        );
+        cancel = ui.small_button("Cancel").clicked();
+    });
+    cancel
+}
