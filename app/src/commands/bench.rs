@@ -361,7 +361,7 @@ pub fn train_step(args: &BenchTrainArgs) -> Result<()> {
         },
     );
     let patches = scene_patches(&scene, &net, &triplets);
-    let mut config = TrainConfig::new(net.clone(), 1000);
+    let mut config = TrainConfig::for_steps(net.clone(), 1000);
     config.batch = args.batch;
     let (backend, precision, kernel, mut step): (&str, &str, &str, Box<dyn FnMut() -> f32>) =
         match args.backend.as_str() {

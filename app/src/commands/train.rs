@@ -277,7 +277,7 @@ pub fn run(args: &TrainArgs) -> Result<()> {
         .iter()
         .map(|s| family_of(&s.name).to_string())
         .collect();
-    let mut train_cfg = TrainConfig::new(net.clone(), args.steps);
+    let mut train_cfg = TrainConfig::for_steps(net.clone(), args.steps);
     train_cfg.batch = args.batch;
     train_cfg.learning_rate = args.lr;
     train_cfg.seed = args.seed;

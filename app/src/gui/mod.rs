@@ -2,7 +2,7 @@
 //! jobs owned by the [`State`] (no egui in it); the UI only polls results, so no frame waits on
 //! compute. Panels and views read the state and return [`Command`]s, run after the frame is
 //! drawn. The same [`ExplorerApp`] is rendered offscreen by `--headless` (see
-//! [`crate::headless`]).
+//! `headless.rs`, which depends on this module, not the other way).
 
 mod panels;
 mod state;

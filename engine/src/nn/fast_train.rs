@@ -219,13 +219,11 @@ pub struct FastTrainer {
     moment2: Grads,
     pub step: usize,
     tier: Tier,
+    /// Adam's β1, β2, ε (from `config.optimizer`).
+    adam: (f32, f32, f32),
 }
 
 const OPTIM_MAGIC: &[u8; 8] = b"SDCADAM1";
-
-const BETA1: f32 = 0.9;
-const BETA2: f32 = 0.999;
-const EPSILON: f32 = 1e-5;
 
 fn zeros_like(p: &Grads) -> Grads {
     p.iter()
@@ -249,6 +247,7 @@ impl FastTrainer {
     ) -> Result<Self, NnError> {
         config.net.validate().map_err(NnError::InvalidConfig)?;
         let tier = precision.tier().map_err(NnError::InvalidConfig)?;
+        let adam = config.adam_parameters().map_err(NnError::InvalidConfig)?;
         let geo = geometry(&config.net);
         let params: Grads = net
             .blocks
@@ -270,6 +269,7 @@ impl FastTrainer {
             geo,
             step: 0,
             tier,
+            adam,
             config,
         })
     }
@@ -392,13 +392,14 @@ impl FastTrainer {
         let lr = self.config.learning_rate_at(self.step) as f32;
         self.step += 1;
         let t = self.step as i32;
-        let bc2 = (1.0 - BETA2.powi(t)).sqrt();
-        let factor = bc2 / (1.0 - BETA1.powi(t));
+        let (beta1, beta2, epsilon) = self.adam;
+        let bc2 = (1.0 - beta2.powi(t)).sqrt();
+        let factor = bc2 / (1.0 - beta1.powi(t));
         let update = |p: &mut [f32], g: &[f32], m1: &mut [f32], m2: &mut [f32]| {
             for (((p, &g), m1), m2) in p.iter_mut().zip(g).zip(m1.iter_mut()).zip(m2.iter_mut()) {
-                *m1 = BETA1 * *m1 + (1.0 - BETA1) * g;
-                *m2 = BETA2 * *m2 + (1.0 - BETA2) * g * g;
-                *p -= lr * *m1 * factor / (m2.sqrt() + EPSILON * bc2);
+                *m1 = beta1 * *m1 + (1.0 - beta1) * g;
+                *m2 = beta2 * *m2 + (1.0 - beta2) * g * g;
+                *p -= lr * *m1 * factor / (m2.sqrt() + epsilon * bc2);
             }
         };
         for (((pb, gb), m1b), m2b) in self
@@ -990,7 +991,7 @@ mod tests {
         // Work-stealing reductions sum in a schedule-dependent order; the trainer's must not,
         // or a resumed run would drift from an uninterrupted one.
         let config = net();
-        let mut tc = TrainConfig::new(config.clone(), 100);
+        let mut tc = TrainConfig::for_steps(config.clone(), 100);
         tc.batch = 13;
         let device = crate::nn::default_device();
         let data = batch(&config, 13);
@@ -1018,7 +1019,7 @@ mod tests {
     #[test]
     fn gradients_match_burn_autodiff() -> Result<(), NnError> {
         let config = net();
-        let mut tc = TrainConfig::new(config.clone(), 100);
+        let mut tc = TrainConfig::for_steps(config.clone(), 100);
         tc.batch = 5;
         let device = crate::nn::default_device();
         let burn_net = config.init_seeded(&device, 11);
@@ -1065,7 +1066,7 @@ mod tests {
     fn tiny_trains_like_burn_over_200_steps() -> Result<(), NnError> {
         // Same seed, same data: both lower the loss and end close to each other.
         let config = SdcNetConfig::tiny();
-        let mut tc = TrainConfig::new(config.clone(), 200);
+        let mut tc = TrainConfig::for_steps(config.clone(), 200);
         tc.batch = 8;
         tc.seed = 5;
         // Positives: the reference with noise; negatives: half the reference, half another

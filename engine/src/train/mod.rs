@@ -25,57 +25,101 @@ pub use data::{cut_patch, scene_patches, PatchTriplet};
 pub use run::{RunConfig, RunState, RunTrainer, TrainingRun, FAST_OPTIMIZER};
 pub use step::Trainer;
 
+use burn::optim::AdamConfig;
+
 use crate::nn::SdcNetConfig;
 
-/// Parameters of a [`Trainer`].
-#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+/// Parameters of a [`Trainer`] (and of the fast trainer): a burn `Config`, so every setting,
+/// the optimizer's included, is written to a run's `train_config.json`.
+#[derive(burn::config::Config, Debug)]
 pub struct TrainConfig {
     pub net: SdcNetConfig,
+    /// Multiply the learning rate by `decay` every `decay_every` steps, continuously
+    /// (`lr * decay^(step / decay_every)`). Paper: 0.7 every 100 k of 1 M steps.
+    pub decay_every: f64,
     /// Triplets per step. Default 32 (the paper's batch).
+    #[config(default = 32)]
     pub batch: usize,
     /// Initial learning rate. Default 0.001 (the paper's 0.01 diverges in short runs; see the
     /// module docs).
+    #[config(default = 0.001)]
     pub learning_rate: f64,
-    /// Multiply the learning rate by `decay` every `decay_every` steps, continuously
-    /// (`lr * decay^(step / decay_every)`). Paper: 0.7 every 100 k of 1 M steps.
+    /// Default 0.7 (the paper's).
+    #[config(default = 0.7)]
     pub decay: f64,
-    pub decay_every: f64,
     /// Hinge threshold tau. Default 0.3.
+    #[config(default = 0.3)]
     pub tau: f32,
     /// Hinge margin m. Default 1.0 (Bailer et al.).
+    #[config(default = 1.0)]
     pub margin: f32,
+    #[config(default = 0)]
     pub seed: u64,
+    /// Adam (burn's; β 0.9 / 0.999, ε 1e-5 by default). The fast trainer implements the same
+    /// rule with these β and ε, without weight decay, gradient clipping or AMSGrad.
+    #[config(default = "AdamConfig::new()")]
+    pub optimizer: AdamConfig,
 }
 
 impl TrainConfig {
     /// Defaults for `net`, with the decay period scaled to `steps` (the paper's 100 k of 1 M).
-    pub fn new(net: SdcNetConfig, steps: usize) -> Self {
-        Self {
-            net,
-            batch: 32,
-            learning_rate: 0.001,
-            decay: 0.7,
-            decay_every: (steps as f64 / 10.0).max(1.0),
-            tau: 0.3,
-            margin: 1.0,
-            seed: 0,
-        }
+    pub fn for_steps(net: SdcNetConfig, steps: usize) -> Self {
+        Self::new(net, (steps as f64 / 10.0).max(1.0))
     }
 
     /// Learning rate at `step`.
     pub fn learning_rate_at(&self, step: usize) -> f64 {
         self.learning_rate * self.decay.powf(step as f64 / self.decay_every)
     }
+
+    /// Adam's β1, β2 and ε, read from [`Self::optimizer`] (burn keeps them private to its
+    /// config: its serialised form is the way to read them). Errors name an option the fast
+    /// trainer does not implement.
+    pub fn adam_parameters(&self) -> Result<(f32, f32, f32), String> {
+        let v = serde_json::to_value(&self.optimizer).map_err(|e| e.to_string())?;
+        let num = |k: &str| {
+            v.get(k)
+                .and_then(serde_json::Value::as_f64)
+                .map(|x| x as f32)
+                .ok_or_else(|| format!("Adam config without `{k}`"))
+        };
+        for k in ["weight_decay", "grad_clipping"] {
+            if v.get(k).is_some_and(|x| !x.is_null()) {
+                return Err(format!("the fast trainer has no Adam `{k}`"));
+            }
+        }
+        if v.get("amsgrad").and_then(serde_json::Value::as_bool) == Some(true) {
+            return Err("the fast trainer has no AMSGrad".into());
+        }
+        Ok((num("beta_1")?, num("beta_2")?, num("epsilon")?))
+    }
 }
+
 #[cfg(test)]
 mod tests {
     use super::*;
 
     #[test]
     fn learning_rate_decays_continuously() {
-        let c = TrainConfig::new(SdcNetConfig::tiny(), 1000);
+        let c = TrainConfig::for_steps(SdcNetConfig::tiny(), 1000);
         assert_eq!(c.learning_rate_at(0), 0.001);
         assert!((c.learning_rate_at(100) - 0.0007).abs() < 1e-12);
         assert!(c.learning_rate_at(50) < 0.001 && c.learning_rate_at(50) > 0.0007);
+    }
+
+    #[test]
+    fn the_optimizer_settings_are_part_of_the_config() {
+        let c = TrainConfig::for_steps(SdcNetConfig::tiny(), 1000);
+        assert_eq!(c.adam_parameters(), Ok((0.9, 0.999, 1e-5)));
+        let json = serde_json::to_value(&c).expect("serialises");
+        assert_eq!(json["optimizer"]["beta_2"], serde_json::json!(0.999f32));
+        assert_eq!(json["batch"], 32);
+        let back: TrainConfig = serde_json::from_value(json).expect("reads back");
+        assert_eq!(back.decay_every, 100.0);
+        let mut other = c.clone();
+        other.optimizer = AdamConfig::new().with_beta_1(0.8).with_epsilon(1e-8);
+        assert_eq!(other.adam_parameters(), Ok((0.8, 0.999, 1e-8)));
+        other.optimizer = AdamConfig::new().with_amsgrad(true);
+        assert!(other.adam_parameters().is_err());
     }
 }

@@ -2,7 +2,6 @@
 //! scenes, checkpoints that resume exactly.
 
 use burn::module::Module;
-use burn::optim::AdamConfig;
 use burn::tensor::Device;
 
 use super::{cut_patch, scene_patches, PatchTriplet, TrainConfig, Trainer};
@@ -14,7 +13,7 @@ use crate::scene::Scene;
 use crate::triplets::Triplet;
 
 /// Where training pairs come from and how the run is scheduled.
-#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+#[derive(Debug, Clone, serde::Serialize, serde::Deserialize)]
 pub struct RunConfig {
     pub train: TrainConfig,
     pub steps: usize,
@@ -501,7 +500,7 @@ impl TrainingRun {
                     })?;
                 let net = trainer.net.clone().load_record(record);
                 let optim_path = dir.join("optimizer.bpk");
-                let optim = std::mem::replace(&mut trainer.optim, AdamConfig::new().init());
+                let optim = std::mem::replace(&mut trainer.optim, trainer.config.optimizer.init());
                 trainer.optim = optim.load(&optim_path).map_err(|e| NnError::Weights {
                     path: optim_path.clone(),
                     message: e.to_string(),

@@ -2,7 +2,7 @@
 //! [`crate::nn::fast_train::FastTrainer`]).
 
 use burn::module::Module;
-use burn::optim::{AdamConfig, GradientsParams, ModuleOptimizer};
+use burn::optim::{GradientsParams, ModuleOptimizer};
 use burn::tensor::{Device, Tensor, TensorData};
 
 use super::{PatchTriplet, TrainConfig};
@@ -40,7 +40,7 @@ impl Trainer {
         let device = device.clone().autodiff();
         let net = config.net.init_seeded(&device, config.seed);
         Ok(Self {
-            optim: AdamConfig::new().init(),
+            optim: config.optimizer.init(),
             net,
             step: 0,
             device,
@@ -149,7 +149,7 @@ mod tests {
             },
         );
         let patches = scene_patches(&s, &net, &triplets);
-        let mut cfg = TrainConfig::new(net, 60);
+        let mut cfg = TrainConfig::for_steps(net, 60);
         cfg.batch = 64;
         cfg.learning_rate = 0.01;
         let mut t = Trainer::new(cfg, &crate::nn::default_device())?;

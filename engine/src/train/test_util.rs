@@ -45,7 +45,7 @@ pub fn small_net() -> SdcNetConfig {
 }
 
 pub fn run_config() -> RunConfig {
-    let mut train = TrainConfig::new(small_net(), 8);
+    let mut train = TrainConfig::for_steps(small_net(), 8);
     train.batch = 8;
     RunConfig {
         train,
