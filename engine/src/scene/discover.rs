@@ -3,8 +3,7 @@
 
 use std::path::{Path, PathBuf};
 
-use super::layouts::Detected;
-use super::{Scene, SceneError, Task};
+use super::{Layout, Scene, SceneError, Task};
 use crate::io::Limits;
 
 /// One pair found under a data folder.
@@ -45,7 +44,7 @@ impl FoundScene {
 /// known layout, sorted.
 pub fn discover(root: &Path) -> Vec<PathBuf> {
     fn walk(d: &Path, depth: usize, out: &mut Vec<PathBuf>) {
-        if Detected::detect(d).is_some() {
+        if Layout::detect(d).is_some() {
             out.push(d.to_path_buf());
             return;
         }
@@ -75,7 +74,7 @@ pub fn discover(root: &Path) -> Vec<PathBuf> {
 pub fn discover_scenes(root: &Path) -> Vec<FoundScene> {
     let mut out = Vec::new();
     for dir in discover(root) {
-        let Some(layout) = Detected::detect(&dir) else {
+        let Some(layout) = Layout::detect(&dir) else {
             continue;
         };
         let rel = dir.strip_prefix(root).unwrap_or(&dir);
@@ -86,7 +85,7 @@ pub fn discover_scenes(root: &Path) -> Vec<FoundScene> {
         } else {
             rel.to_string_lossy().replace('\\', "/")
         };
-        let tasks: Vec<Option<Task>> = if layout == Detected::SceneToml {
+        let tasks: Vec<Option<Task>> = if layout == Layout::SceneToml {
             vec![None]
         } else {
             layout.tasks(&dir).into_iter().map(Some).collect()

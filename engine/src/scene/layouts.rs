@@ -385,54 +385,39 @@ fn middlebury_flow(dir: &Path, limits: &Limits) -> Result<Scene, SceneError> {
     Ok(s)
 }
 
-/// The layouts [`Detected::detect`] names in its error.
+/// The layouts [`Layout::detect`] names in its error.
 pub(super) const KNOWN_LAYOUTS: &str = "Middlebury 2001/2003/2005/2014, ETH3D, KITTI 2012/2015, \
      Sintel, FlyingChairs, FlyingThings3D, Middlebury flow";
 
-/// The layouts a folder can have, by the files that mark them.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub(super) enum Detected {
-    SceneToml,
-    Middlebury2001,
-    Tsukuba,
-    Middlebury2003,
-    Middlebury2005,
-    Middlebury2014,
-    Kitti,
-    Sintel,
-    FlyingChairs,
-    FlyingThings3D,
-    MiddleburyFlow,
-}
-
-impl Detected {
+impl Layout {
     /// The one layout detector, used by [`Scene::from_dir`] and by discovery alike (they used
     /// to differ: discovery alone required Sintel's `flow/`).
-    pub(super) fn detect(d: &Path) -> Option<Detected> {
+    pub(super) fn detect(d: &Path) -> Option<Layout> {
         let has = |f: &str| d.join(f).is_file();
         let has_dir = |f: &str| d.join(f).is_dir();
         Some(if has("scene.toml") {
-            Detected::SceneToml
-        } else if has("im2.ppm") && has("im6.ppm") {
-            Detected::Middlebury2001
-        } else if has("scene1.row3.col3.ppm") && has("scene1.row3.col4.ppm") {
-            Detected::Tsukuba
+            Layout::SceneToml
+        } else if has("im2.ppm") && has("im6.ppm")
+            || has("scene1.row3.col3.ppm") && has("scene1.row3.col4.ppm")
+        {
+            // (tsukuba has its own file names)
+            Layout::Middlebury2001
         } else if has("im2.png") && has("im6.png") {
-            Detected::Middlebury2003
+            Layout::Middlebury2003
         } else if has("view1.png") && has("view5.png") {
-            Detected::Middlebury2005
+            Layout::Middlebury2005
         } else if has("im0.png") && has("im1.png") {
-            Detected::Middlebury2014
+            Layout::Middlebury2014
         } else if has_dir("image_0") || has_dir("image_2") {
-            Detected::Kitti
+            Layout::Kitti
         } else if has_dir("clean") || has_dir("final") {
-            Detected::Sintel
+            Layout::Sintel
         } else if has_dir("RGB_cleanpass/left") || has_dir("RGB_finalpass/left") {
-            Detected::FlyingThings3D
+            Layout::FlyingThings3D
         } else if has("frame10.png") && has("frame11.png") {
-            Detected::MiddleburyFlow
+            Layout::MiddleburyFlow
         } else if single_file(d, "-img0.ppm").is_ok() {
-            Detected::FlyingChairs
+            Layout::FlyingChairs
         } else {
             return None;
         })
@@ -444,7 +429,7 @@ impl Detected {
     /// KITTI 2012's `000008`). Not meaningful for a scene TOML (it declares its own).
     pub(super) fn tasks(self, dir: &Path) -> Vec<Task> {
         match self {
-            Detected::Kitti => {
+            Layout::Kitti => {
                 let any = |names: &[&str]| {
                     names.iter().any(|n| {
                         std::fs::read_dir(dir.join(n)).is_ok_and(|mut e| e.next().is_some())
@@ -466,27 +451,31 @@ impl Detected {
                 }
                 tasks
             }
-            Detected::Sintel | Detected::FlyingChairs | Detected::MiddleburyFlow => {
+            Layout::Sintel | Layout::FlyingChairs | Layout::MiddleburyFlow => {
                 vec![Task::Flow]
             }
             _ => vec![Task::Stereo],
         }
     }
 
-    /// Loads the folder's `task` pair (one of [`Detected::tasks`]).
+    /// Loads the folder's `task` pair (one of [`Layout::tasks`]).
     pub(super) fn load(self, dir: &Path, task: Task, limits: &Limits) -> Result<Scene, SceneError> {
         match self {
-            Detected::SceneToml => Scene::from_toml(&dir.join("scene.toml"), limits),
-            Detected::Middlebury2001 => middlebury_2001(dir, limits),
-            Detected::Tsukuba => tsukuba(dir, limits),
-            Detected::Middlebury2003 => middlebury_2003(dir, limits),
-            Detected::Middlebury2005 => middlebury_2005(dir, limits),
-            Detected::Middlebury2014 => middlebury_2014(dir, limits),
-            Detected::Kitti => kitti(dir, task, limits),
-            Detected::Sintel => sintel(dir, limits),
-            Detected::FlyingChairs => flying_chairs(dir, limits),
-            Detected::FlyingThings3D => flying_things(dir, limits),
-            Detected::MiddleburyFlow => middlebury_flow(dir, limits),
+            Layout::SceneToml => Scene::from_toml(&dir.join("scene.toml"), limits),
+            Layout::Middlebury2001 if dir.join("im2.ppm").is_file() => middlebury_2001(dir, limits),
+            Layout::Middlebury2001 => tsukuba(dir, limits),
+            Layout::Explicit => Err(SceneError::Layout {
+                dir: dir.to_path_buf(),
+                message: "explicit scenes are not loaded from a folder".into(),
+            }),
+            Layout::Middlebury2003 => middlebury_2003(dir, limits),
+            Layout::Middlebury2005 => middlebury_2005(dir, limits),
+            Layout::Middlebury2014 => middlebury_2014(dir, limits),
+            Layout::Kitti => kitti(dir, task, limits),
+            Layout::Sintel => sintel(dir, limits),
+            Layout::FlyingChairs => flying_chairs(dir, limits),
+            Layout::FlyingThings3D => flying_things(dir, limits),
+            Layout::MiddleburyFlow => middlebury_flow(dir, limits),
         }
     }
 }

@@ -322,7 +322,7 @@ impl Scene {
                 });
             }
         }
-        let Some(found) = layouts::Detected::detect(dir) else {
+        let Some(found) = Layout::detect(dir) else {
             return Err(SceneError::Layout {
                 dir: dir.to_path_buf(),
                 message: format!(
@@ -331,7 +331,7 @@ impl Scene {
                 ),
             });
         };
-        if found == layouts::Detected::SceneToml {
+        if found == Layout::SceneToml {
             let s = Scene::from_toml(&toml, limits)?;
             if let Some(t) = task.filter(|&t| t != s.task) {
                 return Err(SceneError::Layout {
