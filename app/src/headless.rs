@@ -56,6 +56,26 @@ fn engine_png(img: &Image<u8>) -> Result<Vec<u8>> {
     Ok(out.into_inner())
 }
 
+/// Steps frames until the app has nothing running (then a few more, so the layout settles);
+/// false when `timeout` passed first. The one such loop: the GUI tests use it too.
+pub fn step_until_idle(harness: &mut Harness<'_, ExplorerApp>, timeout: Duration) -> bool {
+    let t0 = Instant::now();
+    loop {
+        harness.step();
+        if !harness.state().busy() {
+            break;
+        }
+        if t0.elapsed() > timeout {
+            return false;
+        }
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    for _ in 0..3 {
+        harness.step();
+    }
+    true
+}
+
 /// Runs the app offscreen and writes everything into `config.out`.
 /// The offscreen renderer's window-system libraries print `XDG_RUNTIME_DIR is invalid or not
 /// set` on every run without a session (CI, ssh): give them a private one (mode 0700, as the
@@ -113,19 +133,11 @@ pub fn run(config: &HeadlessConfig) -> Result<HeadlessOutput> {
         .with_size(egui::Vec2::new(config.size.0, config.size.1))
         .wgpu()
         .build_eframe(|cc| ExplorerApp::new(cc, app_config));
-    let t0 = Instant::now();
-    loop {
-        harness.step();
-        if !harness.state().busy() {
-            break;
-        }
-        if t0.elapsed() > config.timeout {
-            bail!(
-                "the computations did not finish within {} s",
-                config.timeout.as_secs()
-            );
-        }
-        std::thread::sleep(Duration::from_millis(20));
+    if !step_until_idle(&mut harness, config.timeout) {
+        bail!(
+            "the computations did not finish within {} s",
+            config.timeout.as_secs()
+        );
     }
     let app = harness.state();
     if app.scene().is_none() {

@@ -2,7 +2,7 @@
 //! lavapipe where there is no GPU): load the sample scene, compute a descriptor, click a pixel,
 //! open the side-by-side view; snapshots of the main views with a tolerance.
 
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
 use egui_kittest::kittest::Queryable;
 use egui_kittest::{Harness, SnapshotOptions};
@@ -17,21 +17,10 @@ fn harness(config: AppConfig) -> Harness<'static, ExplorerApp> {
 
 /// Steps frames until the app has nothing running.
 fn settle(h: &mut Harness<'static, ExplorerApp>) {
-    let t0 = Instant::now();
-    loop {
-        h.step();
-        if !h.state().busy() {
-            break;
-        }
-        assert!(
-            t0.elapsed() < Duration::from_secs(300),
-            "jobs did not finish"
-        );
-        std::thread::sleep(Duration::from_millis(10));
-    }
-    for _ in 0..3 {
-        h.step();
-    }
+    assert!(
+        sdc_app::headless::step_until_idle(h, Duration::from_secs(300)),
+        "jobs did not finish"
+    );
 }
 
 fn snapshot_options() -> SnapshotOptions {

@@ -68,7 +68,7 @@ pub fn to_u8(img: &Image<f32>) -> Image<u8> {
     img.map(|v| (v.clamp(0.0, 1.0) * 255.0).round() as u8)
 }
 
-/// What an [`image_view`] reports back.
+/// What an [`image_view_ui`] reports back.
 #[derive(Debug)]
 pub struct ImageView {
     pub response: Response,
@@ -124,7 +124,7 @@ impl ImageView {
 /// Shows `tex` (an image of `size` pixels) at `width` points wide; scroll zooms around the
 /// pointer, drag pans, double-click resets — all through the shared `xform`. `label` names the
 /// view for accessibility (and UI tests).
-pub fn image_view(
+pub fn image_view_ui(
     ui: &mut Ui,
     tex: &TextureHandle,
     size: (usize, usize),

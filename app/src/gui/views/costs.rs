@@ -13,7 +13,7 @@ use sdc_engine::viz;
 use super::{ViewCx, ViewUi};
 use crate::compute;
 use crate::gui::theme::descriptor_colour;
-use crate::gui::widgets::{image_view, ViewXform};
+use crate::gui::widgets::{image_view_ui, ViewXform};
 use crate::gui::Command;
 
 /// What a flow cost map was computed for: pixel, search radius, the feature maps' address.
@@ -117,7 +117,7 @@ impl ViewUi for CostsView {
         };
         ui.horizontal(|ui| {
             ui.vertical(|ui| {
-                let v = image_view(ui, &t1, size, w, cx.xform, "first image");
+                let v = image_view_ui(ui, &t1, size, w, cx.xform, "first image");
                 if v.response.clicked() {
                     if let Some(p) = v
                         .response
@@ -140,7 +140,7 @@ impl ViewUi for CostsView {
                 }
             });
             ui.vertical(|ui| {
-                let v = image_view(ui, &t2, size, w, cx.xform, "second image");
+                let v = image_view_ui(ui, &t2, size, w, cx.xform, "second image");
                 if let (Some((x, y)), Some(g)) = (pixel, &gt) {
                     let (gx, gy) = match scene.task {
                         Task::Stereo => (x as f32 - g[0], y as f32),
@@ -228,7 +228,7 @@ impl ViewUi for CostsView {
                         ui.vertical(|ui| {
                             ui.colored_label(descriptor_colour(name), name.as_str());
                             let mut x = ViewXform::default();
-                            let v = image_view(
+                            let v = image_view_ui(
                                 ui,
                                 tex,
                                 (m.width(), m.height()),

@@ -52,14 +52,14 @@ impl ViewUi for CurvesView {
             })
             .collect();
         ui.horizontal(|ui| {
-            curve_plot(
+            curve_plot_ui(
                 ui,
                 "ROC",
                 w,
                 ("false positive rate", "true positive rate"),
                 &roc,
             );
-            curve_plot(
+            curve_plot_ui(
                 ui,
                 "Robustness (candidates at distance r beaten by the match)",
                 w,
@@ -71,7 +71,7 @@ impl ViewUi for CurvesView {
 }
 
 /// A titled line plot with one coloured series per descriptor.
-fn curve_plot(
+fn curve_plot_ui(
     ui: &mut Ui,
     title: &str,
     width: f32,

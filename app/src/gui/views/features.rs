@@ -4,7 +4,7 @@ use egui::{RichText, Ui};
 
 use super::{ViewCx, ViewUi};
 use crate::gui::theme::descriptor_colour;
-use crate::gui::widgets::image_view;
+use crate::gui::widgets::image_view_ui;
 
 #[derive(Debug, Default)]
 pub(crate) struct FeaturesView;
@@ -33,8 +33,8 @@ impl ViewUi for FeaturesView {
                 .textures
                 .get(&ctx, &format!("pca:{name}:1"), || d.pca[1].clone());
             ui.horizontal(|ui| {
-                image_view(ui, &t1, size, w, cx.xform, &format!("{name} PCA first"));
-                image_view(ui, &t2, size, w, cx.xform, &format!("{name} PCA second"));
+                image_view_ui(ui, &t1, size, w, cx.xform, &format!("{name} PCA first"));
+                image_view_ui(ui, &t2, size, w, cx.xform, &format!("{name} PCA second"));
             });
         }
     }

@@ -5,7 +5,7 @@ use sdc_engine::scene::Task;
 
 use super::{ViewCx, ViewUi};
 use crate::compute;
-use crate::gui::widgets::image_view;
+use crate::gui::widgets::image_view_ui;
 
 #[derive(Debug, Default)]
 pub(crate) struct ImagesView;
@@ -24,17 +24,17 @@ impl ViewUi for ImagesView {
         ui.horizontal(|ui| {
             ui.vertical(|ui| {
                 ui.label(a);
-                image_view(ui, &t1, size, w, cx.xform, "first image");
+                image_view_ui(ui, &t1, size, w, cx.xform, "first image");
             });
             ui.vertical(|ui| {
                 ui.label(b);
-                image_view(ui, &t2, size, w, cx.xform, "second image");
+                image_view_ui(ui, &t2, size, w, cx.xform, "second image");
             });
         });
         if let Some(gt_colour) = compute::colorize_ground_truth(&scene) {
             let tex = cx.textures.get(&ctx, "img:gt", || gt_colour);
             ui.label("ground truth");
-            image_view(ui, &tex, size, w, cx.xform, "ground truth");
+            image_view_ui(ui, &tex, size, w, cx.xform, "ground truth");
         }
         ui.label(
             RichText::new("scroll: zoom · drag: pan · double-click: reset (all views follow)")

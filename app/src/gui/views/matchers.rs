@@ -11,7 +11,7 @@ use sdc_engine::scene::{Scene, Task};
 use super::{ViewCx, ViewUi};
 use crate::compute::fmt_opt;
 use crate::gui::theme::descriptor_colour;
-use crate::gui::widgets::image_view;
+use crate::gui::widgets::image_view_ui;
 use crate::gui::MatchKey;
 
 /// The matcher view's own state: the two results compared, and their difference map.
@@ -69,7 +69,7 @@ impl ViewUi for MatchersView {
                                     .textures
                                     .get(&ctx, &format!("disp:{d}:{m}"), || r.colour.clone());
                                 ui.vertical(|ui| {
-                                    let v = image_view(
+                                    let v = image_view_ui(
                                         ui,
                                         &t,
                                         size,
@@ -104,7 +104,7 @@ impl ViewUi for MatchersView {
                                                 .get(&ctx, &format!("err:{d}:{m}"), || e.clone());
                                         // Top-aligned like the disparity cell beside it.
                                         ui.vertical(|ui| {
-                                            image_view(
+                                            image_view_ui(
                                                 ui,
                                                 &t,
                                                 size,
@@ -218,7 +218,7 @@ impl MatchersView {
         let version = format!("{}+{} {}+{}", a.0, a.1, b.0, b.1);
         let t = cx.textures.slot(&ctx, "diff", &version, || img);
         let w = (ui.available_width() / 2.0).max(64.0);
-        image_view(
+        image_view_ui(
             ui,
             &t,
             (scene.width(), scene.height()),
