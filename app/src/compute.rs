@@ -24,8 +24,10 @@ use crate::jobs::Progress;
 pub enum SceneSource {
     /// The embedded sample (Middlebury 2003 cones).
     Sample,
-    /// A folder with a known layout, or a scene `.toml`.
+    /// A folder with a known layout (its default task), or a scene `.toml`.
     Dir(PathBuf),
+    /// The `task` pair of a folder holding several (a KITTI scene with disparity and flow).
+    Folder { dir: PathBuf, task: Task },
     /// Explicit files.
     Files {
         first: PathBuf,
@@ -38,6 +40,14 @@ pub enum SceneSource {
 }
 
 impl SceneSource {
+    /// The scene folder, for a folder source.
+    pub fn folder(&self) -> Option<&std::path::Path> {
+        match self {
+            SceneSource::Dir(p) | SceneSource::Folder { dir: p, .. } => Some(p),
+            _ => None,
+        }
+    }
+
     /// File and folder names only (job labels in the side panel).
     pub fn short_label(&self) -> String {
         let name = |p: &std::path::Path| {
@@ -49,6 +59,7 @@ impl SceneSource {
         match self {
             SceneSource::Sample => crate::sample::SAMPLE_NAME.to_string(),
             SceneSource::Dir(p) => name(p),
+            SceneSource::Folder { dir, task } => format!("{} ({task})", name(dir)),
             SceneSource::Files { first, second, .. } => {
                 format!("{} + {}", name(first), name(second))
             }
@@ -60,6 +71,7 @@ impl SceneSource {
         match self {
             SceneSource::Sample => crate::sample::SAMPLE_NAME.to_string(),
             SceneSource::Dir(p) => p.display().to_string(),
+            SceneSource::Folder { dir, task } => format!("{} ({task})", dir.display()),
             SceneSource::Files { first, second, .. } => {
                 format!("{} + {}", first.display(), second.display())
             }
@@ -74,6 +86,7 @@ pub fn load(source: &SceneSource) -> Result<Scene, String> {
         SceneSource::Sample => crate::sample::sample_scene(),
         SceneSource::Dir(p) if p.is_file() => Scene::from_toml(p, &limits),
         SceneSource::Dir(p) => Scene::from_dir(p, &limits),
+        SceneSource::Folder { dir, task } => Scene::from_dir_task(dir, Some(*task), &limits),
         SceneSource::Files {
             first,
             second,

@@ -279,3 +279,34 @@ fn the_views_get_most_of_the_width_idle_and_while_computing() {
         }
     }
 }
+
+#[test]
+fn a_folder_with_stereo_and_flow_switches_between_them() {
+    let Some(data) = sdc_tests::shared_data("a_folder_with_stereo_and_flow_switches_between_them")
+    else {
+        return;
+    };
+    let mut h = harness(AppConfig {
+        source: sdc_app::compute::SceneSource::Dir(data.join("kitti2015/000002")),
+        ..AppConfig::default()
+    });
+    settle(&mut h);
+    assert!(h.state().errors().is_empty(), "{:?}", h.state().errors());
+    assert_eq!(
+        h.state().scene().expect("loads").task,
+        sdc_engine::scene::Task::Stereo,
+        "stereo first"
+    );
+    h.get_by_label("flow").click();
+    settle(&mut h);
+    let s = h.state().scene().expect("the flow pair loads");
+    assert_eq!(s.task, sdc_engine::scene::Task::Flow);
+    assert!(s.gt.as_ref().is_some_and(|g| g.channels() == 2), "flow GT");
+    // And back.
+    h.get_by_label("stereo").click();
+    settle(&mut h);
+    assert_eq!(
+        h.state().scene().expect("loads").task,
+        sdc_engine::scene::Task::Stereo
+    );
+}

@@ -40,6 +40,15 @@ impl FoundScene {
     }
 }
 
+/// The tasks a scene folder holds a pair for, the default first (empty for a scene TOML or a
+/// folder of no known layout).
+pub fn folder_tasks(dir: &Path) -> Vec<Task> {
+    match Layout::detect(dir) {
+        None | Some(Layout::SceneToml) => Vec::new(),
+        Some(l) => l.tasks(dir),
+    }
+}
+
 /// Every folder under `root` (itself included, up to 4 levels deep) that holds a scene of a
 /// known layout, sorted.
 pub fn discover(root: &Path) -> Vec<PathBuf> {

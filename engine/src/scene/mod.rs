@@ -8,7 +8,7 @@ mod ground_truth;
 mod layouts;
 mod toml;
 
-pub use discover::{discover, discover_scenes, load_all, FoundScene};
+pub use discover::{discover, discover_scenes, folder_tasks, load_all, FoundScene};
 pub use ground_truth::{
     decode_ground_truth, detect_gt_format, guess_disparity_scale,
     invalidate_impossible_disparities, noc_from_left_right, read_ground_truth, GtFormat,

@@ -60,6 +60,18 @@ pub(crate) fn top_bar_ui(ui: &mut Ui, state: &State, view: View, commands: &mut 
             if s.task == Task::Stereo {
                 ui.label(format!("max disparity {}", eval::default_max_disp(s)));
             }
+            // A folder with pairs of several tasks (KITTI disparity + flow): switch between them.
+            if let (true, Some(dir)) = (state.folder_tasks().len() > 1, state.source().folder()) {
+                ui.separator();
+                for &t in state.folder_tasks() {
+                    if ui.selectable_label(s.task == t, t.to_string()).clicked() && s.task != t {
+                        commands.push(Command::Load(SceneSource::Folder {
+                            dir: dir.to_path_buf(),
+                            task: t,
+                        }));
+                    }
+                }
+            }
         }
         None => {
             ui.label(if state.is_loading() {

@@ -98,6 +98,8 @@ pub struct State {
     /// Selected pixel of the first image (cost view, Rerun cost curves).
     pixel: Option<(usize, usize)>,
     recent: Vec<SceneSource>,
+    /// The tasks the loaded scene's folder holds (several: the top bar offers a switch).
+    folder_tasks: Vec<Task>,
     rerun: Option<crate::rerun_out::RerunLog>,
     /// Pixel whose cost curves were last streamed to Rerun.
     rerun_pixel: Option<(usize, usize)>,
@@ -144,6 +146,7 @@ impl State {
             errors: Vec::new(),
             pixel: config.pixel,
             recent: Vec::new(),
+            folder_tasks: Vec::new(),
             rerun: None,
             rerun_pixel: None,
             revision: 0,
@@ -200,6 +203,11 @@ impl State {
 
     pub fn pixel(&self) -> Option<(usize, usize)> {
         self.pixel
+    }
+
+    /// The tasks of the loaded scene's folder (empty when it is not a folder).
+    pub fn folder_tasks(&self) -> &[Task] {
+        &self.folder_tasks
     }
 
     pub fn recent(&self) -> &[SceneSource] {
@@ -351,6 +359,7 @@ impl State {
         self.curves_job = None;
         self.failed.clear();
         self.scene = None;
+        self.folder_tasks.clear();
         self.revision += 1;
         self.source = source.clone();
         let wake = self.wake.clone();

@@ -94,6 +94,12 @@ impl State {
         if let Some(r) = &self.rerun {
             r.scene(&scene);
         }
+        self.folder_tasks = self
+            .source
+            .folder()
+            .filter(|d| d.is_dir())
+            .map(sdc_engine::scene::folder_tasks)
+            .unwrap_or_default();
         self.scene = Some(Arc::new(scene));
         self.revision += 1;
         let s = self.source.clone();
