@@ -13,9 +13,10 @@ use sdc_engine::scene::{Scene, ScenePaths, Task};
 /// Where the scene(s) come from; shared by `eval` and `triplets`.
 #[derive(Debug, Clone, clap::Args)]
 pub struct SceneArgs {
-    /// stereo or flow; inferred from the ground truth when left out (.flo / KITTI flow = flow).
+    /// stereo, flow or sceneflow (`eval` only: a quadruplet, left/right at t and t+1);
+    /// inferred from the ground truth when left out (.flo / KITTI flow = flow).
     #[arg(long, value_parser = parse_task)]
-    pub task: Option<Task>,
+    pub task: Option<TaskArg>,
     /// Left (stereo) or first (flow) image.
     #[arg(long, visible_alias = "first", requires = "right")]
     pub left: Option<PathBuf>,
@@ -45,6 +46,27 @@ pub struct SceneArgs {
     pub data: Option<PathBuf>,
 }
 
+/// `--task`: a pair's task, or scene flow (quadruplets).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum TaskArg {
+    Pair(Task),
+    SceneFlow,
+}
+
+impl SceneArgs {
+    /// The pair task asked for (`None` also for scene flow).
+    pub fn pair_task(&self) -> Option<Task> {
+        match self.task {
+            Some(TaskArg::Pair(t)) => Some(t),
+            _ => None,
+        }
+    }
+
+    pub fn is_scene_flow(&self) -> bool {
+        self.task == Some(TaskArg::SceneFlow)
+    }
+}
+
 pub(crate) fn load_scene(
     args: &SceneArgs,
     max_disp: Option<usize>,
@@ -54,12 +76,12 @@ pub(crate) fn load_scene(
         if s.is_file() {
             Scene::from_toml(s, limits)?
         } else {
-            Scene::from_dir_task(s, args.task, limits)?
+            Scene::from_dir_task(s, args.pair_task(), limits)?
         }
     } else if let (Some(l), Some(r)) = (&args.left, &args.right) {
         Scene::from_paths(
             &ScenePaths {
-                task: args.task,
+                task: args.pair_task(),
                 first: l.clone(),
                 second: r.clone(),
                 gt: args.gt.clone(),
@@ -80,7 +102,10 @@ pub(crate) fn load_scene(
         }
         crate::sample::sample_scene().context("embedded sample")?
     };
-    if let Some(t) = args.task {
+    if args.is_scene_flow() {
+        bail!("--task sceneflow takes a quadruplet: `sdc eval --task sceneflow --scene DIR` or `--data DIR`");
+    }
+    if let Some(t) = args.pair_task() {
         if t != scene.task {
             bail!(
                 "scene `{}` is a {} scene but --task {t} was given",
@@ -168,11 +193,12 @@ pub(crate) fn parse_backend(s: &str) -> Result<InferenceBackend, String> {
     }
 }
 
-pub(crate) fn parse_task(s: &str) -> Result<Task, String> {
+pub(crate) fn parse_task(s: &str) -> Result<TaskArg, String> {
     match s {
-        "stereo" => Ok(Task::Stereo),
-        "flow" => Ok(Task::Flow),
-        _ => Err(format!("`{s}` is not a task (stereo, flow)")),
+        "stereo" => Ok(TaskArg::Pair(Task::Stereo)),
+        "flow" => Ok(TaskArg::Pair(Task::Flow)),
+        "sceneflow" | "scene-flow" | "scene_flow" => Ok(TaskArg::SceneFlow),
+        _ => Err(format!("`{s}` is not a task (stereo, flow, sceneflow)")),
     }
 }
 
@@ -272,7 +298,8 @@ mod tests {
         assert_eq!(w.get("tiny"), Some(&PathBuf::from("a/b")));
         assert!(parse_named_weights(&s(&["a/b"]), &s(&["tiny", "sdc"])).is_err());
         assert!(parse_named_weights(&s(&["census=a"]), &s(&["census"])).is_err());
-        assert_eq!(parse_task("flow"), Ok(Task::Flow));
+        assert_eq!(parse_task("flow"), Ok(TaskArg::Pair(Task::Flow)));
+        assert_eq!(parse_task("sceneflow"), Ok(TaskArg::SceneFlow));
         assert!(parse_task("depth").is_err());
     }
 }

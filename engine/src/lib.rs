@@ -23,6 +23,7 @@ pub mod plot;
 pub mod registry;
 pub mod report;
 pub mod scene;
+pub mod sceneflow_eval;
 pub mod simd;
 pub mod synthetic;
 pub mod train;

@@ -238,6 +238,126 @@ pub fn write_flow_outputs(
     st.commit(&written, &all)
 }
 
+/// The stages [`write_scene_flow_outputs`] writes.
+pub const SCENE_FLOW_STAGES: [&str; 4] = ["matching", "filtered", "interpolated", "ego_refined"];
+
+/// The files [`write_scene_flow_outputs`] may write.
+pub fn scene_flow_output_names() -> Vec<String> {
+    let mut names = Vec::new();
+    for s in SCENE_FLOW_STAGES {
+        for c in ["d1", "d2"] {
+            names.push(format!("{c}_{s}.pfm"));
+            names.push(format!("{c}_{s}.png"));
+            names.push(format!("error_{c}_{s}.png"));
+        }
+        names.push(format!("flow_{s}.flo"));
+        names.push(format!("flow_{s}.png"));
+        names.push(format!("error_fl_{s}.png"));
+    }
+    names.push("report.json".into());
+    names
+}
+
+/// Writes each scene-flow stage — D1 and D2 as PFM + Turbo PNG, the flow as `.flo` + colour
+/// wheel, and the KITTI error map of each component with GT — and `report.json` into `dir`,
+/// as one run (see [`Staging`]). Returns the paths written.
+pub fn write_scene_flow_outputs(
+    dir: &Path,
+    q: &crate::scene::Quadruplet,
+    run: &crate::sceneflow_eval::SceneFlowRun,
+    overwrite: bool,
+) -> Result<Vec<PathBuf>, IoError> {
+    use crate::image::Image;
+    let o = &run.output;
+    let mut stages: Vec<(&str, &Image<f32>)> = vec![
+        ("matching", &o.matching),
+        ("filtered", &o.filtered),
+        ("interpolated", &o.interpolated),
+    ];
+    if let Some(e) = &o.ego_refined {
+        stages.push(("ego_refined", e));
+    }
+    let all = scene_flow_output_names();
+    let st = Staging::new(dir, &all, overwrite)?;
+    let (w, h) = q.left.size();
+    let channels = |f: &Image<f32>, c0: usize, n: usize| {
+        Image::from_fn(w, h, n, |x, y, c| f.get(x, y, c0 + c)).expect("size of the field")
+    };
+    // One colour scale for every stage: the GT's range, else the estimate's.
+    let max_d =
+        q.gt.d1
+            .as_ref()
+            .unwrap_or(&channels(&o.interpolated, 0, 1))
+            .as_slice()
+            .iter()
+            .copied()
+            .filter(|v| v.is_finite())
+            .fold(1.0f32, f32::max);
+    let radius =
+        q.gt.flow
+            .as_ref()
+            .map(viz::max_flow_radius)
+            .unwrap_or_else(|| viz::max_flow_radius(&channels(&o.interpolated, 2, 2)))
+            .max(1.0);
+    let mut written: Vec<String> = Vec::new();
+    for (s, f) in &stages {
+        for (k, c, gt, noc) in [
+            (0, "d1", &q.gt.d1, &q.gt.d1_noc),
+            (1, "d2", &q.gt.d2, &q.gt.d2_noc),
+        ] {
+            let d = channels(f, k, 1);
+            let name = format!("{c}_{s}.pfm");
+            io::write_pfm(&st.path(&name), &d, true)?;
+            written.push(name);
+            let name = format!("{c}_{s}.png");
+            viz::write_png(
+                &st.path(&name),
+                &viz::colorize_disparity(
+                    &d,
+                    viz::Range::Fixed {
+                        min: 0.0,
+                        max: max_d,
+                    },
+                ),
+                true,
+            )?;
+            written.push(name);
+            if let Some(g) = gt {
+                let name = format!("error_{c}_{s}.png");
+                viz::write_png(
+                    &st.path(&name),
+                    &viz::kitti_error_map(&d, g, noc.as_ref()),
+                    true,
+                )?;
+                written.push(name);
+            }
+        }
+        let fl = channels(f, 2, 2);
+        let name = format!("flow_{s}.flo");
+        io::write_flo(&st.path(&name), &fl, true)?;
+        written.push(name);
+        let name = format!("flow_{s}.png");
+        viz::write_png(
+            &st.path(&name),
+            &viz::colorize_flow(&fl, Some(radius)),
+            true,
+        )?;
+        written.push(name);
+        if let Some(g) = &q.gt.flow {
+            let name = format!("error_fl_{s}.png");
+            viz::write_png(
+                &st.path(&name),
+                &viz::kitti_error_map(&fl, g, q.gt.flow_noc.as_ref()),
+                true,
+            )?;
+            written.push(name);
+        }
+    }
+    write_json(&st.path("report.json"), &run.report, true)?;
+    written.push("report.json".into());
+    st.commit(&written, &all)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

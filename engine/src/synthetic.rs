@@ -3,10 +3,14 @@
 //! foreground piece cut from another image pasted on top and moving independently
 //! (FlyingChairs-style). Pixels whose correspondence leaves the image or is hidden by the
 //! foreground in the second frame have no ground truth (NaN), so they are never sampled.
+//!
+//! Scene-flow quadruplets ([`synthetic_quadruplet`]) are rendered instead: a rectified rig
+//! over textured planes with camera ego-motion and an independently moving object.
 
 use crate::image::Image;
 use crate::imgproc::Rng;
-use crate::scene::{Scene, Task};
+use crate::matching::ego_motion::RigidMotion;
+use crate::scene::{Calibration, Quadruplet, Scene, SceneFlowGt, Task};
 
 /// Ranges of the random motions.
 #[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
@@ -297,6 +301,288 @@ pub fn synthetic_scene(
     })
     .expect("same size as the input");
     Scene::from_images(name, task, first, second, Some(gt))
+}
+
+/// A textured planar patch of a synthetic 3-D scene (left camera frame at t, metres): the
+/// points `origin + s * axis_s + t * axis_t` for `s, t` in the extent (`None` = unbounded).
+#[derive(Debug, Clone, Copy)]
+struct Patch {
+    origin: [f64; 3],
+    axis_s: [f64; 3],
+    axis_t: [f64; 3],
+    extent: Option<(f64, f64)>,
+    /// Which texture, and texels per metre.
+    texture: usize,
+    texels_per_m: f64,
+    /// Independent motion t → t+1 (before the camera's ego-motion).
+    motion: RigidMotion,
+}
+
+fn cross(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
+    [
+        a[1] * b[2] - a[2] * b[1],
+        a[2] * b[0] - a[0] * b[2],
+        a[0] * b[1] - a[1] * b[0],
+    ]
+}
+
+fn dot(a: [f64; 3], b: [f64; 3]) -> f64 {
+    a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
+}
+
+fn sub(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
+    [a[0] - b[0], a[1] - b[1], a[2] - b[2]]
+}
+
+/// What a camera ray hits: patch index, the point (in the camera frame at t's coordinates of
+/// that time), and its texture coordinates.
+struct Hit {
+    patch: usize,
+    depth: f64,
+    st: (f64, f64),
+}
+
+/// The patches as seen at `time` (0 or 1) in a camera whose centre is `offset` (the right
+/// camera: `(baseline, 0, 0)`) from the left camera of that time.
+fn cast(
+    patches: &[Patch],
+    ego: &RigidMotion,
+    time: usize,
+    offset: f64,
+    dir: [f64; 3],
+) -> Option<Hit> {
+    let mut best: Option<Hit> = None;
+    for (k, p) in patches.iter().enumerate() {
+        // The patch in the camera frame of `time`: object motion, then ego-motion.
+        let (o, a, b) = if time == 0 {
+            (p.origin, p.axis_s, p.axis_t)
+        } else {
+            let m = |v: [f64; 3]| ego.apply(p.motion.apply(v));
+            let rot = |v: [f64; 3]| {
+                let z = m([0.0; 3]);
+                sub(m(v), z)
+            };
+            (m(p.origin), rot(p.axis_s), rot(p.axis_t))
+        };
+        let o = [o[0] - offset, o[1], o[2]];
+        let n = cross(a, b);
+        let den = dot(n, dir);
+        if den.abs() < 1e-12 {
+            continue;
+        }
+        let lambda = dot(n, o) / den;
+        if lambda <= 1e-6 {
+            continue;
+        }
+        let x = [dir[0] * lambda, dir[1] * lambda, dir[2] * lambda];
+        let r = sub(x, o);
+        // Coordinates in the (orthogonal) patch axes.
+        let s = dot(r, a) / dot(a, a);
+        let t = dot(r, b) / dot(b, b);
+        if let Some((ws, wt)) = p.extent {
+            if !(0.0..=ws).contains(&s) || !(0.0..=wt).contains(&t) {
+                continue;
+            }
+        }
+        let depth = x[2];
+        if best.as_ref().is_none_or(|h| depth < h.depth) {
+            best = Some(Hit {
+                patch: k,
+                depth,
+                st: (s, t),
+            });
+        }
+    }
+    best
+}
+
+/// The patch and depth a pixel sees (`None`: nothing).
+type SurfaceAt = Option<(usize, f64)>;
+
+/// Parameters of [`synthetic_quadruplet`].
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct QuadrupletConfig {
+    pub width: usize,
+    pub height: usize,
+    /// Camera ego-motion t → t+1.
+    pub ego: RigidMotion,
+    /// Translation (m) of the independently moving box face.
+    pub object_motion: [f64; 3],
+}
+
+impl Default for QuadrupletConfig {
+    fn default() -> Self {
+        Self {
+            width: 320,
+            height: 160,
+            // Forward 0.8 m and a 1° turn: in the camera frame the world comes closer.
+            ego: RigidMotion::from_axis_angle([0.0, 1.0, 0.0], 1.0, [0.05, 0.0, -0.8]),
+            object_motion: [0.6, 0.0, 0.4],
+        }
+    }
+}
+
+/// A synthetic scene-flow quadruplet with exact ground truth: a rectified rig (focal
+/// `0.9 · width`, baseline 0.5 m, principal point at the centre) over a piecewise-planar scene
+/// — a ground plane 1.5 m below the cameras, a slanted wall about 25 m ahead and a box face
+/// about 10 m ahead that moves by `object_motion` — textured with `textures` (cycled), the
+/// camera moving by `ego`. D1, D2 and Fl are given where the point is visible in all four
+/// views; occluded pixels have no GT.
+pub fn synthetic_quadruplet(
+    name: &str,
+    textures: &[&Image<f32>],
+    config: &QuadrupletConfig,
+) -> Result<Quadruplet, crate::scene::SceneError> {
+    let (w, h) = (config.width.max(8), config.height.max(8));
+    let calib = Calibration {
+        focal: 0.9 * w as f64,
+        cx: (w as f64 - 1.0) / 2.0,
+        cy: (h as f64 - 1.0) / 2.0,
+        baseline: 0.5,
+    };
+    let still = RigidMotion::IDENTITY;
+    let nt = textures.len().max(1);
+    let mov = config.object_motion;
+    let patches = [
+        // Ground: y = 1.5 below, spanned by x and z.
+        Patch {
+            origin: [-50.0, 1.5, 0.5],
+            axis_s: [1.0, 0.0, 0.0],
+            axis_t: [0.0, 0.0, 1.0],
+            extent: None,
+            texture: 0,
+            texels_per_m: 18.0,
+            motion: still,
+        },
+        // A wall ahead, turned by ~17° about the vertical axis.
+        Patch {
+            origin: [-40.0, -15.0, 34.0],
+            axis_s: [0.956, 0.0, -0.292],
+            axis_t: [0.0, 1.0, 0.0],
+            extent: None,
+            texture: 1 % nt,
+            texels_per_m: 10.0,
+            motion: still,
+        },
+        // The moving box face.
+        Patch {
+            origin: [-2.2, -0.6, 10.0],
+            axis_s: [1.0, 0.0, 0.15],
+            axis_t: [0.0, 1.0, 0.0],
+            extent: Some((3.0, 2.0)),
+            texture: 2 % nt,
+            texels_per_m: 40.0,
+            motion: RigidMotion {
+                rotation: still.rotation,
+                translation: mov,
+            },
+        },
+    ];
+    let ray = |x: f64, y: f64| {
+        [
+            (x - calib.cx) / calib.focal,
+            (y - calib.cy) / calib.focal,
+            1.0,
+        ]
+    };
+    let channels = textures.first().map_or(1, |t| t.channels());
+    let render = |time: usize,
+                  offset: f64|
+     -> Result<(Image<f32>, Vec<SurfaceAt>), crate::image::ImageError> {
+        let mut ids = vec![None; w * h];
+        let mut img = Image::filled(w, h, channels, 0.0f32)?;
+        let mut px = vec![0f32; channels];
+        for y in 0..h {
+            for x in 0..w {
+                let Some(hit) = cast(&patches, &config.ego, time, offset, ray(x as f64, y as f64))
+                else {
+                    continue;
+                };
+                ids[y * w + x] = Some((hit.patch, hit.depth));
+                let p = &patches[hit.patch];
+                if textures.is_empty() {
+                    continue;
+                }
+                let tex = textures[p.texture % nt];
+                let (tw, th) = (tex.width() as f64, tex.height() as f64);
+                // Tiled: texture coordinates wrap (mirrored, so tiles meet without seams).
+                let mirror = |v: f64, n: f64| {
+                    let m = v.rem_euclid(2.0 * (n - 1.0));
+                    if m > n - 1.0 {
+                        2.0 * (n - 1.0) - m
+                    } else {
+                        m
+                    }
+                };
+                let (u, v) = (
+                    mirror(hit.st.0 * p.texels_per_m, tw),
+                    mirror(hit.st.1 * p.texels_per_m, th),
+                );
+                if bilinear(tex, u as f32, v as f32, &mut px) {
+                    img.pixel_mut(x, y).copy_from_slice(&px);
+                }
+            }
+        }
+        Ok((img, ids))
+    };
+    let err = |e: crate::image::ImageError| crate::scene::SceneError::Layout {
+        dir: std::path::PathBuf::from(format!("<{name}>")),
+        message: e.to_string(),
+    };
+    let b = calib.baseline;
+    let (left, ids_l0) = render(0, 0.0).map_err(err)?;
+    let (right, ids_r0) = render(0, b).map_err(err)?;
+    let (left_next, ids_l1) = render(1, 0.0).map_err(err)?;
+    let (right_next, ids_r1) = render(1, b).map_err(err)?;
+    let mut d1 = Image::filled(w, h, 1, f32::NAN).map_err(err)?;
+    let mut d2 = d1.clone();
+    let mut flow = Image::filled(w, h, 2, f32::NAN).map_err(err)?;
+    // Visible in another view: the same patch at (nearly) the same depth at the rounded pixel.
+    let seen = |ids: &[SurfaceAt], x: f64, y: f64, patch: usize, depth: f64| {
+        let (xi, yi) = (x.round(), y.round());
+        if xi < 0.0 || yi < 0.0 || xi >= w as f64 || yi >= h as f64 {
+            return false;
+        }
+        ids[yi as usize * w + xi as usize]
+            .is_some_and(|(k, z)| k == patch && (z - depth).abs() <= 0.03 * depth + 0.05)
+    };
+    for y in 0..h {
+        for x in 0..w {
+            let Some((k, z)) = ids_l0[y * w + x] else {
+                continue;
+            };
+            let r = ray(x as f64, y as f64);
+            let p0 = [r[0] * z, r[1] * z, z];
+            let p1 = config.ego.apply(patches[k].motion.apply(p0));
+            if p1[2] <= 0.1 {
+                continue;
+            }
+            let (xd, yd) = (x as f64, y as f64);
+            let dd1 = calib.focal * b / z;
+            let (x1, y1, dd2) = calib.project(p1);
+            let visible = seen(&ids_r0, xd - dd1, yd, k, z)
+                && seen(&ids_l1, x1, y1, k, p1[2])
+                && seen(&ids_r1, x1 - dd2, y1, k, p1[2]);
+            if !visible {
+                continue;
+            }
+            d1.pixel_mut(x, y)[0] = dd1 as f32;
+            d2.pixel_mut(x, y)[0] = dd2 as f32;
+            flow.pixel_mut(x, y)
+                .copy_from_slice(&[(x1 - xd) as f32, (y1 - yd) as f32]);
+        }
+    }
+    Quadruplet::from_images(
+        name,
+        [left, right, left_next, right_next],
+        SceneFlowGt {
+            d1: Some(d1),
+            d2: Some(d2),
+            flow: Some(flow),
+            ..SceneFlowGt::default()
+        },
+        Some(calib),
+    )
 }
 
 #[cfg(test)]

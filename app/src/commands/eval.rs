@@ -72,7 +72,7 @@ fn eval_config(args: &EvalArgs) -> Result<StereoEvalConfig> {
     })
 }
 
-fn flow_config(args: &EvalArgs) -> Result<FlowEvalConfig> {
+pub(crate) fn flow_config(args: &EvalArgs) -> Result<FlowEvalConfig> {
     let threshold = eval_config(args)?.threshold;
     // Checked before anything is computed.
     if args.epic_k == 0 {
@@ -109,6 +109,9 @@ fn flow_config(args: &EvalArgs) -> Result<FlowEvalConfig> {
 }
 
 pub fn run(args: &EvalArgs) -> Result<()> {
+    if args.source.is_scene_flow() {
+        return super::sceneflow::run(args);
+    }
     if let Some(dir) = &args.source.data {
         return eval_data(args, dir);
     }
@@ -275,10 +278,10 @@ fn eval_data(args: &EvalArgs, dir: &Path) -> Result<()> {
         vec![Matcher::from_name(m)?]
     } else {
         vec![Matcher::default_for(
-            args.source.task.unwrap_or(Task::Stereo),
+            args.source.pair_task().unwrap_or(Task::Stereo),
         )]
     };
-    if let Some(t) = args.source.task {
+    if let Some(t) = args.source.pair_task() {
         if let Some(m) = matchers.iter().find(|m| m.task() != t) {
             bail!("--task {t} but matcher `{}` is for {}", m.name(), m.task());
         }

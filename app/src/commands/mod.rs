@@ -5,5 +5,6 @@
 pub mod bench;
 pub mod eval;
 pub mod explore;
+pub mod sceneflow;
 pub mod train;
 pub mod triplets;

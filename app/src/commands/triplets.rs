@@ -77,10 +77,13 @@ fn weights_for(args: &TripletsArgs) -> Result<BTreeMap<String, PathBuf>> {
 fn scenes(args: &TripletsArgs) -> Result<Vec<Scene>> {
     let limits = Limits::default();
     let src = &args.source;
+    if src.is_scene_flow() {
+        bail!("--task sceneflow: triplets are sampled from stereo or flow pairs (use --task stereo or flow)");
+    }
     let list = match &src.data {
         Some(dir) => {
             let mut v = Vec::new();
-            for (_, s) in scene::load_all(dir, src.task, &limits) {
+            for (_, s) in scene::load_all(dir, src.pair_task(), &limits) {
                 let s = s?;
                 if s.gt.is_some() {
                     v.push(s);

@@ -3,11 +3,13 @@
 //! they give no estimate.
 
 pub mod cpm;
+pub mod ego_motion;
 pub mod elas;
 pub mod flow;
 pub mod flowfields;
 pub mod interp;
 pub(crate) mod patchmatch;
+pub mod sff;
 pub mod sgm;
 pub mod wta;
 

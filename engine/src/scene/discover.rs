@@ -110,6 +110,23 @@ pub fn discover_scenes(root: &Path) -> Vec<FoundScene> {
     out
 }
 
+/// Every scene-flow quadruplet under `root` (KITTI folders with left and right images at t
+/// and t+1), as (name relative to `root`, folder).
+pub fn discover_quadruplets(root: &Path) -> Vec<(String, PathBuf)> {
+    let mut out: Vec<(String, PathBuf)> = Vec::new();
+    for f in discover_scenes(root) {
+        if out.last().is_some_and(|(_, d)| *d == f.dir) {
+            continue;
+        }
+        if Layout::detect(&f.dir) == Some(Layout::Kitti)
+            && super::Quadruplet::is_kitti_quadruplet(&f.dir)
+        {
+            out.push((f.name, f.dir));
+        }
+    }
+    out
+}
+
 /// Loads every pair under `root` (of `task` only, when given), each with its result: a
 /// folder that fails to load does not stop the others.
 pub fn load_all(

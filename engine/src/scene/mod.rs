@@ -6,12 +6,18 @@
 mod discover;
 mod ground_truth;
 mod layouts;
+mod quadruplet;
 mod toml;
 
-pub use discover::{discover, discover_scenes, folder_tasks, load_all, FoundScene};
+pub use discover::{
+    discover, discover_quadruplets, discover_scenes, folder_tasks, load_all, FoundScene,
+};
 pub use ground_truth::{
     decode_ground_truth, detect_gt_format, guess_disparity_scale,
     invalidate_impossible_disparities, noc_from_left_right, read_ground_truth, GtFormat,
+};
+pub use quadruplet::{
+    parse_kitti_calibration, read_kitti_calibration, Calibration, Quadruplet, SceneFlowGt,
 };
 pub use toml::parse_scene_toml;
 

@@ -1,0 +1,388 @@
+//! Scene-flow quadruplets: left and right images at t and t+1 of a rectified stereo rig, with
+//! optional ground truth — D1 (disparity at t), D2 (disparity at t+1, in the pixel grid of the
+//! left image at t), Fl (optical flow of the left camera) — and the calibration the ego-motion
+//! refinement needs. Loaded from KITTI folders (2015 scene flow: `image_2`/`image_3`,
+//! `disp_occ_0`/`disp_occ_1`/`flow_occ` and their `noc` twins, `calib_cam/`; 2012:
+//! `image_0`/`image_1`, `disp_noc`/`disp_occ`, `flow_occ`/`flow_noc`, `calib/`).
+
+use std::path::{Path, PathBuf};
+
+use super::layouts::single_file;
+use super::{check_size, load_pair, read_ground_truth, GtFormat, SceneError, MIN_SIDE};
+use crate::image::{Image, Mask};
+use crate::io::{self, Limits};
+
+/// The metric calibration of a rectified rig (pixels and metres).
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct Calibration {
+    /// Focal length in pixels.
+    pub focal: f64,
+    /// Principal point.
+    pub cx: f64,
+    pub cy: f64,
+    /// Distance between the two cameras in metres.
+    pub baseline: f64,
+}
+
+impl Calibration {
+    /// Depth (m) of disparity `d` (px).
+    pub fn depth(&self, d: f64) -> f64 {
+        self.focal * self.baseline / d
+    }
+
+    /// The 3-D point (camera frame, metres) of pixel `(x, y)` at disparity `d`.
+    pub fn point(&self, x: f64, y: f64, d: f64) -> [f64; 3] {
+        let z = self.depth(d);
+        [
+            (x - self.cx) * z / self.focal,
+            (y - self.cy) * z / self.focal,
+            z,
+        ]
+    }
+
+    /// Pixel and disparity of a 3-D point (camera frame).
+    pub fn project(&self, p: [f64; 3]) -> (f64, f64, f64) {
+        (
+            self.cx + self.focal * p[0] / p[2],
+            self.cy + self.focal * p[1] / p[2],
+            self.focal * self.baseline / p[2],
+        )
+    }
+}
+
+/// Ground truth of a quadruplet; any component may be missing (KITTI 2012 has no D2).
+#[derive(Debug, Clone, Default)]
+pub struct SceneFlowGt {
+    /// Disparity of the left image at t (NaN = none).
+    pub d1: Option<Image<f32>>,
+    /// Disparity at t+1 of the point seen at each left pixel at t (NaN = none).
+    pub d2: Option<Image<f32>>,
+    /// Optical flow left t → left t+1 (2 channels, NaN = none).
+    pub flow: Option<Image<f32>>,
+    /// Per component: `true` = not occluded (where the dataset says; absent otherwise).
+    pub d1_noc: Option<Mask>,
+    pub d2_noc: Option<Mask>,
+    pub flow_noc: Option<Mask>,
+}
+
+/// Four images of a rectified rig at t and t+1, all `[0, 1]` floats of one size.
+#[derive(Debug, Clone)]
+pub struct Quadruplet {
+    pub name: String,
+    pub left: Image<f32>,
+    pub right: Image<f32>,
+    pub left_next: Image<f32>,
+    pub right_next: Image<f32>,
+    /// Paths of left, right, left t+1, right t+1.
+    pub paths: [PathBuf; 4],
+    pub gt: SceneFlowGt,
+    pub calib: Option<Calibration>,
+}
+
+impl Quadruplet {
+    /// Whether `dir` is a KITTI folder with all four images (left and right at t and t+1).
+    pub fn is_kitti_quadruplet(dir: &Path) -> bool {
+        [("image_2", "image_3"), ("image_0", "image_1")]
+            .iter()
+            .any(|(l, r)| {
+                single_file(&dir.join(l), "_10.png").is_ok_and(|first| {
+                    let f = first.file_name().map(|f| f.to_string_lossy().into_owned());
+                    f.is_some_and(|f| {
+                        let next = f.replace("_10.png", "_11.png");
+                        [
+                            dir.join(r).join(&f),
+                            dir.join(l).join(&next),
+                            dir.join(r).join(&next),
+                        ]
+                        .iter()
+                        .all(|p| p.is_file())
+                    })
+                })
+            })
+    }
+
+    pub fn width(&self) -> usize {
+        self.left.width()
+    }
+
+    pub fn height(&self) -> usize {
+        self.left.height()
+    }
+
+    /// Loads a KITTI scene folder as a quadruplet. A missing image is an error naming it; so
+    /// is a calibration file that does not parse.
+    pub fn from_kitti_dir(dir: &Path, limits: &Limits) -> Result<Quadruplet, SceneError> {
+        let (left_dir, right_dir, cams) = if dir.join("image_2").is_dir() {
+            ("image_2", "image_3", ("02", "03"))
+        } else if dir.join("image_0").is_dir() {
+            ("image_0", "image_1", ("00", "01"))
+        } else {
+            return Err(SceneError::Layout {
+                dir: dir.to_path_buf(),
+                message: "no image_2/ or image_0/: not a KITTI scene folder".into(),
+            });
+        };
+        let first = single_file(&dir.join(left_dir), "_10.png")?;
+        let file = first
+            .file_name()
+            .map(|f| f.to_string_lossy().into_owned())
+            .unwrap_or_default();
+        let next = file.replace("_10.png", "_11.png");
+        let paths = [
+            first.clone(),
+            dir.join(right_dir).join(&file),
+            dir.join(left_dir).join(&next),
+            dir.join(right_dir).join(&next),
+        ];
+        for p in &paths {
+            if !p.is_file() {
+                return Err(SceneError::Layout {
+                    dir: dir.to_path_buf(),
+                    message: format!(
+                        "{}: missing (a scene-flow quadruplet needs left and right at t and t+1)",
+                        p.display()
+                    ),
+                });
+            }
+        }
+        let (left, right) = load_pair(&paths[0], &paths[1], limits)?;
+        let (left_next, right_next) = load_pair(&paths[2], &paths[3], limits)?;
+        if left_next.size() != left.size() {
+            return Err(SceneError::PairSizeMismatch {
+                first: paths[0].clone(),
+                second: paths[2].clone(),
+                first_width: left.width(),
+                first_height: left.height(),
+                second_width: left_next.width(),
+                second_height: left_next.height(),
+            });
+        }
+        let (left, right, left_next, right_next) = if left.channels() == left_next.channels() {
+            (left, right, left_next, right_next)
+        } else {
+            (
+                left.to_rgb(),
+                right.to_rgb(),
+                left_next.to_rgb(),
+                right_next.to_rgb(),
+            )
+        };
+        let (w, h) = left.size();
+        let find = |names: &[&str]| {
+            names
+                .iter()
+                .map(|d| dir.join(d).join(&file))
+                .find(|p| p.is_file())
+        };
+        let read = |p: &Option<PathBuf>, fmt: GtFormat| -> Result<Option<Image<f32>>, SceneError> {
+            match p {
+                Some(p) => {
+                    let (mut g, _) = read_ground_truth(p, Some(fmt), None, limits)?;
+                    check_size(p, &g, w, h)?;
+                    if fmt == GtFormat::KittiDisparity {
+                        super::invalidate_impossible_disparities(&mut g);
+                    }
+                    Ok(Some(g))
+                }
+                None => Ok(None),
+            }
+        };
+        // "all" GT where there is one, the noc GT as its mask; the noc GT alone otherwise.
+        let component = |occ: &[&str],
+                         noc: &[&str],
+                         fmt: GtFormat|
+         -> Result<(Option<Image<f32>>, Option<Mask>), SceneError> {
+            let (occ, noc) = (find(occ), find(noc));
+            match (&occ, &noc) {
+                (Some(_), Some(_)) => {
+                    let mask = read(&noc, fmt)?.map(|g| valid_mask(&g));
+                    Ok((read(&occ, fmt)?, mask))
+                }
+                (Some(_), None) => Ok((read(&occ, fmt)?, None)),
+                (None, Some(_)) => Ok((read(&noc, fmt)?, None)),
+                (None, None) => Ok((None, None)),
+            }
+        };
+        let (d1, d1_noc) = component(
+            &["disp_occ_0", "disp_occ"],
+            &["disp_noc_0", "disp_noc"],
+            GtFormat::KittiDisparity,
+        )?;
+        let (d2, d2_noc) = component(&["disp_occ_1"], &["disp_noc_1"], GtFormat::KittiDisparity)?;
+        let (flow, flow_noc) = component(&["flow_occ"], &["flow_noc"], GtFormat::KittiFlow)?;
+        let id = file.trim_end_matches("_10.png");
+        let calib = ["calib_cam", "calib_cam_to_cam", "calib"]
+            .iter()
+            .map(|d| dir.join(d).join(format!("{id}.txt")))
+            .find(|p| p.is_file())
+            .map(|p| read_kitti_calibration(&p, cams, limits))
+            .transpose()?;
+        Ok(Quadruplet {
+            name: dir
+                .file_name()
+                .map(|s| s.to_string_lossy().into_owned())
+                .unwrap_or_else(|| "scene".into()),
+            left,
+            right,
+            left_next,
+            right_next,
+            paths,
+            gt: SceneFlowGt {
+                d1,
+                d2,
+                flow,
+                d1_noc,
+                d2_noc,
+                flow_noc,
+            },
+            calib,
+        })
+    }
+
+    /// A quadruplet from images in memory (synthetic data, tests).
+    pub fn from_images(
+        name: &str,
+        images: [Image<f32>; 4],
+        gt: SceneFlowGt,
+        calib: Option<Calibration>,
+    ) -> Result<Quadruplet, SceneError> {
+        let [left, right, left_next, right_next] = images;
+        let p = |f: &str| PathBuf::from(format!("<{name}>/{f}"));
+        for (img, f) in [
+            (&right, "right"),
+            (&left_next, "left_next"),
+            (&right_next, "right_next"),
+        ] {
+            if img.size() != left.size() || img.channels() != left.channels() {
+                return Err(SceneError::PairSizeMismatch {
+                    first: p("left"),
+                    second: p(f),
+                    first_width: left.width(),
+                    first_height: left.height(),
+                    second_width: img.width(),
+                    second_height: img.height(),
+                });
+            }
+        }
+        if left.width() < MIN_SIDE || left.height() < MIN_SIDE {
+            return Err(SceneError::TooSmall {
+                path: p("left"),
+                width: left.width(),
+                height: left.height(),
+            });
+        }
+        Ok(Quadruplet {
+            name: name.to_string(),
+            paths: [p("left"), p("right"), p("left_next"), p("right_next")],
+            left,
+            right,
+            left_next,
+            right_next,
+            gt,
+            calib,
+        })
+    }
+}
+
+/// Where a GT image has a value in every channel.
+fn valid_mask(g: &Image<f32>) -> Mask {
+    let c = g.channels();
+    let data = g
+        .as_slice()
+        .chunks_exact(c)
+        .map(|px| px.iter().all(|v| v.is_finite()))
+        .collect();
+    Image::from_vec(g.width(), g.height(), 1, data).expect("size of the source image")
+}
+
+/// Reads a KITTI calibration file: `calib_cam_to_cam` (`P_rect_02:` … 12 numbers) or the
+/// KITTI 2012 odometry form (`P0:` …), for the camera pair `cams` (`("02", "03")`). The
+/// baseline comes from the two projection matrices: `(P_l[0][3] - P_r[0][3]) / f`.
+pub fn read_kitti_calibration(
+    path: &Path,
+    cams: (&str, &str),
+    limits: &Limits,
+) -> Result<Calibration, SceneError> {
+    let bytes = io::read_bytes(path, limits)?;
+    let text = std::str::from_utf8(&bytes).map_err(|_| SceneError::Config {
+        path: path.to_path_buf(),
+        message: "not UTF-8 text".into(),
+    })?;
+    parse_kitti_calibration(text, cams).map_err(|message| SceneError::Config {
+        path: path.to_path_buf(),
+        message,
+    })
+}
+
+/// [`read_kitti_calibration`] on text (exposed for fuzzing).
+pub fn parse_kitti_calibration(text: &str, cams: (&str, &str)) -> Result<Calibration, String> {
+    let matrix = |cam: &str| -> Result<[f64; 12], String> {
+        // `P_rect_02:` (calib_cam_to_cam) or `P2:` (KITTI 2012 calib/).
+        let n = cam.trim_start_matches('0');
+        let short = format!("P{}:", if n.is_empty() { "0" } else { n });
+        let keys = [format!("P_rect_{cam}:"), short];
+        let line = text
+            .lines()
+            .find_map(|l| {
+                let l = l.trim();
+                keys.iter()
+                    .find_map(|k| l.strip_prefix(k.as_str()).map(str::to_string))
+            })
+            .ok_or_else(|| format!("no `{}` line", keys[0]))?;
+        let v: Vec<f64> = line
+            .split_whitespace()
+            .map(str::parse::<f64>)
+            .collect::<Result<_, _>>()
+            .map_err(|e| format!("`{}`: {e}", keys[0]))?;
+        <[f64; 12]>::try_from(v.as_slice())
+            .map_err(|_| format!("`{}` has {} numbers, not 12", keys[0], v.len()))
+    };
+    let (l, r) = (matrix(cams.0)?, matrix(cams.1)?);
+    let focal = l[0];
+    let baseline = (l[3] - r[3]) / focal;
+    let ok = |v: f64| v.is_finite() && v > 0.0;
+    if !ok(focal) || !ok(baseline) || !l[2].is_finite() || !l[6].is_finite() {
+        return Err(format!(
+            "focal length {focal} and baseline {baseline} must be positive (left camera P_rect_{}, right P_rect_{})",
+            cams.0, cams.1
+        ));
+    }
+    Ok(Calibration {
+        focal,
+        cx: l[2],
+        cy: l[6],
+        baseline,
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn kitti_calibration_parses_and_bad_files_are_refused() {
+        let text = "calib_time: 09-Jan-2012\n\
+            P_rect_02: 7.215377e+02 0.000000e+00 6.095593e+02 4.485728e+01 0.000000e+00 7.215377e+02 1.728540e+02 2.163791e-01 0.000000e+00 0.000000e+00 1.000000e+00 2.745884e-03\n\
+            P_rect_03: 7.215377e+02 0.000000e+00 6.095593e+02 -3.395242e+02 0.000000e+00 7.215377e+02 1.728540e+02 2.199936e+00 0.000000e+00 0.000000e+00 1.000000e+00 2.729905e-03\n";
+        let c = parse_kitti_calibration(text, ("02", "03")).expect("parses");
+        assert!((c.focal - 721.5377).abs() < 1e-9);
+        assert!((c.cx - 609.5593).abs() < 1e-9 && (c.cy - 172.854).abs() < 1e-9);
+        assert!((c.baseline - 0.5327).abs() < 1e-3, "{}", c.baseline);
+        // A point goes to its pixel and back.
+        let p = c.point(700.0, 200.0, 40.0);
+        let (x, y, d) = c.project(p);
+        assert!((x - 700.0).abs() < 1e-9 && (y - 200.0).abs() < 1e-9 && (d - 40.0).abs() < 1e-9);
+        // The KITTI 2012 form.
+        let odo = "P0: 7.0e2 0 6.0e2 0 0 7.0e2 1.8e2 0 0 0 1 0\nP1: 7.0e2 0 6.0e2 -3.8e2 0 7.0e2 1.8e2 0 0 0 1 0\n";
+        let c = parse_kitti_calibration(odo, ("00", "01")).expect("P0/P1");
+        assert!((c.baseline - 380.0 / 700.0).abs() < 1e-12);
+        for bad in [
+            "",
+            "P_rect_02: 1 2 3\nP_rect_03: 1 2 3",
+            "P_rect_02: a b c d e f g h i j k l\n",
+            "P_rect_02: 7e2 0 6e2 -4e1 0 7e2 1e2 0 0 0 1 0\nP_rect_03: 7e2 0 6e2 4e1 0 7e2 1e2 0 0 0 1 0",
+        ] {
+            assert!(parse_kitti_calibration(bad, ("02", "03")).is_err(), "{bad:?}");
+        }
+    }
+}
