@@ -123,3 +123,129 @@ fn sff_recovers_synthetic_scene_flow_and_the_ego_motion() {
         }
     }
 }
+
+#[test]
+fn kitti_quadruplets_run_end_to_end_with_missing_components_null() {
+    let Some(data) =
+        sdc_tests::shared_data("kitti_quadruplets_run_end_to_end_with_missing_components_null")
+    else {
+        return;
+    };
+    // KITTI 2015: all four components with GT, calibration, the ego-motion stage.
+    let dir = data.join("kitti2015/000002");
+    let v = sdc_tests::json(&sdc_tests::sdc([
+        "eval",
+        "--task",
+        "sceneflow",
+        "--scene",
+        &dir.display().to_string(),
+        "--descriptor",
+        "census",
+        "--json",
+    ]));
+    assert_eq!(v["task"], "sceneflow");
+    for stage in ["matching", "filtered", "interpolated", "ego_refined"] {
+        let s = &v["stages"][stage];
+        for c in ["d1", "d2", "fl", "sf"] {
+            let o = s[c]["outliers"].as_f64().unwrap_or(-1.0);
+            assert!((0.0..=100.0).contains(&o), "{stage} {c}: {s}");
+        }
+        assert!(
+            s["noc"]["sf"]["outliers"].is_number(),
+            "{stage}: noc from the noc GT"
+        );
+        let density = s["density"].as_f64().expect("density");
+        assert!(
+            density > 0.0 && density <= 100.0,
+            "{stage} density {density}"
+        );
+    }
+    assert_eq!(v["stages"]["interpolated"]["density"], 100.0);
+    assert!(
+        v["ego_motion"]["inliers"].as_u64().unwrap_or(0) > 100,
+        "{}",
+        v["ego_motion"]
+    );
+    // Filtering keeps the matches that survive every check: far fewer outliers.
+    let sf = |s: &str| v["stages"][s]["sf"]["outliers"].as_f64().expect("sf");
+    assert!(
+        sf("filtered") < sf("matching") / 3.0,
+        "{} vs {}",
+        sf("filtered"),
+        sf("matching")
+    );
+    // KITTI 2012 000008: D1 and Fl GT, no D2, no calibration here: D2 and SF are null and the
+    // ego-motion stage is skipped, said so.
+    let v = sdc_tests::json(&sdc_tests::sdc([
+        "eval",
+        "--task",
+        "sceneflow",
+        "--scene",
+        &data.join("kitti2012/000008").display().to_string(),
+        "--descriptor",
+        "census",
+        "--json",
+    ]));
+    let m = &v["stages"]["matching"];
+    assert!(
+        m["d1"]["outliers"].is_number() && m["fl"]["outliers"].is_number(),
+        "{m}"
+    );
+    assert!(m["d2"].is_null() && m["sf"].is_null(), "{m}");
+    assert!(v["stages"]["ego_refined"].is_null());
+    assert_eq!(v["ego_skipped"], "no calibration");
+}
+
+#[test]
+fn bad_quadruplets_are_one_line_errors_naming_the_file() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let img = |w: usize, h: usize| {
+        sdc_engine::io::image_io::encode_png_u8(
+            &sdc_engine::Image::from_fn(w, h, 1, |x, y, _| ((x * 13 + y * 7) % 251) as u8)
+                .expect("size"),
+        )
+        .expect("png")
+    };
+    let scene = dir.path().join("q");
+    for d in ["image_2", "image_3", "calib_cam"] {
+        std::fs::create_dir_all(scene.join(d)).expect("mkdir");
+    }
+    let write = |p: &str, bytes: &[u8]| std::fs::write(scene.join(p), bytes).expect("write");
+    write("image_2/000001_10.png", &img(64, 40));
+    write("image_3/000001_10.png", &img(64, 40));
+    write("image_2/000001_11.png", &img(64, 40));
+    let run = |scene: &std::path::Path| {
+        sdc_tests::sdc([
+            "eval",
+            "--task",
+            "sceneflow",
+            "--scene",
+            &scene.display().to_string(),
+        ])
+    };
+    let one_line = |r: &sdc_tests::Run, needle: &str| {
+        assert!(!r.ok, "must fail");
+        assert_eq!(r.stderr.trim().lines().count(), 1, "{}", r.stderr);
+        assert!(r.stderr.contains(needle), "{needle} in {}", r.stderr);
+    };
+    // The right image at t+1 is missing.
+    one_line(&run(&scene), "image_3/000001_11.png");
+    // Present but of another size.
+    write("image_3/000001_11.png", &img(60, 40));
+    one_line(&run(&scene), "000001_11.png");
+    // Right size, and a calibration file that does not parse.
+    write("image_3/000001_11.png", &img(64, 40));
+    write("calib_cam/000001.txt", b"P_rect_02: 1 2 three\n");
+    one_line(&run(&scene), "calib_cam/000001.txt");
+    // Fixed: it runs (no GT: every component null).
+    std::fs::remove_file(scene.join("calib_cam/000001.txt")).expect("rm");
+    let v = sdc_tests::json(&sdc_tests::sdc([
+        "eval",
+        "--task",
+        "sceneflow",
+        "--scene",
+        &scene.display().to_string(),
+        "--json",
+    ]));
+    assert!(v["stages"]["matching"]["d1"].is_null(), "{v}");
+}

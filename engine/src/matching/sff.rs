@@ -256,6 +256,13 @@ fn interpolate(
             }
         })
         .collect();
+    if seeds.is_empty() {
+        // No match survived the checks: nothing to interpolate from (reported as 0 matches
+        // and no estimate, not as a failure of the run).
+        let none = Image::filled(w, h, 4, f32::NAN)
+            .map_err(|e| MatchError::Incompatible(e.to_string()))?;
+        return Ok((none, 0));
+    }
     let edges = gradient_edges(left);
     let fi = epic_interpolate(&seeds, &edges, &config.epic)?;
     let di = epic_interpolate(&disp_seeds, &edges, &config.epic)?;
