@@ -13,8 +13,10 @@ use sdc_engine::eval::{self, DescriptorOptions, StereoMatcher};
 use sdc_engine::flow_eval::{self, FlowEvalConfig, FlowMatcher};
 use sdc_engine::image::Image;
 use sdc_engine::io::Limits;
+use sdc_engine::matching::sff::SffConfig;
 use sdc_engine::metrics::{RegionMetrics, DEFAULT_THRESHOLD_PX};
-use sdc_engine::scene::{Scene, ScenePaths, Task};
+use sdc_engine::scene::{Quadruplet, Scene, ScenePaths, Task};
+use sdc_engine::sceneflow_eval::{evaluate_scene_flow, SceneFlowReport};
 use sdc_engine::viz;
 
 use crate::jobs::Progress;
@@ -267,6 +269,116 @@ fn run_flow_matcher(
         stages,
         max_disp: 0,
         seconds,
+    })
+}
+
+/// The scene-flow quadruplet of a folder source, when the folder is one (a KITTI folder with
+/// left and right images at t and t+1).
+pub fn load_quadruplet(source: &SceneSource) -> Option<Result<Quadruplet, String>> {
+    let dir = source.folder().filter(|d| d.is_dir())?;
+    Quadruplet::is_kitti_quadruplet(dir)
+        .then(|| Quadruplet::from_kitti_dir(dir, &Limits::default()).map_err(|e| e.to_string()))
+}
+
+/// The maps of one scene-flow stage: D1, D2 (Turbo), flow (colour wheel), and their KITTI
+/// error maps where GT exists.
+#[derive(Debug)]
+pub struct SceneFlowMaps {
+    pub stage: String,
+    pub colour: [Image<u8>; 3],
+    pub error: [Option<Image<u8>>; 3],
+}
+
+/// SceneFlowFields with one descriptor on a quadruplet.
+#[derive(Debug)]
+pub struct SceneFlowResult {
+    pub descriptor: String,
+    pub report: SceneFlowReport,
+    /// Every stage that ran, in order.
+    pub stages: Vec<SceneFlowMaps>,
+}
+
+/// The component names of [`SceneFlowMaps`], in order.
+pub const SCENE_FLOW_COMPONENTS: [&str; 3] = ["d1", "d2", "flow"];
+
+/// Runs SceneFlowFields with descriptor `name` on `q` and colours every stage.
+pub fn run_scene_flow(
+    q: &Quadruplet,
+    name: &str,
+    options: &DescriptorOptions,
+    p: &Progress,
+) -> Result<SceneFlowResult, String> {
+    let err = |e: sdc_engine::eval::EvalError| e.to_string();
+    let (d, weights) = eval::make_descriptor(name, options).map_err(err)?;
+    p.check()?;
+    p.set(0.1, "describing four images, matching four fields");
+    let mut run = evaluate_scene_flow(q, d.as_ref(), &SffConfig::default()).map_err(err)?;
+    run.report.weights = weights;
+    p.check()?;
+    p.set(0.9, "colouring");
+    let (w, h) = q.left.size();
+    let pick = |f: &Image<f32>, c0: usize, n: usize| {
+        Image::from_fn(w, h, n, |x, y, c| f.get(x, y, c0 + c)).expect("size of the field")
+    };
+    let max_d =
+        q.gt.d1
+            .as_ref()
+            .map_or_else(
+                || viz::max_finite(&pick(&run.output.interpolated, 0, 1)),
+                viz::max_finite,
+            )
+            .max(1.0);
+    let radius =
+        q.gt.flow
+            .as_ref()
+            .map_or_else(
+                || viz::max_flow_radius(&pick(&run.output.interpolated, 2, 2)),
+                viz::max_flow_radius,
+            )
+            .max(1.0);
+    let o = &run.output;
+    let mut fields: Vec<(&str, &Image<f32>)> = vec![
+        ("matching", &o.matching),
+        ("filtered", &o.filtered),
+        ("interpolated", &o.interpolated),
+    ];
+    if let Some(e) = &o.ego_refined {
+        fields.push(("ego_refined", e));
+    }
+    let range = viz::Range::Fixed {
+        min: 0.0,
+        max: max_d,
+    };
+    let stages = fields
+        .into_iter()
+        .map(|(stage, f)| {
+            let (d1, d2, fl) = (pick(f, 0, 1), pick(f, 1, 1), pick(f, 2, 2));
+            let error = |est: &Image<f32>,
+                         gt: &Option<Image<f32>>,
+                         noc: &Option<sdc_engine::image::Mask>| {
+                gt.as_ref()
+                    .map(|g| viz::kitti_error_map(est, g, noc.as_ref()))
+            };
+            SceneFlowMaps {
+                stage: stage.to_string(),
+                error: [
+                    error(&d1, &q.gt.d1, &q.gt.d1_noc),
+                    error(&d2, &q.gt.d2, &q.gt.d2_noc),
+                    error(&fl, &q.gt.flow, &q.gt.flow_noc),
+                ],
+                colour: [
+                    viz::colorize_disparity(&d1, range),
+                    viz::colorize_disparity(&d2, range),
+                    viz::colorize_flow(&fl, Some(radius)),
+                ],
+            }
+        })
+        .collect();
+    p.set(1.0, "done");
+    Ok(SceneFlowResult {
+        descriptor: name.to_string(),
+        report: run.report,
+        stages,
     })
 }
 

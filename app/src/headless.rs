@@ -160,6 +160,9 @@ pub fn run(config: &HeadlessConfig) -> Result<HeadlessOutput> {
     let mut out = HeadlessOutput::default();
     let mut files: Vec<(String, Vec<u8>)> = Vec::new();
     for view in &config.views {
+        if *view == View::SceneFlow && harness.state().state().quadruplet().is_none() {
+            continue;
+        }
         harness.state_mut().view = *view;
         // A few frames: layout settles, textures upload, plots fit their bounds.
         for _ in 0..4 {
@@ -192,6 +195,20 @@ pub fn run(config: &HeadlessConfig) -> Result<HeadlessOutput> {
         map(format!("{kind}_{d}_{m}.png"), engine_png(&r.colour)?);
         if let Some(e) = &r.error {
             map(format!("error_{d}_{m}.png"), engine_png(e)?);
+        }
+    }
+    // Scene flow: the last stage's D1, D2 and flow per descriptor, with their error maps.
+    for (d, sf) in app.state().scene_flow() {
+        if let Some(last) = sf.stages.last() {
+            for (i, c) in crate::compute::SCENE_FLOW_COMPONENTS.iter().enumerate() {
+                map(
+                    format!("sceneflow_{d}_{c}.png"),
+                    engine_png(&last.colour[i])?,
+                );
+                if let Some(e) = &last.error[i] {
+                    map(format!("sceneflow_error_{d}_{c}.png"), engine_png(e)?);
+                }
+            }
         }
     }
     if let Some(img) = crate::compute::colorize_ground_truth(scene) {
@@ -263,6 +280,7 @@ fn metrics_json(app: &ExplorerApp) -> serde_json::Value {
         "descriptors": descriptors,
         "matchers": matchers,
         "triplets": curves,
+        "scene_flow": app.state().scene_flow().values().map(|r| &r.report).collect::<Vec<_>>(),
         "errors": app.errors(),
     })
 }

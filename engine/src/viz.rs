@@ -85,6 +85,15 @@ fn color_wheel() -> Vec<[f32; 3]> {
     w
 }
 
+/// The largest finite value of an image (0 when none), e.g. a disparity colour range.
+pub fn max_finite(img: &Image<f32>) -> f32 {
+    img.as_slice()
+        .iter()
+        .copied()
+        .filter(|v| v.is_finite())
+        .fold(0.0, f32::max)
+}
+
 /// The largest finite vector magnitude of a 2-channel flow field (0 for none): the colour
 /// wheel's default scale.
 pub fn max_flow_radius(flow: &Image<f32>) -> f32 {

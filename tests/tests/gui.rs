@@ -310,3 +310,47 @@ fn a_folder_with_stereo_and_flow_switches_between_them() {
         sdc_engine::scene::Task::Stereo
     );
 }
+
+#[test]
+fn a_scene_flow_folder_runs_sff_in_its_view() {
+    let Some(data) = sdc_tests::shared_data("a_scene_flow_folder_runs_sff_in_its_view") else {
+        return;
+    };
+    let mut h = harness(AppConfig {
+        source: sdc_app::compute::SceneSource::Dir(data.join("kitti2015/000002")),
+        descriptors: vec!["census".into()],
+        ..AppConfig::default()
+    });
+    settle(&mut h);
+    assert!(
+        h.state().state().quadruplet().is_some(),
+        "loaded as a quadruplet too"
+    );
+    h.state_mut().view = View::SceneFlow;
+    settle(&mut h);
+    h.get_by_label("Run SceneFlowFields").click();
+    settle(&mut h);
+    assert!(h.state().errors().is_empty(), "{:?}", h.state().errors());
+    let sf = &h.state().state().scene_flow()["census"];
+    let stages: Vec<&str> = sf.stages.iter().map(|s| s.stage.as_str()).collect();
+    assert_eq!(
+        stages,
+        ["matching", "filtered", "interpolated", "ego_refined"]
+    );
+    assert!(
+        sf.stages
+            .iter()
+            .all(|s| s.error.iter().all(Option::is_some)),
+        "error maps of D1, D2, Fl"
+    );
+    assert!(
+        h.query_by_label_contains("ego_refined: D1").is_some(),
+        "the stage metrics are shown"
+    );
+    // A stereo pair has no quadruplet: the view says what it needs.
+    let mut h = harness(AppConfig::default());
+    settle(&mut h);
+    h.state_mut().view = View::SceneFlow;
+    settle(&mut h);
+    assert!(h.query_by_label_contains("needs a quadruplet").is_some());
+}

@@ -49,11 +49,12 @@ pub struct GuiArgs {
     /// Replace existing files in --out.
     #[arg(long)]
     pub overwrite: bool,
-    /// Comma-separated views to screenshot with --headless.
+    /// Comma-separated views to screenshot with --headless (`sceneflow` only for scene-flow
+    /// folders: KITTI left and right images at t and t+1).
     #[arg(
         long,
         value_delimiter = ',',
-        default_value = "images,features,costs,matchers,curves"
+        default_value = "images,features,costs,matchers,curves,sceneflow"
     )]
     pub views: Vec<String>,
     /// Pixel `X,Y` selected in the cost view (default: the image centre).

@@ -35,15 +35,17 @@ pub enum View {
     Costs,
     Matchers,
     Curves,
+    SceneFlow,
 }
 
 impl View {
-    pub const ALL: [View; 5] = [
+    pub const ALL: [View; 6] = [
         View::Images,
         View::Features,
         View::Costs,
         View::Matchers,
         View::Curves,
+        View::SceneFlow,
     ];
 
     pub fn name(self) -> &'static str {
@@ -53,6 +55,7 @@ impl View {
             View::Costs => "costs",
             View::Matchers => "matchers",
             View::Curves => "curves",
+            View::SceneFlow => "sceneflow",
         }
     }
 
@@ -63,6 +66,7 @@ impl View {
             View::Costs => "Match costs",
             View::Matchers => "Matchers",
             View::Curves => "Curves",
+            View::SceneFlow => "Scene flow",
         }
     }
 

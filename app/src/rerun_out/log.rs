@@ -120,6 +120,34 @@ impl RerunLog {
         }
     }
 
+    /// The last stage of a SceneFlowFields run: D1, D2 and flow with their error maps, and the
+    /// SF outliers of every stage.
+    pub fn scene_flow(&self, sf: &crate::compute::SceneFlowResult) {
+        let base = format!("sceneflow/{}", entity(&sf.descriptor));
+        if let Some(last) = sf.stages.last() {
+            for (i, c) in crate::compute::SCENE_FLOW_COMPONENTS.iter().enumerate() {
+                self.log(&format!("{base}/{c}"), &rerun_image(&last.colour[i]));
+                if let Some(e) = &last.error[i] {
+                    self.log(&format!("{base}/{c}_error"), &rerun_image(e));
+                }
+            }
+        }
+        let st = &sf.report.stages;
+        for (name, stage) in [
+            ("matching", Some(&st.matching)),
+            ("filtered", Some(&st.filtered)),
+            ("interpolated", Some(&st.interpolated)),
+            ("ego_refined", st.ego_refined.as_ref()),
+        ] {
+            if let Some(o) = stage.and_then(|s| s.all.sf) {
+                self.log(
+                    &format!("{base}/{name}/sf_outliers"),
+                    &rerun::Scalars::single(o.outliers),
+                );
+            }
+        }
+    }
+
     /// The cost curve of one pixel for one descriptor (bar chart over disparities).
     pub fn cost_curve(&self, descriptor: &str, pixel: (usize, usize), costs: &[f32]) {
         let values: Vec<f32> = costs

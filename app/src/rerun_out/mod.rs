@@ -83,6 +83,7 @@ impl RerunLog {
     pub fn scene(&self, _scene: &sdc_engine::scene::Scene) {}
     pub fn described(&self, _d: &crate::compute::Described) {}
     pub fn matched(&self, _m: &crate::compute::Matched) {}
+    pub fn scene_flow(&self, _s: &crate::compute::SceneFlowResult) {}
     pub fn cost_curve(&self, _descriptor: &str, _pixel: (usize, usize), _costs: &[f32]) {}
     pub fn train_step(&self, _step: usize, _values: &[(&str, f64)]) {}
 }

@@ -13,8 +13,9 @@ use sdc_engine::registry::Matcher;
 use sdc_engine::scene::{Scene, Task};
 
 use super::{AppConfig, View};
-use crate::compute::{self, Described, Matched, SceneSource};
+use crate::compute::{self, Described, Matched, SceneFlowResult, SceneSource};
 use crate::jobs::{Job, Progress};
+use sdc_engine::scene::Quadruplet;
 
 mod schedule;
 
@@ -36,6 +37,7 @@ enum Failure {
     Describe(String),
     Match(MatchKey),
     Curves,
+    SceneFlow(String),
 }
 
 /// What the panels and views ask for; run by [`State::apply`] after the frame is drawn (the
@@ -50,6 +52,8 @@ pub enum Command {
     /// Computes the ticked descriptors × matchers.
     Compute,
     ComputeCurves,
+    /// Runs SceneFlowFields with the ticked descriptors (on a quadruplet).
+    ComputeSceneFlow,
     SetDescriptor(String, bool),
     SetMatcher(String, bool),
     /// Weights of a learned descriptor (a path; empty = the default); drops its results.
@@ -59,6 +63,7 @@ pub enum Command {
     CancelDescribe(String),
     CancelMatch(MatchKey),
     CancelCurves,
+    CancelSceneFlow(String),
     DismissErrors,
     ShowView(View),
 }
@@ -79,7 +84,7 @@ pub struct State {
     wake: Arc<dyn Fn() + Send + Sync>,
     source: SceneSource,
     scene: Option<Arc<Scene>>,
-    loading: Option<Job<Scene>>,
+    loading: Option<Job<(Scene, Option<Quadruplet>)>>,
     picking: Option<Job<Option<SceneSource>>>,
     selected_descriptors: BTreeSet<String>,
     selected_matchers: BTreeSet<String>,
@@ -93,6 +98,11 @@ pub struct State {
     want_curves: bool,
     curves: Option<Curves>,
     curves_job: Option<Job<Curves>>,
+    /// The quadruplet of a scene-flow folder (its left/right pair at t is `scene`).
+    quadruplet: Option<Arc<Quadruplet>>,
+    scene_flow: BTreeMap<String, Arc<SceneFlowResult>>,
+    scene_flow_jobs: BTreeMap<String, Job<SceneFlowResult>>,
+    want_scene_flow: bool,
     failed: BTreeSet<Failure>,
     errors: Vec<String>,
     /// Selected pixel of the first image (cost view, Rerun cost curves).
@@ -142,6 +152,10 @@ impl State {
             want_curves: false,
             curves: None,
             curves_job: None,
+            quadruplet: None,
+            scene_flow: BTreeMap::new(),
+            scene_flow_jobs: BTreeMap::new(),
+            want_scene_flow: false,
             failed: BTreeSet::new(),
             errors: Vec::new(),
             pixel: config.pixel,
@@ -162,6 +176,7 @@ impl State {
         if s.config.compute_on_start {
             s.request_compute();
             s.want_curves = true;
+            s.want_scene_flow = true;
         }
         s
     }
@@ -190,6 +205,21 @@ impl State {
 
     pub fn curves(&self) -> Option<&Curves> {
         self.curves.as_ref()
+    }
+
+    /// The scene-flow quadruplet, when the scene is one.
+    pub fn quadruplet(&self) -> Option<&Arc<Quadruplet>> {
+        self.quadruplet.as_ref()
+    }
+
+    /// SceneFlowFields results per descriptor.
+    pub fn scene_flow(&self) -> &BTreeMap<String, Arc<SceneFlowResult>> {
+        &self.scene_flow
+    }
+
+    /// Scene flow asked for and not all there yet.
+    pub fn scene_flow_pending(&self) -> bool {
+        !self.scene_flow_jobs.is_empty()
     }
 
     /// Curves asked for and not there yet.
@@ -246,6 +276,7 @@ impl State {
             || !self.describing.is_empty()
             || !self.matching.is_empty()
             || self.curves_job.is_some()
+            || !self.scene_flow_jobs.is_empty()
             || self.pending_work()
     }
 
@@ -269,6 +300,9 @@ impl State {
         if let Some(j) = &self.curves_job {
             v.push(row(j, Some(Command::CancelCurves)));
         }
+        for (k, j) in &self.scene_flow_jobs {
+            v.push(row(j, Some(Command::CancelSceneFlow(k.clone()))));
+        }
         if let Some(j) = &self.loading {
             v.push(row(j, None));
         }
@@ -287,6 +321,12 @@ impl State {
                 && !self.failed.contains(&Failure::Describe(k.0.clone()))
                 && !self.failed.contains(&Failure::Match(k.clone()))
         }) || (self.want_curves && self.curves.is_none() && !self.failed.contains(&Failure::Curves))
+            || (self.want_scene_flow
+                && self.quadruplet.is_some()
+                && self.selected_descriptors.iter().any(|d| {
+                    !self.scene_flow.contains_key(d)
+                        && !self.failed.contains(&Failure::SceneFlow(d.clone()))
+                }))
     }
 
     // ----- changing -----
@@ -298,6 +338,10 @@ impl State {
             Command::Pick { folder } => self.pick(folder),
             Command::Compute => self.request_compute(),
             Command::ComputeCurves => self.request_curves(),
+            Command::ComputeSceneFlow => {
+                self.failed.retain(|f| !matches!(f, Failure::SceneFlow(_)));
+                self.want_scene_flow = true;
+            }
             Command::SetDescriptor(name, on) => {
                 if on {
                     self.selected_descriptors.insert(name);
@@ -338,6 +382,12 @@ impl State {
                 }
                 self.want_curves = false;
             }
+            Command::CancelSceneFlow(k) => {
+                if let Some(j) = self.scene_flow_jobs.remove(&k) {
+                    j.progress.cancel();
+                }
+                self.want_scene_flow = false;
+            }
             Command::DismissErrors => self.errors.clear(),
             Command::ShowView(_) => {}
         }
@@ -351,6 +401,12 @@ impl State {
         for j in self.matching.values() {
             j.progress.cancel();
         }
+        for j in self.scene_flow_jobs.values() {
+            j.progress.cancel();
+        }
+        self.scene_flow_jobs.clear();
+        self.scene_flow.clear();
+        self.quadruplet = None;
         self.describing.clear();
         self.matching.clear();
         self.described.clear();
@@ -366,7 +422,11 @@ impl State {
         self.loading = Some(Job::spawn(
             format!("loading {}", source.short_label()),
             move || wake(),
-            move |_| compute::load(&source),
+            move |_| {
+                let scene = compute::load(&source)?;
+                let quadruplet = compute::load_quadruplet(&source).transpose()?;
+                Ok((scene, quadruplet))
+            },
         ));
     }
 
@@ -438,6 +498,7 @@ impl State {
 
     fn forget_descriptor(&mut self, name: &str) {
         self.described.remove(name);
+        self.scene_flow.remove(name);
         self.matched.retain(|k, _| k.0 != name);
         self.curves = None;
         self.revision += 1;

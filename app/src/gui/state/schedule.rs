@@ -18,7 +18,10 @@ impl State {
         if let Some(Poll::Done(r)) = self.loading.as_ref().map(Job::poll) {
             self.loading = None;
             match r {
-                Ok(scene) => self.loaded(scene),
+                Ok((scene, quadruplet)) => {
+                    self.quadruplet = quadruplet.map(Arc::new);
+                    self.loaded(scene);
+                }
                 Err(e) => self
                     .errors
                     .push(format!("loading {}: {e}", self.source.label())),
@@ -60,6 +63,21 @@ impl State {
                 Err(e) => {
                     self.errors.push(format!("{} + {}: {e}", k.0, k.1));
                     self.failed.insert(Failure::Match(k));
+                }
+            }
+        }
+        for (k, r) in take_finished(&mut self.scene_flow_jobs) {
+            self.revision += 1;
+            match r {
+                Ok(sf) => {
+                    if let Some(r) = &self.rerun {
+                        r.scene_flow(&sf);
+                    }
+                    self.scene_flow.insert(k, Arc::new(sf));
+                }
+                Err(e) => {
+                    self.errors.push(format!("{k} + sff: {e}"));
+                    self.failed.insert(Failure::SceneFlow(k));
                 }
             }
         }
@@ -186,6 +204,30 @@ impl State {
                     move |p| compute::run_matcher(&s, &d, &m, max_disp, &opts, p),
                 ),
             );
+        }
+        if let (true, Some(q)) = (self.want_scene_flow, self.quadruplet.clone()) {
+            for d in self.selected_descriptors.clone() {
+                if self.scene_flow.contains_key(&d)
+                    || self.scene_flow_jobs.contains_key(&d)
+                    || self.failed.contains(&Failure::SceneFlow(d.clone()))
+                {
+                    continue;
+                }
+                let (q, name, opts, wake) = (
+                    q.clone(),
+                    d.clone(),
+                    self.options_for(&d),
+                    self.wake.clone(),
+                );
+                self.scene_flow_jobs.insert(
+                    d.clone(),
+                    Job::spawn(
+                        format!("{d} + SceneFlowFields"),
+                        move || wake(),
+                        move |p| compute::run_scene_flow(&q, &name, &opts, p),
+                    ),
+                );
+            }
         }
         if self.want_curves
             && self.curves.is_none()

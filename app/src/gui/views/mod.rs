@@ -6,6 +6,7 @@ mod curves;
 mod features;
 mod images;
 mod matchers;
+mod sceneflow;
 
 use std::sync::Arc;
 
@@ -41,6 +42,7 @@ pub(crate) struct Views {
     costs: costs::CostsView,
     matchers: matchers::MatchersView,
     curves: curves::CurvesView,
+    scene_flow: sceneflow::SceneFlowView,
 }
 
 impl Views {
@@ -51,6 +53,7 @@ impl Views {
             View::Costs => &mut self.costs,
             View::Matchers => &mut self.matchers,
             View::Curves => &mut self.curves,
+            View::SceneFlow => &mut self.scene_flow,
         }
     }
 }
