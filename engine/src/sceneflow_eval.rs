@@ -50,6 +50,25 @@ pub struct SceneFlowStage {
     pub noc: Option<StageMetrics>,
 }
 
+impl SceneFlowStage {
+    /// One line: `D1 1.23 % · D2 … · Fl … · SF … · density 54.4 %` (`–` where null).
+    pub fn summary(&self) -> String {
+        let pct = |c: Option<ComponentMetrics>| {
+            c.map_or_else(|| "–".into(), |c| format!("{:.2} %", c.outliers))
+        };
+        format!(
+            "D1 {} · D2 {} · Fl {} · SF {} · density {}",
+            pct(self.all.d1),
+            pct(self.all.d2),
+            pct(self.all.fl),
+            pct(self.all.sf),
+            self.all
+                .density
+                .map_or_else(|| "–".into(), |d| format!("{d:.1} %"))
+        )
+    }
+}
+
 #[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct SceneFlowStages {
     pub matching: SceneFlowStage,

@@ -319,8 +319,20 @@ fn every_shared_scene_is_discovered_with_its_tasks() {
     // Scene-flow quadruplets: every KITTI 2012 folder (left/right at t and t+1) and the three
     // KITTI 2015 scene-flow scenes, not the stereo-only KITTI 2015 one.
     let quads = sdc_engine::scene::discover_quadruplets(&data);
-    assert_eq!(quads.iter().filter(|(n, _)| n.starts_with("kitti2012/")).count(), 63);
-    assert_eq!(quads.iter().filter(|(n, _)| n.starts_with("kitti2015/")).count(), 3);
+    assert_eq!(
+        quads
+            .iter()
+            .filter(|(n, _)| n.starts_with("kitti2012/"))
+            .count(),
+        63
+    );
+    assert_eq!(
+        quads
+            .iter()
+            .filter(|(n, _)| n.starts_with("kitti2015/"))
+            .count(),
+        3
+    );
     assert_eq!(quads.len(), 66, "{quads:?}");
     // Every pair found loads, and a folder with two tasks loads each of them.
     let l = Limits::default();

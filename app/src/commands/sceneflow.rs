@@ -155,19 +155,6 @@ fn pct(c: Option<ComponentMetrics>) -> String {
     c.map_or_else(|| "-".into(), |c| format!("{:.2}", c.outliers))
 }
 
-fn stage_line(s: &SceneFlowStage) -> String {
-    format!(
-        "D1 {} · D2 {} · Fl {} · SF {} % outliers, density {}",
-        pct(s.all.d1),
-        pct(s.all.d2),
-        pct(s.all.fl),
-        pct(s.all.sf),
-        s.all
-            .density
-            .map_or_else(|| "-".into(), |d| format!("{d:.1} %"))
-    )
-}
-
 fn print_human(r: &SceneFlowReport) {
     println!(
         "{}: {} + SceneFlowFields, {}x{} (scene flow)",
@@ -181,7 +168,7 @@ fn print_human(r: &SceneFlowReport) {
         ("ego_refined", st.ego_refined.as_ref()),
     ] {
         match s {
-            Some(s) => println!("  {name:<13}{}", stage_line(s)),
+            Some(s) => println!("  {name:<13}{}", s.summary()),
             None => println!(
                 "  {name:<13}skipped ({})",
                 r.ego_skipped.as_deref().unwrap_or("no ego-motion")

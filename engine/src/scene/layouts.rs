@@ -6,7 +6,6 @@ use super::{
     check_size, noc_from_left_right, read_ground_truth, GtFormat, Layout, Scene, SceneError,
     ScenePaths, Task,
 };
-use crate::image::Image;
 use crate::io::{self, IoError, Limits, MaskEncoding};
 
 fn middlebury_2001(dir: &Path, limits: &Limits) -> Result<Scene, SceneError> {
@@ -197,13 +196,7 @@ fn kitti(dir: &Path, task: Task, limits: &Limits) -> Result<Scene, SceneError> {
     if let Some((p, fmt)) = noc_gt {
         let (g, _) = read_ground_truth(&p, Some(fmt), None, limits)?;
         check_size(&p, &g, s.width(), s.height())?;
-        let c = g.channels();
-        let data = g
-            .as_slice()
-            .chunks_exact(c)
-            .map(|px| px.iter().all(|v| v.is_finite()))
-            .collect();
-        s.noc = Image::from_vec(g.width(), g.height(), 1, data).ok();
+        s.noc = Some(super::quadruplet::valid_mask(&g));
     }
     Ok(s)
 }

@@ -285,7 +285,7 @@ impl Quadruplet {
 }
 
 /// Where a GT image has a value in every channel.
-fn valid_mask(g: &Image<f32>) -> Mask {
+pub(super) fn valid_mask(g: &Image<f32>) -> Mask {
     let c = g.channels();
     let data = g
         .as_slice()

@@ -2,7 +2,6 @@
 //! chosen stage with their KITTI error maps, and the outliers of every stage.
 
 use egui::{RichText, Ui};
-use sdc_engine::sceneflow_eval::{ComponentMetrics, SceneFlowStage};
 
 use super::{ViewCx, ViewUi};
 use crate::compute::SCENE_FLOW_COMPONENTS;
@@ -14,23 +13,6 @@ use crate::gui::Command;
 #[derive(Debug, Default)]
 pub(crate) struct SceneFlowView {
     stage: Option<String>,
-}
-
-fn pct(c: Option<ComponentMetrics>) -> String {
-    c.map_or_else(|| "–".into(), |c| format!("{:.2} %", c.outliers))
-}
-
-fn stage_line(s: &SceneFlowStage) -> String {
-    format!(
-        "D1 {} · D2 {} · Fl {} · SF {} · density {}",
-        pct(s.all.d1),
-        pct(s.all.d2),
-        pct(s.all.fl),
-        pct(s.all.sf),
-        s.all
-            .density
-            .map_or_else(|| "–".into(), |d| format!("{d:.1} %"))
-    )
 }
 
 impl ViewUi for SceneFlowView {
@@ -145,7 +127,7 @@ impl ViewUi for SceneFlowView {
                 ("ego_refined", st.ego_refined.as_ref()),
             ] {
                 let line = match s {
-                    Some(s) => stage_line(s),
+                    Some(s) => s.summary(),
                     None => format!(
                         "skipped: {}",
                         r.report.ego_skipped.as_deref().unwrap_or("no ego-motion")
