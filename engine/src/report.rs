@@ -287,12 +287,11 @@ pub fn write_scene_flow_outputs(
     let max_d =
         q.gt.d1
             .as_ref()
-            .unwrap_or(&channels(&o.interpolated, 0, 1))
-            .as_slice()
-            .iter()
-            .copied()
-            .filter(|v| v.is_finite())
-            .fold(1.0f32, f32::max);
+            .map_or_else(
+                || viz::max_finite(&channels(&o.interpolated, 0, 1)),
+                viz::max_finite,
+            )
+            .max(1.0);
     let radius =
         q.gt.flow
             .as_ref()
