@@ -87,6 +87,11 @@ pub fn load(source: &SceneSource) -> Result<Scene, String> {
     let r = match source {
         SceneSource::Sample => crate::sample::sample_scene(),
         SceneSource::Dir(p) if p.is_file() => Scene::from_toml(p, &limits),
+        // A scene-flow scene.toml: the explorer shows its stereo pair at t (and the quadruplet
+        // in the scene-flow view).
+        SceneSource::Dir(p) if Quadruplet::is_scene_flow_toml(p) => {
+            Quadruplet::from_toml(&p.join("scene.toml"), &limits).map(|q| q.stereo_pair())
+        }
         SceneSource::Dir(p) => Scene::from_dir(p, &limits),
         SceneSource::Folder { dir, task } => Scene::from_dir_task(dir, Some(*task), &limits),
         SceneSource::Files {
@@ -276,8 +281,8 @@ fn run_flow_matcher(
 /// left and right images at t and t+1).
 pub fn load_quadruplet(source: &SceneSource) -> Option<Result<Quadruplet, String>> {
     let dir = source.folder().filter(|d| d.is_dir())?;
-    Quadruplet::is_kitti_quadruplet(dir)
-        .then(|| Quadruplet::from_kitti_dir(dir, &Limits::default()).map_err(|e| e.to_string()))
+    (Quadruplet::is_kitti_quadruplet(dir) || Quadruplet::is_scene_flow_toml(dir))
+        .then(|| Quadruplet::from_dir(dir, &Limits::default()).map_err(|e| e.to_string()))
 }
 
 /// The maps of one scene-flow stage: D1, D2 (Turbo), flow (colour wheel), and their KITTI

@@ -249,3 +249,100 @@ fn bad_quadruplets_are_one_line_errors_naming_the_file() {
     ]));
     assert!(v["stages"]["matching"]["d1"].is_null(), "{v}");
 }
+
+#[test]
+fn the_cross_pair_lands_where_the_scene_flow_says() {
+    // Left t → right t+1 at (x + u − d2, y + v): the right image at t+1 shows there what the
+    // left image shows at (x, y) (textures rendered, so up to interpolation).
+    let q = synthetic();
+    let cross = q.cross_pair().expect("Fl and D2");
+    let g = cross.gt.as_ref().expect("gt");
+    let (mut n, mut err, mut off) = (0usize, 0.0f64, 0.0f64);
+    for y in 10..q.height() - 10 {
+        for x in 10..q.width() - 10 {
+            let (u, v) = (g.get(x, y, 0), g.get(x, y, 1));
+            if !(u.is_finite() && v.is_finite()) {
+                continue;
+            }
+            let (tx, ty) = ((x as f32 + u).round(), (y as f32 + v).round());
+            if tx < 0.0 || ty < 0.0 || tx >= q.width() as f32 || ty >= q.height() as f32 {
+                continue;
+            }
+            let a = q.left.get(x, y, 0);
+            err += f64::from((a - q.right_next.get(tx as usize, ty as usize, 0)).abs());
+            // Against no shift at all, to show the GT carries the motion.
+            off += f64::from((a - q.right_next.get(x, y, 0)).abs());
+            n += 1;
+        }
+    }
+    assert!(n > 1000, "{n} pixels");
+    let (err, off) = (err / n as f64, off / n as f64);
+    assert!(
+        err < 0.5 * off,
+        "photometric error {err} with the GT vs {off} without"
+    );
+    // The three pairs of the quadruplet share its name (one image pair, three tasks).
+    let pairs = q.pairs();
+    assert_eq!(pairs.len(), 3);
+    assert!(pairs.iter().all(|p| p.name == q.name));
+}
+
+#[test]
+fn a_scene_flow_toml_is_a_quadruplet_and_not_a_pair() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let scene = dir.path().join("mine");
+    std::fs::create_dir_all(&scene).expect("mkdir");
+    let q = synthetic();
+    for (f, img) in [
+        ("l0.png", &q.left),
+        ("r0.png", &q.right),
+        ("l1.png", &q.left_next),
+        ("r1.png", &q.right_next),
+    ] {
+        let png = sdc_engine::io::image_io::encode_png_u8(&img.to_gray_u8()).expect("png");
+        std::fs::write(scene.join(f), png).expect("write");
+    }
+    io::write_pfm(&scene.join("d1.pfm"), q.gt.d1.as_ref().expect("d1"), false).expect("pfm");
+    let c = q.calib.expect("calib");
+    std::fs::write(
+        scene.join("scene.toml"),
+        format!(
+            "task = \"sceneflow\"\nleft = \"l0.png\"\nright = \"r0.png\"\nleft_next = \"l1.png\"\nright_next = \"r1.png\"\nd1 = \"d1.pfm\"\ncalib = {{ focal = {}, cx = {}, cy = {}, baseline = {} }}\n",
+            c.focal, c.cx, c.cy, c.baseline
+        ),
+    )
+    .expect("toml");
+    assert_eq!(
+        sdc_engine::scene::discover_quadruplets(dir.path()),
+        vec![("mine".to_string(), scene.clone())]
+    );
+    assert!(
+        sdc_engine::scene::discover_scenes(dir.path()).is_empty(),
+        "not a pair"
+    );
+    let v = sdc_tests::json(&sdc_tests::sdc([
+        "eval",
+        "--task",
+        "sceneflow",
+        "--data",
+        &dir.path().display().to_string(),
+        "--descriptor",
+        "census",
+        "--json",
+    ]));
+    let r = &v.as_array().expect("array")[0];
+    assert_eq!(r["scene"], "mine");
+    assert!(r["stages"]["filtered"]["d1"]["outliers"].is_number(), "{r}");
+    assert!(r["stages"]["filtered"]["d2"].is_null() && r["stages"]["filtered"]["sf"].is_null());
+    assert!(
+        r["ego_motion"].is_object(),
+        "calibration from the TOML: {r}"
+    );
+    // As a pair it is refused with what to do instead.
+    let run = sdc_tests::sdc(["eval", "--scene", &scene.display().to_string()]);
+    assert!(
+        !run.ok && run.stderr.contains("--task sceneflow"),
+        "{}",
+        run.stderr
+    );
+}

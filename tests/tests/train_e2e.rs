@@ -84,3 +84,39 @@ fn train_writes_weights_log_and_resumes_exactly() {
     assert_eq!(v["weights"], a.display().to_string());
     let _ = root();
 }
+
+#[test]
+fn synthetic_data_adds_scene_flow_quadruplets_with_three_tasks() {
+    let dir = tempfile::tempdir().expect("temp dir");
+    let out = dir.path().join("syn");
+    let r = train(&out, "2", &["--synthetic", "3"]);
+    assert!(r.ok, "{}", r.stderr);
+    let info: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("train_config.json")).expect("cfg"))
+            .expect("json");
+    let names: Vec<&str> = info["train_scenes"]
+        .as_array()
+        .expect("train scenes")
+        .iter()
+        .filter_map(|v| v.as_str())
+        .collect();
+    // 3 warped pairs and one quadruplet (a third of 3): its stereo, flow and scene-flow pairs.
+    assert_eq!(
+        names
+            .iter()
+            .filter(|n| n.starts_with("synthetic/0"))
+            .count(),
+        3,
+        "{names:?}"
+    );
+    assert_eq!(
+        names.iter().filter(|n| **n == "synthetic/sf_0000").count(),
+        3,
+        "{names:?}"
+    );
+    assert!(
+        r.stderr.contains("synthetic"),
+        "the sampling line names the family: {}",
+        r.stderr
+    );
+}

@@ -85,7 +85,7 @@ pub fn run(args: &EvalArgs) -> Result<()> {
     let mut failures: Vec<(String, String)> = Vec::new();
     for (name, dir) in &scenes {
         let mut one = || -> Result<()> {
-            let mut q = Quadruplet::from_kitti_dir(dir, &limits)?;
+            let mut q = Quadruplet::from_dir(dir, &limits)?;
             q.name.clone_from(name);
             for (d, weights) in &descriptors {
                 let mut run = evaluate_scene_flow(&q, d.as_ref(), &config)?;
@@ -111,7 +111,8 @@ pub fn run(args: &EvalArgs) -> Result<()> {
         }
     }
     if args.json {
-        if !grid && reports.len() == 1 {
+        // One object for one quadruplet and descriptor (`--scene`); an array with `--data`.
+        if !grid && reports.len() == 1 && args.source.data.is_none() {
             println!("{}", serde_json::to_string(&reports[0])?);
         } else {
             let mut all: Vec<serde_json::Value> = Vec::new();

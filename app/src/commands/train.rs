@@ -68,7 +68,8 @@ pub struct TrainArgs {
     #[arg(long, default_value_t = 0.001)]
     pub lr: f64,
     /// Synthetic pairs (half stereo, half flow) warped from the training images and the
-    /// scenes without ground truth, added to the training set.
+    /// scenes without ground truth, added to the training set, and a third as many rendered
+    /// scene-flow quadruplets (each one image pair with stereo, flow and scene-flow tasks).
     #[arg(long, default_value_t = 0)]
     pub synthetic: usize,
     /// Sampling weight per dataset family, `NAME=W` comma-separated: kitti (kitti2012,
@@ -132,6 +133,15 @@ fn load_scenes(dirs: &[PathBuf]) -> Result<(Vec<Scene>, Vec<Scene>)> {
                 with.push(s);
             }
         }
+        // Scene flow as a third task of the quadruplets with Fl and D2 (KITTI 2015): the
+        // cross pair left t → right t+1 (the stereo and flow pairs were loaded above).
+        for (name, qdir) in scene::discover_quadruplets(dir) {
+            let q = scene::Quadruplet::from_dir(&qdir, &limits)?;
+            if let Some(mut cross) = q.cross_pair() {
+                cross.name = name;
+                with.push(cross);
+            }
+        }
     }
     Ok((with, without))
 }
@@ -171,6 +181,48 @@ fn synthetic_scenes(sources: &[&sdc_engine::Image<f32>], n: usize, seed: u64) ->
             )
         })
         .collect()
+}
+
+/// `n` synthetic scene-flow quadruplets (random ego-motion and object motion, textures from
+/// `sources`), each giving its stereo, flow and scene-flow pairs under one name
+/// (`synthetic/sf_0001`): one image pair with three tasks for the sampler.
+fn synthetic_scene_flow(
+    sources: &[&sdc_engine::Image<f32>],
+    n: usize,
+    seed: u64,
+) -> Result<Vec<Scene>> {
+    use sdc_engine::matching::ego_motion::RigidMotion;
+    use sdc_engine::synthetic::{synthetic_quadruplet, QuadrupletConfig};
+    if sources.is_empty() {
+        return Ok(Vec::new());
+    }
+    let mut out = Vec::new();
+    for i in 0..n {
+        let mut rng =
+            sdc_engine::imgproc::Rng::new(seed ^ 0x5F_0000 ^ (i as u64).wrapping_mul(0x9E37));
+        let sym = |rng: &mut sdc_engine::imgproc::Rng, a: f64| (rng.uniform() * 2.0 - 1.0) * a;
+        let gray: Vec<sdc_engine::Image<f32>> = (0..3)
+            .map(|k| sources[(i * 3 + k * 5 + 1) % sources.len()].to_gray())
+            .collect();
+        let refs: Vec<&sdc_engine::Image<f32>> = gray.iter().collect();
+        let config = QuadrupletConfig {
+            width: 480,
+            height: 240,
+            ego: RigidMotion::from_axis_angle(
+                [0.0, 1.0, 0.0],
+                sym(&mut rng, 2.0),
+                [
+                    sym(&mut rng, 0.2),
+                    sym(&mut rng, 0.05),
+                    -0.3 - rng.uniform() * 1.0,
+                ],
+            ),
+            object_motion: [sym(&mut rng, 1.0), sym(&mut rng, 0.1), sym(&mut rng, 1.0)],
+        };
+        let q = synthetic_quadruplet(&format!("synthetic/sf_{i:04}"), &refs, &config)?;
+        out.extend(q.pairs());
+    }
+    Ok(out)
 }
 
 /// Random gain, bias and gamma on the second image of a pair (seeded), once at load time.
@@ -219,7 +271,12 @@ pub fn run(args: &TrainArgs) -> Result<()> {
     if args.synthetic > 0 {
         let mut sources: Vec<&sdc_engine::Image<f32>> = train.iter().map(|s| &s.first).collect();
         sources.extend(no_gt.iter().flat_map(|s| [&s.first, &s.second]));
-        let syn = synthetic_scenes(&sources, args.synthetic, args.seed);
+        let mut syn = synthetic_scenes(&sources, args.synthetic, args.seed);
+        syn.extend(synthetic_scene_flow(
+            &sources,
+            args.synthetic.div_ceil(3),
+            args.seed,
+        )?);
         train.extend(syn);
     }
     if args.photometric {
@@ -265,7 +322,7 @@ pub fn run(args: &TrainArgs) -> Result<()> {
                 .map(|s| s.name.as_str())
                 .collect();
             format!(
-                "{f} {:.1} % ({} image pairs, {} with tasks)",
+                "{f} {:.1} % ({} image pairs, {} pair-tasks)",
                 100.0 * w / total,
                 pairs.len(),
                 per_family[f]

@@ -86,14 +86,11 @@ pub fn discover_scenes(root: &Path) -> Vec<FoundScene> {
         let Some(layout) = Layout::detect(&dir) else {
             continue;
         };
-        let rel = dir.strip_prefix(root).unwrap_or(&dir);
-        let name = if rel.as_os_str().is_empty() {
-            dir.file_name()
-                .map(|n| n.to_string_lossy().into_owned())
-                .unwrap_or_else(|| "scene".into())
-        } else {
-            rel.to_string_lossy().replace('\\', "/")
-        };
+        let name = relative_name(root, &dir);
+        // A scene-flow TOML is a quadruplet, not a pair (`discover_quadruplets` finds it).
+        if layout == Layout::SceneToml && super::Quadruplet::is_scene_flow_toml(&dir) {
+            continue;
+        }
         let tasks: Vec<Option<Task>> = if layout == Layout::SceneToml {
             vec![None]
         } else {
@@ -111,20 +108,28 @@ pub fn discover_scenes(root: &Path) -> Vec<FoundScene> {
 }
 
 /// Every scene-flow quadruplet under `root` (KITTI folders with left and right images at t
-/// and t+1), as (name relative to `root`, folder).
+/// and t+1, scene-flow `scene.toml`s), as (name relative to `root`, folder).
 pub fn discover_quadruplets(root: &Path) -> Vec<(String, PathBuf)> {
-    let mut out: Vec<(String, PathBuf)> = Vec::new();
-    for f in discover_scenes(root) {
-        if out.last().is_some_and(|(_, d)| *d == f.dir) {
-            continue;
-        }
-        if Layout::detect(&f.dir) == Some(Layout::Kitti)
-            && super::Quadruplet::is_kitti_quadruplet(&f.dir)
-        {
-            out.push((f.name, f.dir));
-        }
+    discover(root)
+        .into_iter()
+        .filter(|d| {
+            Layout::detect(d) == Some(Layout::Kitti) && super::Quadruplet::is_kitti_quadruplet(d)
+                || super::Quadruplet::is_scene_flow_toml(d)
+        })
+        .map(|d| (relative_name(root, &d), d))
+        .collect()
+}
+
+/// `dir`'s path relative to `root` with `/` separators (its own name when it is `root`).
+fn relative_name(root: &Path, dir: &Path) -> String {
+    let rel = dir.strip_prefix(root).unwrap_or(dir);
+    if rel.as_os_str().is_empty() {
+        dir.file_name()
+            .map(|n| n.to_string_lossy().into_owned())
+            .unwrap_or_else(|| "scene".into())
+    } else {
+        rel.to_string_lossy().replace('\\', "/")
     }
-    out
 }
 
 /// Loads every pair under `root` (of `task` only, when given), each with its result: a

@@ -8,7 +8,9 @@
 use std::path::{Path, PathBuf};
 
 use super::layouts::single_file;
-use super::{check_size, load_pair, read_ground_truth, GtFormat, SceneError, MIN_SIDE};
+use super::{
+    check_size, load_pair, read_ground_truth, GtFormat, Layout, Scene, SceneError, Task, MIN_SIDE,
+};
 use crate::image::{Image, Mask};
 use crate::io::{self, Limits};
 
@@ -281,6 +283,221 @@ impl Quadruplet {
             gt,
             calib,
         })
+    }
+}
+
+impl Quadruplet {
+    /// The stereo pair at t (left → right), with D1 when there is one.
+    pub fn stereo_pair(&self) -> Scene {
+        let mut s = Scene::from_images(
+            &self.name,
+            Task::Stereo,
+            self.left.clone(),
+            self.right.clone(),
+            self.gt.d1.clone(),
+        );
+        s.first_path.clone_from(&self.paths[0]);
+        s.second_path.clone_from(&self.paths[1]);
+        s.gt_path = None;
+        s.noc = self.gt.d1_noc.clone();
+        s.layout = Layout::Kitti;
+        s
+    }
+
+    /// The flow pair (left t → left t+1), with Fl when there is one.
+    pub fn flow_pair(&self) -> Scene {
+        self.pair_to(2, self.gt.flow.clone(), self.gt.flow_noc.clone())
+    }
+
+    /// The scene-flow cross pair (left t → right t+1) when Fl and D2 exist: its GT is
+    /// `(u − d2, v)`, pixel `(x, y)` landing at `(x + u − d2, y + v)` — how the paper's
+    /// supplement samples scene-flow triplets. Non-occluded where both components are.
+    pub fn cross_pair(&self) -> Option<Scene> {
+        let (fl, d2) = (self.gt.flow.as_ref()?, self.gt.d2.as_ref()?);
+        let (w, h) = self.left.size();
+        let cross = Image::from_fn(w, h, 2, |x, y, c| {
+            if c == 0 {
+                fl.get(x, y, 0) - d2.get(x, y, 0)
+            } else {
+                fl.get(x, y, 1)
+            }
+        })
+        .expect("size of the GT");
+        let noc = match (&self.gt.flow_noc, &self.gt.d2_noc) {
+            (Some(a), Some(b)) => Some(
+                Image::from_fn(w, h, 1, |x, y, _| a.get(x, y, 0) && b.get(x, y, 0))
+                    .expect("size of the masks"),
+            ),
+            (Some(m), None) | (None, Some(m)) => Some(m.clone()),
+            (None, None) => None,
+        };
+        Some(self.pair_to(3, Some(cross), noc))
+    }
+
+    /// The flow-task pair from the left image at t to image `k` of [`Self::paths`].
+    fn pair_to(&self, k: usize, gt: Option<Image<f32>>, noc: Option<Mask>) -> Scene {
+        let second = if k == 2 {
+            &self.left_next
+        } else {
+            &self.right_next
+        };
+        let mut s = Scene::from_images(
+            &self.name,
+            Task::Flow,
+            self.left.clone(),
+            second.clone(),
+            gt,
+        );
+        s.first_path.clone_from(&self.paths[0]);
+        s.second_path.clone_from(&self.paths[k]);
+        s.gt_path = None;
+        s.noc = noc;
+        s.layout = Layout::Kitti;
+        s
+    }
+
+    /// Every pair of the quadruplet with GT, each a [`Scene`] named like the quadruplet:
+    /// stereo at t (D1), flow (Fl) and the scene-flow cross pair (Fl and D2).
+    pub fn pairs(&self) -> Vec<Scene> {
+        let mut out = Vec::new();
+        if self.gt.d1.is_some() {
+            out.push(self.stereo_pair());
+        }
+        if self.gt.flow.is_some() {
+            out.push(self.flow_pair());
+        }
+        out.extend(self.cross_pair());
+        out
+    }
+
+    /// Loads a scene-flow `scene.toml` (relative paths from its folder):
+    ///
+    /// ```toml
+    /// task = "sceneflow"
+    /// left = "l0.png"            # left at t
+    /// right = "r0.png"           # right at t
+    /// left_next = "l1.png"       # left at t+1
+    /// right_next = "r1.png"      # right at t+1
+    /// d1 = "disp0.png"           # optional GT (KITTI 16-bit PNG or PFM), D1 at t
+    /// d2 = "disp1.png"           # optional, D2 (t+1, in the t grid)
+    /// flow = "flow.png"          # optional, KITTI flow PNG or .flo
+    /// calib = { focal = 721.5, cx = 609.6, cy = 172.9, baseline = 0.54 }   # optional
+    /// ```
+    pub fn from_toml(path: &Path, limits: &Limits) -> Result<Quadruplet, SceneError> {
+        #[derive(serde::Deserialize)]
+        #[serde(deny_unknown_fields)]
+        struct QuadToml {
+            name: Option<String>,
+            #[allow(dead_code)] // checked to be "sceneflow" by the caller's detection
+            task: String,
+            left: PathBuf,
+            right: PathBuf,
+            left_next: PathBuf,
+            right_next: PathBuf,
+            d1: Option<PathBuf>,
+            d2: Option<PathBuf>,
+            flow: Option<PathBuf>,
+            calib: Option<Calibration>,
+        }
+        let bytes = io::read_bytes(path, limits)?;
+        let text = std::str::from_utf8(&bytes).map_err(|_| SceneError::Config {
+            path: path.to_path_buf(),
+            message: "not UTF-8 text".into(),
+        })?;
+        let t: QuadToml = super::parse_scene_toml(text).map_err(|message| SceneError::Config {
+            path: path.to_path_buf(),
+            message,
+        })?;
+        let base = path.parent().unwrap_or(Path::new("."));
+        let rel = |p: &PathBuf| {
+            if p.is_absolute() {
+                p.clone()
+            } else {
+                base.join(p)
+            }
+        };
+        let paths = [
+            rel(&t.left),
+            rel(&t.right),
+            rel(&t.left_next),
+            rel(&t.right_next),
+        ];
+        let (left, right) = load_pair(&paths[0], &paths[1], limits)?;
+        let (left_next, right_next) = load_pair(&paths[2], &paths[3], limits)?;
+        let (w, h) = left.size();
+        let read = |p: &Option<PathBuf>| -> Result<Option<Image<f32>>, SceneError> {
+            p.as_ref()
+                .map(|p| {
+                    let p = rel(p);
+                    let (g, _) = read_ground_truth(&p, None, None, limits)?;
+                    check_size(&p, &g, w, h)?;
+                    Ok(g)
+                })
+                .transpose()
+        };
+        let gt = SceneFlowGt {
+            d1: read(&t.d1)?,
+            d2: read(&t.d2)?,
+            flow: read(&t.flow)?,
+            ..SceneFlowGt::default()
+        };
+        for (g, key, want) in [(&gt.d1, "d1", 1), (&gt.d2, "d2", 1), (&gt.flow, "flow", 2)] {
+            if g.as_ref().is_some_and(|g| g.channels() != want) {
+                return Err(SceneError::Config {
+                    path: path.to_path_buf(),
+                    message: format!(
+                        "`{key}` must be {} ground truth",
+                        if want == 1 { "disparity" } else { "flow" }
+                    ),
+                });
+            }
+        }
+        if let Some(c) = &t.calib {
+            let ok = |v: f64| v.is_finite() && v > 0.0;
+            if !ok(c.focal) || !ok(c.baseline) || !c.cx.is_finite() || !c.cy.is_finite() {
+                return Err(SceneError::Config {
+                    path: path.to_path_buf(),
+                    message: "calib: focal and baseline must be positive, cx and cy finite".into(),
+                });
+            }
+        }
+        let mut q = Quadruplet::from_images(
+            &t.name.unwrap_or_else(|| {
+                base.file_name()
+                    .map_or_else(|| "scene".into(), |n| n.to_string_lossy().into_owned())
+            }),
+            [left, right, left_next, right_next],
+            gt,
+            t.calib,
+        )
+        .map_err(|e| match e {
+            SceneError::PairSizeMismatch { .. } => SceneError::Config {
+                path: path.to_path_buf(),
+                message: e.to_string(),
+            },
+            other => other,
+        })?;
+        q.paths = paths;
+        Ok(q)
+    }
+
+    /// Whether `dir` holds a scene-flow `scene.toml` (`task = "sceneflow"`).
+    pub fn is_scene_flow_toml(dir: &Path) -> bool {
+        std::fs::read_to_string(dir.join("scene.toml")).is_ok_and(|t| {
+            t.lines().any(|l| {
+                let l: String = l.chars().filter(|c| !c.is_whitespace()).collect();
+                l.starts_with("task=\"sceneflow\"") || l.starts_with("task='sceneflow'")
+            })
+        })
+    }
+
+    /// Loads a quadruplet folder: a scene-flow `scene.toml`, else a KITTI layout.
+    pub fn from_dir(dir: &Path, limits: &Limits) -> Result<Quadruplet, SceneError> {
+        if Self::is_scene_flow_toml(dir) {
+            Self::from_toml(&dir.join("scene.toml"), limits)
+        } else {
+            Self::from_kitti_dir(dir, limits)
+        }
     }
 }
 

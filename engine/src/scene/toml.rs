@@ -34,6 +34,14 @@ impl Scene {
             valid_mask: Option<PathBuf>,
             max_disp: Option<usize>,
         }
+        if path.parent().is_some_and(|d| {
+            d.join("scene.toml") == path && super::Quadruplet::is_scene_flow_toml(d)
+        }) {
+            return Err(SceneError::Config {
+                path: path.to_path_buf(),
+                message: "a scene-flow quadruplet (task = \"sceneflow\"): use `sdc eval --task sceneflow`".into(),
+            });
+        }
         let bytes = io::read_bytes(path, limits)?;
         let text = std::str::from_utf8(&bytes).map_err(|_| SceneError::Config {
             path: path.to_path_buf(),
