@@ -120,3 +120,64 @@ fn synthetic_data_adds_scene_flow_quadruplets_with_three_tasks() {
         r.stderr
     );
 }
+
+#[test]
+fn init_starts_from_the_given_weights_on_every_cpu_backend() {
+    // With a learning rate of ~0, a run started with --init ends with the weights it was given
+    // (it used to ignore --init and start from the seeded random weights).
+    let dir = tempfile::tempdir().expect("temp dir");
+    let given = dir.path().join("given");
+    let r = train(&given, "2", &["--seed", "5"]);
+    assert!(r.ok, "{}", r.stderr);
+    let want = describe(&given);
+    for backend in ["fast", "burn"] {
+        let out = dir.path().join(backend);
+        let r = train(
+            &out,
+            "2",
+            &[
+                "--init",
+                &given.display().to_string(),
+                "--lr",
+                "1e-12",
+                "--backend",
+                backend,
+            ],
+        );
+        assert!(r.ok, "{backend}: {}", r.stderr);
+        assert!(
+            r.stderr.contains("starting from the weights"),
+            "{}",
+            r.stderr
+        );
+        let got = describe(&out);
+        let diff = want
+            .as_slice()
+            .iter()
+            .zip(got.as_slice())
+            .map(|(a, b)| (a - b).abs())
+            .fold(0.0f32, f32::max);
+        assert!(
+            diff < 1e-3,
+            "{backend}: the run did not start from --init (max diff {diff})"
+        );
+        // And a seeded start without --init differs.
+        let fresh = dir.path().join(format!("{backend}-fresh"));
+        assert!(train(&fresh, "2", &["--lr", "1e-12", "--backend", backend]).ok);
+        let other = describe(&fresh);
+        let d = want
+            .as_slice()
+            .iter()
+            .zip(other.as_slice())
+            .map(|(a, b)| (a - b).abs())
+            .fold(0.0f32, f32::max);
+        assert!(d > 1e-2, "{backend}: the check could not fail ({d})");
+    }
+    // --max-minutes stops with a checkpoint that resumes.
+    let out = dir.path().join("timed");
+    let r = train(&out, "100000", &["--max-minutes", "0.0001"]);
+    assert!(r.ok, "{}", r.stderr);
+    assert!(r.stderr.contains("--max-minutes"), "{}", r.stderr);
+    assert!(out.join("checkpoint/state.json").is_file() && out.join("model.bpk").is_file());
+    assert!(!train(&dir.path().join("bad"), "2", &["--max-minutes", "0"]).ok);
+}

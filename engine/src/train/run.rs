@@ -272,7 +272,29 @@ impl TrainingRun {
         Ok(())
     }
 
-    /// Starts the fast trainer from `net`'s weights (fresh Adam state): `sdc train --init`.
+    /// Starts from `net`'s weights with a fresh optimizer state, on whichever trainer the run
+    /// steps with (`sdc train --init`); call before the first step.
+    pub fn init_from(&mut self, net: &SdcNet) -> Result<(), NnError> {
+        match &mut self.trainer {
+            RunTrainer::Fast(t) => {
+                let precision = precision_of(t);
+                self.trainer = RunTrainer::Fast(FastTrainer::from_net(
+                    net,
+                    self.config.train.clone(),
+                    precision,
+                )?);
+            }
+            RunTrainer::Burn(t) => {
+                let loaded = t.net.clone().load_record(net.clone().into_record());
+                // `fork`, not `to_device`: the parameters become leaves of the autodiff device.
+                t.net = loaded.fork(&t.device);
+                t.optim = t.config.optimizer.init();
+            }
+        }
+        Ok(())
+    }
+
+    /// Starts the fast trainer from `net`'s weights (fresh Adam state).
     pub fn init_fast_from(
         &mut self,
         net: &SdcNet,

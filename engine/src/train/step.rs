@@ -15,7 +15,7 @@ pub struct Trainer {
     pub net: SdcNet,
     pub(super) optim: ModuleOptimizer,
     pub step: usize,
-    device: Device,
+    pub(super) device: Device,
 }
 
 impl std::fmt::Debug for Trainer {
