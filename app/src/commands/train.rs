@@ -139,6 +139,15 @@ fn load_scenes(dirs: &[PathBuf]) -> Result<(Vec<Scene>, Vec<Scene>)> {
         // Scene flow as a third task of the quadruplets with Fl and D2 (KITTI 2015): the
         // cross pair left t → right t+1 (the stereo and flow pairs were loaded above).
         for (name, qdir) in scene::discover_quadruplets(dir) {
+            // Only quadruplets with D2 GT have a cross pair (KITTI 2012 has none): do not
+            // decode the others' four images for nothing.
+            let has_d2 = ["disp_occ_1", "disp_noc_1"]
+                .iter()
+                .any(|d| qdir.join(d).is_dir())
+                || scene::Quadruplet::is_scene_flow_toml(&qdir);
+            if !has_d2 {
+                continue;
+            }
             let q = scene::Quadruplet::from_dir(&qdir, &limits)?;
             if let Some(mut cross) = q.cross_pair() {
                 cross.name = name;
