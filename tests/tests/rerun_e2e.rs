@@ -69,3 +69,51 @@ fn headless_run_streams_images_maps_costs_and_metrics() {
         again.stderr
     );
 }
+
+#[test]
+fn a_scene_flow_folder_streams_its_scene_flow() {
+    let Some(data) = sdc_tests::shared_data("a_scene_flow_folder_streams_its_scene_flow") else {
+        return;
+    };
+    let dir = tempfile::tempdir().expect("tempdir");
+    let rrd = dir.path().join("sf.rrd");
+    let out = dir.path().join("out");
+    let r = sdc([
+        "--headless",
+        "--out",
+        out.to_str().expect("utf-8"),
+        data.join("kitti2015/000002").to_str().expect("utf-8"),
+        "--descriptors",
+        "census",
+        "--matchers",
+        "wta",
+        "--views",
+        "sceneflow",
+        "--rerun-save",
+        rrd.to_str().expect("utf-8"),
+    ]);
+    assert!(r.ok, "{}", r.stderr);
+    let e = entities(&rrd);
+    for want in [
+        "/sceneflow/census/d1",
+        "/sceneflow/census/d2",
+        "/sceneflow/census/flow",
+        "/sceneflow/census/flow_error",
+        "/sceneflow/census/filtered/sf_outliers",
+        "/sceneflow/census/ego_refined/sf_outliers",
+    ] {
+        assert!(e.contains(want), "{want} missing from {e:?}");
+    }
+    // The headless report has the view and the maps.
+    for f in [
+        "view_sceneflow.png",
+        "sceneflow_census_d2.png",
+        "sceneflow_error_census_flow.png",
+    ] {
+        assert!(out.join(f).is_file(), "{f}");
+    }
+    let metrics: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("metrics.json")).expect("metrics"))
+            .expect("json");
+    assert_eq!(metrics["scene_flow"][0]["task"], "sceneflow");
+}
