@@ -338,6 +338,57 @@ fn a_scene_flow_toml_is_a_quadruplet_and_not_a_pair() {
         r["ego_motion"].is_object(),
         "calibration from the TOML: {r}"
     );
+    // --out writes every stage's maps (no D2 / flow GT here: no error maps for them).
+    let out = dir.path().join("out");
+    let r = sdc_tests::sdc([
+        "eval",
+        "--task",
+        "sceneflow",
+        "--scene",
+        &scene.display().to_string(),
+        "--descriptor",
+        "census",
+        "--out",
+        &out.display().to_string(),
+    ]);
+    assert!(r.ok, "{}", r.stderr);
+    assert!(
+        r.stdout.contains("ego_refined"),
+        "human summary: {}",
+        r.stdout
+    );
+    for f in [
+        "d1_matching.pfm",
+        "d1_filtered.png",
+        "d2_interpolated.pfm",
+        "flow_ego_refined.flo",
+        "flow_interpolated.png",
+        "error_d1_interpolated.png",
+        "report.json",
+    ] {
+        assert!(out.join(f).is_file(), "{f}");
+    }
+    assert!(
+        !out.join("error_d2_interpolated.png").exists(),
+        "no D2 GT, no D2 error map"
+    );
+    let d1 = io::read_pfm(&out.join("d1_interpolated.pfm"), &Limits::default()).expect("pfm");
+    assert_eq!(d1.size(), (q.width(), q.height()));
+    // Not replaced without --overwrite.
+    let again = sdc_tests::sdc([
+        "eval",
+        "--task",
+        "sceneflow",
+        "--scene",
+        &scene.display().to_string(),
+        "--out",
+        &out.display().to_string(),
+    ]);
+    assert!(
+        !again.ok && again.stderr.contains("--overwrite"),
+        "{}",
+        again.stderr
+    );
     // As a pair it is refused with what to do instead.
     let run = sdc_tests::sdc(["eval", "--scene", &scene.display().to_string()]);
     assert!(
