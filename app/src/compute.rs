@@ -321,26 +321,8 @@ pub fn run_scene_flow(
     run.report.weights = weights;
     p.check()?;
     p.set(0.9, "colouring");
-    let (w, h) = q.left.size();
-    let pick = |f: &Image<f32>, c0: usize, n: usize| {
-        Image::from_fn(w, h, n, |x, y, c| f.get(x, y, c0 + c)).expect("size of the field")
-    };
-    let max_d =
-        q.gt.d1
-            .as_ref()
-            .map_or_else(
-                || viz::max_finite(&pick(&run.output.interpolated, 0, 1)),
-                viz::max_finite,
-            )
-            .max(1.0);
-    let radius =
-        q.gt.flow
-            .as_ref()
-            .map_or_else(
-                || viz::max_flow_radius(&pick(&run.output.interpolated, 2, 2)),
-                viz::max_flow_radius,
-            )
-            .max(1.0);
+    let pick = |f: &Image<f32>, c0: usize, n: usize| f.select_channels(c0, n);
+    let (max_d, radius) = sdc_engine::sceneflow_eval::colour_scales(q, &run.output.interpolated);
     let o = &run.output;
     let mut fields: Vec<(&str, &Image<f32>)> = vec![
         ("matching", &o.matching),

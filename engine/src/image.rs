@@ -75,6 +75,22 @@ fn checked_len(width: usize, height: usize, channels: usize) -> Result<usize, Im
 }
 
 impl<T: Copy> Image<T> {
+    /// Channels `first .. first + count` of every pixel (e.g. the flow of a scene-flow field).
+    /// Panics when they are not channels of the image.
+    pub fn select_channels(&self, first: usize, count: usize) -> Image<T> {
+        assert!(
+            count > 0 && first + count <= self.channels(),
+            "channels out of range"
+        );
+        let c = self.channels();
+        let data = self
+            .as_slice()
+            .chunks_exact(c)
+            .flat_map(|px| px[first..first + count].iter().copied())
+            .collect();
+        Image::from_vec(self.width(), self.height(), count, data).expect("size of the source")
+    }
+
     /// An image filled with `value`.
     pub fn filled(
         width: usize,

@@ -279,25 +279,9 @@ pub fn write_scene_flow_outputs(
     }
     let all = scene_flow_output_names();
     let st = Staging::new(dir, &all, overwrite)?;
-    let (w, h) = q.left.size();
-    let channels = |f: &Image<f32>, c0: usize, n: usize| {
-        Image::from_fn(w, h, n, |x, y, c| f.get(x, y, c0 + c)).expect("size of the field")
-    };
+    let channels = |f: &Image<f32>, c0: usize, n: usize| f.select_channels(c0, n);
     // One colour scale for every stage: the GT's range, else the estimate's.
-    let max_d =
-        q.gt.d1
-            .as_ref()
-            .map_or_else(
-                || viz::max_finite(&channels(&o.interpolated, 0, 1)),
-                viz::max_finite,
-            )
-            .max(1.0);
-    let radius =
-        q.gt.flow
-            .as_ref()
-            .map(viz::max_flow_radius)
-            .unwrap_or_else(|| viz::max_flow_radius(&channels(&o.interpolated, 2, 2)))
-            .max(1.0);
+    let (max_d, radius) = crate::sceneflow_eval::colour_scales(q, &o.interpolated);
     let mut written: Vec<String> = Vec::new();
     for (s, f) in &stages {
         for (k, c, gt, noc) in [

@@ -126,6 +126,20 @@ pub struct SceneFlowRun {
     pub output: SffOutput,
 }
 
+/// The colour scales for showing a quadruplet's scene flow: the largest disparity and the
+/// largest flow of the GT, else of `field` (a `(d1, d2, u, v)` estimate), at least 1.
+pub fn colour_scales(q: &Quadruplet, field: &Image<f32>) -> (f32, f32) {
+    let max_d = match &q.gt.d1 {
+        Some(g) => crate::viz::max_finite(g),
+        None => crate::viz::max_finite(&field.select_channels(0, 1)),
+    };
+    let radius = match &q.gt.flow {
+        Some(g) => crate::viz::max_flow_radius(g),
+        None => crate::viz::max_flow_radius(&field.select_channels(2, 2)),
+    };
+    (max_d.max(1.0), radius.max(1.0))
+}
+
 /// Describes the four images, runs SceneFlowFields and evaluates every stage.
 pub fn evaluate_scene_flow(
     q: &Quadruplet,

@@ -237,11 +237,7 @@ fn interpolate(
     config: &SffConfig,
 ) -> Result<(Image<f32>, usize), MatchError> {
     let (w, h) = sparse.size();
-    let pick = |c0: usize| {
-        Image::from_fn(w, h, 2, |x, y, c| sparse.get(x, y, c0 + c))
-            .map_err(|e| MatchError::Incompatible(e.to_string()))
-    };
-    let (disp, flow) = (pick(0)?, pick(2)?);
+    let (disp, flow) = (sparse.select_channels(0, 2), sparse.select_channels(2, 2));
     let seeds: Vec<FlowMatch> = flow_to_matches(&flow, config.interp_step);
     let disp_seeds: Vec<FlowMatch> = seeds
         .iter()
