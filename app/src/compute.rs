@@ -87,11 +87,6 @@ pub fn load(source: &SceneSource) -> Result<Scene, String> {
     let r = match source {
         SceneSource::Sample => crate::sample::sample_scene(),
         SceneSource::Dir(p) if p.is_file() => Scene::from_toml(p, &limits),
-        // A scene-flow scene.toml: the explorer shows its stereo pair at t (and the quadruplet
-        // in the scene-flow view).
-        SceneSource::Dir(p) if Quadruplet::is_scene_flow_toml(p) => {
-            Quadruplet::from_toml(&p.join("scene.toml"), &limits).map(|q| q.stereo_pair())
-        }
         SceneSource::Dir(p) => Scene::from_dir(p, &limits),
         SceneSource::Folder { dir, task } => Scene::from_dir_task(dir, Some(*task), &limits),
         SceneSource::Files {
@@ -277,12 +272,24 @@ fn run_flow_matcher(
     })
 }
 
-/// The scene-flow quadruplet of a folder source, when the folder is one (a KITTI folder with
-/// left and right images at t and t+1).
-pub fn load_quadruplet(source: &SceneSource) -> Option<Result<Quadruplet, String>> {
-    let dir = source.folder().filter(|d| d.is_dir())?;
-    (Quadruplet::is_kitti_quadruplet(dir) || Quadruplet::is_scene_flow_toml(dir))
-        .then(|| Quadruplet::from_dir(dir, &Limits::default()).map_err(|e| e.to_string()))
+/// Loads a source (runs in a job) with its scene-flow quadruplet when the folder is one (a
+/// KITTI folder with left and right images at t and t+1, or a scene-flow `scene.toml`, whose
+/// stereo pair at t is then the scene: its images are decoded once).
+pub fn load_with_quadruplet(source: &SceneSource) -> Result<(Scene, Option<Quadruplet>), String> {
+    let limits = Limits::default();
+    match source.folder().filter(|d| d.is_dir()) {
+        Some(dir) if Quadruplet::is_scene_flow_toml(dir) => {
+            let q = Quadruplet::from_toml(&dir.join("scene.toml"), &limits)
+                .map_err(|e| e.to_string())?;
+            Ok((q.stereo_pair(), Some(q)))
+        }
+        Some(dir) if Quadruplet::is_kitti_quadruplet(dir) => {
+            let scene = load(source)?;
+            let q = Quadruplet::from_kitti_dir(dir, &limits).map_err(|e| e.to_string())?;
+            Ok((scene, Some(q)))
+        }
+        _ => Ok((load(source)?, None)),
+    }
 }
 
 /// The maps of one scene-flow stage: D1, D2 (Turbo), flow (colour wheel), and their KITTI

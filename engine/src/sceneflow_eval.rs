@@ -78,6 +78,18 @@ pub struct SceneFlowStages {
     pub ego_refined: Option<SceneFlowStage>,
 }
 
+impl SceneFlowStages {
+    /// The stages by name, in order (`None`: the refinement was skipped).
+    pub fn named(&self) -> [(&'static str, Option<&SceneFlowStage>); 4] {
+        [
+            ("matching", Some(&self.matching)),
+            ("filtered", Some(&self.filtered)),
+            ("interpolated", Some(&self.interpolated)),
+            ("ego_refined", self.ego_refined.as_ref()),
+        ]
+    }
+}
+
 #[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct SceneFlowSeconds {
     pub describe: f64,
@@ -163,7 +175,8 @@ pub fn evaluate_scene_flow(
         q.calib.as_ref(),
         config,
     )?;
-    let stage = |f: &Image<f32>| evaluate_stage(f, &q.gt);
+    let noc = noc_region(&q.gt, q.width(), q.height());
+    let stage = |f: &Image<f32>| evaluate_stage(f, &q.gt, noc.as_ref());
     let stages = SceneFlowStages {
         matching: stage(&out.matching),
         filtered: stage(&out.filtered),
@@ -202,23 +215,26 @@ pub fn evaluate_scene_flow(
     })
 }
 
-/// A stage's metrics over all pixels and, where the GT has occlusion masks, the
-/// non-occluded ones (the intersection of the masks of the components that have one).
-pub fn evaluate_stage(field: &Image<f32>, gt: &SceneFlowGt) -> SceneFlowStage {
+/// The non-occluded region of a quadruplet's GT: the intersection of the masks of the
+/// components that have one (`None` without any).
+pub fn noc_region(gt: &SceneFlowGt, w: usize, h: usize) -> Option<Mask> {
     let masks: Vec<&Mask> = [&gt.d1_noc, &gt.d2_noc, &gt.flow_noc]
         .into_iter()
         .flatten()
         .collect();
-    let noc = (!masks.is_empty()).then(|| {
-        let (w, h) = field.size();
+    (!masks.is_empty()).then(|| {
         let data = (0..w * h)
             .map(|i| masks.iter().all(|m| m.as_slice()[i]))
             .collect();
-        Image::from_vec(w, h, 1, data).expect("size of the field")
-    });
+        Image::from_vec(w, h, 1, data).expect("size of the masks")
+    })
+}
+
+/// A stage's metrics over all pixels and over `noc` ([`noc_region`]) when there is one.
+pub fn evaluate_stage(field: &Image<f32>, gt: &SceneFlowGt, noc: Option<&Mask>) -> SceneFlowStage {
     SceneFlowStage {
         all: stage_metrics(field, gt, None),
-        noc: noc.map(|m| stage_metrics(field, gt, Some(&m))),
+        noc: noc.map(|m| stage_metrics(field, gt, Some(m))),
     }
 }
 

@@ -389,6 +389,25 @@ fn a_scene_flow_toml_is_a_quadruplet_and_not_a_pair() {
         "{}",
         again.stderr
     );
+    // The explorer loads it as a quadruplet (its stereo pair at t as the scene).
+    let report = dir.path().join("report");
+    let r = sdc_tests::sdc([
+        "--headless",
+        "--out",
+        &report.display().to_string(),
+        &scene.display().to_string(),
+        "--descriptors",
+        "census",
+        "--matchers",
+        "wta",
+        "--views",
+        "sceneflow",
+    ]);
+    assert!(r.ok, "{}", r.stderr);
+    assert!(
+        report.join("view_sceneflow.png").is_file()
+            && report.join("sceneflow_census_d1.png").is_file()
+    );
     // As a pair it is refused with what to do instead.
     let run = sdc_tests::sdc(["eval", "--scene", &scene.display().to_string()]);
     assert!(

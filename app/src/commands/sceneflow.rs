@@ -162,12 +162,7 @@ fn print_human(r: &SceneFlowReport) {
         r.scene, r.descriptor, r.width, r.height
     );
     let st = &r.stages;
-    for (name, s) in [
-        ("matching", Some(&st.matching)),
-        ("filtered", Some(&st.filtered)),
-        ("interpolated", Some(&st.interpolated)),
-        ("ego_refined", st.ego_refined.as_ref()),
-    ] {
+    for (name, s) in st.named() {
         match s {
             Some(s) => println!("  {name:<13}{}", s.summary()),
             None => println!(

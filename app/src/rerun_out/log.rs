@@ -133,12 +133,7 @@ impl RerunLog {
             }
         }
         let st = &sf.report.stages;
-        for (name, stage) in [
-            ("matching", Some(&st.matching)),
-            ("filtered", Some(&st.filtered)),
-            ("interpolated", Some(&st.interpolated)),
-            ("ego_refined", st.ego_refined.as_ref()),
-        ] {
+        for (name, stage) in st.named() {
             if let Some(o) = stage.and_then(|s| s.all.sf) {
                 self.log(
                     &format!("{base}/{name}/sf_outliers"),

@@ -422,11 +422,7 @@ impl State {
         self.loading = Some(Job::spawn(
             format!("loading {}", source.short_label()),
             move || wake(),
-            move |_| {
-                let scene = compute::load(&source)?;
-                let quadruplet = compute::load_quadruplet(&source).transpose()?;
-                Ok((scene, quadruplet))
-            },
+            move |_| compute::load_with_quadruplet(&source),
         ));
     }
 

@@ -120,12 +120,7 @@ impl ViewUi for SceneFlowView {
         for (d, r) in results {
             let st = &r.report.stages;
             ui.colored_label(descriptor_colour(d), RichText::new(d).strong());
-            for (name, s) in [
-                ("matching", Some(&st.matching)),
-                ("filtered", Some(&st.filtered)),
-                ("interpolated", Some(&st.interpolated)),
-                ("ego_refined", st.ego_refined.as_ref()),
-            ] {
+            for (name, s) in st.named() {
                 let line = match s {
                     Some(s) => s.summary(),
                     None => format!(
