@@ -252,19 +252,40 @@ impl PackedWeights {
         taps: usize,
         k: usize,
         n: usize,
-        value: impl Fn(usize, usize, usize) -> f32,
+        value: impl Fn(usize, usize, usize) -> f32 + Sync,
     ) -> Self {
+        Self::new_in(Vec::new(), taps, k, n, value)
+    }
+
+    /// [`Self::new`] in `buf`'s memory (reused: its old contents are overwritten, its capacity
+    /// kept), e.g. a buffer from [`Self::into_data`] of an earlier call.
+    pub fn new_in(
+        mut buf: Vec<u16>,
+        taps: usize,
+        k: usize,
+        n: usize,
+        value: impl Fn(usize, usize, usize) -> f32 + Sync,
+    ) -> Self {
+        use rayon::prelude::*;
         let kp = k.div_ceil(K_ALIGN).max(1) * K_ALIGN;
         let np = n.div_ceil(N_ALIGN).max(1) * N_ALIGN;
-        let mut data = vec![0u16; taps * kp * np];
-        for t in 0..taps {
-            for kk in 0..k {
-                for j in 0..n {
-                    data[t * kp * np + (kk / 2) * np * 2 + j * 2 + kk % 2] =
-                        to_bf16(value(t, kk, j));
+        buf.truncate(taps * kp * np);
+        buf.resize(taps * kp * np, 0);
+        let mut data = buf;
+        // Blocks of 32 K rows (one K block) in parallel, each cleared, then its pairs of rows.
+        data.par_chunks_mut(K_ALIGN * np)
+            .enumerate()
+            .for_each(|(blk, d)| {
+                d.fill(0);
+                let per_tap = kp / K_ALIGN;
+                let (t, k0) = (blk / per_tap, blk % per_tap * K_ALIGN);
+                for kk in k0..(k0 + K_ALIGN).min(k) {
+                    let row = (kk - k0) / 2 * np * 2 + kk % 2;
+                    for j in 0..n {
+                        d[row + j * 2] = to_bf16(value(t, kk, j));
+                    }
                 }
-            }
-        }
+            });
         Self {
             taps,
             k,
@@ -273,6 +294,11 @@ impl PackedWeights {
             np,
             data,
         }
+    }
+
+    /// The packed data's memory, for reuse by [`Self::new_in`].
+    pub fn into_data(self) -> Vec<u16> {
+        self.data
     }
 
     /// K padded to [`K_ALIGN`]: activations read directly need a row stride of at least this.
@@ -308,11 +334,63 @@ pub fn conv_gemm_bf16(
     dst: &mut [f32],
     dst_stride: usize,
 ) {
+    assert_eq!(offsets.len(), w.taps, "one offset per tap");
+    conv_gemm_bf16_with(
+        tier,
+        m,
+        a,
+        a_stride,
+        offsets,
+        w,
+        GemmMode::default(),
+        dst,
+        dst_stride,
+    );
+}
+
+/// Which taps of the weights a call of [`conv_gemm_bf16_with`] uses, and whether it adds to
+/// the destination.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct GemmMode {
+    /// Offset `t` pairs with weight tap `first_tap + t`.
+    pub first_tap: usize,
+    /// `dst += ...` instead of `dst = ...`.
+    pub accumulate: bool,
+}
+
+/// [`conv_gemm_bf16`] on the taps `mode.first_tap ..` (one per offset), adding to `dst` when
+/// `mode.accumulate`.
+///
+/// # Panics
+/// As [`conv_gemm_bf16`], and if `mode.first_tap + offsets.len() > w.taps`.
+#[allow(clippy::too_many_arguments)] // an implicit GEMM has this many dimensions
+pub fn conv_gemm_bf16_with(
+    tier: Tier,
+    m: usize,
+    a: &[u16],
+    a_stride: usize,
+    offsets: &[usize],
+    w: &PackedWeights,
+    mode: GemmMode,
+    dst: &mut [f32],
+    dst_stride: usize,
+) {
     assert!(
         tier.is_bf16() && tier <= detected_tier(),
         "tier {tier} not available"
     );
-    assert_eq!(offsets.len(), w.taps, "one offset per tap");
+    assert!(
+        mode.first_tap + offsets.len() <= w.taps,
+        "taps beyond the weights"
+    );
+    if offsets.is_empty() {
+        if !mode.accumulate && m > 0 {
+            for r in 0..m {
+                dst[r * dst_stride..r * dst_stride + w.n].fill(0.0);
+            }
+        }
+        return;
+    }
     if m == 0 || w.n == 0 {
         return;
     }
@@ -325,7 +403,9 @@ pub fn conv_gemm_bf16(
         "destination bounds"
     );
     let (kp, np) = (w.kp, w.np);
-    let mut ptrs: Vec<*const u16> = vec![std::ptr::null(); w.taps];
+    let b_off = mode.first_tap * kp * np;
+    let acc = mode.accumulate;
+    let mut ptrs: Vec<*const u16> = vec![std::ptr::null(); offsets.len()];
     // Rows computed in place: whole blocks whose padded reads stay in `a` and whose full tiles
     // fit `dst` (no N padding), written straight into `dst`.
     let mut full = if np == w.n && a_stride >= kp {
@@ -353,7 +433,7 @@ pub fn conv_gemm_bf16(
             &ptrs,
             a_stride,
             kp,
-            w,
+            (w, b_off, acc),
             dst.as_mut_ptr(),
             dst_stride,
             full,
@@ -378,7 +458,7 @@ pub fn conv_gemm_bf16(
             a_stride
         } else {
             gathered.clear();
-            gathered.resize(w.taps * BM * kp, 0);
+            gathered.resize(offsets.len() * BM * kp, 0);
             for (t, &o) in offsets.iter().enumerate() {
                 for r in 0..rows {
                     let src = o + (i0 + r) * a_stride;
@@ -391,10 +471,25 @@ pub fn conv_gemm_bf16(
             }
             kp
         };
+        if acc {
+            for r in 0..rows {
+                let d = (i0 + r) * dst_stride;
+                c[r * np..r * np + w.n].copy_from_slice(&dst[d..d + w.n]);
+            }
+        }
         // Every pointer in `ptrs` starts a BM x kp block (row stride `stride`) inside `a`
         // (checked above for the direct case) or inside `gathered` (taps * BM * kp long), and
         // neither is touched until the block is done; `c` is BM x np.
-        block(tier, &ptrs, stride, kp, w, c.as_mut_ptr(), np, BM);
+        block(
+            tier,
+            &ptrs,
+            stride,
+            kp,
+            (w, b_off, acc),
+            c.as_mut_ptr(),
+            np,
+            BM,
+        );
         for r in 0..rows {
             let d = (i0 + r) * dst_stride;
             dst[d..d + w.n].copy_from_slice(&c[r * np..r * np + w.n]);
@@ -402,24 +497,30 @@ pub fn conv_gemm_bf16(
     }
 }
 
-/// `rows` (a multiple of BM) output rows of `w.np` floats at row stride `c_stride` from `c`.
+/// The weights of a block: the packed matrices, the element offset of the first tap used
+/// (`first_tap * kp * np`) and whether the block adds to `c`.
+type BlockWeights<'a> = (&'a PackedWeights, usize, bool);
+
+/// `rows` (a multiple of BM) output rows of `w.np` floats at row stride `c_stride` from `c`
+/// (read first when accumulating).
 ///
-/// Contract (checked by the only caller, [`conv_gemm_bf16`]): every tap pointer starts `rows`
-/// rows of stride `a_stride` (elements) with `kp` readable bf16 each, inside one live slice;
-/// `c` points to `rows` rows of stride `c_stride` with `w.np` writable floats each, inside one
-/// live, unaliased slice.
+/// Contract (checked by the only caller, [`conv_gemm_bf16_with`]): every tap pointer starts
+/// `rows` rows of stride `a_stride` (elements) with `kp` readable bf16 each, inside one live
+/// slice; `b_off + ptrs.len() * kp * np <= w.data.len()`; `c` points to `rows` rows of stride
+/// `c_stride` with `w.np` readable and writable floats each, inside one live, unaliased slice.
 #[allow(clippy::too_many_arguments)]
 fn block(
     tier: Tier,
     ptrs: &[*const u16],
     a_stride: usize,
     kp: usize,
-    w: &PackedWeights,
+    w: BlockWeights<'_>,
     c: *mut f32,
     c_stride: usize,
     rows: usize,
 ) {
-    debug_assert!(rows.is_multiple_of(BM) && c_stride >= w.np);
+    debug_assert!(rows.is_multiple_of(BM) && c_stride >= w.0.np);
+    debug_assert!(w.1 + ptrs.len() * kp * w.0.np <= w.0.data.len());
     #[cfg(target_arch = "x86_64")]
     match tier {
         Tier::Amx => amx::block(ptrs, a_stride, kp, w, c, c_stride, rows),
@@ -435,7 +536,7 @@ fn block(
 
 #[cfg(target_arch = "x86_64")]
 mod amx {
-    use super::PackedWeights;
+    use super::BlockWeights;
     use std::arch::asm;
 
     /// The argument block the kernels read and advance (`#[repr(C)]`: the offsets in the
@@ -458,6 +559,7 @@ mod amx {
         row_blocks: usize,       // 152
         c_rb: usize,             // 160, bytes of c per row block
         a_rb: usize,             // 168, bytes of a per row block
+        accumulate: usize,       // 176, nonzero: start from c instead of zero
     }
 
     fn config() -> [u8; 64] {
@@ -474,7 +576,7 @@ mod amx {
         ptrs: &[*const u16],
         a_stride: usize,
         kp: usize,
-        w: &PackedWeights,
+        (w, b_off, accumulate): BlockWeights<'_>,
         c: *mut f32,
         c_stride: usize,
         rows: usize,
@@ -492,7 +594,7 @@ mod amx {
                 ntaps: ptrs.len(),
                 ksteps: kp / 32,
                 a_stride: a_stride * 2,
-                b: w.data[j * 32..].as_ptr(),
+                b: w.data[b_off + j * 32..].as_ptr(),
                 b_stride: np * 4,
                 b_step: np * 4 * 16,
                 c: c.wrapping_add(j * 16),
@@ -502,6 +604,7 @@ mod amx {
                 row_blocks: rows / rb_rows,
                 c_rb: c_stride * 4 * rb_rows,
                 a_rb: a_stride * 2 * rb_rows,
+                accumulate: usize::from(accumulate),
             };
             // SAFETY: reached only when `detect` found AMX-TILE + AMX-BF16 and the OS granted
             // tile data (Tier::Amx). Reads: for each tap pointer, `rows` rows (row_blocks blocks
@@ -533,10 +636,23 @@ mod amx {
             "xor {ro}, {ro}",
             "mov {rb}, [{p} + 152]",
             "4:",
+            "cmp qword ptr [{p} + 176], 0",
+            "je 5f",
+            "mov {ap}, [{p} + 120]",
+            "mov {kc}, [{p} + 128]",
+            "mov {ap2}, {ap}",
+            "add {ap2}, [{p} + 136]",
+            "tileloadd tmm0, [{ap} + {kc}*1]",
+            "tileloadd tmm1, [{ap} + {kc}*1 + 64]",
+            "tileloadd tmm2, [{ap2} + {kc}*1]",
+            "tileloadd tmm3, [{ap2} + {kc}*1 + 64]",
+            "jmp 6f",
+            "5:",
             "tilezero tmm0",
             "tilezero tmm1",
             "tilezero tmm2",
             "tilezero tmm3",
+            "6:",
             "mov {taps}, [{p} + 64]",
             "mov {nt}, [{p} + 72]",
             "mov {bp}, [{p} + 96]",
@@ -601,10 +717,25 @@ mod amx {
             "xor {ro}, {ro}",
             "mov {rb}, [{p} + 152]",
             "4:",
+            "cmp qword ptr [{p} + 176], 0",
+            "je 5f",
+            "mov {ap}, [{p} + 120]",
+            "mov {kc}, [{p} + 128]",
+            "mov {t2}, [{p} + 136]",
+            "tileloadd tmm0, [{ap} + {kc}*1]",
+            "add {ap}, {t2}",
+            "tileloadd tmm1, [{ap} + {kc}*1]",
+            "add {ap}, {t2}",
+            "tileloadd tmm2, [{ap} + {kc}*1]",
+            "add {ap}, {t2}",
+            "tileloadd tmm3, [{ap} + {kc}*1]",
+            "jmp 6f",
+            "5:",
             "tilezero tmm0",
             "tilezero tmm1",
             "tilezero tmm2",
             "tilezero tmm3",
+            "6:",
             "mov {taps}, [{p} + 64]",
             "mov {nt}, [{p} + 72]",
             "mov {bp}, [{p} + 96]",
@@ -667,14 +798,14 @@ mod amx {
 
 #[cfg(target_arch = "x86_64")]
 mod avx512 {
-    use super::{PackedWeights, BM};
+    use super::{BlockWeights, PackedWeights, BM};
     use std::arch::x86_64::*;
 
     pub(super) fn block(
         ptrs: &[*const u16],
         a_stride: usize,
         kp: usize,
-        w: &PackedWeights,
+        (w, b_off, accumulate): BlockWeights<'_>,
         c: *mut f32,
         c_stride: usize,
         rows: usize,
@@ -686,11 +817,21 @@ mod avx512 {
             // SAFETY: reached only when `detect` found AVX512F + AVX512-BF16 (Tier::Avx512Bf16,
             // or Tier::Amx, which is detected only together with both). Reads: `rows` rows of
             // each tap's region (stride a_stride, kp bf16 per row: `block`'s contract); B: kp / 2
-            // pair rows of np * 2 bf16 per tap, columns j * 16 .. (j + nz) * 16 <= np: inside
-            // `w.data`. Writes: `rows` rows of nz * 16 floats at column j * 16 of `c` (stride
-            // c_stride >= np): inside the caller's output region.
+            // pair rows of np * 2 bf16 per tap from b_off, columns j * 16 .. (j + nz) * 16 <=
+            // np: inside `w.data` (`block`'s contract). Reads (when accumulating) and writes:
+            // `rows` rows of nz * 16 floats at column j * 16 of `c` (stride c_stride >= np):
+            // inside the caller's output region.
             unsafe {
-                let args = (ptrs, a_stride, kp, w, c, c_stride, rows, j);
+                let args = (
+                    ptrs,
+                    a_stride,
+                    kp,
+                    (w, b_off, accumulate),
+                    c,
+                    c_stride,
+                    rows,
+                    j,
+                );
                 match nz {
                     1 => rows_kernel::<16, 1>(args),
                     2 => rows_kernel::<8, 2>(args),
@@ -707,7 +848,7 @@ mod avx512 {
         &'a [*const u16],
         usize,
         usize,
-        &'a PackedWeights,
+        (&'a PackedWeights, usize, bool),
         *mut f32,
         usize,
         usize,
@@ -716,11 +857,18 @@ mod avx512 {
 
     #[target_feature(enable = "avx512f,avx512bf16")]
     unsafe fn rows_kernel<const R: usize, const NZ: usize>(args: Args<'_>) {
-        let (ptrs, a_stride, kp, w, c, c_stride, rows, j) = args;
+        let (ptrs, a_stride, kp, (w, b_off, accumulate), c, c_stride, rows, j) = args;
         let np = w.np;
-        let b0 = w.data.as_ptr().add(j * 32);
+        let b0 = w.data.as_ptr().add(b_off + j * 32);
         for r0 in (0..rows).step_by(R) {
             let mut acc = [[_mm512_setzero_ps(); NZ]; R];
+            if accumulate {
+                for (r, acc_r) in acc.iter_mut().enumerate() {
+                    for (z, a) in acc_r.iter_mut().enumerate() {
+                        *a = _mm512_loadu_ps(c.add((r0 + r) * c_stride + j * 16 + z * 16));
+                    }
+                }
+            }
             let mut bp = b0;
             for &ap in ptrs {
                 let ap = ap.add(r0 * a_stride);
@@ -884,6 +1032,29 @@ mod tests {
                 // Columns past n are untouched.
                 for j in n..dst_stride {
                     assert!(dst[i * dst_stride + j].is_nan());
+                }
+            }
+            // A sub-range of the taps (the last ones), added to what `dst` holds.
+            if taps > 1 {
+                let first_tap = taps / 2;
+                let mode = GemmMode {
+                    first_tap,
+                    accumulate: true,
+                };
+                let sub = &offsets[first_tap..];
+                let before = dst.clone();
+                conv_gemm_bf16_with(tier, m, &a, a_stride, sub, &w, mode, &mut dst, dst_stride);
+                let shifted = |t: usize, kk: usize, j: usize| wv(t + first_tap, kk, j);
+                let want = reference(m, k, n, &a, a_stride, sub, &shifted);
+                for i in 0..m {
+                    for j in 0..n {
+                        let got = f64::from(dst[i * dst_stride + j]);
+                        let e = want[i * n + j] + f64::from(before[i * dst_stride + j]);
+                        assert!(
+                            (got - e).abs() <= 1e-4 * (1.0 + e.abs()),
+                            "{tier} accumulate m{m} k{k} n{n} ({i},{j}): {got} vs {e}"
+                        );
+                    }
                 }
             }
         }

@@ -275,7 +275,7 @@ crate::simd::multiversion! {
 
 crate::simd::multiversion! {
     /// `dst[i] = bf16(src[i])` (round to nearest even), compiled for the widest SIMD the CPU has.
-    fn to_bf16_slice, to_bf16_slice_at(src: &[f32], dst: &mut [u16]) {
+    pub(super) fn to_bf16_slice, to_bf16_slice_at(src: &[f32], dst: &mut [u16]) {
         for (d, &v) in dst.iter_mut().zip(src) {
             *d = to_bf16(v);
         }

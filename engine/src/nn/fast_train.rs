@@ -21,12 +21,16 @@
 //!   (its `S' x S` output gradient, zero columns `>= S'`), reading `X^T` at column
 //!   `i S^2 + oy S + ox`.
 
+use std::sync::Mutex;
+
 use rayon::prelude::*;
 
 use super::fast::to_vec;
 use super::model::{SdcNet, SdcNetConfig, ELU_ALPHA, NORM_EPS};
 use super::NnError;
-use crate::matmul::{self, conv_gemm_bf16, gemm_f32, to_bf16, PackedWeights, Precision, Tier};
+use crate::matmul::{
+    self, conv_gemm_bf16_with, gemm_f32, to_bf16, GemmMode, PackedWeights, Precision, Tier,
+};
 use crate::train::{PatchTriplet, TrainConfig};
 
 use super::bf16::round_up;
@@ -45,6 +49,7 @@ enum Wts {
 
 impl Wts {
     fn new(
+        pool: &Pool,
         tier: Tier,
         taps: usize,
         k: usize,
@@ -52,9 +57,11 @@ impl Wts {
         f: impl Fn(usize, usize, usize) -> f32 + Sync,
     ) -> Self {
         if tier.is_bf16() {
-            Wts::Bf16(PackedWeights::new(taps, k, n, f))
+            let need = taps * round_up(k, matmul::K_ALIGN) * round_up(n, matmul::N_ALIGN);
+            Wts::Bf16(PackedWeights::new_in(pool.take_any(need), taps, k, n, f))
         } else {
-            let mut data = vec![0f32; taps * k * n];
+            let mut data = pool.take_any::<f32>(taps * k * n);
+            data.resize(taps * k * n, 0.0);
             data.par_chunks_mut(k * n).enumerate().for_each(|(t, d)| {
                 for kk in 0..k {
                     for j in 0..n {
@@ -62,7 +69,103 @@ impl Wts {
                     }
                 }
             });
+            data.truncate(taps * k * n);
             Wts::F32 { k, n, data }
+        }
+    }
+
+    /// Returns the memory to `pool`.
+    fn recycle(self, pool: &Pool) {
+        match self {
+            Wts::Bf16(p) => pool.give(p.into_data()),
+            Wts::F32 { data, .. } => pool.give(data),
+        }
+    }
+}
+
+/// Buffers reused from step to step. A fresh large allocation is mapped lazily by the OS: the
+/// first write to each of its pages copies the shared zero page and flushes the other cores'
+/// TLBs, which cost about a third of an SDC step (measured with `perf`); a reused buffer is
+/// only cleared, in parallel.
+#[derive(Debug, Default)]
+struct Pool {
+    f32s: Mutex<Vec<Vec<f32>>>,
+    u16s: Mutex<Vec<Vec<u16>>>,
+}
+
+/// A fresh trainer copy starts with an empty pool.
+impl Clone for Pool {
+    fn clone(&self) -> Self {
+        Self::default()
+    }
+}
+
+/// Element types the [`Pool`] keeps.
+trait Pooled: Copy + Default + Send + Sync + 'static {
+    fn list(pool: &Pool) -> &Mutex<Vec<Vec<Self>>>;
+}
+
+impl Pooled for f32 {
+    fn list(pool: &Pool) -> &Mutex<Vec<Vec<Self>>> {
+        &pool.f32s
+    }
+}
+
+impl Pooled for u16 {
+    fn list(pool: &Pool) -> &Mutex<Vec<Vec<Self>>> {
+        &pool.u16s
+    }
+}
+
+/// Buffers of one type the pool keeps at most (an SDC step has about 20 alive at once).
+const POOL_BUFFERS: usize = 48;
+
+impl Pool {
+    /// A buffer with capacity for at least `len` (the smallest kept one that fits, else the
+    /// largest, grown), contents and length unspecified.
+    fn take_any<T: Pooled>(&self, len: usize) -> Vec<T> {
+        let mut list = T::list(self)
+            .lock()
+            .unwrap_or_else(std::sync::PoisonError::into_inner);
+        let fit = list
+            .iter()
+            .enumerate()
+            .filter(|(_, b)| b.capacity() >= len)
+            .min_by_key(|(_, b)| b.capacity())
+            .map(|(i, _)| i);
+        let pick = fit.or_else(|| {
+            list.iter()
+                .enumerate()
+                .max_by_key(|(_, b)| b.capacity())
+                .map(|(i, _)| i)
+        });
+        let mut v = pick.map(|i| list.swap_remove(i)).unwrap_or_default();
+        drop(list);
+        if v.capacity() < len {
+            v.reserve_exact(len - v.len());
+        }
+        v
+    }
+
+    /// `len` zeros (cleared in parallel).
+    fn take<T: Pooled>(&self, len: usize) -> Vec<T> {
+        let mut v = self.take_any::<T>(len);
+        v.truncate(len);
+        v.par_chunks_mut(1 << 16).for_each(|c| c.fill(T::default()));
+        v.resize(len, T::default());
+        v
+    }
+
+    /// Keeps `v` for a later [`Self::take`].
+    fn give<T: Pooled>(&self, v: Vec<T>) {
+        if v.capacity() == 0 {
+            return;
+        }
+        let mut list = T::list(self)
+            .lock()
+            .unwrap_or_else(std::sync::PoisonError::into_inner);
+        if list.len() < POOL_BUFFERS {
+            list.push(v);
         }
     }
 }
@@ -74,7 +177,8 @@ enum Lhs<'a> {
     F32(&'a [f32]),
 }
 
-/// `dst[i * dst_stride + j] = sum_t sum_k a[offsets[t] + i * a_stride + k] * w_t[k][j]`.
+/// `dst[i * dst_stride + j] (+)= sum_t sum_k a[offsets[t] + i * a_stride + k] * w_{f + t}[k][j]`
+/// with `f = mode.first_tap`, adding when `mode.accumulate`.
 #[allow(clippy::too_many_arguments)]
 fn igemm(
     tier: Tier,
@@ -83,15 +187,22 @@ fn igemm(
     a_stride: usize,
     offsets: &[usize],
     w: &Wts,
+    mode: GemmMode,
     dst: &mut [f32],
     dst_stride: usize,
 ) {
     match (a, w) {
         (Lhs::Bf16(a), Wts::Bf16(w)) => {
-            conv_gemm_bf16(tier, m, a, a_stride, offsets, w, dst, dst_stride)
+            conv_gemm_bf16_with(tier, m, a, a_stride, offsets, w, mode, dst, dst_stride)
         }
         (Lhs::F32(a), Wts::F32 { k, n, data }) => {
+            if offsets.is_empty() && !mode.accumulate {
+                for r in 0..m {
+                    dst[r * dst_stride..r * dst_stride + n].fill(0.0);
+                }
+            }
             for (t, &o) in offsets.iter().enumerate() {
+                let tap = mode.first_tap + t;
                 gemm_f32(
                     m,
                     *n,
@@ -99,10 +210,10 @@ fn igemm(
                     dst,
                     0,
                     dst_stride,
-                    t > 0,
+                    mode.accumulate || t > 0,
                     &a[o..],
                     a_stride,
-                    &data[t * k * n..(t + 1) * k * n],
+                    &data[tap * k * n..(tap + 1) * k * n],
                 );
             }
         }
@@ -118,11 +229,31 @@ enum Buf {
 }
 
 impl Buf {
-    fn from_f32(tier: Tier, v: &[f32]) -> Buf {
+    fn from_f32(pool: &Pool, tier: Tier, v: &[f32]) -> Buf {
         if tier.is_bf16() {
-            Buf::Bf16(v.par_iter().map(|&x| to_bf16(x)).collect())
+            let mut out = pool.take_any::<u16>(v.len());
+            out.truncate(v.len());
+            out.resize(v.len(), 0);
+            out.par_chunks_mut(1 << 16)
+                .zip(v.par_chunks(1 << 16))
+                .for_each(|(d, s)| super::bf16::to_bf16_slice(s, d));
+            Buf::Bf16(out)
         } else {
-            Buf::F32(v.to_vec())
+            let mut out = pool.take_any::<f32>(v.len());
+            out.truncate(v.len());
+            out.resize(v.len(), 0.0);
+            out.par_chunks_mut(1 << 16)
+                .zip(v.par_chunks(1 << 16))
+                .for_each(|(d, s)| d.copy_from_slice(s));
+            Buf::F32(out)
+        }
+    }
+
+    /// Returns the memory to `pool`.
+    fn recycle(self, pool: &Pool) {
+        match self {
+            Buf::Bf16(v) => pool.give(v),
+            Buf::F32(v) => pool.give(v),
         }
     }
 
@@ -221,6 +352,8 @@ pub struct FastTrainer {
     tier: Tier,
     /// Adam's β1, β2, ε (from `config.optimizer`).
     adam: (f32, f32, f32),
+    /// Activation and scratch memory, reused across steps.
+    pool: Pool,
 }
 
 const OPTIM_MAGIC: &[u8; 8] = b"SDCADAM1";
@@ -271,6 +404,7 @@ impl FastTrainer {
             tier,
             adam,
             config,
+            pool: Pool::default(),
         })
     }
 
@@ -425,39 +559,42 @@ impl FastTrainer {
     /// Forward (and, with `backward`, the gradients): loss, accuracy, gradients.
     fn run(&self, batch: &[PatchTriplet], backward: bool) -> (f32, f64, Option<Grads>) {
         let n = batch.len();
-        let p_count = 3 * n;
+        let pc = 3 * n;
         let rf = self.config.net.receptive_field();
-        // Pixel-major stacked patches (reference, positive, negative), 3 channels at a stride
-        // of 32: the first block runs on shifted views like the others.
+        let npx = rf * rf;
+        // Patch-interleaved stack (reference, positive, negative): row `pixel * pc + patch`, 3
+        // channels at a stride of 32, so the first block runs on shifted views like the others.
         let cs0 = self.geo[0].cin_s;
-        let mut x0 = vec![0f32; p_count * rf * rf * cs0 + TAIL * cs0];
-        x0[..p_count * rf * rf * cs0]
-            .par_chunks_mut(rf * rf * cs0)
+        let pool = &self.pool;
+        let mut x0 = pool.take::<f32>((npx * pc + TAIL) * cs0);
+        x0[..npx * pc * cs0]
+            .par_chunks_mut(rf * pc * cs0)
             .enumerate()
-            .for_each(|(i, dst)| {
-                let t = &batch[i % n];
-                let src = match i / n {
-                    0 => &t.reference,
-                    1 => &t.positive,
-                    _ => &t.negative,
-                };
-                for (px, d) in dst.chunks_exact_mut(cs0).enumerate() {
+            .for_each(|(yy, line)| {
+                for (r, d) in line.chunks_exact_mut(cs0).enumerate() {
+                    let (px, i) = (yy * rf + r / pc, r % pc);
+                    let t = &batch[i % n];
+                    let src = match i / n {
+                        0 => &t.reference,
+                        1 => &t.positive,
+                        _ => &t.negative,
+                    };
                     for (c, v) in d[..3].iter_mut().enumerate() {
-                        *v = src[c * rf * rf + px];
+                        *v = src[c * npx + px];
                     }
                 }
             });
-        // Inputs of every block (fp32, pixel-major); the last entry is the network output.
+        // Inputs of every block (fp32, patch-interleaved); the last entry is the network output.
         let mut acts: Vec<Vec<f32>> = vec![x0];
         for (bi, g) in self.geo.iter().enumerate() {
-            let y = self.block_forward(bi, g, &acts[bi], p_count);
+            let y = self.block_forward(bi, g, &acts[bi], pc);
             acts.push(y);
         }
         let last = self.geo.last().expect("validated: at least one block");
         let out = acts.last().expect("output");
         let dim = self.config.net.dim();
-        // Real channels of the 1x1 outputs.
-        let feat: Vec<Vec<f32>> = (0..p_count)
+        // Real channels of the 1x1 outputs (row = patch).
+        let feat: Vec<Vec<f32>> = (0..pc)
             .map(|i| {
                 let px = &out[i * last.out_s..(i + 1) * last.out_s];
                 (0..last.nb)
@@ -477,7 +614,7 @@ impl FastTrainer {
         let (tau, margin) = (self.config.tau, self.config.margin);
         let mut loss = 0f64;
         let mut correct = 0usize;
-        let mut dunit = vec![vec![0f32; dim]; p_count];
+        let mut dunit = vec![vec![0f32; dim]; pc];
         for i in 0..n {
             let (r, p, q) = (&unit[i], &unit[n + i], &unit[2 * n + i]);
             let dp: f32 = r.iter().zip(p).map(|(a, b)| (a - b) * (a - b)).sum();
@@ -500,11 +637,14 @@ impl FastTrainer {
         let loss = (loss / n as f64) as f32;
         let acc = 100.0 * correct as f64 / n.max(1) as f64;
         if !backward {
+            for a in acts {
+                pool.give(a);
+            }
             return (loss, acc, None);
         }
         // Through the normalisation: dy = (df - f (f . df)) / |y|.
-        let mut grad = vec![0f32; p_count * last.out_s];
-        for i in 0..p_count {
+        let mut grad = pool.take::<f32>((pc + TAIL) * last.out_s);
+        for i in 0..pc {
             let dot: f32 = unit[i].iter().zip(&dunit[i]).map(|(a, b)| a * b).sum();
             for c in 0..dim {
                 let (j, cc) = (c / last.cb, c % last.cb);
@@ -515,15 +655,11 @@ impl FastTrainer {
         let mut grads: Grads = zeros_like(&self.params);
         for bi in (0..self.geo.len()).rev() {
             let g = &self.geo[bi];
-            grad = self.block_backward(
-                bi,
-                g,
-                &acts[bi],
-                &acts[bi + 1],
-                grad,
-                p_count,
-                &mut grads[bi],
-            );
+            grad = self.block_backward(bi, g, &acts[bi], &acts[bi + 1], grad, pc, &mut grads[bi]);
+        }
+        pool.give(grad);
+        for a in acts {
+            pool.give(a);
         }
         (loss, acc, Some(grads))
     }
@@ -534,13 +670,22 @@ impl FastTrainer {
         let w = &self.params[bi][c].weight;
         let (k, cin, cb) = (g.k, g.cin, g.cb);
         let at = |o: usize, i: usize, t: usize| w[(o * cin + i) * k * k + t];
-        Wts::new(tier, k * k, g.cin_s, g.cbp, |t, kk, o| match g.in_map[kk] {
-            Some(i) if o < cb => at(o, i, t),
-            _ => 0.0,
-        })
+        Wts::new(
+            &self.pool,
+            tier,
+            k * k,
+            g.cin_s,
+            g.cbp,
+            |t, kk, o| match g.in_map[kk] {
+                Some(i) if o < cb => at(o, i, t),
+                _ => 0.0,
+            },
+        )
     }
 
-    fn block_forward(&self, bi: usize, g: &Geo, x: &[f32], p_count: usize) -> Vec<f32> {
+    /// One block forward: per output image row `yy` and branch, one implicit GEMM over the
+    /// `so * pc` rows of that line (every row a real output: no discarded columns).
+    fn block_forward(&self, bi: usize, g: &Geo, x: &[f32], pc: usize) -> Vec<f32> {
         let tier = self.tier;
         let (s, so, k) = (g.s_in, g.s_out, g.k);
         let weights: Vec<Wts> = (0..self.params[bi].len())
@@ -553,40 +698,39 @@ impl FastTrainer {
                 bias[j * g.cbp..j * g.cbp + g.cb].copy_from_slice(b);
             }
         }
-        let xb = Buf::from_f32(tier, x);
-        let mut y = vec![0f32; p_count * so * so * g.out_s + TAIL * g.out_s];
-        y[..p_count * so * so * g.out_s]
-            .par_chunks_mut(so * so * g.out_s)
-            .enumerate()
-            .for_each(|(i, dst)| {
-                {
-                    let mut wide = vec![0f32; so * s * g.out_s];
-                    for j in 0..g.nb {
-                        let offsets: Vec<usize> = (0..k * k)
-                            .map(|t| {
-                                let (oy, ox) = g.shift(j, t);
-                                (i * s * s + oy * s + ox) * g.cin_s
-                            })
-                            .collect();
-                        let w = &weights[g.conv_of(j)];
-                        igemm(
-                            tier,
-                            so * s,
-                            xb.lhs(),
-                            g.cin_s,
-                            &offsets,
-                            w,
-                            &mut wide[j * g.cbp..],
-                            g.out_s,
-                        );
-                    }
-                    for yy in 0..so {
-                        dst[yy * so * g.out_s..(yy + 1) * so * g.out_s]
-                            .copy_from_slice(&wide[yy * s * g.out_s..(yy * s + so) * g.out_s]);
-                    }
+        let pool = &self.pool;
+        let xb = Buf::from_f32(pool, tier, x);
+        let line = so * pc;
+        let mut y = pool.take::<f32>((so * line + TAIL) * g.out_s);
+        line_parts(&mut y[..so * line * g.out_s], line, g.out_s)
+            .into_par_iter()
+            .for_each(|(yy, r0, dst)| {
+                let rows = dst.len() / g.out_s;
+                for j in 0..g.nb {
+                    let offsets: Vec<usize> = (0..k * k)
+                        .map(|t| {
+                            let (oy, ox) = g.shift(j, t);
+                            (((yy + oy) * s + ox) * pc + r0) * g.cin_s
+                        })
+                        .collect();
+                    igemm(
+                        tier,
+                        rows,
+                        xb.lhs(),
+                        g.cin_s,
+                        &offsets,
+                        &weights[g.conv_of(j)],
+                        GemmMode::default(),
+                        &mut dst[j * g.cbp..],
+                        g.out_s,
+                    );
                 }
                 super::bf16::bias_elu(dst, &bias, g.activation);
             });
+        xb.recycle(pool);
+        for w in weights {
+            w.recycle(pool);
+        }
         y
     }
 
@@ -600,244 +744,391 @@ impl FastTrainer {
         x: &[f32],
         y: &[f32],
         mut dz: Vec<f32>,
-        p_count: usize,
+        pc: usize,
         grads: &mut [ConvParams],
     ) -> Vec<f32> {
         let (s, so, k, m) = (g.s_in, g.s_out, g.k, g.m);
-        let valid = p_count * so * so * g.out_s;
+        let tier = self.tier;
+        let pool = &self.pool;
+        let line = so * pc;
+        let valid = so * line * g.out_s;
         // Through ELU: dz = dy * (y > 0 ? 1 : y + alpha).
         if g.activation {
             dz[..valid]
-                .par_iter_mut()
-                .zip(&y[..valid])
-                .for_each(|(d, &v)| {
-                    if v <= 0.0 {
-                        *d *= v + ELU_ALPHA as f32;
-                    }
-                });
+                .par_chunks_mut(1 << 16)
+                .zip(y[..valid].par_chunks(1 << 16))
+                .for_each(|(d, y)| elu_backward(d, y));
         }
-        // Bias gradients.
+        // Bias gradients: every channel summed over all rows, in fixed parts.
+        let rows_out = so * line;
+        let sums = sum_in_parts(rows_out.div_ceil(BIAS_ROWS), g.out_s, |acc, part| {
+            let r1 = ((part + 1) * BIAS_ROWS).min(rows_out);
+            add_rows(acc, &dz[part * BIAS_ROWS * g.out_s..r1 * g.out_s]);
+        });
         for j in 0..g.nb {
             let c = g.conv_of(j);
-            if grads[c].bias.is_empty() {
-                continue;
-            }
-            for px in dz[..valid].chunks_exact(g.out_s) {
-                for (gb, &v) in grads[c]
-                    .bias
-                    .iter_mut()
-                    .zip(&px[j * g.cbp..j * g.cbp + g.cb])
-                {
-                    *gb += v;
-                }
+            for (gb, &v) in grads[c]
+                .bias
+                .iter_mut()
+                .zip(&sums[j * g.cbp..j * g.cbp + g.cb])
+            {
+                *gb += v;
             }
         }
         let taps = k * k;
-        if g.cin <= SMALL_CIN {
-            // Few input channels (the first block): a direct accumulation beats a GEMM whose
-            // M = channels would be padded to 64.
-            let shifts_of = |j: usize| -> Vec<usize> {
-                (0..taps)
-                    .map(|t| {
-                        let (oy, ox) = g.shift(j, t);
-                        oy * s + ox
-                    })
-                    .collect()
-            };
-            for j in 0..g.nb {
-                let shifts = shifts_of(j);
-                let acc = sum_in_parts(p_count, taps * g.cin * g.cb, |acc, i| {
-                    dw_small_patch(
-                        acc,
-                        &x[i * s * s * g.cin_s..(i + 1) * s * s * g.cin_s],
-                        &dz[i * so * so * g.out_s + j * g.cbp..(i + 1) * so * so * g.out_s],
-                        &shifts,
-                        [s, so, g.cin, g.cin_s, g.out_s, g.cb],
-                    );
-                });
-                let gw = &mut grads[g.conv_of(j)].weight;
-                for t in 0..taps {
-                    for c in 0..g.cin {
-                        for jj in 0..g.cb {
-                            gw[(jj * g.cin + c) * taps + t] += acc[(t * g.cin + c) * g.cb + jj];
-                        }
+        // Weight gradients, per branch and tap: `acc[j][t][cp][jj]`, each part (a fixed range
+        // of output lines) into its own accumulators, the parts summed in order (deterministic
+        // for any thread count).
+        let (rows, acc) = if g.cin <= SMALL_CIN {
+            // Few input channels (the first block): a direct register-blocked accumulation beats
+            // a GEMM whose M = channels would be padded to 64.
+            let cell = g.cin * g.cbp;
+            let parts: Vec<(usize, usize)> = (0..g.nb)
+                .flat_map(|j| (0..so.div_ceil(DW_LINES)).map(move |p| (j, p)))
+                .collect();
+            let partial: Vec<Vec<f32>> = parts
+                .par_iter()
+                .map(|&(j, p)| {
+                    let mut acc = vec![0f32; taps * cell];
+                    for yy in p * DW_LINES..((p + 1) * DW_LINES).min(so) {
+                        let bases: Vec<usize> = (0..taps)
+                            .map(|t| {
+                                let (oy, ox) = g.shift(j, t);
+                                ((yy + oy) * s + ox) * pc
+                            })
+                            .collect();
+                        dw_direct(
+                            &mut acc,
+                            x,
+                            &dz[(yy * line * g.out_s + j * g.cbp)..],
+                            &bases,
+                            [line, g.cin, g.cin_s, g.out_s, g.cbp],
+                        );
                     }
+                    acc
+                })
+                .collect();
+            let mut acc = vec![0f32; g.nb * taps * cell];
+            for (&(j, _), part) in parts.iter().zip(&partial) {
+                for (a, v) in acc[j * taps * cell..(j + 1) * taps * cell]
+                    .iter_mut()
+                    .zip(part)
+                {
+                    *a += v;
                 }
             }
+            (g.cin, acc)
         } else {
-            // Weight gradients on X^T, per patch `[channel][pixel]` (rows padded to 64 for the
-            // bf16 kernels' blocks; each row `lp` long, covering every shifted read).
-            let tier = self.tier;
+            // X^T per input line `[Y][channel][X pc + p]` (rows padded to 64 for the bf16
+            // kernels' blocks; each line row `lr` long, covering every shifted read), and the
+            // output gradient of each branch packed as GEMM weights, one "tap" per output line.
             let rows = if tier.is_bf16() {
                 round_up(g.cin_s, 64)
             } else {
                 g.cin_s
             };
-            let lp = round_up(s * s + 2 * m + matmul::K_ALIGN, matmul::K_ALIGN);
-            let patch_len = rows * lp;
-            let npx = s * s;
-            let shape = [g.cin_s, npx, p_count, lp, patch_len];
+            let lr = round_up(s * pc, matmul::K_ALIGN) + matmul::K_ALIGN;
+            let shape = [g.cin_s, s * pc, s, rows, lr];
             let xt = if tier.is_bf16() {
-                Buf::Bf16(transpose_patches(x, shape, to_bf16))
+                Buf::Bf16(transpose_lines(pool, x, shape, to_bf16))
             } else {
-                Buf::F32(transpose_patches(x, shape, |v| v))
+                Buf::F32(transpose_lines(pool, x, shape, |v| v))
             };
-            let kw = so * s;
-            // Patch by patch (its X^T block stays in cache for all taps), each worker summing
-            // into its own per-branch, per-tap accumulators.
+            let packs: Vec<Wts> = (0..g.nb)
+                .map(|j| {
+                    Wts::new(pool, tier, so, line, g.cbp, |yy, r, jj| {
+                        dz[(yy * line + r) * g.out_s + j * g.cbp + jj]
+                    })
+                })
+                .collect();
             let cell = rows * g.cbp;
-            let size = g.nb * taps * cell;
-            // Branches in parallel, each over every patch in order: every accumulator has one
-            // writer and a fixed summation order (deterministic for any thread count), and a
-            // patch's X^T block stays in cache for the branch's taps.
-            let mut acc = vec![0f32; size];
-            acc.par_chunks_mut(taps * cell).enumerate().for_each_init(
-                || vec![0f32; cell],
-                |c, (j, acc)| {
-                    for i in 0..p_count {
-                        // The patch's branch output gradient, S' x S wide (zero columns >= S').
-                        let zi = &dz[i * so * so * g.out_s..];
-                        let b = Wts::new(tier, 1, kw, g.cbp, |_, kk, jj| {
-                            let (yy, xx) = (kk / s, kk % s);
-                            if xx < so {
-                                zi[(yy * so + xx) * g.out_s + j * g.cbp + jj]
-                            } else {
-                                0.0
-                            }
-                        });
-                        for t in 0..taps {
-                            let (oy, ox) = g.shift(j, t);
-                            let o = [i * patch_len + oy * s + ox];
-                            igemm(tier, rows, xt.lhs(), lp, &o, &b, c, g.cbp);
-                            let dst = &mut acc[t * cell..(t + 1) * cell];
-                            for (d, v) in dst.iter_mut().zip(c.iter()) {
-                                *d += v;
+            let partial: Vec<Vec<f32>> = (0..so.div_ceil(DW_LINES))
+                .into_par_iter()
+                .map(|p| {
+                    let mut acc = vec![0f32; g.nb * taps * cell];
+                    for yy in p * DW_LINES..((p + 1) * DW_LINES).min(so) {
+                        for (j, pack) in packs.iter().enumerate() {
+                            for t in 0..taps {
+                                let (oy, ox) = g.shift(j, t);
+                                let o = [(yy + oy) * rows * lr + ox * pc];
+                                let mode = GemmMode {
+                                    first_tap: yy,
+                                    accumulate: true,
+                                };
+                                let c = &mut acc[(j * taps + t) * cell..];
+                                igemm(tier, rows, xt.lhs(), lr, &o, pack, mode, c, g.cbp);
                             }
                         }
                     }
-                },
-            );
-            for j in 0..g.nb {
-                let gw = &mut grads[g.conv_of(j)].weight;
-                for t in 0..taps {
-                    let c = &acc[(j * taps + t) * cell..(j * taps + t + 1) * cell];
-                    for (cp, real) in g.in_map.iter().enumerate() {
-                        let Some(ci) = *real else { continue };
-                        for jj in 0..g.cb {
-                            gw[(jj * g.cin + ci) * taps + t] += c[cp * g.cbp + jj];
-                        }
+                    acc
+                })
+                .collect();
+            let mut acc = vec![0f32; g.nb * taps * cell];
+            for part in &partial {
+                for (a, v) in acc.iter_mut().zip(part) {
+                    *a += v;
+                }
+            }
+            xt.recycle(pool);
+            for p in packs {
+                p.recycle(pool);
+            }
+            (rows, acc)
+        };
+        let cell = rows * g.cbp;
+        for j in 0..g.nb {
+            let gw = &mut grads[g.conv_of(j)].weight;
+            for t in 0..taps {
+                let c = &acc[(j * taps + t) * cell..(j * taps + t + 1) * cell];
+                for (cp, real) in g.in_map.iter().enumerate().take(rows) {
+                    let Some(ci) = *real else { continue };
+                    for jj in 0..g.cb {
+                        gw[(jj * g.cin + ci) * taps + t] += c[cp * g.cbp + jj];
                     }
                 }
             }
         }
         if bi == 0 {
+            pool.give(dz);
             return Vec::new();
         }
-        // Input gradient: per branch, the output gradient placed with a 2m-pixel lead, 2m zero
-        // rows above and below and zero columns >= S'.
-        // Channel stride of the placed gradient: a whole K block, so shifted views are read in
-        // place.
+        // Input gradient: per branch, the output gradient placed with 2m zero pixels left and
+        // right of every line (channel stride a whole K block, so shifted views are read in
+        // place); per input line, only the kernel rows that reach a real output line.
         let gst = round_up(g.cbp, matmul::K_ALIGN);
-        let gs = 2 * m + (s + 2 * m) * s;
-        let glen = p_count * gs + TAIL;
-        let mut gbuf = vec![0f32; g.nb * glen * gst];
-        gbuf.par_chunks_mut(glen * gst)
-            .enumerate()
-            .for_each(|(j, gj)| {
-                for i in 0..p_count {
-                    for yy in 0..so {
-                        for xx in 0..so {
-                            let d = (i * gs + 2 * m + (yy + 2 * m) * s + xx) * gst;
-                            let src = ((i * so + yy) * so + xx) * g.out_s + j * g.cbp;
-                            gj[d..d + g.cb].copy_from_slice(&dz[src..src + g.cb]);
-                        }
+        let gw_px = s + 2 * m;
+        let placed = |j: usize| -> Buf {
+            let dims = [so, pc, g.out_s, gw_px, 2 * m, gst, j * g.cbp, g.cb];
+            if tier.is_bf16() {
+                Buf::Bf16(place_gradient(pool, &dz, dims, &to_bf16))
+            } else {
+                Buf::F32(place_gradient(pool, &dz, dims, &|v| v))
+            }
+        };
+        let gbufs: Vec<Buf> = (0..g.nb).map(placed).collect();
+        let params = &self.params[bi];
+        let wts: Vec<Wts> = (0..g.nb)
+            .map(|j| {
+                let w = &params[g.conv_of(j)].weight;
+                Wts::new(pool, tier, taps, gst, g.cin_s, |t, jj, cp| {
+                    match g.in_map[cp] {
+                        Some(ci) if jj < g.cb => w[(jj * g.cin + ci) * taps + t],
+                        _ => 0.0,
                     }
+                })
+            })
+            .collect();
+        let in_line = s * pc;
+        let mut dx = pool.take::<f32>((s * in_line + TAIL) * g.cin_s);
+        line_parts(&mut dx[..s * in_line * g.cin_s], in_line, g.cin_s)
+            .into_par_iter()
+            .for_each(|(yl, r0, dst)| {
+                let rows = dst.len() / g.cin_s;
+                for j in 0..g.nb {
+                    // Kernel rows ky whose output line yy = yl - oy is real: one contiguous run.
+                    let kys: Vec<usize> = (0..k)
+                        .filter(|&ky| {
+                            let (oy, _) = g.shift(j, ky * k);
+                            yl >= oy && yl - oy < so
+                        })
+                        .collect();
+                    let Some(&ky0) = kys.first() else { continue };
+                    let offsets: Vec<usize> = kys
+                        .iter()
+                        .flat_map(|&ky| (0..k).map(move |kx| ky * k + kx))
+                        .map(|t| {
+                            let (oy, ox) = g.shift(j, t);
+                            (((yl - oy) * gw_px + 2 * m - ox) * pc + r0) * gst
+                        })
+                        .collect();
+                    let mode = GemmMode {
+                        first_tap: ky0 * k,
+                        accumulate: true,
+                    };
+                    let a = gbufs[j].lhs();
+                    igemm(tier, rows, a, gst, &offsets, &wts[j], mode, dst, g.cin_s);
                 }
             });
-        let tier = self.tier;
-        let gbuf = Buf::from_f32(tier, &gbuf);
-        let params = &self.params[bi];
-        let wt = Wts::new(tier, g.nb * taps, gst, g.cin_s, |jt, jj, cp| {
-            let (j, t) = (jt / taps, jt % taps);
-            match g.in_map[cp] {
-                Some(ci) if jj < g.cb => params[g.conv_of(j)].weight[(jj * g.cin + ci) * taps + t],
-                _ => 0.0,
-            }
-        });
-        let mut dx = vec![0f32; p_count * s * s * g.cin_s + TAIL * g.cin_s];
-        dx[..p_count * s * s * g.cin_s]
-            .par_chunks_mut(s * s * g.cin_s)
-            .enumerate()
-            .for_each(|(i, dst)| {
-                let offsets: Vec<usize> = (0..g.nb * taps)
-                    .map(|jt| {
-                        let (j, t) = (jt / taps, jt % taps);
-                        let (oy, ox) = g.shift(j, t);
-                        (j * glen + i * gs + 2 * m + (2 * m - oy) * s - ox) * gst
-                    })
-                    .collect();
-                igemm(tier, s * s, gbuf.lhs(), gst, &offsets, &wt, dst, g.cin_s);
-            });
+        for b in gbufs {
+            b.recycle(pool);
+        }
+        for w in wts {
+            w.recycle(pool);
+        }
+        pool.give(dz);
         dx
     }
 }
 
-/// Zero pixels after every buffer (covers reads past the last patch).
+/// Zero rows after every buffer (covers the kernels' padded reads past the last row).
 const TAIL: usize = 512;
 
 /// Blocks with at most this many input channels take the direct weight-gradient loop.
 const SMALL_CIN: usize = 4;
 
-/// `d[c * lp + p] = conv(src[p * cs + c])`: one patch's pixel-major activation, channel-major.
-fn transpose_patch<T: Copy>(
-    src: &[f32],
-    cs: usize,
-    d: &mut [T],
-    lp: usize,
-    conv: impl Fn(f32) -> T,
-) {
-    for (p, px) in src.chunks_exact(cs).enumerate() {
-        for (c, &v) in px.iter().enumerate() {
-            d[c * lp + p] = conv(v);
+/// Output lines per part of the weight-gradient sums (fixed: the summation order does not
+/// depend on the thread count).
+const DW_LINES: usize = 4;
+
+/// Rows per part of the bias-gradient sums.
+const BIAS_ROWS: usize = 1024;
+
+/// Rows per task of the forward and input-gradient GEMMs (a multiple of the kernels' 64-row
+/// blocks).
+const PART_ROWS: usize = 512;
+
+/// Splits `buf` (lines of `line` rows of `stride` elements) into tasks of at most
+/// [`PART_ROWS`] rows inside one line: `(line index, first row in the line, rows)`.
+fn line_parts(buf: &mut [f32], line: usize, stride: usize) -> Vec<(usize, usize, &mut [f32])> {
+    let mut tasks = Vec::new();
+    for (li, l) in buf.chunks_mut(line * stride).enumerate() {
+        let mut rest = l;
+        let mut r0 = 0;
+        while !rest.is_empty() {
+            let take = PART_ROWS.min(rest.len() / stride);
+            let (head, tail) = rest.split_at_mut(take * stride);
+            tasks.push((li, r0, head));
+            r0 += take;
+            rest = tail;
         }
     }
+    tasks
 }
 
-/// Every patch of a pixel-major stack, channel-major ([`transpose_patch`]); `shape` = `[cs,
-/// pixels per patch, patches, row length lp, patch length]`, plus a zero tail.
-fn transpose_patches<T: Copy + Default + Send>(
+/// `out[((yy gw + xx + lead) pc + p) gst + c] = conv(dz[((yy so + xx) pc + p) stride + c0 + c])`
+/// for `c < cb`, zero elsewhere; `dims` = `[so, pc, stride, gw, lead, gst, c0, cb]`.
+fn place_gradient<T: Pooled>(
+    pool: &Pool,
+    dz: &[f32],
+    dims: [usize; 8],
+    conv: &(dyn Fn(f32) -> T + Sync),
+) -> Vec<T> {
+    let [so, pc, stride, gw, lead, gst, c0, cb] = dims;
+    let mut v = pool.take::<T>((so * gw * pc + TAIL) * gst);
+    v[..so * gw * pc * gst]
+        .par_chunks_mut(gw * pc * gst)
+        .enumerate()
+        .for_each(|(yy, out)| {
+            for xx in 0..so {
+                for p in 0..pc {
+                    let src = ((yy * so + xx) * pc + p) * stride + c0;
+                    let d = ((xx + lead) * pc + p) * gst;
+                    for (o, &s) in out[d..d + cb].iter_mut().zip(&dz[src..src + cb]) {
+                        *o = conv(s);
+                    }
+                }
+            }
+        });
+    v
+}
+
+/// Per input line `Y`, `[channel][col]` with `col = X pc + p`: `v[(Y rows + c) lr + col] =
+/// conv(x[(Y cols + col) cs + c])`; `shape` = `[cs, cols per line, lines, rows >= cs, lr]`,
+/// plus a zero tail.
+fn transpose_lines<T: Pooled>(
+    pool: &Pool,
     x: &[f32],
     shape: [usize; 5],
     conv: impl Fn(f32) -> T + Sync,
 ) -> Vec<T> {
-    let [cs, npx, count, lp, patch_len] = shape;
-    let mut v = vec![T::default(); count * patch_len + TAIL];
-    v[..count * patch_len]
-        .par_chunks_mut(patch_len)
+    let [cs, cols, lines, rows, lr] = shape;
+    let mut v = pool.take::<T>(lines * rows * lr + TAIL);
+    v[..lines * rows * lr]
+        .par_chunks_mut(rows * lr)
         .enumerate()
-        .for_each(|(i, d)| {
-            transpose_patch(&x[i * npx * cs..(i + 1) * npx * cs], cs, d, lp, &conv);
+        .for_each(|(yl, d)| {
+            let src = &x[yl * cols * cs..(yl + 1) * cols * cs];
+            for c0 in (0..cols).step_by(64) {
+                let c1 = (c0 + 64).min(cols);
+                for c in 0..cs {
+                    let row = &mut d[c * lr..];
+                    for col in c0..c1 {
+                        row[col] = conv(src[col * cs + c]);
+                    }
+                }
+            }
         });
     v
 }
 
 crate::simd::multiversion! {
-    /// One patch's weight gradient of a block with few input channels: `acc[(t cin + c) cb + j]
-    /// += x[(y s + x + shift_t) cs + c] * dz[(y so + x) dz_stride + j]`, with `dims` = `[s, so,
-    /// cin, cs, dz_stride, cb]`. Compiled for the widest SIMD the CPU has.
-    fn dw_small_patch, dw_small_patch_at(acc: &mut [f32], x: &[f32], dz: &[f32], shifts: &[usize], dims: [usize; 6]) {
-        let [s, so, cin, cs, dz_stride, cb] = dims;
-        for y in 0..so {
-            for xx in 0..so {
-                let dzp = &dz[(y * so + xx) * dz_stride..][..cb];
-                let base = y * s + xx;
-                for (t, &sh) in shifts.iter().enumerate() {
-                    let xp = &x[(base + sh) * cs..][..cin];
-                    for (c, &xv) in xp.iter().enumerate() {
-                        let a = &mut acc[(t * cin + c) * cb..][..cb];
-                        for (av, &d) in a.iter_mut().zip(dzp) {
-                            *av += xv * d;
+    /// `d *= y > 0 ? 1 : y + alpha` (ELU's derivative from its output).
+    fn elu_backward, elu_backward_at(d: &mut [f32], y: &[f32]) {
+        let alpha = ELU_ALPHA as f32;
+        for (d, &v) in d.iter_mut().zip(y) {
+            if v <= 0.0 {
+                *d *= v + alpha;
+            }
+        }
+    }
+}
+
+crate::simd::multiversion! {
+    /// `acc[c] += rows[r * acc.len() + c]` over every row.
+    fn add_rows, add_rows_at(acc: &mut [f32], rows: &[f32]) {
+        for px in rows.chunks_exact(acc.len()) {
+            for (a, &v) in acc.iter_mut().zip(px) {
+                *a += v;
+            }
+        }
+    }
+}
+
+/// Lanes of one accumulator of [`dw_direct`].
+const LANES: usize = 16;
+/// Taps accumulated together by [`dw_direct`] (15 accumulators of 16 lanes for 3 channels).
+const TAP_GROUP: usize = 5;
+
+crate::simd::multiversion! {
+    /// One output line's weight gradient of a block with few input channels: `acc[(t cin + c)
+    /// cbp + j] += x[(bases[t] + r) cs + c] * dz[r dz_stride + j]` for `r < rows`, with `dims`
+    /// = `[rows, cin, cs, dz_stride, cbp]` (`cbp` a multiple of 16). Taps in groups of
+    /// [`TAP_GROUP`], 16 output channels at a time, the sums in registers.
+    fn dw_direct, dw_direct_at(acc: &mut [f32], x: &[f32], dz: &[f32], bases: &[usize], dims: [usize; 5]) {
+        match dims[1] {
+            3 => dw_direct_body::<3>(acc, x, dz, bases, dims),
+            1 => dw_direct_body::<1>(acc, x, dz, bases, dims),
+            2 => dw_direct_body::<2>(acc, x, dz, bases, dims),
+            _ => dw_direct_body::<4>(acc, x, dz, bases, dims),
+        }
+    }
+}
+
+/// [`dw_direct`] for `C` input channels (at most `C`: channels past `dims[1]` are skipped).
+#[inline(always)]
+fn dw_direct_body<const C: usize>(
+    acc: &mut [f32],
+    x: &[f32],
+    dz: &[f32],
+    bases: &[usize],
+    dims: [usize; 5],
+) {
+    let [rows, cin, cs, dz_stride, cbp] = dims;
+    for (gi, group) in bases.chunks(TAP_GROUP).enumerate() {
+        // A short last group repeats its first tap; the repeats are not added.
+        let mut b = [group[0]; TAP_GROUP];
+        b[..group.len()].copy_from_slice(group);
+        for l0 in (0..cbp).step_by(LANES) {
+            let mut sum = [[[0f32; LANES]; C]; TAP_GROUP];
+            for r in 0..rows {
+                let d: &[f32; LANES] = dz[r * dz_stride + l0..][..LANES]
+                    .try_into()
+                    .expect("16 lanes");
+                for (st, &bt) in sum.iter_mut().zip(&b) {
+                    let xp: &[f32; C] = x[(bt + r) * cs..][..C].try_into().expect("C channels");
+                    for (sc, &xv) in st.iter_mut().zip(xp) {
+                        for (s, &dv) in sc.iter_mut().zip(d) {
+                            *s += xv * dv;
                         }
+                    }
+                }
+            }
+            for (ti, st) in sum.iter().enumerate().take(group.len()) {
+                let t = gi * TAP_GROUP + ti;
+                for (c, sc) in st.iter().enumerate().take(cin) {
+                    let a = &mut acc[(t * cin + c) * cbp + l0..][..LANES];
+                    for (av, &s) in a.iter_mut().zip(sc) {
+                        *av += s;
                     }
                 }
             }
