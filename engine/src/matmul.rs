@@ -627,7 +627,11 @@ mod amx {
         }
     }
 
-    /// Row blocks of 32 rows x 32 columns: accumulators tmm0-3, A tmm4-5, B tmm6-7.
+    /// Row blocks of 32 rows x 32 columns: accumulators tmm0-3, A tmm4-5, B tmm6-7. The 2 KB
+    /// of B two K steps ahead are prefetched into L1 (`prefetcht0`, a hint: it never faults):
+    /// the weights stream from L2 once per row block, and waiting for them cost about a fifth
+    /// of a dense SDC forward (measured by pinning B; this contiguous prefetch beat one that
+    /// follows B's row stride).
     unsafe fn kernel_2x2(call: &mut Call) {
         asm!(
             "ldtilecfg [{p}]",
@@ -666,6 +670,40 @@ mod amx {
             "tileloadd tmm4, [{ap} + {as}*1]",
             "tileloadd tmm6, [{bp} + {bs}*1]",
             "tileloadd tmm7, [{bp} + {bs}*1 + 64]",
+            "mov {pf}, [{p} + 112]",
+            "lea {pf}, [{bp} + {pf}*2]",
+            "prefetcht0 [{pf} + 0]",
+            "prefetcht0 [{pf} + 64]",
+            "prefetcht0 [{pf} + 128]",
+            "prefetcht0 [{pf} + 192]",
+            "prefetcht0 [{pf} + 256]",
+            "prefetcht0 [{pf} + 320]",
+            "prefetcht0 [{pf} + 384]",
+            "prefetcht0 [{pf} + 448]",
+            "prefetcht0 [{pf} + 512]",
+            "prefetcht0 [{pf} + 576]",
+            "prefetcht0 [{pf} + 640]",
+            "prefetcht0 [{pf} + 704]",
+            "prefetcht0 [{pf} + 768]",
+            "prefetcht0 [{pf} + 832]",
+            "prefetcht0 [{pf} + 896]",
+            "prefetcht0 [{pf} + 960]",
+            "prefetcht0 [{pf} + 1024]",
+            "prefetcht0 [{pf} + 1088]",
+            "prefetcht0 [{pf} + 1152]",
+            "prefetcht0 [{pf} + 1216]",
+            "prefetcht0 [{pf} + 1280]",
+            "prefetcht0 [{pf} + 1344]",
+            "prefetcht0 [{pf} + 1408]",
+            "prefetcht0 [{pf} + 1472]",
+            "prefetcht0 [{pf} + 1536]",
+            "prefetcht0 [{pf} + 1600]",
+            "prefetcht0 [{pf} + 1664]",
+            "prefetcht0 [{pf} + 1728]",
+            "prefetcht0 [{pf} + 1792]",
+            "prefetcht0 [{pf} + 1856]",
+            "prefetcht0 [{pf} + 1920]",
+            "prefetcht0 [{pf} + 1984]",
             "tdpbf16ps tmm0, tmm4, tmm6",
             "tileloadd tmm5, [{ap2} + {as}*1]",
             "tdpbf16ps tmm1, tmm4, tmm7",
@@ -704,11 +742,13 @@ mod amx {
             bs = out(reg) _,
             ro = out(reg) _,
             rb = out(reg) _,
+            pf = out(reg) _,
             options(nostack),
         );
     }
 
-    /// Row blocks of 64 rows x 16 columns: accumulators tmm0-3, A tmm4-5, B tmm6.
+    /// Row blocks of 64 rows x 16 columns: accumulators tmm0-3, A tmm4-5, B tmm6. (Prefetching
+    /// its B as in [`kernel_2x2`] measured slower.)
     unsafe fn kernel_4x1(call: &mut Call) {
         asm!(
             "ldtilecfg [{p}]",
@@ -893,6 +933,88 @@ mod avx512 {
                 for (z, a) in acc_r.iter().enumerate() {
                     _mm512_storeu_ps(c.add((r0 + r) * c_stride + j * 16 + z * 16), *a);
                 }
+            }
+        }
+    }
+}
+
+/// Taps accumulated together by [`outer_sum_3`] (15 accumulators of 16 lanes).
+const OUTER_TAPS: usize = 5;
+
+/// Sums of outer products over rows for a weight gradient with 3 input channels:
+/// `acc[(t * 3 + c) * cbp + j] += sum_{r < rows} x[(bases[t] + r) * cs + c] * dz[r * dz_stride +
+/// j]` for every tap `t < bases.len()`, `c < 3`, `j < cbp`. Returns `false` (and does
+/// nothing) where this CPU has no AVX-512F or `cbp` is not a multiple of 16: the caller then
+/// takes its portable loop.
+///
+/// # Panics
+/// If a read or write would leave its slice.
+pub fn outer_sum_3(
+    acc: &mut [f32],
+    x: &[f32],
+    dz: &[f32],
+    bases: &[usize],
+    [rows, cs, dz_stride, cbp]: [usize; 4],
+) -> bool {
+    #[cfg(target_arch = "x86_64")]
+    {
+        if !cbp.is_multiple_of(16) || !std::arch::is_x86_feature_detected!("avx512f") {
+            return false;
+        }
+        if rows == 0 || bases.is_empty() {
+            return true;
+        }
+        assert!(cs >= 3 && dz_stride >= cbp, "strides");
+        assert!(acc.len() >= bases.len() * 3 * cbp, "accumulator bounds");
+        assert!((rows - 1) * dz_stride + cbp <= dz.len(), "dz bounds");
+        for &b in bases {
+            assert!((b + rows - 1) * cs + 3 <= x.len(), "x bounds");
+        }
+        // SAFETY: AVX-512F was detected just above; every read (x: rows rows of 3 floats from
+        // each base at stride cs; dz: rows rows of cbp floats at stride dz_stride) and write
+        // (acc: bases.len() * 3 * cbp floats) is inside its slice by the asserts above.
+        unsafe { outer_sum_3_avx512(acc, x, dz, bases, [rows, cs, dz_stride, cbp]) };
+        true
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    {
+        let _ = (acc, x, dz, bases, rows, cs, dz_stride, cbp);
+        false
+    }
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+unsafe fn outer_sum_3_avx512(
+    acc: &mut [f32],
+    x: &[f32],
+    dz: &[f32],
+    bases: &[usize],
+    [rows, cs, dz_stride, cbp]: [usize; 4],
+) {
+    use std::arch::x86_64::*;
+    for (gi, group) in bases.chunks(OUTER_TAPS).enumerate() {
+        // A short last group repeats its first tap; the repeats are not stored.
+        let mut b = [group[0]; OUTER_TAPS];
+        b[..group.len()].copy_from_slice(group);
+        let xp: [*const f32; OUTER_TAPS] = std::array::from_fn(|i| x.as_ptr().add(b[i] * cs));
+        for l0 in (0..cbp).step_by(16) {
+            let mut sum = [_mm512_setzero_ps(); 3 * OUTER_TAPS];
+            let mut dp = dz.as_ptr().add(l0);
+            for r in 0..rows {
+                let d = _mm512_loadu_ps(dp);
+                for (i, p) in xp.iter().enumerate() {
+                    let p = p.add(r * cs);
+                    sum[3 * i] = _mm512_fmadd_ps(_mm512_set1_ps(*p), d, sum[3 * i]);
+                    sum[3 * i + 1] = _mm512_fmadd_ps(_mm512_set1_ps(*p.add(1)), d, sum[3 * i + 1]);
+                    sum[3 * i + 2] = _mm512_fmadd_ps(_mm512_set1_ps(*p.add(2)), d, sum[3 * i + 2]);
+                }
+                dp = dp.add(dz_stride);
+            }
+            for (i, &st) in sum.iter().enumerate().take(3 * group.len()) {
+                let (t, c) = (gi * OUTER_TAPS + i / 3, i % 3);
+                let a = acc.as_mut_ptr().add((t * 3 + c) * cbp + l0);
+                _mm512_storeu_ps(a, _mm512_add_ps(_mm512_loadu_ps(a), st));
             }
         }
     }

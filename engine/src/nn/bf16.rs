@@ -3,28 +3,32 @@
 //! activations and weights and fp32 accumulation; bias, ELU and the final L2 normalisation in
 //! fp32. The output is fp32.
 //!
-//! Layout: every activation keeps the *input tile's* row width `W` from the first block to the
-//! last (no compaction between blocks): a block's output pixel `p = y W + x` reads input pixels
-//! `p + (o + ky d) W + o + kx d`; columns that lose their support at the right edge hold finite
-//! garbage that no valid pixel of a later block reads, and the last block's output is cut to
-//! `W - 2M` columns. Channels are stored per branch padded to 16 and the pixel stride to 32 (the
-//! tile sizes), with zeros in the padding (zero weights and bias give ELU(0) = 0 there), so
-//! Tiny's 56- and 40-channel branches run on the same kernels. Each block's output is computed
-//! in chunks of [`CHUNK`] pixels in parallel; a chunk's fp32 accumulators never leave the
-//! worker, which writes bf16 for the next block directly.
+//! Layout: each block's output is `W - 2m` wide for an input `W` wide (only valid pixels are
+//! computed): output pixel `(y, x)` reads input pixels `(y + o + ky d) W + x + o + kx d`, so one
+//! output row of a branch is one implicit GEMM over `W - 2m` rows. Channels are stored per
+//! branch padded to 16 and the pixel stride to 32 (the tile sizes), with zeros in the padding
+//! (zero weights and bias give ELU(0) = 0 there), so Tiny's 56- and 40-channel branches run on
+//! the same kernels. Tasks of [`TASK_ROWS`] output rows run in parallel, each walking column
+//! strips of [`STRIP`] pixels row by row (a strip's input rows stay in cache); the fp32
+//! accumulators never leave the worker, which writes bf16 for the next block directly.
+//! Activation buffers come from a [`Pool`] kept across forwards.
 
 use rayon::prelude::*;
 
 use super::fast::{exp_m1_neg, normalize, to_vec, Activation};
 use super::model::{SdcNet, SdcNetConfig, ELU_ALPHA};
+use super::pool::Pool;
 use crate::matmul::{conv_gemm_bf16, to_bf16, PackedWeights, Tier, K_ALIGN, N_ALIGN};
 
-/// Output pixels per parallel task (a multiple of the kernels' 64-row blocks).
-pub const CHUNK: usize = 512;
+/// Output pixels per GEMM: a column strip (a multiple of the kernels' 64-row blocks).
+const STRIP: usize = 256;
 
-/// Zero pixels after every bf16 buffer beyond the last chunk (covers the reads of the last
-/// chunk's taps past the block's real rows: at most `2 m + CHUNK` pixels, `m <= 64`).
-const TAIL: usize = CHUNK + 192;
+/// Output rows per parallel task (walked strip by strip).
+const TASK_ROWS: usize = 4;
+
+/// Zero pixels after every bf16 buffer (covers the kernels' padded reads of a last partial
+/// 64-row block past the block's real rows).
+const TAIL: usize = 128;
 
 #[derive(Debug, Clone)]
 struct Block {
@@ -54,6 +58,8 @@ pub struct Bf16Sdc {
     blocks: Vec<Block>,
     dim: usize,
     tier: Tier,
+    /// Activation buffers kept from one forward to the next.
+    pool: Pool,
 }
 
 pub(super) fn round_up(x: usize, a: usize) -> usize {
@@ -134,6 +140,7 @@ impl Bf16Sdc {
             blocks,
             dim: config.dim(),
             tier,
+            pool: Pool::default(),
         }
     }
 
@@ -160,11 +167,12 @@ impl Bf16Sdc {
             self.blocks.iter().all(|b| b.margin() <= 64),
             "margins above 64 px per block"
         );
-        let mut rows = input.rows;
+        let pool = &self.pool;
+        let (mut rows, mut w) = (input.rows, w);
         // The current bf16 activation: first the input, 3 channels at a stride of 32.
         let act_stride0 = K_ALIGN;
-        let mut act = vec![0u16; (input.rows * w + TAIL) * act_stride0];
-        act[..input.rows * w * act_stride0]
+        let mut act = pool.take::<u16>((rows * w + TAIL) * act_stride0);
+        act[..rows * w * act_stride0]
             .par_chunks_mut(w * act_stride0)
             .enumerate()
             .for_each(|(y, row)| {
@@ -179,44 +187,56 @@ impl Bf16Sdc {
         let last = self.blocks.len() - 1;
         for (bi, b) in self.blocks.iter().enumerate() {
             let m = b.margin();
-            let rows_out = rows - 2 * m;
-            let n = rows_out * w;
-            let chunks = n.div_ceil(CHUNK);
-            let scratch = || vec![0f32; CHUNK * b.out_stride];
-            let task = |chunk: usize, acc: &mut Vec<f32>, emit: &mut dyn FnMut(usize, &[f32])| {
-                let p0 = chunk * CHUNK;
-                {
-                    let k = b.kernel;
-                    for (j, &d) in b.dilations.iter().enumerate() {
-                        let o = m - (k - 1) / 2 * d;
-                        let offsets: Vec<usize> = (0..k * k)
-                            .map(|t| (p0 + (o + (t / k) * d) * w + o + (t % k) * d) * act_stride)
-                            .collect();
-                        let wts = &b.weights[j.min(b.weights.len() - 1)];
-                        conv_gemm_bf16(
-                            self.tier,
-                            CHUNK,
-                            &act,
-                            act_stride,
-                            &offsets,
-                            wts,
-                            &mut acc[j * b.cbp..],
-                            b.out_stride,
-                        );
+            let (rows_out, w_out) = (rows - 2 * m, w - 2 * m);
+            let scratch = || vec![0f32; STRIP * b.out_stride];
+            // Output rows `y0 ..` (as many as `dst` holds, `row_len` elements each), strip by
+            // strip of STRIP columns: a strip's input rows stay in L2 from one output row to
+            // the next. Per row and branch one implicit GEMM over the strip's pixels; `emit`
+            // gets the strip's fp32 results (bias and ELU applied).
+            let task = |y0: usize,
+                        dst_rows: usize,
+                        acc: &mut Vec<f32>,
+                        emit: &mut dyn FnMut(usize, usize, &[f32])| {
+                let k = b.kernel;
+                for x0 in (0..w_out).step_by(STRIP) {
+                    let px = STRIP.min(w_out - x0);
+                    for y in y0..y0 + dst_rows {
+                        for (j, &d) in b.dilations.iter().enumerate() {
+                            let o = m - (k - 1) / 2 * d;
+                            let offsets: Vec<usize> = (0..k * k)
+                                .map(|t| {
+                                    ((y + o + (t / k) * d) * w + x0 + o + (t % k) * d) * act_stride
+                                })
+                                .collect();
+                            let wts = &b.weights[j.min(b.weights.len() - 1)];
+                            conv_gemm_bf16(
+                                self.tier,
+                                px,
+                                &act,
+                                act_stride,
+                                &offsets,
+                                wts,
+                                &mut acc[j * b.cbp..],
+                                b.out_stride,
+                            );
+                        }
+                        let acc = &mut acc[..px * b.out_stride];
+                        bias_elu(acc, &b.bias, b.activation);
+                        emit(y - y0, x0, acc);
                     }
                 }
-                bias_elu(acc, &b.bias, b.activation);
-                emit(p0, acc);
             };
             if bi == last {
-                // fp32 output with the real channels only, then cut to the output width.
+                // fp32 output with the real channels only.
                 let dim = self.dim;
-                let mut wide = vec![0f32; chunks * CHUNK * dim];
-                wide.par_chunks_mut(CHUNK * dim).enumerate().for_each_init(
-                    scratch,
-                    |acc, (chunk, dst)| {
-                        task(chunk, acc, &mut |_, acc| {
-                            for (dp, sp) in dst
+                let mut out = vec![0f32; rows_out * w_out * dim];
+                out.par_chunks_mut(TASK_ROWS * w_out * dim)
+                    .enumerate()
+                    .for_each_init(scratch, |acc, (ti, dst)| {
+                        let n = dst.len() / (w_out * dim);
+                        task(ti * TASK_ROWS, n, acc, &mut |r, x0, acc| {
+                            let row = &mut dst[(r * w_out + x0) * dim..];
+                            for (dp, sp) in row
                                 .chunks_exact_mut(dim)
                                 .zip(acc.chunks_exact(b.out_stride))
                             {
@@ -225,27 +245,34 @@ impl Bf16Sdc {
                                 }
                             }
                         });
-                    },
-                );
-                final_out = wide;
-            } else {
-                let mut next = vec![0u16; (chunks * CHUNK + TAIL) * b.out_stride];
-                next[..chunks * CHUNK * b.out_stride]
-                    .par_chunks_mut(CHUNK * b.out_stride)
-                    .enumerate()
-                    .for_each_init(scratch, |acc, (chunk, dst)| {
-                        task(chunk, acc, &mut |_, acc| to_bf16_slice(acc, dst));
                     });
-                act = next;
+                final_out = out;
+            } else {
+                let len = rows_out * w_out * b.out_stride;
+                let mut next = pool.take_any::<u16>(len + TAIL * b.out_stride);
+                next.truncate(len);
+                next.resize(len, 0);
+                next.par_chunks_mut(TASK_ROWS * w_out * b.out_stride)
+                    .enumerate()
+                    .for_each_init(scratch, |acc, (ti, dst)| {
+                        let n = dst.len() / (w_out * b.out_stride);
+                        task(ti * TASK_ROWS, n, acc, &mut |r, x0, acc| {
+                            let at = (r * w_out + x0) * b.out_stride;
+                            to_bf16_slice(acc, &mut dst[at..at + acc.len()]);
+                        });
+                    });
+                // The zero tail past the last row (read by the next block's padded reads).
+                next.resize(len + TAIL * b.out_stride, 0);
+                next[len..].fill(0);
+                pool.give(std::mem::replace(&mut act, next));
                 act_stride = b.out_stride;
             }
             rows = rows_out;
+            w = w_out;
         }
-        let (wo, dim) = (w - 2 * big_m, self.dim);
-        let mut data = Vec::with_capacity(rows * wo * dim);
-        for y in 0..rows {
-            data.extend_from_slice(&final_out[y * w * dim..(y * w + wo) * dim]);
-        }
+        pool.give(act);
+        let (wo, dim) = (w, self.dim);
+        let data = final_out;
         let mut out = Activation::new(dim, rows, wo, data);
         normalize(&mut out);
         out

@@ -21,8 +21,6 @@
 //!   (its `S' x S` output gradient, zero columns `>= S'`), reading `X^T` at column
 //!   `i S^2 + oy S + ox`.
 
-use std::sync::Mutex;
-
 use rayon::prelude::*;
 
 use super::fast::to_vec;
@@ -34,6 +32,7 @@ use crate::matmul::{
 use crate::train::{PatchTriplet, TrainConfig};
 
 use super::bf16::round_up;
+use super::pool::{Pool, Pooled};
 
 /// Weights of one implicit GEMM in the tier's format.
 #[derive(Debug)]
@@ -79,93 +78,6 @@ impl Wts {
         match self {
             Wts::Bf16(p) => pool.give(p.into_data()),
             Wts::F32 { data, .. } => pool.give(data),
-        }
-    }
-}
-
-/// Buffers reused from step to step. A fresh large allocation is mapped lazily by the OS: the
-/// first write to each of its pages copies the shared zero page and flushes the other cores'
-/// TLBs, which cost about a third of an SDC step (measured with `perf`); a reused buffer is
-/// only cleared, in parallel.
-#[derive(Debug, Default)]
-struct Pool {
-    f32s: Mutex<Vec<Vec<f32>>>,
-    u16s: Mutex<Vec<Vec<u16>>>,
-}
-
-/// A fresh trainer copy starts with an empty pool.
-impl Clone for Pool {
-    fn clone(&self) -> Self {
-        Self::default()
-    }
-}
-
-/// Element types the [`Pool`] keeps.
-trait Pooled: Copy + Default + Send + Sync + 'static {
-    fn list(pool: &Pool) -> &Mutex<Vec<Vec<Self>>>;
-}
-
-impl Pooled for f32 {
-    fn list(pool: &Pool) -> &Mutex<Vec<Vec<Self>>> {
-        &pool.f32s
-    }
-}
-
-impl Pooled for u16 {
-    fn list(pool: &Pool) -> &Mutex<Vec<Vec<Self>>> {
-        &pool.u16s
-    }
-}
-
-/// Buffers of one type the pool keeps at most (an SDC step has about 20 alive at once).
-const POOL_BUFFERS: usize = 48;
-
-impl Pool {
-    /// A buffer with capacity for at least `len` (the smallest kept one that fits, else the
-    /// largest, grown), contents and length unspecified.
-    fn take_any<T: Pooled>(&self, len: usize) -> Vec<T> {
-        let mut list = T::list(self)
-            .lock()
-            .unwrap_or_else(std::sync::PoisonError::into_inner);
-        let fit = list
-            .iter()
-            .enumerate()
-            .filter(|(_, b)| b.capacity() >= len)
-            .min_by_key(|(_, b)| b.capacity())
-            .map(|(i, _)| i);
-        let pick = fit.or_else(|| {
-            list.iter()
-                .enumerate()
-                .max_by_key(|(_, b)| b.capacity())
-                .map(|(i, _)| i)
-        });
-        let mut v = pick.map(|i| list.swap_remove(i)).unwrap_or_default();
-        drop(list);
-        if v.capacity() < len {
-            v.reserve_exact(len - v.len());
-        }
-        v
-    }
-
-    /// `len` zeros (cleared in parallel).
-    fn take<T: Pooled>(&self, len: usize) -> Vec<T> {
-        let mut v = self.take_any::<T>(len);
-        v.truncate(len);
-        v.par_chunks_mut(1 << 16).for_each(|c| c.fill(T::default()));
-        v.resize(len, T::default());
-        v
-    }
-
-    /// Keeps `v` for a later [`Self::take`].
-    fn give<T: Pooled>(&self, v: Vec<T>) {
-        if v.capacity() == 0 {
-            return;
-        }
-        let mut list = T::list(self)
-            .lock()
-            .unwrap_or_else(std::sync::PoisonError::into_inner);
-        if list.len() < POOL_BUFFERS {
-            list.push(v);
         }
     }
 }
@@ -1085,6 +997,10 @@ crate::simd::multiversion! {
     /// = `[rows, cin, cs, dz_stride, cbp]` (`cbp` a multiple of 16). Taps in groups of
     /// [`TAP_GROUP`], 16 output channels at a time, the sums in registers.
     fn dw_direct, dw_direct_at(acc: &mut [f32], x: &[f32], dz: &[f32], bases: &[usize], dims: [usize; 5]) {
+        let [rows, cin, cs, dz_stride, cbp] = dims;
+        if cin == 3 && matmul::outer_sum_3(acc, x, dz, bases, [rows, cs, dz_stride, cbp]) {
+            return;
+        }
         match dims[1] {
             3 => dw_direct_body::<3>(acc, x, dz, bases, dims),
             1 => dw_direct_body::<1>(acc, x, dz, bases, dims),

@@ -6,6 +6,7 @@ pub mod dense;
 pub mod fast;
 pub mod fast_train;
 pub mod model;
+mod pool;
 pub mod shipped;
 pub mod weights;
 

@@ -1,0 +1,94 @@
+//! [`Pool`]: large activation buffers kept and reused instead of freshly mapped per call.
+
+use std::sync::Mutex;
+
+use rayon::prelude::*;
+
+/// Buffers reused from call to call (training steps, dense forwards). A fresh large allocation
+/// is mapped lazily by the OS: the first write to each of its pages faults, and where the page
+/// was read first (an accumulating kernel) the fault copies the shared zero page and flushes
+/// the other cores' TLBs, which cost about a third of an SDC training step (measured with
+/// `perf`). A reused buffer is only cleared, in parallel.
+#[derive(Debug, Default)]
+pub struct Pool {
+    f32s: Mutex<Vec<Vec<f32>>>,
+    u16s: Mutex<Vec<Vec<u16>>>,
+}
+
+/// A fresh trainer copy starts with an empty pool.
+impl Clone for Pool {
+    fn clone(&self) -> Self {
+        Self::default()
+    }
+}
+
+/// Element types the [`Pool`] keeps.
+pub trait Pooled: Copy + Default + Send + Sync + 'static {
+    #[doc(hidden)]
+    fn list(pool: &Pool) -> &Mutex<Vec<Vec<Self>>>;
+}
+
+impl Pooled for f32 {
+    fn list(pool: &Pool) -> &Mutex<Vec<Vec<Self>>> {
+        &pool.f32s
+    }
+}
+
+impl Pooled for u16 {
+    fn list(pool: &Pool) -> &Mutex<Vec<Vec<Self>>> {
+        &pool.u16s
+    }
+}
+
+/// Buffers of one type the pool keeps at most (an SDC step has about 20 alive at once).
+const POOL_BUFFERS: usize = 48;
+
+impl Pool {
+    /// A buffer with capacity for at least `len` (the smallest kept one that fits, else the
+    /// largest, grown), contents and length unspecified.
+    pub fn take_any<T: Pooled>(&self, len: usize) -> Vec<T> {
+        let mut list = T::list(self)
+            .lock()
+            .unwrap_or_else(std::sync::PoisonError::into_inner);
+        let fit = list
+            .iter()
+            .enumerate()
+            .filter(|(_, b)| b.capacity() >= len)
+            .min_by_key(|(_, b)| b.capacity())
+            .map(|(i, _)| i);
+        let pick = fit.or_else(|| {
+            list.iter()
+                .enumerate()
+                .max_by_key(|(_, b)| b.capacity())
+                .map(|(i, _)| i)
+        });
+        let mut v = pick.map(|i| list.swap_remove(i)).unwrap_or_default();
+        drop(list);
+        if v.capacity() < len {
+            v.reserve_exact(len - v.len());
+        }
+        v
+    }
+
+    /// `len` zeros (cleared in parallel).
+    pub fn take<T: Pooled>(&self, len: usize) -> Vec<T> {
+        let mut v = self.take_any::<T>(len);
+        v.truncate(len);
+        v.par_chunks_mut(1 << 16).for_each(|c| c.fill(T::default()));
+        v.resize(len, T::default());
+        v
+    }
+
+    /// Keeps `v` for a later [`Self::take`].
+    pub fn give<T: Pooled>(&self, v: Vec<T>) {
+        if v.capacity() == 0 {
+            return;
+        }
+        let mut list = T::list(self)
+            .lock()
+            .unwrap_or_else(std::sync::PoisonError::into_inner);
+        if list.len() < POOL_BUFFERS {
+            list.push(v);
+        }
+    }
+}
