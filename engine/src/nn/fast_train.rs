@@ -806,15 +806,21 @@ impl FastTrainer {
         }
         // Input gradient: per branch, the output gradient placed with 2m zero pixels left and
         // right of every line (channel stride a whole K block, so shifted views are read in
-        // place); per input line, only the kernel rows that reach a real output line.
+        // place); per input line, only the kernel rows that reach a real output line. Where a
+        // branch has at most half a K block of channels (16 of 32), `group` = 2 kernel rows
+        // share one K block: its second half holds the gradient one dilation row up, which
+        // kernel row `ky + 1` reads where `ky` reads the first.
         let gst = round_up(g.cbp, matmul::K_ALIGN);
+        let group = (gst / g.cbp).clamp(1, k);
         let gw_px = s + 2 * m;
+        let kq = k.div_ceil(group);
         let placed = |j: usize| -> Buf {
             let dims = [so, pc, g.out_s, gw_px, 2 * m, gst, j * g.cbp, g.cb];
+            let rows_up = [group, g.dil[j], g.cbp];
             if tier.is_bf16() {
-                Buf::Bf16(place_gradient(pool, &dz, dims, &to_bf16))
+                Buf::Bf16(place_gradient(pool, &dz, dims, rows_up, &to_bf16))
             } else {
-                Buf::F32(place_gradient(pool, &dz, dims, &|v| v))
+                Buf::F32(place_gradient(pool, &dz, dims, rows_up, &|v| v))
             }
         };
         let gbufs: Vec<Buf> = (0..g.nb).map(placed).collect();
@@ -822,9 +828,13 @@ impl FastTrainer {
         let wts: Vec<Wts> = (0..g.nb)
             .map(|j| {
                 let w = &params[g.conv_of(j)].weight;
-                Wts::new(pool, tier, taps, gst, g.cin_s, |t, jj, cp| {
+                Wts::new(pool, tier, kq * k, gst, g.cin_s, |t, kk, cp| {
+                    let (q, kx, h, jj) = (t / k, t % k, kk / g.cbp, kk % g.cbp);
+                    let ky = q * group + h;
                     match g.in_map[cp] {
-                        Some(ci) if jj < g.cb => w[(jj * g.cin + ci) * taps + t],
+                        Some(ci) if jj < g.cb && h < group && ky < k => {
+                            w[(jj * g.cin + ci) * taps + ky * k + kx]
+                        }
                         _ => 0.0,
                     }
                 })
@@ -837,24 +847,25 @@ impl FastTrainer {
             .for_each(|(yl, r0, dst)| {
                 let rows = dst.len() / g.cin_s;
                 for j in 0..g.nb {
-                    // Kernel rows ky whose output line yy = yl - oy is real: one contiguous run.
-                    let kys: Vec<usize> = (0..k)
-                        .filter(|&ky| {
-                            let (oy, _) = g.shift(j, ky * k);
-                            yl >= oy && yl - oy < so
+                    let lines = so + (group - 1) * g.dil[j];
+                    // Kernel row groups q whose placed line yl - oy(q group) exists: one run.
+                    let qs: Vec<usize> = (0..kq)
+                        .filter(|&q| {
+                            let (oy, _) = g.shift(j, q * group * k);
+                            yl >= oy && yl - oy < lines
                         })
                         .collect();
-                    let Some(&ky0) = kys.first() else { continue };
-                    let offsets: Vec<usize> = kys
+                    let Some(&q0) = qs.first() else { continue };
+                    let offsets: Vec<usize> = qs
                         .iter()
-                        .flat_map(|&ky| (0..k).map(move |kx| ky * k + kx))
-                        .map(|t| {
-                            let (oy, ox) = g.shift(j, t);
+                        .flat_map(|&q| (0..k).map(move |kx| (q, kx)))
+                        .map(|(q, kx)| {
+                            let (oy, ox) = g.shift(j, q * group * k + kx);
                             (((yl - oy) * gw_px + 2 * m - ox) * pc + r0) * gst
                         })
                         .collect();
                     let mode = GemmMode {
-                        first_tap: ky0 * k,
+                        first_tap: q0 * k,
                         accumulate: true,
                     };
                     let a = gbufs[j].lhs();
@@ -907,26 +918,36 @@ fn line_parts(buf: &mut [f32], line: usize, stride: usize) -> Vec<(usize, usize,
     tasks
 }
 
-/// `out[((yy gw + xx + lead) pc + p) gst + c] = conv(dz[((yy so + xx) pc + p) stride + c0 + c])`
-/// for `c < cb`, zero elsewhere; `dims` = `[so, pc, stride, gw, lead, gst, c0, cb]`.
+/// `out[((l gw + xx + lead) pc + p) gst + h cbp + c] = conv(dz[(((l - h d) so + xx) pc + p)
+/// stride + c0 + c])` for `c < cb` and `h < group` where `0 <= l - h d < so`, zero elsewhere,
+/// over `so + (group - 1) d` lines; `dims` = `[so, pc, stride, gw, lead, gst, c0, cb]`,
+/// `rows_up` = `[group, d, cbp]`.
 fn place_gradient<T: Pooled>(
     pool: &Pool,
     dz: &[f32],
     dims: [usize; 8],
+    [group, d, cbp]: [usize; 3],
     conv: &(dyn Fn(f32) -> T + Sync),
 ) -> Vec<T> {
     let [so, pc, stride, gw, lead, gst, c0, cb] = dims;
-    let mut v = pool.take::<T>((so * gw * pc + TAIL) * gst);
-    v[..so * gw * pc * gst]
+    let lines = so + (group - 1) * d;
+    let mut v = pool.take::<T>((lines * gw * pc + TAIL) * gst);
+    v[..lines * gw * pc * gst]
         .par_chunks_mut(gw * pc * gst)
         .enumerate()
-        .for_each(|(yy, out)| {
-            for xx in 0..so {
-                for p in 0..pc {
-                    let src = ((yy * so + xx) * pc + p) * stride + c0;
-                    let d = ((xx + lead) * pc + p) * gst;
-                    for (o, &s) in out[d..d + cb].iter_mut().zip(&dz[src..src + cb]) {
-                        *o = conv(s);
+        .for_each(|(l, out)| {
+            for h in 0..group {
+                if l < h * d || l - h * d >= so {
+                    continue;
+                }
+                let yy = l - h * d;
+                for xx in 0..so {
+                    for p in 0..pc {
+                        let src = ((yy * so + xx) * pc + p) * stride + c0;
+                        let dst = ((xx + lead) * pc + p) * gst + h * cbp;
+                        for (o, &s) in out[dst..dst + cb].iter_mut().zip(&dz[src..src + cb]) {
+                            *o = conv(s);
+                        }
                     }
                 }
             }
