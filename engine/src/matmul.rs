@@ -220,6 +220,15 @@ pub fn to_bf16(x: f32) -> u16 {
     }
 }
 
+crate::simd::multiversion! {
+    /// `dst[2 j] = bf16(src[j])` (every other element; `dst` at least `2 src.len() - 1` long).
+    fn interleave_bf16, interleave_bf16_at(src: &[f32], dst: &mut [u16]) {
+        for (j, &v) in src.iter().enumerate() {
+            dst[2 * j] = to_bf16(v);
+        }
+    }
+}
+
 /// bf16 -> fp32 (exact).
 #[inline]
 pub fn from_bf16(h: u16) -> f32 {
@@ -284,6 +293,45 @@ impl PackedWeights {
                     for j in 0..n {
                         d[row + j * 2] = to_bf16(value(t, kk, j));
                     }
+                }
+            });
+        Self {
+            taps,
+            k,
+            n,
+            kp,
+            np,
+            data,
+        }
+    }
+
+    /// [`Self::new_in`] where the `n` values of row `kk` of tap `t` are
+    /// `src[offset(t, kk)..][..n]` (e.g. rows of an activation): the rounding and interleaving
+    /// are vectorised.
+    pub fn from_rows_in(
+        mut buf: Vec<u16>,
+        taps: usize,
+        k: usize,
+        n: usize,
+        src: &[f32],
+        offset: impl Fn(usize, usize) -> usize + Sync,
+    ) -> Self {
+        use rayon::prelude::*;
+        let kp = k.div_ceil(K_ALIGN).max(1) * K_ALIGN;
+        let np = n.div_ceil(N_ALIGN).max(1) * N_ALIGN;
+        buf.truncate(taps * kp * np);
+        buf.resize(taps * kp * np, 0);
+        let mut data = buf;
+        data.par_chunks_mut(K_ALIGN * np)
+            .enumerate()
+            .for_each(|(blk, d)| {
+                d.fill(0);
+                let per_tap = kp / K_ALIGN;
+                let (t, k0) = (blk / per_tap, blk % per_tap * K_ALIGN);
+                for kk in k0..(k0 + K_ALIGN).min(k) {
+                    let row = (kk - k0) / 2 * np * 2 + kk % 2;
+                    let o = offset(t, kk);
+                    interleave_bf16(&src[o..o + n], &mut d[row..row + 2 * n - 1]);
                 }
             });
         Self {

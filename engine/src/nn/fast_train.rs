@@ -742,15 +742,20 @@ impl FastTrainer {
             let lr = round_up(s * pc, matmul::K_ALIGN) + matmul::K_ALIGN;
             let shape = [g.cin_s, s * pc, s, rows, lr];
             let xt = if tier.is_bf16() {
-                Buf::Bf16(transpose_lines(pool, x, shape, to_bf16))
+                Buf::Bf16(transpose_lines(pool, x, shape, transpose_line_bf16))
             } else {
-                Buf::F32(transpose_lines(pool, x, shape, |v| v))
+                Buf::F32(transpose_lines(pool, x, shape, transpose_line_f32))
             };
             let packs: Vec<Wts> = (0..g.nb)
                 .map(|j| {
-                    Wts::new(pool, tier, so, line, g.cbp, |yy, r, jj| {
-                        dz[(yy * line + r) * g.out_s + j * g.cbp + jj]
-                    })
+                    let at = |yy: usize, r: usize| (yy * line + r) * g.out_s + j * g.cbp;
+                    if tier.is_bf16() {
+                        let need = so * round_up(line, matmul::K_ALIGN) * g.cbp;
+                        let buf = pool.take_any(need);
+                        Wts::Bf16(PackedWeights::from_rows_in(buf, so, line, g.cbp, &dz, at))
+                    } else {
+                        Wts::new(pool, tier, so, line, g.cbp, |yy, r, jj| dz[at(yy, r) + jj])
+                    }
                 })
                 .collect();
             let cell = rows * g.cbp;
@@ -818,9 +823,9 @@ impl FastTrainer {
             let dims = [so, pc, g.out_s, gw_px, 2 * m, gst, j * g.cbp, g.cb];
             let rows_up = [group, g.dil[j], g.cbp];
             if tier.is_bf16() {
-                Buf::Bf16(place_gradient(pool, &dz, dims, rows_up, &to_bf16))
+                Buf::Bf16(place_gradient(pool, &dz, dims, rows_up, place_line_bf16))
             } else {
-                Buf::F32(place_gradient(pool, &dz, dims, rows_up, &|v| v))
+                Buf::F32(place_gradient(pool, &dz, dims, rows_up, place_line_f32))
             }
         };
         let gbufs: Vec<Buf> = (0..g.nb).map(placed).collect();
@@ -918,6 +923,9 @@ fn line_parts(buf: &mut [f32], line: usize, stride: usize) -> Vec<(usize, usize,
     tasks
 }
 
+/// Places one line of [`place_gradient`]: `(dz, out line, line index, dims, rows_up)`.
+type PlaceLine<T> = fn(&[f32], &mut [T], usize, [usize; 8], [usize; 3]);
+
 /// `out[((l gw + xx + lead) pc + p) gst + h cbp + c] = conv(dz[(((l - h d) so + xx) pc + p)
 /// stride + c0 + c])` for `c < cb` and `h < group` where `0 <= l - h d < so`, zero elsewhere,
 /// over `so + (group - 1) d` lines; `dims` = `[so, pc, stride, gw, lead, gst, c0, cb]`,
@@ -926,34 +934,60 @@ fn place_gradient<T: Pooled>(
     pool: &Pool,
     dz: &[f32],
     dims: [usize; 8],
-    [group, d, cbp]: [usize; 3],
-    conv: &(dyn Fn(f32) -> T + Sync),
+    rows_up: [usize; 3],
+    line: PlaceLine<T>,
 ) -> Vec<T> {
-    let [so, pc, stride, gw, lead, gst, c0, cb] = dims;
+    let [so, pc, _, gw, _, gst, _, _] = dims;
+    let [group, d, _] = rows_up;
     let lines = so + (group - 1) * d;
     let mut v = pool.take::<T>((lines * gw * pc + TAIL) * gst);
     v[..lines * gw * pc * gst]
         .par_chunks_mut(gw * pc * gst)
         .enumerate()
-        .for_each(|(l, out)| {
-            for h in 0..group {
-                if l < h * d || l - h * d >= so {
-                    continue;
-                }
-                let yy = l - h * d;
-                for xx in 0..so {
-                    for p in 0..pc {
-                        let src = ((yy * so + xx) * pc + p) * stride + c0;
-                        let dst = ((xx + lead) * pc + p) * gst + h * cbp;
-                        for (o, &s) in out[dst..dst + cb].iter_mut().zip(&dz[src..src + cb]) {
-                            *o = conv(s);
-                        }
-                    }
-                }
-            }
-        });
+        .for_each(|(l, out)| line(dz, out, l, dims, rows_up));
     v
 }
+
+/// One placed line `l` of [`place_gradient`], converting with `conv`.
+#[inline(always)]
+fn place_line<T: Copy>(
+    dz: &[f32],
+    out: &mut [T],
+    l: usize,
+    [so, pc, stride, _, lead, gst, c0, cb]: [usize; 8],
+    [group, d, cbp]: [usize; 3],
+    conv: impl Fn(f32) -> T,
+) {
+    for h in 0..group {
+        if l < h * d || l - h * d >= so {
+            continue;
+        }
+        let yy = l - h * d;
+        for xx in 0..so {
+            for p in 0..pc {
+                let src = ((yy * so + xx) * pc + p) * stride + c0;
+                let dst = ((xx + lead) * pc + p) * gst + h * cbp;
+                for (o, &s) in out[dst..dst + cb].iter_mut().zip(&dz[src..src + cb]) {
+                    *o = conv(s);
+                }
+            }
+        }
+    }
+}
+
+crate::simd::multiversion! {
+    /// [`place_line`] to bf16, compiled for the widest SIMD the CPU has.
+    fn place_line_bf16, place_line_bf16_at(dz: &[f32], out: &mut [u16], l: usize, dims: [usize; 8], rows_up: [usize; 3]) {
+        place_line(dz, out, l, dims, rows_up, to_bf16);
+    }
+}
+
+fn place_line_f32(dz: &[f32], out: &mut [f32], l: usize, dims: [usize; 8], rows_up: [usize; 3]) {
+    place_line(dz, out, l, dims, rows_up, |v| v);
+}
+
+/// Transposes one line of [`transpose_lines`]: `(src line, cs, out line, lr)`.
+type TransposeLine<T> = fn(&[f32], usize, &mut [T], usize);
 
 /// Per input line `Y`, `[channel][col]` with `col = X pc + p`: `v[(Y rows + c) lr + col] =
 /// conv(x[(Y cols + col) cs + c])`; `shape` = `[cs, cols per line, lines, rows >= cs, lr]`,
@@ -962,26 +996,48 @@ fn transpose_lines<T: Pooled>(
     pool: &Pool,
     x: &[f32],
     shape: [usize; 5],
-    conv: impl Fn(f32) -> T + Sync,
+    line: TransposeLine<T>,
 ) -> Vec<T> {
     let [cs, cols, lines, rows, lr] = shape;
     let mut v = pool.take::<T>(lines * rows * lr + TAIL);
     v[..lines * rows * lr]
         .par_chunks_mut(rows * lr)
         .enumerate()
-        .for_each(|(yl, d)| {
-            let src = &x[yl * cols * cs..(yl + 1) * cols * cs];
-            for c0 in (0..cols).step_by(64) {
-                let c1 = (c0 + 64).min(cols);
-                for c in 0..cs {
-                    let row = &mut d[c * lr..];
-                    for col in c0..c1 {
-                        row[col] = conv(src[col * cs + c]);
-                    }
-                }
-            }
-        });
+        .for_each(|(yl, d)| line(&x[yl * cols * cs..(yl + 1) * cols * cs], cs, d, lr));
     v
+}
+
+/// One line of [`transpose_lines`]: `d[c lr + col] = conv(src[col cs + c])`, in blocks of 64
+/// columns.
+#[inline(always)]
+fn transpose_line<T: Copy>(
+    src: &[f32],
+    cs: usize,
+    d: &mut [T],
+    lr: usize,
+    conv: impl Fn(f32) -> T,
+) {
+    let cols = src.len() / cs;
+    for c0 in (0..cols).step_by(64) {
+        let c1 = (c0 + 64).min(cols);
+        for c in 0..cs {
+            let row = &mut d[c * lr..];
+            for col in c0..c1 {
+                row[col] = conv(src[col * cs + c]);
+            }
+        }
+    }
+}
+
+crate::simd::multiversion! {
+    /// [`transpose_line`] to bf16, compiled for the widest SIMD the CPU has.
+    fn transpose_line_bf16, transpose_line_bf16_at(src: &[f32], cs: usize, d: &mut [u16], lr: usize) {
+        transpose_line(src, cs, d, lr, to_bf16);
+    }
+}
+
+fn transpose_line_f32(src: &[f32], cs: usize, d: &mut [f32], lr: usize) {
+    transpose_line(src, cs, d, lr, |v| v);
 }
 
 crate::simd::multiversion! {
