@@ -11,7 +11,9 @@
 //! the same kernels. Tasks of [`TASK_ROWS`] output rows run in parallel, each walking column
 //! strips of [`STRIP`] pixels row by row (a strip's input rows stay in cache); the fp32
 //! accumulators never leave the worker, which writes bf16 for the next block directly.
-//! Activation buffers come from a [`Pool`] kept across forwards.
+//! Activation buffers come from a [`Pool`] kept across forwards that holds at most one
+//! (measured peak for 620x375 SDC: 411 MB, against 535 MB keeping two or more and 459 MB
+//! before this layout).
 
 use rayon::prelude::*;
 
@@ -140,7 +142,7 @@ impl Bf16Sdc {
             blocks,
             dim: config.dim(),
             tier,
-            pool: Pool::default(),
+            pool: Pool::keeping(1),
         }
     }
 
@@ -252,7 +254,8 @@ impl Bf16Sdc {
                 let mut next = pool.take_any::<u16>(len + TAIL * b.out_stride);
                 next.truncate(len);
                 next.resize(len, 0);
-                next.par_chunks_mut(TASK_ROWS * w_out * b.out_stride)
+                next[..len]
+                    .par_chunks_mut(TASK_ROWS * w_out * b.out_stride)
                     .enumerate()
                     .for_each_init(scratch, |acc, (ti, dst)| {
                         let n = dst.len() / (w_out * b.out_stride);

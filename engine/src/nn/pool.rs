@@ -9,16 +9,24 @@ use rayon::prelude::*;
 /// was read first (an accumulating kernel) the fault copies the shared zero page and flushes
 /// the other cores' TLBs, which cost about a third of an SDC training step (measured with
 /// `perf`). A reused buffer is only cleared, in parallel.
-#[derive(Debug, Default)]
+#[derive(Debug)]
 pub struct Pool {
     f32s: Mutex<Vec<Vec<f32>>>,
     u16s: Mutex<Vec<Vec<u16>>>,
+    /// Buffers of one type kept at most (the largest ones).
+    max_buffers: usize,
 }
 
-/// A fresh trainer copy starts with an empty pool.
+impl Default for Pool {
+    fn default() -> Self {
+        Self::keeping(POOL_BUFFERS)
+    }
+}
+
+/// A copy starts empty, with the same cap.
 impl Clone for Pool {
     fn clone(&self) -> Self {
-        Self::default()
+        Self::keeping(self.max_buffers)
     }
 }
 
@@ -44,6 +52,16 @@ impl Pooled for u16 {
 const POOL_BUFFERS: usize = 48;
 
 impl Pool {
+    /// A pool keeping at most `n` buffers of each type (a dense forward keeps 1, which bounds
+    /// what it adds to its peak memory to one activation).
+    pub fn keeping(n: usize) -> Self {
+        Self {
+            f32s: Mutex::default(),
+            u16s: Mutex::default(),
+            max_buffers: n,
+        }
+    }
+
     /// A buffer with capacity for at least `len` (the smallest kept one that fits, else the
     /// largest, grown), contents and length unspecified.
     pub fn take_any<T: Pooled>(&self, len: usize) -> Vec<T> {
@@ -87,8 +105,13 @@ impl Pool {
         let mut list = T::list(self)
             .lock()
             .unwrap_or_else(std::sync::PoisonError::into_inner);
-        if list.len() < POOL_BUFFERS {
+        if list.len() < self.max_buffers {
             list.push(v);
+        } else if let Some(i) = (0..list.len()).min_by_key(|&i| list[i].capacity()) {
+            // Full: keep the larger buffers.
+            if list[i].capacity() < v.capacity() {
+                list[i] = v;
+            }
         }
     }
 }
