@@ -269,52 +269,45 @@ impl PackedWeights {
     /// [`Self::new`] in `buf`'s memory (reused: its old contents are overwritten, its capacity
     /// kept), e.g. a buffer from [`Self::into_data`] of an earlier call.
     pub fn new_in(
-        mut buf: Vec<u16>,
+        buf: Vec<u16>,
         taps: usize,
         k: usize,
         n: usize,
         value: impl Fn(usize, usize, usize) -> f32 + Sync,
     ) -> Self {
-        use rayon::prelude::*;
-        let kp = k.div_ceil(K_ALIGN).max(1) * K_ALIGN;
-        let np = n.div_ceil(N_ALIGN).max(1) * N_ALIGN;
-        buf.truncate(taps * kp * np);
-        buf.resize(taps * kp * np, 0);
-        let mut data = buf;
-        // Blocks of 32 K rows (one K block) in parallel, each cleared, then its pairs of rows.
-        data.par_chunks_mut(K_ALIGN * np)
-            .enumerate()
-            .for_each(|(blk, d)| {
-                d.fill(0);
-                let per_tap = kp / K_ALIGN;
-                let (t, k0) = (blk / per_tap, blk % per_tap * K_ALIGN);
-                for kk in k0..(k0 + K_ALIGN).min(k) {
-                    let row = (kk - k0) / 2 * np * 2 + kk % 2;
-                    for j in 0..n {
-                        d[row + j * 2] = to_bf16(value(t, kk, j));
-                    }
-                }
-            });
-        Self {
-            taps,
-            k,
-            n,
-            kp,
-            np,
-            data,
-        }
+        Self::pack(buf, taps, k, n, |t, kk, d| {
+            for j in 0..n {
+                d[j * 2] = to_bf16(value(t, kk, j));
+            }
+        })
     }
 
     /// [`Self::new_in`] where the `n` values of row `kk` of tap `t` are
     /// `src[offset(t, kk)..][..n]` (e.g. rows of an activation): the rounding and interleaving
     /// are vectorised.
     pub fn from_rows_in(
-        mut buf: Vec<u16>,
+        buf: Vec<u16>,
         taps: usize,
         k: usize,
         n: usize,
         src: &[f32],
         offset: impl Fn(usize, usize) -> usize + Sync,
+    ) -> Self {
+        Self::pack(buf, taps, k, n, |t, kk, d| {
+            let o = offset(t, kk);
+            interleave_bf16(&src[o..o + n], d);
+        })
+    }
+
+    /// The packing: blocks of 32 K rows (one K block) in parallel, each cleared, then
+    /// `row(t, kk, d)` writes row `kk` of tap `t` into `d[2 j]`, `j < n` (`d` starts at the row's
+    /// first element, every other one is the paired row's).
+    fn pack(
+        mut buf: Vec<u16>,
+        taps: usize,
+        k: usize,
+        n: usize,
+        row: impl Fn(usize, usize, &mut [u16]) + Sync,
     ) -> Self {
         use rayon::prelude::*;
         let kp = k.div_ceil(K_ALIGN).max(1) * K_ALIGN;
@@ -329,9 +322,10 @@ impl PackedWeights {
                 let per_tap = kp / K_ALIGN;
                 let (t, k0) = (blk / per_tap, blk % per_tap * K_ALIGN);
                 for kk in k0..(k0 + K_ALIGN).min(k) {
-                    let row = (kk - k0) / 2 * np * 2 + kk % 2;
-                    let o = offset(t, kk);
-                    interleave_bf16(&src[o..o + n], &mut d[row..row + 2 * n - 1]);
+                    let at = (kk - k0) / 2 * np * 2 + kk % 2;
+                    if n > 0 {
+                        row(t, kk, &mut d[at..at + 2 * n - 1]);
+                    }
                 }
             });
         Self {
