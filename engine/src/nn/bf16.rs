@@ -251,9 +251,13 @@ impl Bf16Sdc {
                 final_out = out;
             } else {
                 let len = rows_out * w_out * b.out_stride;
-                let mut next = pool.take_any::<u16>(len + TAIL * b.out_stride);
-                next.truncate(len);
-                next.resize(len, 0);
+                let total = len + TAIL * b.out_stride;
+                let mut next = pool.take_any::<u16>(total);
+                next.truncate(total);
+                next.resize(total, 0);
+                // Every row is written below; the zero tail past the last row is read by the
+                // next block's padded reads.
+                next[len..].fill(0);
                 next[..len]
                     .par_chunks_mut(TASK_ROWS * w_out * b.out_stride)
                     .enumerate()
@@ -264,9 +268,6 @@ impl Bf16Sdc {
                             to_bf16_slice(acc, &mut dst[at..at + acc.len()]);
                         });
                     });
-                // The zero tail past the last row (read by the next block's padded reads).
-                next.resize(len + TAIL * b.out_stride, 0);
-                next[len..].fill(0);
                 pool.give(std::mem::replace(&mut act, next));
                 act_stride = b.out_stride;
             }

@@ -225,19 +225,19 @@ pub struct ConvParams {
 /// Gradients (or Adam moments) of every convolution, per block.
 pub type Grads = Vec<Vec<ConvParams>>;
 
-/// Patches per part of [`sum_in_parts`]: fixed, so the summation order (and the result) is
+/// Items per part of [`sum_in_parts`]: fixed, so the summation order (and the result) is
 /// the same for any number of threads and any scheduling.
-const PATCHES_PER_PART: usize = 16;
+const ITEMS_PER_PART: usize = 16;
 
-/// `add(acc, i)` for every patch `i < count`, summed into `len` floats (a small
-/// accumulator): contiguous parts of [`PATCHES_PER_PART`] patches in parallel, each into its
+/// `add(acc, i)` for every item `i < count` (e.g. a chunk of rows), summed into `len` floats
+/// (a small accumulator): contiguous parts of [`ITEMS_PER_PART`] items in parallel, each into its
 /// own accumulator, the parts then added in order. Deterministic, unlike a work-stealing fold.
 fn sum_in_parts(count: usize, len: usize, add: impl Fn(&mut [f32], usize) + Sync) -> Vec<f32> {
-    let parts: Vec<Vec<f32>> = (0..count.div_ceil(PATCHES_PER_PART))
+    let parts: Vec<Vec<f32>> = (0..count.div_ceil(ITEMS_PER_PART))
         .into_par_iter()
         .map(|p| {
             let mut acc = vec![0f32; len];
-            for i in p * PATCHES_PER_PART..((p + 1) * PATCHES_PER_PART).min(count) {
+            for i in p * ITEMS_PER_PART..((p + 1) * ITEMS_PER_PART).min(count) {
                 add(&mut acc, i);
             }
             acc
