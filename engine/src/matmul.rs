@@ -984,8 +984,8 @@ mod avx512 {
 const OUTER_TAPS: usize = 5;
 
 /// Sums of outer products over rows for a weight gradient with 3 input channels:
-/// `acc[(t * 3 + c) * cbp + j] += sum_{r < rows} x[(bases[t] + r) * cs + c] * dz[r * dz_stride +
-/// j]` for every tap `t < bases.len()`, `c < 3`, `j < cbp`. Returns `false` (and does
+/// `acc[(t * 3 + c) * cbp + j] += sum_{r < rows} x[starts[t] + r * cs + c] * dz[r * dz_stride +
+/// j]` for every tap `t < starts.len()`, `c < 3`, `j < cbp`. Returns `false` (and does
 /// nothing) where this CPU has no AVX-512F or `cbp` is not a multiple of 16: the caller then
 /// takes its portable loop.
 ///
@@ -995,7 +995,7 @@ pub fn outer_sum_3(
     acc: &mut [f32],
     x: &[f32],
     dz: &[f32],
-    bases: &[usize],
+    starts: &[usize],
     [rows, cs, dz_stride, cbp]: [usize; 4],
 ) -> bool {
     #[cfg(target_arch = "x86_64")]
@@ -1003,24 +1003,24 @@ pub fn outer_sum_3(
         if !cbp.is_multiple_of(16) || !std::arch::is_x86_feature_detected!("avx512f") {
             return false;
         }
-        if rows == 0 || bases.is_empty() {
+        if rows == 0 || starts.is_empty() {
             return true;
         }
         assert!(cs >= 3 && dz_stride >= cbp, "strides");
-        assert!(acc.len() >= bases.len() * 3 * cbp, "accumulator bounds");
+        assert!(acc.len() >= starts.len() * 3 * cbp, "accumulator bounds");
         assert!((rows - 1) * dz_stride + cbp <= dz.len(), "dz bounds");
-        for &b in bases {
-            assert!((b + rows - 1) * cs + 3 <= x.len(), "x bounds");
+        for &b in starts {
+            assert!(b + (rows - 1) * cs + 3 <= x.len(), "x bounds");
         }
         // SAFETY: AVX-512F was detected just above; every read (x: rows rows of 3 floats from
-        // each base at stride cs; dz: rows rows of cbp floats at stride dz_stride) and write
-        // (acc: bases.len() * 3 * cbp floats) is inside its slice by the asserts above.
-        unsafe { outer_sum_3_avx512(acc, x, dz, bases, [rows, cs, dz_stride, cbp]) };
+        // each start at stride cs; dz: rows rows of cbp floats at stride dz_stride) and write
+        // (acc: starts.len() * 3 * cbp floats) is inside its slice by the asserts above.
+        unsafe { outer_sum_3_avx512(acc, x, dz, starts, [rows, cs, dz_stride, cbp]) };
         true
     }
     #[cfg(not(target_arch = "x86_64"))]
     {
-        let _ = (acc, x, dz, bases, rows, cs, dz_stride, cbp);
+        let _ = (acc, x, dz, starts, rows, cs, dz_stride, cbp);
         false
     }
 }
@@ -1031,15 +1031,15 @@ unsafe fn outer_sum_3_avx512(
     acc: &mut [f32],
     x: &[f32],
     dz: &[f32],
-    bases: &[usize],
+    starts: &[usize],
     [rows, cs, dz_stride, cbp]: [usize; 4],
 ) {
     use std::arch::x86_64::*;
-    for (gi, group) in bases.chunks(OUTER_TAPS).enumerate() {
+    for (gi, group) in starts.chunks(OUTER_TAPS).enumerate() {
         // A short last group repeats its first tap; the repeats are not stored.
         let mut b = [group[0]; OUTER_TAPS];
         b[..group.len()].copy_from_slice(group);
-        let xp: [*const f32; OUTER_TAPS] = std::array::from_fn(|i| x.as_ptr().add(b[i] * cs));
+        let xp: [*const f32; OUTER_TAPS] = std::array::from_fn(|i| x.as_ptr().add(b[i]));
         for l0 in (0..cbp).step_by(16) {
             let mut sum = [_mm512_setzero_ps(); 3 * OUTER_TAPS];
             let mut dp = dz.as_ptr().add(l0);

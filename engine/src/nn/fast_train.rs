@@ -143,17 +143,13 @@ enum Buf {
 impl Buf {
     fn from_f32(pool: &Pool, tier: Tier, v: &[f32]) -> Buf {
         if tier.is_bf16() {
-            let mut out = pool.take_any::<u16>(v.len());
-            out.truncate(v.len());
-            out.resize(v.len(), 0);
+            let mut out = pool.take_stale::<u16>(v.len());
             out.par_chunks_mut(1 << 16)
                 .zip(v.par_chunks(1 << 16))
                 .for_each(|(d, s)| super::bf16::to_bf16_slice(s, d));
             Buf::Bf16(out)
         } else {
-            let mut out = pool.take_any::<f32>(v.len());
-            out.truncate(v.len());
-            out.resize(v.len(), 0.0);
+            let mut out = pool.take_stale::<f32>(v.len());
             out.par_chunks_mut(1 << 16)
                 .zip(v.par_chunks(1 << 16))
                 .for_each(|(d, s)| d.copy_from_slice(s));
@@ -192,8 +188,12 @@ struct Geo {
     /// Input pixel stride (32 for the first block's 3 channels: one K block).
     cin_s: usize,
     out_s: usize,
-    /// Real input channel of each padded input index.
+    /// Real input channel of each padded input index (for `span > 1`: of slot `i % cin`).
     in_map: Vec<Option<usize>>,
+    /// Pixels per input row: the first block's rows hold the 3 channels of `span` horizontal
+    /// neighbours (slot `i * 3 + c` = channel `c` of the pixel `i` to the right), so one GEMM
+    /// tap covers every kernel column within `span - 1` pixels; 1 for the other blocks.
+    span: usize,
     shared: bool,
     activation: bool,
 }
@@ -204,6 +204,19 @@ impl Geo {
         let d = self.dil[j];
         let o = self.m - (self.k - 1) / 2 * d;
         (o + (t / self.k) * d, o + (t % self.k) * d)
+    }
+
+    /// The forward GEMM taps of branch `j`: `(ky, kx0, count)` covers kernel columns `kx0 ..
+    /// kx0 + count` of row `ky` (all within `span - 1` pixels of column `kx0`).
+    fn fwd_taps(&self, j: usize) -> Vec<(usize, usize, usize)> {
+        let per = (self.span - 1) / self.dil[j] + 1;
+        (0..self.k)
+            .flat_map(|ky| {
+                (0..self.k)
+                    .step_by(per)
+                    .map(move |kx0| (ky, kx0, per.min(self.k - kx0)))
+            })
+            .collect()
     }
 
     fn conv_of(&self, j: usize) -> usize {
@@ -474,11 +487,13 @@ impl FastTrainer {
         let pc = 3 * n;
         let rf = self.config.net.receptive_field();
         let npx = rf * rf;
-        // Patch-interleaved stack (reference, positive, negative): row `pixel * pc + patch`, 3
-        // channels at a stride of 32, so the first block runs on shifted views like the others.
-        let cs0 = self.geo[0].cin_s;
+        // Patch-interleaved stack (reference, positive, negative): row `pixel * pc + patch`, the 3
+        // channels of `span` horizontal neighbours at a stride of 32 (one K block), so the first
+        // block runs on shifted views like the others with a few kernel columns per tap.
+        let (cs0, span) = (self.geo[0].cin_s, self.geo[0].span);
         let pool = &self.pool;
-        let mut x0 = pool.take::<f32>((npx * pc + TAIL) * cs0);
+        let mut x0 = pool.take_stale::<f32>((npx * pc + TAIL) * cs0);
+        x0[npx * pc * cs0..].fill(0.0);
         x0[..npx * pc * cs0]
             .par_chunks_mut(rf * pc * cs0)
             .enumerate()
@@ -491,8 +506,14 @@ impl FastTrainer {
                         1 => &t.positive,
                         _ => &t.negative,
                     };
-                    for (c, v) in d[..3].iter_mut().enumerate() {
-                        *v = src[c * npx + px];
+                    let x = r / pc;
+                    d.fill(0.0);
+                    for (i, d) in d[..3 * span].chunks_exact_mut(3).enumerate() {
+                        if x + i < rf {
+                            for (c, v) in d.iter_mut().enumerate() {
+                                *v = src[c * npx + px + i];
+                            }
+                        }
                     }
                 }
             });
@@ -576,23 +597,29 @@ impl FastTrainer {
         (loss, acc, Some(grads))
     }
 
-    /// Forward weights of block `bi`, conv `c`: `k^2` taps of `cin_s x cbp`.
-    fn fwd_weights(&self, bi: usize, c: usize, tier: Tier) -> Wts {
+    /// Forward weights of block `bi`, branch `j`: one `cin_s x cbp` tap per
+    /// [`Geo::fwd_taps`] entry.
+    fn fwd_weights(&self, bi: usize, j: usize, tier: Tier) -> Wts {
         let g = &self.geo[bi];
-        let w = &self.params[bi][c].weight;
-        let (k, cin, cb) = (g.k, g.cin, g.cb);
+        let w = &self.params[bi][g.conv_of(j)].weight;
+        let (k, cin, cb, d) = (g.k, g.cin, g.cb, g.dil[j]);
+        let taps = g.fwd_taps(j);
         let at = |o: usize, i: usize, t: usize| w[(o * cin + i) * k * k + t];
-        Wts::new(
-            &self.pool,
-            tier,
-            k * k,
-            g.cin_s,
-            g.cbp,
-            |t, kk, o| match g.in_map[kk] {
-                Some(i) if o < cb => at(o, i, t),
+        Wts::new(&self.pool, tier, taps.len(), g.cin_s, g.cbp, |t, kk, o| {
+            let (ky, kx0, count) = taps[t];
+            // Slot kk: pixel `px` to the right, padded channel `cp`.
+            let (px, cp) = if g.span > 1 {
+                (kk / cin, kk % cin)
+            } else {
+                (0, kk)
+            };
+            match g.in_map[cp] {
+                Some(i) if o < cb && px % d == 0 && px / d < count && px < g.span => {
+                    at(o, i, ky * k + kx0 + px / d)
+                }
                 _ => 0.0,
-            },
-        )
+            }
+        })
     }
 
     /// One block forward: per output image row `yy` and branch, one implicit GEMM over the
@@ -600,9 +627,8 @@ impl FastTrainer {
     fn block_forward(&self, bi: usize, g: &Geo, x: &[f32], pc: usize) -> Vec<f32> {
         let tier = self.tier;
         let (s, so, k) = (g.s_in, g.s_out, g.k);
-        let weights: Vec<Wts> = (0..self.params[bi].len())
-            .map(|c| self.fwd_weights(bi, c, tier))
-            .collect();
+        let weights: Vec<Wts> = (0..g.nb).map(|j| self.fwd_weights(bi, j, tier)).collect();
+        let taps: Vec<Vec<(usize, usize, usize)>> = (0..g.nb).map(|j| g.fwd_taps(j)).collect();
         let mut bias = vec![0f32; g.out_s];
         for j in 0..g.nb {
             let b = &self.params[bi][g.conv_of(j)].bias;
@@ -613,15 +639,23 @@ impl FastTrainer {
         let pool = &self.pool;
         let xb = Buf::from_f32(pool, tier, x);
         let line = so * pc;
-        let mut y = pool.take::<f32>((so * line + TAIL) * g.out_s);
+        let mut y = pool.take_stale::<f32>((so * line + TAIL) * g.out_s);
+        y[so * line * g.out_s..].fill(0.0);
         line_parts(&mut y[..so * line * g.out_s], line, g.out_s)
             .into_par_iter()
             .for_each(|(yy, r0, dst)| {
                 let rows = dst.len() / g.out_s;
+                // Channels past the branches' (the pixel stride's padding) are never computed.
+                if g.out_s > g.nb * g.cbp {
+                    for px in dst.chunks_exact_mut(g.out_s) {
+                        px[g.nb * g.cbp..].fill(0.0);
+                    }
+                }
                 for j in 0..g.nb {
-                    let offsets: Vec<usize> = (0..k * k)
-                        .map(|t| {
-                            let (oy, ox) = g.shift(j, t);
+                    let offsets: Vec<usize> = taps[j]
+                        .iter()
+                        .map(|&(ky, kx0, _)| {
+                            let (oy, ox) = g.shift(j, ky * k + kx0);
                             (((yy + oy) * s + ox) * pc + r0) * g.cin_s
                         })
                         .collect();
@@ -631,7 +665,7 @@ impl FastTrainer {
                         xb.lhs(),
                         g.cin_s,
                         &offsets,
-                        &weights[g.conv_of(j)],
+                        &weights[j],
                         GemmMode::default(),
                         &mut dst[j * g.cbp..],
                         g.out_s,
@@ -702,18 +736,23 @@ impl FastTrainer {
                 .par_iter()
                 .map(|&(j, p)| {
                     let mut acc = vec![0f32; taps * cell];
+                    // Kernel column kx is read from the row of the first column of its forward
+                    // tap, `(kx - kx0) d` pixels to the right (the same cache line or the next).
+                    let per = (g.span - 1) / g.dil[j] + 1;
                     for yy in p * DW_LINES..((p + 1) * DW_LINES).min(so) {
-                        let bases: Vec<usize> = (0..taps)
+                        let starts: Vec<usize> = (0..taps)
                             .map(|t| {
-                                let (oy, ox) = g.shift(j, t);
-                                ((yy + oy) * s + ox) * pc
+                                let (ky, kx) = (t / k, t % k);
+                                let kx0 = kx / per * per;
+                                let (oy, ox) = g.shift(j, ky * k + kx0);
+                                ((yy + oy) * s + ox) * pc * g.cin_s + (kx - kx0) * g.dil[j] * g.cin
                             })
                             .collect();
                         dw_direct(
                             &mut acc,
                             x,
                             &dz[(yy * line * g.out_s + j * g.cbp)..],
-                            &bases,
+                            &starts,
                             [line, g.cin, g.cin_s, g.out_s, g.cbp],
                         );
                     }
@@ -846,11 +885,14 @@ impl FastTrainer {
             })
             .collect();
         let in_line = s * pc;
-        let mut dx = pool.take::<f32>((s * in_line + TAIL) * g.cin_s);
+        let mut dx = pool.take_stale::<f32>((s * in_line + TAIL) * g.cin_s);
+        dx[s * in_line * g.cin_s..].fill(0.0);
         line_parts(&mut dx[..s * in_line * g.cin_s], in_line, g.cin_s)
             .into_par_iter()
             .for_each(|(yl, r0, dst)| {
                 let rows = dst.len() / g.cin_s;
+                // The first GEMM of the task writes its rows, the others add.
+                let mut written = false;
                 for j in 0..g.nb {
                     let lines = so + (group - 1) * g.dil[j];
                     // Kernel row groups q whose placed line yl - oy(q group) exists: one run.
@@ -871,10 +913,14 @@ impl FastTrainer {
                         .collect();
                     let mode = GemmMode {
                         first_tap: q0 * k,
-                        accumulate: true,
+                        accumulate: written,
                     };
                     let a = gbufs[j].lhs();
                     igemm(tier, rows, a, gst, &offsets, &wts[j], mode, dst, g.cin_s);
+                    written = true;
+                }
+                if !written {
+                    dst.fill(0.0);
                 }
             });
         for b in gbufs {
@@ -940,7 +986,8 @@ fn place_gradient<T: Pooled>(
     let [so, pc, _, gw, _, gst, _, _] = dims;
     let [group, d, _] = rows_up;
     let lines = so + (group - 1) * d;
-    let mut v = pool.take::<T>((lines * gw * pc + TAIL) * gst);
+    let mut v = pool.take_stale::<T>((lines * gw * pc + TAIL) * gst);
+    v[lines * gw * pc * gst..].fill(T::default());
     v[..lines * gw * pc * gst]
         .par_chunks_mut(gw * pc * gst)
         .enumerate()
@@ -948,9 +995,9 @@ fn place_gradient<T: Pooled>(
     v
 }
 
-/// One placed line `l` of [`place_gradient`], converting with `conv`.
+/// One placed line `l` of [`place_gradient`] (every element written), converting with `conv`.
 #[inline(always)]
-fn place_line<T: Copy>(
+fn place_line<T: Copy + Default>(
     dz: &[f32],
     out: &mut [T],
     l: usize,
@@ -958,6 +1005,17 @@ fn place_line<T: Copy>(
     [group, d, cbp]: [usize; 3],
     conv: impl Fn(f32) -> T,
 ) {
+    // Zeros where no gradient lands: the lead and trail pixels, and the channels of each
+    // placed pixel past `cb` or past the lines that exist.
+    out[..lead * pc * gst].fill(T::default());
+    out[(lead + so) * pc * gst..].fill(T::default());
+    for px in out[lead * pc * gst..(lead + so) * pc * gst].chunks_exact_mut(gst) {
+        for h in 0..gst.div_ceil(cbp) {
+            let live = h < group && l >= h * d && l - h * d < so;
+            let first = if live { h * cbp + cb } else { h * cbp };
+            px[first.min(gst)..((h + 1) * cbp).min(gst)].fill(T::default());
+        }
+    }
     for h in 0..group {
         if l < h * d || l - h * d >= so {
             continue;
@@ -999,7 +1057,8 @@ fn transpose_lines<T: Pooled>(
     line: TransposeLine<T>,
 ) -> Vec<T> {
     let [cs, cols, lines, rows, lr] = shape;
-    let mut v = pool.take::<T>(lines * rows * lr + TAIL);
+    let mut v = pool.take_stale::<T>(lines * rows * lr + TAIL);
+    v[lines * rows * lr..].fill(T::default());
     v[..lines * rows * lr]
         .par_chunks_mut(rows * lr)
         .enumerate()
@@ -1010,7 +1069,7 @@ fn transpose_lines<T: Pooled>(
 /// One line of [`transpose_lines`]: `d[c lr + col] = conv(src[col cs + c])`, in blocks of 64
 /// columns.
 #[inline(always)]
-fn transpose_line<T: Copy>(
+fn transpose_line<T: Copy + Default>(
     src: &[f32],
     cs: usize,
     d: &mut [T],
@@ -1018,6 +1077,11 @@ fn transpose_line<T: Copy>(
     conv: impl Fn(f32) -> T,
 ) {
     let cols = src.len() / cs;
+    // Zeros past each channel's columns and in the rows past `cs` (every element is written).
+    for c in 0..cs {
+        d[c * lr + cols..(c + 1) * lr].fill(T::default());
+    }
+    d[cs * lr..].fill(T::default());
     for c0 in (0..cols).step_by(64) {
         let c1 = (c0 + 64).min(cols);
         for c in 0..cs {
@@ -1070,19 +1134,19 @@ const TAP_GROUP: usize = 5;
 
 crate::simd::multiversion! {
     /// One output line's weight gradient of a block with few input channels: `acc[(t cin + c)
-    /// cbp + j] += x[(bases[t] + r) cs + c] * dz[r dz_stride + j]` for `r < rows`, with `dims`
+    /// cbp + j] += x[starts[t] + r cs + c] * dz[r dz_stride + j]` for `r < rows`, with `dims`
     /// = `[rows, cin, cs, dz_stride, cbp]` (`cbp` a multiple of 16). Taps in groups of
     /// [`TAP_GROUP`], 16 output channels at a time, the sums in registers.
-    fn dw_direct, dw_direct_at(acc: &mut [f32], x: &[f32], dz: &[f32], bases: &[usize], dims: [usize; 5]) {
+    fn dw_direct, dw_direct_at(acc: &mut [f32], x: &[f32], dz: &[f32], starts: &[usize], dims: [usize; 5]) {
         let [rows, cin, cs, dz_stride, cbp] = dims;
-        if cin == 3 && matmul::outer_sum_3(acc, x, dz, bases, [rows, cs, dz_stride, cbp]) {
+        if cin == 3 && matmul::outer_sum_3(acc, x, dz, starts, [rows, cs, dz_stride, cbp]) {
             return;
         }
         match dims[1] {
-            3 => dw_direct_body::<3>(acc, x, dz, bases, dims),
-            1 => dw_direct_body::<1>(acc, x, dz, bases, dims),
-            2 => dw_direct_body::<2>(acc, x, dz, bases, dims),
-            _ => dw_direct_body::<4>(acc, x, dz, bases, dims),
+            3 => dw_direct_body::<3>(acc, x, dz, starts, dims),
+            1 => dw_direct_body::<1>(acc, x, dz, starts, dims),
+            2 => dw_direct_body::<2>(acc, x, dz, starts, dims),
+            _ => dw_direct_body::<4>(acc, x, dz, starts, dims),
         }
     }
 }
@@ -1093,11 +1157,11 @@ fn dw_direct_body<const C: usize>(
     acc: &mut [f32],
     x: &[f32],
     dz: &[f32],
-    bases: &[usize],
+    starts: &[usize],
     dims: [usize; 5],
 ) {
     let [rows, cin, cs, dz_stride, cbp] = dims;
-    for (gi, group) in bases.chunks(TAP_GROUP).enumerate() {
+    for (gi, group) in starts.chunks(TAP_GROUP).enumerate() {
         // A short last group repeats its first tap; the repeats are not added.
         let mut b = [group[0]; TAP_GROUP];
         b[..group.len()].copy_from_slice(group);
@@ -1108,7 +1172,7 @@ fn dw_direct_body<const C: usize>(
                     .try_into()
                     .expect("16 lanes");
                 for (st, &bt) in sum.iter_mut().zip(&b) {
-                    let xp: &[f32; C] = x[(bt + r) * cs..][..C].try_into().expect("C channels");
+                    let xp: &[f32; C] = x[bt + r * cs..][..C].try_into().expect("C channels");
                     for (sc, &xv) in st.iter_mut().zip(xp) {
                         for (s, &dv) in sc.iter_mut().zip(d) {
                             *s += xv * dv;
@@ -1142,6 +1206,7 @@ fn geometry(net: &SdcNetConfig) -> Vec<Geo> {
             let nb = c.dilations.len();
             let out_s = round_up(nb * cbp, matmul::K_ALIGN);
             let in_map = super::bf16::padded_channel_map(prev, cin_s);
+            let span = if prev.is_none() { cin_s / 3 } else { 1 };
             let g = Geo {
                 k,
                 dil: c.dilations.clone(),
@@ -1155,6 +1220,7 @@ fn geometry(net: &SdcNetConfig) -> Vec<Geo> {
                 cin_s,
                 out_s,
                 in_map,
+                span,
                 shared: c.share_weights,
                 activation: c.activation,
             };

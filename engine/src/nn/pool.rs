@@ -34,15 +34,22 @@ impl Clone for Pool {
 pub trait Pooled: Copy + Default + Send + Sync + 'static {
     #[doc(hidden)]
     fn list(pool: &Pool) -> &Mutex<Vec<Vec<Self>>>;
+    /// A NaN: what [`Pool::take_stale`] fills buffers with in this crate's tests, so a read of
+    /// an element the caller did not write shows in the results.
+    #[doc(hidden)]
+    const POISON: Self;
 }
 
 impl Pooled for f32 {
+    const POISON: Self = f32::NAN;
     fn list(pool: &Pool) -> &Mutex<Vec<Vec<Self>>> {
         &pool.f32s
     }
 }
 
 impl Pooled for u16 {
+    /// A bf16 NaN.
+    const POISON: Self = 0x7FC0;
     fn list(pool: &Pool) -> &Mutex<Vec<Vec<Self>>> {
         &pool.u16s
     }
@@ -84,6 +91,19 @@ impl Pool {
         drop(list);
         if v.capacity() < len {
             v.reserve_exact(len - v.len());
+        }
+        v
+    }
+
+    /// `len` elements, stale: a reused buffer keeps its old contents (only an extension is
+    /// zeroed), so the caller must write every element it later reads. Saves the clearing pass
+    /// of [`Self::take`] where the caller writes everything anyway.
+    pub fn take_stale<T: Pooled>(&self, len: usize) -> Vec<T> {
+        let mut v = self.take_any::<T>(len);
+        v.truncate(len);
+        v.resize(len, T::default());
+        if cfg!(test) {
+            v.fill(T::POISON);
         }
         v
     }
