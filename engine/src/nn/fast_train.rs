@@ -895,29 +895,40 @@ impl FastTrainer {
                 let mut written = false;
                 for j in 0..g.nb {
                     let lines = so + (group - 1) * g.dil[j];
-                    // Kernel row groups q whose placed line yl - oy(q group) exists: one run.
-                    let qs: Vec<usize> = (0..kq)
-                        .filter(|&q| {
-                            let (oy, _) = g.shift(j, q * group * k);
-                            yl >= oy && yl - oy < lines
-                        })
-                        .collect();
-                    let Some(&q0) = qs.first() else { continue };
-                    let offsets: Vec<usize> = qs
-                        .iter()
-                        .flat_map(|&q| (0..k).map(move |kx| (q, kx)))
-                        .map(|(q, kx)| {
-                            let (oy, ox) = g.shift(j, q * group * k + kx);
-                            (((yl - oy) * gw_px + 2 * m - ox) * pc + r0) * gst
-                        })
-                        .collect();
-                    let mode = GemmMode {
-                        first_tap: q0 * k,
-                        accumulate: written,
+                    // Taps (kernel row group q, column kx) that reach a real output gradient:
+                    // the placed line yl - oy(q group) exists and some pixel of the task's
+                    // pixels x0..=x1 has its output column x - ox inside 0..so (the others
+                    // read only zero padding). Consecutive taps run as one GEMM.
+                    let (x0, x1) = (r0 / pc, (r0 + rows - 1) / pc);
+                    let live = |t: usize| {
+                        let (q, kx) = (t / k, t % k);
+                        let (oy, ox) = g.shift(j, q * group * k + kx);
+                        yl >= oy && yl - oy < lines && x1 >= ox && x0 < so + ox
                     };
-                    let a = gbufs[j].lhs();
-                    igemm(tier, rows, a, gst, &offsets, &wts[j], mode, dst, g.cin_s);
-                    written = true;
+                    let mut t = 0;
+                    while t < kq * k {
+                        if !live(t) {
+                            t += 1;
+                            continue;
+                        }
+                        let first = t;
+                        while t < kq * k && live(t) {
+                            t += 1;
+                        }
+                        let offsets: Vec<usize> = (first..t)
+                            .map(|t| {
+                                let (oy, ox) = g.shift(j, t / k * group * k + t % k);
+                                (((yl - oy) * gw_px + 2 * m - ox) * pc + r0) * gst
+                            })
+                            .collect();
+                        let mode = GemmMode {
+                            first_tap: first,
+                            accumulate: written,
+                        };
+                        let a = gbufs[j].lhs();
+                        igemm(tier, rows, a, gst, &offsets, &wts[j], mode, dst, g.cin_s);
+                        written = true;
+                    }
                 }
                 if !written {
                     dst.fill(0.0);
