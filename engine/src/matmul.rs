@@ -982,6 +982,8 @@ mod avx512 {
 
 /// Taps accumulated together by [`outer_sum_3`] (15 accumulators of 16 lanes).
 const OUTER_TAPS: usize = 5;
+/// Rows per chunk of [`outer_sum_3`].
+const OUTER_ROWS: usize = 256;
 
 /// Sums of outer products over rows for a weight gradient with 3 input channels:
 /// `acc[(t * 3 + c) * cbp + j] += sum_{r < rows} x[starts[t] + r * cs + c] * dz[r * dz_stride +
@@ -1035,28 +1037,35 @@ unsafe fn outer_sum_3_avx512(
     [rows, cs, dz_stride, cbp]: [usize; 4],
 ) {
     use std::arch::x86_64::*;
-    for (gi, group) in starts.chunks(OUTER_TAPS).enumerate() {
-        // A short last group repeats its first tap; the repeats are not stored.
-        let mut b = [group[0]; OUTER_TAPS];
-        b[..group.len()].copy_from_slice(group);
-        let xp: [*const f32; OUTER_TAPS] = std::array::from_fn(|i| x.as_ptr().add(b[i]));
-        for l0 in (0..cbp).step_by(16) {
-            let mut sum = [_mm512_setzero_ps(); 3 * OUTER_TAPS];
-            let mut dp = dz.as_ptr().add(l0);
-            for r in 0..rows {
-                let d = _mm512_loadu_ps(dp);
-                for (i, p) in xp.iter().enumerate() {
-                    let p = p.add(r * cs);
-                    sum[3 * i] = _mm512_fmadd_ps(_mm512_set1_ps(*p), d, sum[3 * i]);
-                    sum[3 * i + 1] = _mm512_fmadd_ps(_mm512_set1_ps(*p.add(1)), d, sum[3 * i + 1]);
-                    sum[3 * i + 2] = _mm512_fmadd_ps(_mm512_set1_ps(*p.add(2)), d, sum[3 * i + 2]);
+    // Rows in chunks, every tap group over one chunk before the next: the chunk's output
+    // gradient stays in L1 across the groups (read once from memory instead of once a group).
+    for r0 in (0..rows).step_by(OUTER_ROWS) {
+        let r1 = (r0 + OUTER_ROWS).min(rows);
+        for (gi, group) in starts.chunks(OUTER_TAPS).enumerate() {
+            // A short last group repeats its first tap; the repeats are not stored.
+            let mut b = [group[0]; OUTER_TAPS];
+            b[..group.len()].copy_from_slice(group);
+            let xp: [*const f32; OUTER_TAPS] = std::array::from_fn(|i| x.as_ptr().add(b[i]));
+            for l0 in (0..cbp).step_by(16) {
+                let mut sum = [_mm512_setzero_ps(); 3 * OUTER_TAPS];
+                let mut dp = dz.as_ptr().add(r0 * dz_stride + l0);
+                for r in r0..r1 {
+                    let d = _mm512_loadu_ps(dp);
+                    for (i, p) in xp.iter().enumerate() {
+                        let p = p.add(r * cs);
+                        sum[3 * i] = _mm512_fmadd_ps(_mm512_set1_ps(*p), d, sum[3 * i]);
+                        sum[3 * i + 1] =
+                            _mm512_fmadd_ps(_mm512_set1_ps(*p.add(1)), d, sum[3 * i + 1]);
+                        sum[3 * i + 2] =
+                            _mm512_fmadd_ps(_mm512_set1_ps(*p.add(2)), d, sum[3 * i + 2]);
+                    }
+                    dp = dp.add(dz_stride);
                 }
-                dp = dp.add(dz_stride);
-            }
-            for (i, &st) in sum.iter().enumerate().take(3 * group.len()) {
-                let (t, c) = (gi * OUTER_TAPS + i / 3, i % 3);
-                let a = acc.as_mut_ptr().add((t * 3 + c) * cbp + l0);
-                _mm512_storeu_ps(a, _mm512_add_ps(_mm512_loadu_ps(a), st));
+                for (i, &st) in sum.iter().enumerate().take(3 * group.len()) {
+                    let (t, c) = (gi * OUTER_TAPS + i / 3, i % 3);
+                    let a = acc.as_mut_ptr().add((t * 3 + c) * cbp + l0);
+                    _mm512_storeu_ps(a, _mm512_add_ps(_mm512_loadu_ps(a), st));
+                }
             }
         }
     }

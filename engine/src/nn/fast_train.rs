@@ -729,6 +729,18 @@ impl FastTrainer {
             // Few input channels (the first block): a direct register-blocked accumulation beats
             // a GEMM whose M = channels would be padded to 64.
             let cell = g.cin * g.cbp;
+            // The input's real channels, compact (a row of SMALL_CIN floats, not a K block):
+            // every tap of a kernel row then reads from one shared stretch of an image line
+            // that stays in cache, instead of its own cache line per row and tap.
+            let cs = SMALL_CIN;
+            let mut xc = pool.take_stale::<f32>(x.len() / g.cin_s * cs);
+            xc.par_chunks_mut(1 << 14)
+                .zip(x.par_chunks(g.cin_s << 12))
+                .for_each(|(d, src)| {
+                    for (d, px) in d.chunks_exact_mut(cs).zip(src.chunks_exact(g.cin_s)) {
+                        d.copy_from_slice(&px[..cs]);
+                    }
+                });
             let parts: Vec<(usize, usize)> = (0..g.nb)
                 .flat_map(|j| (0..so.div_ceil(DW_LINES)).map(move |p| (j, p)))
                 .collect();
@@ -736,29 +748,25 @@ impl FastTrainer {
                 .par_iter()
                 .map(|&(j, p)| {
                     let mut acc = vec![0f32; taps * cell];
-                    // Kernel column kx is read from the row of the first column of its forward
-                    // tap, `(kx - kx0) d` pixels to the right (the same cache line or the next).
-                    let per = (g.span - 1) / g.dil[j] + 1;
                     for yy in p * DW_LINES..((p + 1) * DW_LINES).min(so) {
                         let starts: Vec<usize> = (0..taps)
                             .map(|t| {
-                                let (ky, kx) = (t / k, t % k);
-                                let kx0 = kx / per * per;
-                                let (oy, ox) = g.shift(j, ky * k + kx0);
-                                ((yy + oy) * s + ox) * pc * g.cin_s + (kx - kx0) * g.dil[j] * g.cin
+                                let (oy, ox) = g.shift(j, t);
+                                ((yy + oy) * s + ox) * pc * cs
                             })
                             .collect();
                         dw_direct(
                             &mut acc,
-                            x,
+                            &xc,
                             &dz[(yy * line * g.out_s + j * g.cbp)..],
                             &starts,
-                            [line, g.cin, g.cin_s, g.out_s, g.cbp],
+                            [line, g.cin, cs, g.out_s, g.cbp],
                         );
                     }
                     acc
                 })
                 .collect();
+            pool.give(xc);
             let mut acc = vec![0f32; g.nb * taps * cell];
             for (&(j, _), part) in parts.iter().zip(&partial) {
                 for (a, v) in acc[j * taps * cell..(j + 1) * taps * cell]
