@@ -10,16 +10,19 @@
 //! burn [`SdcNet`] ([`FastTrainer::from_net`], [`FastTrainer::to_net`]), so records, inference
 //! and `save_weights` are burn's.
 //!
-//! Layouts (per block, `P` patches of side `S` in, `S' = S - 2m` out; channels per branch padded
-//! to 16 and the pixel stride to 32, as in [`super::bf16`]):
-//! - forward: output pixel `y S + x` of a patch reads input `y S + x + (oy S + ox)` for tap
-//!   shift `(oy, ox)`: `S' x S` pixels per patch, the last `2m` columns of each row discarded;
-//! - input gradient: the output gradient of each patch is placed with `2m` zero rows above and
-//!   below, zero columns `>= S'`, and a `2m`-pixel zero lead, so `dX(q) = sum_t G[q + 2m + (2m -
-//!   oy) S - ox] W_t^T` is again a shifted-view GEMM, exact over the `S x S` input;
-//! - weight gradient: `dW_t = X_t^T dZ` with `X^T` channel-major and one GEMM "tap" per patch
-//!   (its `S' x S` output gradient, zero columns `>= S'`), reading `X^T` at column
-//!   `i S^2 + oy S + ox`.
+//! Layout (per block, `P` patches of side `S` in, `S' = S - 2m` out; channels per branch padded
+//! to 16 and the pixel stride to 32, as in [`super::bf16`]): patch-interleaved, row `(y S + x)
+//! P + p` holds pixel `(x, y)` of patch `p`, so a tap shift `(oy, ox)` is a shift by `(oy S +
+//! ox) P` rows and each output line is one implicit GEMM of `S' P` rows, every row real.
+//! - forward: per output line and branch, the taps summed over shifted views; the first
+//!   block's rows hold the 3 channels of 10 horizontal neighbours, so one tap covers the kernel
+//!   columns within 9 pixels;
+//! - weight gradient: `dW_t = X_t^T dZ` per output line, `X^T` channel-major per input line and
+//!   `dZ` packed as GEMM weights (one "tap" per output line); the first block (3 channels)
+//!   takes register-blocked AVX-512 outer products on a compact copy of its input instead;
+//! - input gradient: the output gradient of each branch placed with `2m` zero pixels left and
+//!   right of every line, read at the mirrored shifts; only the kernel rows that reach a real
+//!   line and, per task, the kernel columns that reach a real output run.
 
 use rayon::prelude::*;
 
