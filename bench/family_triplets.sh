@@ -28,10 +28,12 @@ for f in middlebury_stereo kitti sintel middlebury_flow eth3d flyingchairs flyin
   done
   "$SDC" triplets --data "$TMP/$f" --count "$N" --descriptors census,brief,sift,daisy,sobel,tiny --json 2>/dev/null > "$TMP/$f.json"
   extra=()
+  i=0
   for w in "$@"; do
     name=${w%%=*}
-    "$SDC" triplets --data "$TMP/$f" --count "$N" --descriptors "$name" --weights "$w" --json 2>/dev/null > "$TMP/$f.$name.json"
-    extra+=("$TMP/$f.$name.json")
+    i=$((i + 1))
+    "$SDC" triplets --data "$TMP/$f" --count "$N" --descriptors "$name" --weights "$w" --json 2>/dev/null > "$TMP/$f.$i.json"
+    extra+=("$TMP/$f.$i.json")
   done
   python3 - "$f" "$TMP/$f.json" "${extra[@]}" <<'PY'
 import json, sys
@@ -39,9 +41,9 @@ family, base, *extra = sys.argv[1:]
 rows = list(json.load(open(base))["descriptors"].items())
 for path in extra:
     for k, v in json.load(open(path))["descriptors"].items():
-        rows.append((k + "*", v))
+        rows.append((k + "*" * (extra.index(path) + 1), v))
 at = lambda v, r: dict(v["robustness_at"]).get(r, float("nan"))
 print(family + ": " + " | ".join(f"{k} {v['accuracy']:.2f}/{v['auc']:.4f}/{at(v, 50):.1f}" for k, v in rows))
 PY
 done
-echo "(accuracy % / AUC / robustness at 50 px %; * = with the given weights)"
+echo "(accuracy % / AUC / robustness at 50 px %; *, **, ... = with the first, second, ... given weights)"
