@@ -1359,6 +1359,33 @@ mod tests {
     }
 
     #[test]
+    fn forward_taps_cover_every_kernel_tap_once_within_the_span() {
+        for config in [SdcNetConfig::sdc(), SdcNetConfig::tiny(), net()] {
+            for (bi, g) in geometry(&config).iter().enumerate() {
+                assert_eq!(
+                    g.span,
+                    if bi == 0 { 10 } else { 1 },
+                    "{} block {bi}",
+                    config.name
+                );
+                for j in 0..g.nb {
+                    let mut seen = vec![0usize; g.k * g.k];
+                    for (ky, kx0, count) in g.fwd_taps(j) {
+                        assert!(count >= 1 && (count - 1) * g.dil[j] < g.span);
+                        for kx in kx0..kx0 + count {
+                            seen[ky * g.k + kx] += 1;
+                        }
+                    }
+                    assert!(
+                        seen.iter().all(|&c| c == 1),
+                        "block {bi} branch {j}: {seen:?}"
+                    );
+                }
+            }
+        }
+    }
+
+    #[test]
     fn gradients_do_not_depend_on_the_thread_count() -> Result<(), Box<dyn std::error::Error>> {
         // Work-stealing reductions sum in a schedule-dependent order; the trainer's must not,
         // or a resumed run would drift from an uninterrupted one.
