@@ -251,10 +251,7 @@ impl Bf16Sdc {
                 final_out = out;
             } else {
                 let len = rows_out * w_out * b.out_stride;
-                let total = len + TAIL * b.out_stride;
-                let mut next = pool.take_any::<u16>(total);
-                next.truncate(total);
-                next.resize(total, 0);
+                let mut next = pool.take_stale::<u16>(len + TAIL * b.out_stride);
                 // Every row is written below; the zero tail past the last row is read by the
                 // next block's padded reads.
                 next[len..].fill(0);

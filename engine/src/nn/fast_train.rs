@@ -904,13 +904,14 @@ impl FastTrainer {
                 let rows = dst.len() / g.cin_s;
                 // The first GEMM of the task writes its rows, the others add.
                 let mut written = false;
+                // The task's pixels (its rows are pixel x patches + patch).
+                let (x0, x1) = (r0 / pc, (r0 + rows - 1) / pc);
                 for j in 0..g.nb {
                     let lines = so + (group - 1) * g.dil[j];
                     // Taps (kernel row group q, column kx) that reach a real output gradient:
                     // the placed line yl - oy(q group) exists and some pixel of the task's
                     // pixels x0..=x1 has its output column x - ox inside 0..so (the others
                     // read only zero padding). Consecutive taps run as one GEMM.
-                    let (x0, x1) = (r0 / pc, (r0 + rows - 1) / pc);
                     let live = |t: usize| {
                         let (q, kx) = (t / k, t % k);
                         let (oy, ox) = g.shift(j, q * group * k + kx);
