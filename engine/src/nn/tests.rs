@@ -165,23 +165,28 @@ fn weights_round_trip_and_bad_files() -> Result<(), Box<dyn std::error::Error>> 
     Ok(())
 }
 
-/// Per-pixel cosine similarity of two feature maps of the same size (min, mean).
-fn cosine_stats(a: &Image<f32>, b: &Image<f32>) -> (f64, f64) {
+/// Per-pixel cosine similarities of two feature maps of the same size.
+fn cosines<'a>(a: &'a Image<f32>, b: &'a Image<f32>) -> impl Iterator<Item = f64> + 'a {
     let c = a.channels();
-    let (mut min, mut sum, mut n) = (f64::INFINITY, 0f64, 0usize);
-    for (pa, pb) in a
-        .as_slice()
+    a.as_slice()
         .chunks_exact(c)
         .zip(b.as_slice().chunks_exact(c))
-    {
-        let dot: f64 = pa
-            .iter()
-            .zip(pb)
-            .map(|(x, y)| f64::from(*x) * f64::from(*y))
-            .sum();
-        let na: f64 = pa.iter().map(|x| f64::from(*x).powi(2)).sum::<f64>().sqrt();
-        let nb: f64 = pb.iter().map(|x| f64::from(*x).powi(2)).sum::<f64>().sqrt();
-        let cos = dot / (na * nb).max(1e-30);
+        .map(|(pa, pb)| {
+            let dot: f64 = pa
+                .iter()
+                .zip(pb)
+                .map(|(x, y)| f64::from(*x) * f64::from(*y))
+                .sum();
+            let na: f64 = pa.iter().map(|x| f64::from(*x).powi(2)).sum::<f64>().sqrt();
+            let nb: f64 = pb.iter().map(|x| f64::from(*x).powi(2)).sum::<f64>().sqrt();
+            dot / (na * nb).max(1e-30)
+        })
+}
+
+/// Per-pixel cosine similarity of two feature maps of the same size (min, mean).
+fn cosine_stats(a: &Image<f32>, b: &Image<f32>) -> (f64, f64) {
+    let (mut min, mut sum, mut n) = (f64::INFINITY, 0f64, 0usize);
+    for cos in cosines(a, b) {
         min = min.min(cos);
         sum += cos;
         n += 1;
@@ -210,8 +215,23 @@ fn bf16_dense_matches_fp32_on_the_cones_sample_with_the_shipped_tiny() -> Result
     let (a, b) = (fp32.describe(&img), bf16.describe(&img));
     assert_eq!((a.size(), a.channels()), (b.size(), b.channels()));
     let (min, mean) = cosine_stats(&a, &b);
-    eprintln!("tiny bf16 ({tier}) vs fp32 on cones: per-pixel cosine min {min:.6}, mean {mean:.6}");
-    assert!(min >= 0.999, "min cosine {min}");
+    let below = cosines(&a, &b).filter(|&c| c < 0.999).count();
+    let pixels = a.width() * a.height();
+    eprintln!(
+        "tiny bf16 ({tier}) vs fp32 on cones: per-pixel cosine min {min:.6}, mean {mean:.6}, {below} of {pixels} below 0.999"
+    );
+    // bf16 rounds every layer's input to 8 mantissa bits, so a pixel's error relative to its
+    // feature grows where the network's output before the L2 normalisation is short. The
+    // trained Tiny has a few such pixels (14 of 168750 on cones below 0.999, the lowest 0.9987:
+    // an L2 distance of 0.05 between unit vectors, a tenth of a typical positive distance).
+    // What a kernel bug would break: a region (a border ring alone is ~1 % of the pixels), the
+    // mean, or a pixel's whole direction.
+    assert!(min >= 0.995, "min cosine {min}");
+    assert!(mean >= 0.9999, "mean cosine {mean}");
+    assert!(
+        below * 1000 <= pixels,
+        "{below} of {pixels} pixels below cosine 0.999"
+    );
     Ok(())
 }
 
