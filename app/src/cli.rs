@@ -3,6 +3,7 @@
 use anyhow::Result;
 use clap::{Parser, Subcommand};
 
+use crate::commands::average::AverageArgs;
 use crate::commands::bench::{BenchDescriptorArgs, BenchMatcherArgs, BenchTrainArgs};
 use crate::commands::eval::EvalArgs;
 use crate::commands::explore::GuiArgs;
@@ -37,6 +38,8 @@ pub enum Command {
     Triplets(TripletsArgs),
     /// Train SDC or Tiny on triplets from scenes with ground truth.
     Train(TrainArgs),
+    /// Average several weights of one architecture (e.g. checkpoints of one run) into one.
+    Average(AverageArgs),
     /// Benchmarks (speed is measured here, not in tests).
     #[command(subcommand)]
     Bench(BenchCommand),
@@ -61,6 +64,7 @@ pub fn run(cli: Cli) -> Result<()> {
         Some(Command::Eval(args)) => crate::commands::eval::run(&args),
         Some(Command::Triplets(args)) => crate::commands::triplets::run(&args),
         Some(Command::Train(args)) => crate::commands::train::run(&args),
+        Some(Command::Average(args)) => crate::commands::average::run(&args),
         Some(Command::Bench(BenchCommand::Descriptor(args))) => {
             crate::commands::bench::descriptor(&args)
         }

@@ -181,3 +181,64 @@ fn init_starts_from_the_given_weights_on_every_cpu_backend() {
     assert!(out.join("checkpoint/state.json").is_file() && out.join("model.bpk").is_file());
     assert!(!train(&dir.path().join("bad"), "2", &["--max-minutes", "0"]).ok);
 }
+
+/// Every parameter of the weights in `dir`.
+fn params(dir: &std::path::Path) -> Vec<f32> {
+    let (net, _) = nn::load_weights(dir, None, &nn::default_device()).expect("weights");
+    net.parameters()
+}
+
+#[test]
+fn average_writes_the_mean_of_two_runs_and_refuses_mixed_architectures() {
+    let dir = tempfile::tempdir().expect("temp dir");
+    let (a, b, m) = (
+        dir.path().join("a"),
+        dir.path().join("b"),
+        dir.path().join("m"),
+    );
+    assert!(train(&a, "2", &[]).ok);
+    assert!(train(&b, "2", &["--seed", "5"]).ok);
+    let s = |p: &std::path::Path| p.display().to_string();
+    let r = sdc(["average", &s(&a), &s(&b), "--out", &s(&m)]);
+    assert!(r.ok, "{}", r.stderr);
+    let (pa, pb, pm) = (params(&a), params(&b), params(&m));
+    assert_eq!(pa.len(), pm.len());
+    let worst = (0..pa.len())
+        .map(|i| (pm[i] - (pa[i] + pb[i]) / 2.0).abs())
+        .fold(0.0f32, f32::max);
+    assert!(worst < 1e-6, "not the mean: {worst}");
+    assert!(
+        pa.iter().zip(&pb).any(|(x, y)| (x - y).abs() > 1e-4),
+        "two seeds, two runs"
+    );
+    // The result is a weights folder like any other.
+    let v = json(&sdc([
+        "eval",
+        "--descriptor",
+        "tiny",
+        "--weights",
+        &s(&m),
+        "--json",
+    ]));
+    assert_eq!(v["weights"], s(&m));
+    // No silent overwrite; another architecture is refused naming the file.
+    let r = sdc(["average", &s(&a), &s(&b), "--out", &s(&m)]);
+    assert!(!r.ok && r.stderr.contains("overwrite"), "{}", r.stderr);
+    let big = dir.path().join("sdc");
+    let device = nn::default_device();
+    let net = nn::random_weights(&SdcNetConfig::sdc(), 0, &device).expect("net");
+    nn::save_weights(&big, &net, &SdcNetConfig::sdc(), false).expect("save");
+    let r = sdc([
+        "average",
+        &s(&a),
+        &s(&big),
+        "--out",
+        &s(&dir.path().join("x")),
+    ]);
+    assert!(
+        !r.ok && r.stderr.contains(&s(&big)) && r.stderr.contains("architecture"),
+        "{}",
+        r.stderr
+    );
+    assert!(!dir.path().join("x").exists());
+}

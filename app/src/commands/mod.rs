@@ -2,6 +2,7 @@
 //! `commands/`). Dependencies run one way: commands → {gui, headless, rerun_out, compute,
 //! args}; gui → {compute, rerun_out}; rerun_out → compute.
 
+pub mod average;
 pub mod bench;
 pub mod eval;
 pub mod explore;

@@ -332,4 +332,20 @@ impl SdcNet {
             .sqrt();
         y.div(norm)
     }
+
+    /// Every parameter as one list: block by block, convolution by convolution, the weight
+    /// (`[cout][cin][ky][kx]`) then the bias. Two networks of one architecture list theirs in
+    /// the same order.
+    pub fn parameters(&self) -> Vec<f32> {
+        let flat = super::fast::to_vec;
+        self.blocks
+            .iter()
+            .flat_map(|b| &b.convs)
+            .flat_map(|c| {
+                let mut p = flat(c.weight.val().flatten(0, 3));
+                p.extend(c.bias.as_ref().map_or_else(Vec::new, |b| flat(b.val())));
+                p
+            })
+            .collect()
+    }
 }

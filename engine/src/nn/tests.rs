@@ -2,7 +2,7 @@
 
 use super::dense::{prepare_input, DenseSdc, InferenceBackend};
 use super::model::SdcNetConfig;
-use super::{default_device, load_weights, random_weights, save_weights, NnError};
+use super::{average_weights, default_device, load_weights, random_weights, save_weights, NnError};
 use crate::image::Image;
 use burn::module::Module;
 
@@ -162,6 +162,35 @@ fn weights_round_trip_and_bad_files() -> Result<(), Box<dyn std::error::Error>> 
     // Requested preset differs from the folder's config.
     let e = load_weights(&w, Some(&SdcNetConfig::sdc()), &device).expect_err("preset mismatch");
     assert!(e.to_string().contains("not the requested"), "{e}");
+    Ok(())
+}
+
+#[test]
+fn averaged_weights_are_the_elementwise_mean() -> Result<(), NnError> {
+    let device = default_device();
+    let config = SdcNetConfig::tiny();
+    let a = random_weights(&config, 1, &device)?;
+    let b = random_weights(&config, 2, &device)?;
+    let c = random_weights(&config, 3, &device)?;
+    let (pa, pb, pc) = (a.parameters(), b.parameters(), c.parameters());
+    assert_eq!(pa.len(), config.num_params());
+    assert!(
+        max_abs_diff(&pa, &pb) > 1e-3,
+        "different seeds, different nets"
+    );
+    let mean = average_weights(&[a.clone(), b, c])?.parameters();
+    let expected: Vec<f32> = (0..pa.len())
+        .map(|i| (pa[i] + pb[i] + pc[i]) / 3.0)
+        .collect();
+    assert!(max_abs_diff(&mean, &expected) < 1e-6);
+    // A network averaged with itself is itself (up to the rounding of the mean).
+    let same = average_weights(&[a.clone(), a.clone()])?.parameters();
+    assert!(max_abs_diff(&same, &pa) < 1e-6);
+    // Nothing to average, or networks of different architectures: errors, not a guess.
+    assert!(average_weights(&[]).is_err());
+    let sdc = random_weights(&SdcNetConfig::sdc(), 1, &device)?;
+    let e = average_weights(&[a, sdc]).expect_err("different architectures");
+    assert!(e.to_string().contains("network 2 of 2"), "{e}");
     Ok(())
 }
 

@@ -47,6 +47,56 @@ pub fn random_weights(
     Ok(config.init_seeded(device, seed))
 }
 
+/// The element-wise mean of networks of one architecture: checkpoints of one run averaged
+/// (stochastic weight averaging, Izmailov et al. 2018) land in a flatter region of the loss than
+/// any one of them, and smooth out the step-to-step noise of a run whose learning rate is still
+/// high. Every network must have the same blocks, convolutions and tensor shapes as the first.
+pub fn average_weights(nets: &[SdcNet]) -> Result<SdcNet, NnError> {
+    let Some(first) = nets.first() else {
+        return Err(NnError::InvalidConfig("no networks to average".into()));
+    };
+    let shapes = |n: &SdcNet| -> Vec<(Vec<usize>, Option<Vec<usize>>)> {
+        n.blocks
+            .iter()
+            .flat_map(|b| &b.convs)
+            .map(|c| {
+                (
+                    c.weight.val().dims().to_vec(),
+                    c.bias.as_ref().map(|b| b.val().dims().to_vec()),
+                )
+            })
+            .collect()
+    };
+    let reference = shapes(first);
+    if let Some(i) = nets.iter().position(|n| shapes(n) != reference) {
+        return Err(NnError::InvalidConfig(format!(
+            "network {} of {} has other layers or tensor shapes than the first",
+            i + 1,
+            nets.len()
+        )));
+    }
+    let scale = 1.0 / nets.len() as f32;
+    let mut out = first.clone();
+    for (bi, block) in out.blocks.iter_mut().enumerate() {
+        for (ci, conv) in block.convs.iter_mut().enumerate() {
+            let mut w = conv.weight.val();
+            let mut bias = conv.bias.as_ref().map(|b| b.val());
+            for n in &nets[1..] {
+                let other = &n.blocks[bi].convs[ci];
+                w = w + other.weight.val();
+                if let (Some(acc), Some(ob)) = (bias.as_mut(), other.bias.as_ref()) {
+                    *acc = acc.clone() + ob.val();
+                }
+            }
+            conv.weight = burn::module::Param::from_tensor(w.mul_scalar(scale));
+            if let Some(acc) = bias {
+                conv.bias = Some(burn::module::Param::from_tensor(acc.mul_scalar(scale)));
+            }
+        }
+    }
+    Ok(out)
+}
+
 /// Writes `config.json` and `model.bpk` into `dir` (created if needed), atomically per file.
 pub fn save_weights(
     dir: &Path,
