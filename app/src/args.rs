@@ -124,15 +124,14 @@ pub struct DescriptorArgs {
     #[arg(long, default_value = "census")]
     pub descriptor: String,
     /// Weights of sdc / tiny: a folder (model.bpk + config.json), a .bpk, or a PyTorch
-    /// .pt/.pth / .safetensors state_dict. Without it: the shipped weights (tiny), else untrained
-    /// random weights (sdc, with a warning).
+    /// .pt/.pth / .safetensors state_dict. Without it: the shipped trained weights
+    /// (`assets/weights/sdc`, `assets/weights/tiny`, embedded in the binary).
     #[arg(long)]
     pub weights: Option<PathBuf>,
     /// Seed of the random weights (with --untrained, or for a preset without shipped weights).
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
-    /// Use seeded random weights even where trained weights ship (`tiny` ships trained weights;
-    /// `sdc` does not yet).
+    /// Use seeded random weights instead of the shipped trained ones (ablations).
     #[arg(long, conflicts_with = "weights")]
     pub untrained: bool,
     /// Inference implementation: fast (dedicated CPU path) or burn (burn's forward).

@@ -347,8 +347,17 @@ fn learned_descriptors_from_the_cli() {
     assert_eq!(v["descriptor"], "sdc");
     assert_eq!(v["weights"], w.display().to_string());
     assert!(r.stderr.is_empty(), "no warning with weights: {}", r.stderr);
-    // Without weights: tiny uses the shipped weights; sdc (none shipped) and --untrained a
-    // seeded random network, said so on stderr and in the report.
+    // Without weights: sdc and tiny use the shipped weights; --untrained a seeded random
+    // network, said so on stderr and in the report.
+    let r = sdc(["eval", "--descriptor", "sdc", "--json"]);
+    let v = json(&r);
+    assert_eq!(v["weights"], "shipped (assets/weights/sdc)", "{v}");
+    assert!(r.stderr.is_empty(), "{}", r.stderr);
+    let shipped_sdc = num(&v, "bad3_all");
+    let r = sdc(["eval", "--descriptor", "sdc", "--untrained", "--json"]);
+    let v = json(&r);
+    assert!(r.stderr.contains("untrained"), "{}", r.stderr);
+    assert!(shipped_sdc < num(&v, "bad3_all"), "{shipped_sdc} vs {v}");
     let r = sdc(["eval", "--descriptor", "tiny", "--json"]);
     let v = json(&r);
     assert!(

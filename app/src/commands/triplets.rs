@@ -33,7 +33,7 @@ pub struct TripletsArgs {
     )]
     pub descriptors: Vec<String>,
     /// Weights for the learned descriptors: `PATH` (when one of sdc/tiny is listed) or
-    /// `sdc=PATH` / `tiny=PATH`; repeatable. Without: the shipped weights (tiny), else untrained.
+    /// `sdc=PATH` / `tiny=PATH`; repeatable. Without: the shipped trained weights.
     #[arg(long)]
     pub weights: Vec<String>,
     /// Seeded random weights for sdc / tiny even where trained weights ship.

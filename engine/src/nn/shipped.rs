@@ -1,7 +1,7 @@
-//! Weights that ship with the product, embedded in the binary so `--descriptor tiny` works from
-//! any folder with no download: `assets/weights/<preset>/` (model.bpk + config.json, with
-//! TRAINING.md saying how they were made). Only presets that have trained weights are listed;
-//! the others fall back to seeded random weights (and say so).
+//! Weights that ship with the product, embedded in the binary so `--descriptor tiny` and
+//! `--descriptor sdc` work from any folder with no download: `assets/weights/<preset>/`
+//! (model.bpk + config.json, with TRAINING.md saying how they were made). Only presets that
+//! have trained weights are listed; the others fall back to seeded random weights (and say so).
 
 use std::path::Path;
 
@@ -12,11 +12,14 @@ use super::weights::{load_burnpack_bytes, NnError};
 
 const TINY_MODEL: &[u8] = include_bytes!("../../../assets/weights/tiny/model.bpk");
 const TINY_CONFIG: &str = include_str!("../../../assets/weights/tiny/config.json");
+const SDC_MODEL: &[u8] = include_bytes!("../../../assets/weights/sdc/model.bpk");
+const SDC_CONFIG: &str = include_str!("../../../assets/weights/sdc/config.json");
 
 /// Embedded `(model.bpk, config.json)` of `preset`, if trained weights ship for it.
 pub fn shipped_files(preset: &str) -> Option<(&'static [u8], &'static str)> {
     match preset {
         "tiny" => Some((TINY_MODEL, TINY_CONFIG)),
+        "sdc" => Some((SDC_MODEL, SDC_CONFIG)),
         _ => None,
     }
 }

@@ -35,7 +35,11 @@ impl Controls {
                         .or_insert_with(|| state.weights_text(d).to_string());
                     let r = ui.add(
                         egui::TextEdit::singleline(text)
-                            .hint_text(if d == "tiny" { "shipped" } else { "untrained" })
+                            .hint_text(if sdc_engine::nn::shipped::shipped_files(d).is_some() {
+                                "shipped"
+                            } else {
+                                "untrained"
+                            })
                             .desired_width(120.0),
                     );
                     if r.lost_focus() {
