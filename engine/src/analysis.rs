@@ -336,6 +336,7 @@ mod tests {
         FeatureMap {
             features: Features::Float(Image::from_fn(w, h, dim, f).expect("size")),
             distance: Distance::L2,
+            native_elas_costs: false,
         }
     }
 

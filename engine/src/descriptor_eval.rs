@@ -354,6 +354,7 @@ mod tests {
         let fm = |img: Image<f32>| FeatureMap {
             features: Features::Float(img),
             distance: Distance::L2,
+            native_elas_costs: false,
         };
         let t: Vec<Triplet> = (20..40)
             .map(|x| Triplet {

@@ -100,6 +100,7 @@ impl Census {
                 bits: self.bits(),
             },
             distance: Distance::Hamming,
+            native_elas_costs: false,
         })
     }
 }

@@ -122,6 +122,7 @@ impl Descriptor for Daisy {
         Ok(FeatureMap {
             features: Features::Float(Image::from_vec(w, h, dim, out)?),
             distance: Distance::L2,
+            native_elas_costs: false,
         })
     }
 }

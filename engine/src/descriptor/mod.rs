@@ -100,6 +100,7 @@ pub(crate) fn binary_feature_map(
             bits,
         },
         distance: Distance::Hamming,
+        native_elas_costs: false,
     })
 }
 
@@ -117,6 +118,10 @@ pub enum Features {
 pub struct FeatureMap {
     pub features: Features,
     pub distance: Distance,
+    /// The distances are already in libelas' cost unit (the ELAS Sobel descriptor: L1 over
+    /// 16 bytes), so ELAS uses them as they are, as libelas does; every other map is scaled
+    /// into that range ([`crate::matching::elas_stereo`]).
+    pub native_elas_costs: bool,
 }
 
 impl FeatureMap {

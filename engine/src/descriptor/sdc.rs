@@ -46,6 +46,7 @@ impl Descriptor for SdcDescriptor {
         Ok(FeatureMap {
             features: Features::Float(self.dense.describe(image)),
             distance: Distance::L2,
+            native_elas_costs: false,
         })
     }
 }

@@ -117,6 +117,7 @@ impl Descriptor for DenseSift {
         Ok(FeatureMap {
             features: Features::Float(Image::from_vec(w, h, 128, out)?),
             distance: self.config.distance,
+            native_elas_costs: false,
         })
     }
 }

@@ -97,6 +97,7 @@ impl Descriptor for SobelElas {
         Ok(FeatureMap {
             features: Features::Float(Image::from_vec(w, h, 16, out)?),
             distance: Distance::L1,
+            native_elas_costs: true,
         })
     }
 }

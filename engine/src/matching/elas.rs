@@ -4,9 +4,11 @@
 //! within `sradius` of the plane, plus the disparities of nearby support points), left-right
 //! consistency, speckle removal, gap interpolation and median / adaptive-mean filtering.
 //!
-//! Any descriptor works: costs are its distance, scaled so that the 95th percentile of costs
-//! between random pixel pairs is 1000 — the range of libelas' 16-byte Sobel L1 costs that
-//! `beta` is tuned for.
+//! Any descriptor works. The ELAS Sobel descriptor's L1 costs are used as they are, as in
+//! libelas, whose `beta` is tuned for them; every other descriptor's distances are scaled so
+//! that the 95th percentile of costs between random pixel pairs is [`NATIVE_P95`], where the
+//! Sobel costs lie (the median of that percentile over 11 KITTI and Middlebury training scenes
+//! was 746, range 581–835).
 
 use crate::descriptor::FeatureMap;
 use crate::image::Image;
@@ -154,7 +156,14 @@ impl Costs<'_> {
     }
 }
 
+/// The 95th percentile of libelas' Sobel costs between random pixel pairs, the range every
+/// other descriptor is scaled into.
+pub const NATIVE_P95: f32 = 750.0;
+
 fn cost_scale(left: &FeatureMap, right: &FeatureMap) -> f32 {
+    if left.native_elas_costs && right.native_elas_costs {
+        return 1.0;
+    }
     let mut rng = Rng::new(0xE1A5);
     let (w, h) = (left.width(), left.height());
     let mut v: Vec<f32> = (0..2000)
@@ -173,7 +182,7 @@ fn cost_scale(left: &FeatureMap, right: &FeatureMap) -> f32 {
     v.sort_by(f32::total_cmp);
     let p95 = v[(v.len() - 1) * 95 / 100];
     if p95 > 0.0 {
-        1000.0 / p95
+        NATIVE_P95 / p95
     } else {
         1.0
     }
@@ -736,6 +745,38 @@ mod tests {
                 );
             }
         }
+    }
+
+    #[test]
+    fn sobel_costs_stay_native_and_others_are_scaled_into_their_range() {
+        let (l, r, _) = planar_scene(96, 64);
+        let (sl, sr) = (SobelElas.describe(&l).expect("s"), SobelElas.describe(&r).expect("s"));
+        assert!(sl.native_elas_costs);
+        assert_eq!(cost_scale(&sl, &sr), 1.0);
+        // The same values marked as another descriptor's: scaled so that the 95th percentile
+        // of random-pair costs is NATIVE_P95 (the sample is the one cost_scale draws).
+        let (ol, or) = (
+            FeatureMap {
+                native_elas_costs: false,
+                ..sl.clone()
+            },
+            FeatureMap {
+                native_elas_costs: false,
+                ..sr.clone()
+            },
+        );
+        let s = cost_scale(&ol, &or);
+        assert!(s.is_finite() && s > 0.0 && s != 1.0, "{s}");
+        let mut rng = Rng::new(0xE1A5);
+        let (w, h) = (ol.width(), ol.height());
+        let mut v: Vec<f32> = (0..2000)
+            .map(|_| {
+                let a = (rng.below(w), rng.below(h));
+                ol.distance_to(a, &or, (rng.below(w), rng.below(h))) * s
+            })
+            .collect();
+        v.sort_by(f32::total_cmp);
+        assert!((v[(v.len() - 1) * 95 / 100] - NATIVE_P95).abs() < 1e-2 * NATIVE_P95);
     }
 
     #[test]
