@@ -8,7 +8,7 @@
 //! libelas, whose `beta` is tuned for them; every other descriptor's distances are scaled so
 //! that the 95th percentile of costs between random pixel pairs is [`NATIVE_P95`], where the
 //! Sobel costs lie (the median of that percentile over 11 KITTI and Middlebury training scenes
-//! was 746, range 581–835).
+//! is 736, range 586–835: `cargo run --release -p sdc-engine --example matcher_sweep`).
 
 use crate::descriptor::FeatureMap;
 use crate::image::Image;
