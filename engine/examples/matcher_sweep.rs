@@ -51,7 +51,10 @@ fn main() {
             .map(|_| l.distance_to((below(w), below(h)), &r, (below(w), below(h))))
             .collect();
         v.sort_by(f32::total_cmp);
-        println!("sobel {sname}: random-pair L1 p50 {} p95 {}", v[2000], v[3800]);
+        println!(
+            "sobel {sname}: random-pair L1 p50 {} p95 {}",
+            v[2000], v[3800]
+        );
     }
     for name in &names {
         let (d, _) = make_descriptor(name, &DescriptorOptions::default()).expect("descriptor");
@@ -70,7 +73,11 @@ fn main() {
                     ..SgmConfig::default()
                 };
                 let disp = sgm_stereo(&fl, &fr, &c).expect("sgm");
-                let b = gt_regions(s, &disp, 3.0).expect("gt").all.expect("gt").bad_all;
+                let b = gt_regions(s, &disp, 3.0)
+                    .expect("gt")
+                    .all
+                    .expect("gt")
+                    .bad_all;
                 sgm_sum[i] += b;
                 line += &format!(" {b:.1}");
             }
@@ -82,7 +89,11 @@ fn main() {
                     ..ElasConfig::middlebury()
                 };
                 let disp = elas_stereo(&fl, &fr, &c).expect("elas").disparity;
-                let b = gt_regions(s, &disp, 3.0).expect("gt").all.expect("gt").bad_all;
+                let b = gt_regions(s, &disp, 3.0)
+                    .expect("gt")
+                    .all
+                    .expect("gt")
+                    .bad_all;
                 elas_sum[i] += b;
                 line += &format!(" {b:.1}");
             }
@@ -98,6 +109,10 @@ fn main() {
             .zip(&elas_sum)
             .map(|(b, s)| format!("beta {b}: {s:.1}"))
             .collect();
-        println!("{name} SUM sgm [{}] elas [{}]", sg.join(", "), el.join(", "));
+        println!(
+            "{name} SUM sgm [{}] elas [{}]",
+            sg.join(", "),
+            el.join(", ")
+        );
     }
 }

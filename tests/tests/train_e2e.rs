@@ -86,6 +86,48 @@ fn train_writes_weights_log_and_resumes_exactly() {
 }
 
 #[test]
+fn warp_augmentation_changes_training_resumes_exactly_and_refuses_bad_gradients() {
+    let dir = tempfile::tempdir().expect("temp dir");
+    let (plain, a, b) = (
+        dir.path().join("plain"),
+        dir.path().join("a"),
+        dir.path().join("b"),
+    );
+    assert!(train(&plain, "4", &[]).ok);
+    let r = train(&a, "4", &["--warp", "0.3"]);
+    assert!(r.ok, "{}", r.stderr);
+    let info: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(a.join("train_config.json")).expect("cfg"))
+            .expect("json");
+    assert!((info["run"]["warp"].as_f64().expect("warp") - 0.3).abs() < 1e-6);
+    let diff = |x: &Image<f32>, y: &Image<f32>| {
+        x.as_slice()
+            .iter()
+            .zip(y.as_slice())
+            .map(|(p, q)| (p - q).abs())
+            .fold(0.0f32, f32::max)
+    };
+    let wa = describe(&a);
+    assert!(
+        diff(&wa, &describe(&plain)) > 1e-4,
+        "warped patches change the steps"
+    );
+    // The warps are drawn from the seed and the step: a resumed run draws the same ones.
+    assert!(train(&b, "2", &["--warp", "0.3"]).ok);
+    let r = train(&b, "4", &["--warp", "0.3", "--resume"]);
+    assert!(r.ok, "{}", r.stderr);
+    assert!(diff(&wa, &describe(&b)) < 1e-5);
+    for bad in ["--warp=0.5", "--warp=-0.1", "--warp=NaN"] {
+        let r = train(&dir.path().join("bad"), "2", &[bad, "--overwrite"]);
+        assert!(
+            !r.ok && r.stderr.contains("warp gradient") && r.stderr.lines().count() <= 2,
+            "{bad}: {}",
+            r.stderr
+        );
+    }
+}
+
+#[test]
 fn synthetic_data_adds_scene_flow_quadruplets_with_three_tasks() {
     let dir = tempfile::tempdir().expect("temp dir");
     let out = dir.path().join("syn");

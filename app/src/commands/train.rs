@@ -84,6 +84,13 @@ pub struct TrainArgs {
     /// default: the paper found it hurt.
     #[arg(long)]
     pub photometric: bool,
+    /// Geometric augmentation: the second view's patches of each triplet (positive and
+    /// negative alike) are cut on a grid deformed by I + J, J a random local flow gradient
+    /// with entries in [-G, G] (stereo: its first row only, the disparity gradient of a slant),
+    /// so the descriptor learns the scale, shear and rotation of real correspondences. 0: off
+    /// (the paper's). Below 0.45. Pass the same value with --resume
+    #[arg(long, default_value_t = 0.0, value_name = "G")]
+    pub warp: f32,
     /// Hinge threshold tau on squared distances (default: TrainConfig's).
     #[arg(long)]
     pub tau: Option<f32>,
@@ -258,6 +265,13 @@ pub fn run(args: &TrainArgs) -> Result<()> {
     if args.steps == 0 || args.batch == 0 || args.val_every == 0 {
         bail!("--steps, --batch and --val-every must be positive");
     }
+    if !(0.0..sdc_engine::train::MAX_WARP_GRADIENT).contains(&args.warp) {
+        bail!(
+            "--warp: warp gradient {} is not in [0, {})",
+            args.warp,
+            sdc_engine::train::MAX_WARP_GRADIENT
+        );
+    }
     let non_empty = || {
         std::fs::read_dir(&args.out)
             .map(|mut d| d.next().is_some())
@@ -369,6 +383,7 @@ pub fn run(args: &TrainArgs) -> Result<()> {
         scene_weights: Vec::new(),
         scene_datasets,
         dataset_weights,
+        warp: args.warp,
     };
     let names = |v: &[Scene]| v.iter().map(|s| s.name.clone()).collect::<Vec<_>>();
     let (train_names, val_names) = (names(&train), names(&val));

@@ -750,7 +750,10 @@ mod tests {
     #[test]
     fn sobel_costs_stay_native_and_others_are_scaled_into_their_range() {
         let (l, r, _) = planar_scene(96, 64);
-        let (sl, sr) = (SobelElas.describe(&l).expect("s"), SobelElas.describe(&r).expect("s"));
+        let (sl, sr) = (
+            SobelElas.describe(&l).expect("s"),
+            SobelElas.describe(&r).expect("s"),
+        );
         assert!(sl.native_elas_costs);
         assert_eq!(cost_scale(&sl, &sr), 1.0);
         // The same values marked as another descriptor's: scaled so that the 95th percentile

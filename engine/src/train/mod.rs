@@ -21,7 +21,10 @@ mod step;
 #[cfg(test)]
 mod test_util;
 
-pub use data::{cut_patch, scene_patches, PatchTriplet};
+pub use data::{
+    cut_patch, cut_patch_warped, random_warp, scene_patches, PatchTriplet, Warp, IDENTITY,
+    MAX_WARP_GRADIENT,
+};
 pub use run::{RunConfig, RunState, RunTrainer, TrainingRun, FAST_OPTIMIZER};
 pub use step::Trainer;
 

@@ -4,7 +4,10 @@
 use burn::module::Module;
 use burn::tensor::Device;
 
-use super::{cut_patch, scene_patches, PatchTriplet, TrainConfig, Trainer};
+use super::{
+    cut_patch, cut_patch_warped, random_warp, scene_patches, PatchTriplet, TrainConfig, Trainer,
+    IDENTITY,
+};
 use crate::nn::dense::prepare_input;
 use crate::nn::fast::Activation;
 use crate::nn::fast_train::FastTrainer;
@@ -40,6 +43,14 @@ pub struct RunConfig {
     /// `scene_datasets` needs one).
     #[serde(default)]
     pub dataset_weights: std::collections::BTreeMap<String, f64>,
+    /// Geometric augmentation: each training triplet's second-view patches (positive and
+    /// negative alike) are cut on a grid deformed by [`super::random_warp`] with this largest
+    /// flow gradient, so the descriptor learns the local scale, shear and rotation real
+    /// correspondences have. 0 (the default, the paper's): plain patches. Below
+    /// [`super::MAX_WARP_GRADIENT`]. Drawn from the run's seed, the step and the triplet's
+    /// place in the batch, so a resumed run draws the same warps.
+    #[serde(default)]
+    pub warp: f32,
 }
 
 /// Serializable progress, saved with every checkpoint so a resumed run continues exactly.
@@ -176,6 +187,13 @@ impl TrainingRun {
             return Err(NnError::InvalidConfig(
                 "no training scene with ground truth".into(),
             ));
+        }
+        if !(0.0..super::MAX_WARP_GRADIENT).contains(&config.warp) {
+            return Err(NnError::InvalidConfig(format!(
+                "warp gradient {} is not in [0, {})",
+                config.warp,
+                super::MAX_WARP_GRADIENT
+            )));
         }
         // Some scene that can be drawn must yield triplets, or sampling could never fill a batch.
         let pairs = pairs_of(&config, &train_scenes)?;
@@ -415,14 +433,25 @@ impl TrainingRun {
         }
         let rf = self.config.train.net.receptive_field();
         let pad = rf / 2 + 1;
+        let (g, step) = (self.config.warp, self.state.step as u64);
+        let seed = self.config.train.seed;
         let batch: Vec<PatchTriplet> = (0..self.config.train.batch)
             .filter_map(|_| self.state.chunk.pop())
-            .map(|(i, t)| {
-                let (_, a, b) = &self.train_scenes[i];
+            .enumerate()
+            .map(|(k, (i, t))| {
+                let (scene, a, b) = &self.train_scenes[i];
+                let warp = if g > 0.0 {
+                    let mut rng = crate::imgproc::Rng::new(
+                        seed ^ step.wrapping_mul(0x9E37_79B9_7F4A_7C15) ^ ((k as u64) << 48),
+                    );
+                    random_warp(&mut rng, scene.task, g)
+                } else {
+                    IDENTITY
+                };
                 PatchTriplet {
                     reference: cut_patch(a, pad, rf, t.reference),
-                    positive: cut_patch(b, pad, rf, t.positive),
-                    negative: cut_patch(b, pad, rf, t.negative),
+                    positive: cut_patch_warped(b, pad, rf, t.positive, warp),
+                    negative: cut_patch_warped(b, pad, rf, t.negative, warp),
                 }
             })
             .collect();

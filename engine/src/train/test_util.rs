@@ -57,5 +57,6 @@ pub fn run_config() -> RunConfig {
         scene_weights: Vec::new(),
         scene_datasets: Vec::new(),
         dataset_weights: Default::default(),
+        warp: 0.0,
     }
 }
