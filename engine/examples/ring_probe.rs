@@ -121,7 +121,10 @@ fn main() {
             }
             d0s.sort_by(f32::total_cmp);
             let official = robustness(&fa, &fb, &t, task, 50);
-            eprintln!("official robustness_at(50): {:?}", official.curve_at().last());
+            eprintln!(
+                "official robustness_at(50): {:?}",
+                official.curve_at().last()
+            );
             let n = t.len();
             println!("{} {name}: ring-50 failures {nb}/{n}; d0 median {:.3}; mean d0 ok {:.3} fail {:.3}; ring min at failures {:.3}; random-pair {:.3}; motion contrast (40 px) ok {:.1} fail {:.1}; local flow gradient ok {:.3} fail {:.3}",
                 f.name, d0s[n / 2], ok_d0 / (n - nb).max(1) as f32, bad_d0 / nb.max(1) as f32, bad_min / nb.max(1) as f32, rand_d / n as f32, mc_ok / (n - nb).max(1) as f32, mc_bad / nb.max(1) as f32, jac_ok / (n - nb).max(1) as f32, jac_bad / nb.max(1) as f32);
