@@ -35,6 +35,15 @@ fn describe(dir: &std::path::Path) -> Image<f32> {
     DenseSdc::new(config, net, device).describe(&img)
 }
 
+/// The largest element-wise difference of two feature maps.
+fn max_diff(x: &Image<f32>, y: &Image<f32>) -> f32 {
+    x.as_slice()
+        .iter()
+        .zip(y.as_slice())
+        .map(|(p, q)| (p - q).abs())
+        .fold(0.0f32, f32::max)
+}
+
 #[test]
 fn train_writes_weights_log_and_resumes_exactly() {
     let dir = tempfile::tempdir().expect("temp dir");
@@ -64,13 +73,7 @@ fn train_writes_weights_log_and_resumes_exactly() {
     assert!(train(&b, "4", &[]).ok);
     let r = train(&b, "6", &["--resume"]);
     assert!(r.ok, "{}", r.stderr);
-    let (wa, wb) = (describe(&a), describe(&b));
-    let d = wa
-        .as_slice()
-        .iter()
-        .zip(wb.as_slice())
-        .map(|(x, y)| (x - y).abs())
-        .fold(0.0f32, f32::max);
+    let d = max_diff(&describe(&a), &describe(&b));
     assert!(d < 1e-5, "resumed weights differ by {d}");
     // The trained folder works as --weights.
     let v = json(&sdc([
@@ -100,23 +103,16 @@ fn warp_augmentation_changes_training_resumes_exactly_and_refuses_bad_gradients(
         serde_json::from_str(&std::fs::read_to_string(a.join("train_config.json")).expect("cfg"))
             .expect("json");
     assert!((info["run"]["warp"].as_f64().expect("warp") - 0.3).abs() < 1e-6);
-    let diff = |x: &Image<f32>, y: &Image<f32>| {
-        x.as_slice()
-            .iter()
-            .zip(y.as_slice())
-            .map(|(p, q)| (p - q).abs())
-            .fold(0.0f32, f32::max)
-    };
     let wa = describe(&a);
     assert!(
-        diff(&wa, &describe(&plain)) > 1e-4,
+        max_diff(&wa, &describe(&plain)) > 1e-4,
         "warped patches change the steps"
     );
     // The warps are drawn from the seed and the step: a resumed run draws the same ones.
     assert!(train(&b, "2", &["--warp", "0.3"]).ok);
     let r = train(&b, "4", &["--warp", "0.3", "--resume"]);
     assert!(r.ok, "{}", r.stderr);
-    assert!(diff(&wa, &describe(&b)) < 1e-5);
+    assert!(max_diff(&wa, &describe(&b)) < 1e-5);
     for bad in ["--warp=0.5", "--warp=-0.1", "--warp=NaN"] {
         let r = train(&dir.path().join("bad"), "2", &[bad, "--overwrite"]);
         assert!(
