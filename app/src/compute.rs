@@ -188,7 +188,9 @@ pub fn run_matcher(
     let m = StereoMatcher::from_name(matcher).map_err(|e| e.to_string())?;
     p.set(0.1, "matching");
     let t0 = Instant::now();
-    let map = eval::match_stereo(&d.first, &d.second, m, max_disp).map_err(|e| e.to_string())?;
+    let texture = eval::stereo_texture(m, &scene.first, &scene.second);
+    let map = eval::match_stereo(&d.first, &d.second, texture.as_ref(), m, max_disp)
+        .map_err(|e| e.to_string())?;
     let seconds = t0.elapsed().as_secs_f64();
     p.check()?;
     let regions = eval::gt_regions(scene, &map, DEFAULT_THRESHOLD_PX).map_err(|e| e.to_string())?;

@@ -262,10 +262,29 @@ pub struct StereoRun {
     pub disparity: Image<f32>,
 }
 
+/// What `matcher` needs of the images besides their features: for ELAS, libelas' texture of
+/// the left and right image (its texture tests read the images, whatever the descriptor);
+/// `None` for the other matchers.
+pub fn stereo_texture(
+    matcher: StereoMatcher,
+    left: &Image<f32>,
+    right: &Image<f32>,
+) -> Option<[Image<f32>; 2]> {
+    (matcher == StereoMatcher::Elas).then(|| {
+        [
+            crate::descriptor::sobel::texture(left),
+            crate::descriptor::sobel::texture(right),
+        ]
+    })
+}
+
 /// Runs `matcher` on two feature maps of the same descriptor (disparities `0 ..= max_disp`).
+/// `texture`: [`stereo_texture`] of the two images (without it, ELAS skips its texture tests
+/// unless the maps are its own Sobel descriptor).
 pub fn match_stereo(
     left: &FeatureMap,
     right: &FeatureMap,
+    texture: Option<&[Image<f32>; 2]>,
     matcher: StereoMatcher,
     max_disp: usize,
 ) -> Result<Image<f32>, EvalError> {
@@ -317,9 +336,10 @@ pub fn match_stereo(
             },
         )?,
         StereoMatcher::Elas => {
-            crate::matching::elas_stereo(
+            crate::matching::elas_stereo_textured(
                 left,
                 right,
+                texture.map(|[l, r]| [l, r]),
                 &crate::matching::ElasConfig {
                     disp_max: max_disp,
                     ..crate::matching::ElasConfig::middlebury()
@@ -372,7 +392,8 @@ pub fn evaluate_stereo(
     let fr = descriptor.describe(&scene.second)?;
     let describe = t0.elapsed().as_secs_f64();
     let t1 = Instant::now();
-    let disparity = match_stereo(&fl, &fr, matcher, max_disp)?;
+    let texture = stereo_texture(matcher, &scene.first, &scene.second);
+    let disparity = match_stereo(&fl, &fr, texture.as_ref(), matcher, max_disp)?;
     let matching = t1.elapsed().as_secs_f64();
     let regions = gt_regions(scene, &disparity, config.threshold)?;
     let all = regions.all;

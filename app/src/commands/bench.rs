@@ -190,6 +190,7 @@ pub fn matcher(args: &BenchMatcherArgs) -> Result<()> {
         );
     }
     let (fl, fr) = (descriptor.describe(&left)?, descriptor.describe(&right)?);
+    let texture = eval::stereo_texture(matcher, &left, &right);
     drop((left, right));
     let sgm_config = SgmConfig {
         max_disp: args.max_disp,
@@ -210,7 +211,13 @@ pub fn matcher(args: &BenchMatcherArgs) -> Result<()> {
             std::hint::black_box(d);
             *plan = Some(p);
         } else {
-            std::hint::black_box(eval::match_stereo(&fl, &fr, matcher, args.max_disp)?);
+            std::hint::black_box(eval::match_stereo(
+                &fl,
+                &fr,
+                texture.as_ref(),
+                matcher,
+                args.max_disp,
+            )?);
         }
         Ok(())
     };

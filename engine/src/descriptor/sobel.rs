@@ -59,6 +59,33 @@ pub fn sobel_bytes(gray: &Image<u8>) -> (Image<u8>, Image<u8>) {
     (du, dv)
 }
 
+/// libelas' texture of every pixel: the sum of `|b - 128|` over the 16 bytes of its descriptor
+/// (0 on a flat patch), what libelas' `support_texture` / `match_texture` tests read.
+pub fn texture(image: &Image<f32>) -> Image<f32> {
+    let (du, dv) = sobel_bytes(&image.to_gray_u8());
+    let (w, h) = du.size();
+    let get = |img: &Image<u8>, x: isize, y: isize| {
+        f32::from(img.get(
+            x.clamp(0, w as isize - 1) as usize,
+            y.clamp(0, h as isize - 1) as usize,
+            0,
+        ))
+    };
+    Image::from_fn(w, h, 1, |x, y, _| {
+        let (x, y) = (x as isize, y as isize);
+        let du_sum: f32 = DU
+            .iter()
+            .map(|&(dx, dy)| (get(&du, x + dx, y + dy) - 128.0).abs())
+            .sum();
+        let dv_sum: f32 = DV
+            .iter()
+            .map(|&(dx, dy)| (get(&dv, x + dx, y + dy) - 128.0).abs())
+            .sum();
+        du_sum + dv_sum
+    })
+    .expect("same size")
+}
+
 impl Descriptor for SobelElas {
     fn name(&self) -> &str {
         "sobel"
@@ -125,6 +152,23 @@ mod tests {
         let a = SobelElas.describe(&step.map(|v| 0.1 + 0.5 * v))?;
         let b = SobelElas.describe(&step.map(|v| 0.3 + 0.5 * v))?;
         assert_eq!(a.distance_to((5, 4), &b, (5, 4)), 0.0);
+        Ok(())
+    }
+
+    #[test]
+    fn texture_is_the_descriptor_bytes_off_their_flat_value() -> Result<(), DescriptorError> {
+        let flat = Image::filled(10, 8, 1, 0.5f32)?;
+        assert!(texture(&flat).as_slice().iter().all(|&t| t == 0.0));
+        let img = Image::from_fn(12, 9, 1, |x, y, _| ((x * 7 + y * 3) % 5) as f32 / 4.0)?;
+        let (t, f) = (texture(&img), SobelElas.describe(&img)?);
+        let Features::Float(m) = &f.features else {
+            panic!("float features")
+        };
+        for (x, y) in [(0, 0), (5, 4), (11, 8)] {
+            let sum: f32 = m.pixel(x, y).iter().map(|b| (b - 128.0).abs()).sum();
+            assert_eq!(t.get(x, y, 0), sum);
+        }
+        assert!(t.get(5, 4, 0) > 0.0);
         Ok(())
     }
 }

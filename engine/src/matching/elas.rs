@@ -11,7 +11,7 @@
 //! is 736, range 586–835: `cargo run --release -p sdc-engine --example matcher_sweep`).
 
 use crate::descriptor::FeatureMap;
-use crate::image::Image;
+use crate::image::{Image, Mask};
 use crate::imgproc::Rng;
 
 use super::MatchError;
@@ -25,6 +25,9 @@ pub struct ElasConfig {
     pub disp_max: usize,
     /// A support point's best cost must be below this fraction of its second best.
     pub support_threshold: f32,
+    /// Least [`texture`](crate::descriptor::sobel::texture) a support-point candidate needs (in the image it is matched from).
+    #[serde(default = "default_support_texture")]
+    pub support_texture: f32,
     /// Grid step (pixels) of the support-point candidates.
     pub candidate_stepsize: usize,
     /// Half-size of the window checked for consistent support points.
@@ -45,6 +48,9 @@ pub struct ElasConfig {
     pub sigma: f32,
     /// Disparities around the plane searched for every pixel.
     pub sradius: f32,
+    /// Least [`texture`](crate::descriptor::sobel::texture) a pixel needs to be matched densely (0: every pixel is matched).
+    #[serde(default)]
+    pub match_texture: f32,
     /// Largest left-right disparity difference kept.
     pub lr_threshold: f32,
     /// Disparity difference within a speckle segment.
@@ -66,6 +72,7 @@ impl ElasConfig {
             disp_min: 0,
             disp_max: 255,
             support_threshold: 0.95,
+            support_texture: 10.0,
             candidate_stepsize: 5,
             incon_window_size: 5,
             incon_threshold: 5.0,
@@ -76,6 +83,7 @@ impl ElasConfig {
             gamma: 5.0,
             sigma: 1.0,
             sradius: 3.0,
+            match_texture: 0.0,
             lr_threshold: 2.0,
             speckle_sim_threshold: 1.0,
             speckle_size: 200,
@@ -92,6 +100,7 @@ impl ElasConfig {
             add_corners: false,
             gamma: 3.0,
             sradius: 2.0,
+            match_texture: 1.0,
             ipol_gap_width: 3,
             filter_median: false,
             filter_adaptive_mean: true,
@@ -107,6 +116,10 @@ impl ElasConfig {
             _ => None,
         }
     }
+}
+
+fn default_support_texture() -> f32 {
+    ElasConfig::middlebury().support_texture
 }
 
 impl Default for ElasConfig {
@@ -140,9 +153,19 @@ struct Costs<'a> {
     left: &'a FeatureMap,
     right: &'a FeatureMap,
     scale: f32,
+    /// [`texture`](crate::descriptor::sobel::texture) of the left and right image, when known.
+    texture: Option<[&'a Image<f32>; 2]>,
 }
 
 impl Costs<'_> {
+    /// Whether pixel `(x, y)` of the left (or right) image has at least `least` texture;
+    /// always true when the texture is unknown.
+    #[inline]
+    fn textured(&self, x: usize, y: usize, from_right: bool, least: f32) -> bool {
+        self.texture
+            .is_none_or(|t| t[usize::from(from_right)].get(x, y, 0) >= least)
+    }
+
     /// Cost of left `(x, y)` at disparity `d` (left→right), or of right `(x, y)` (right→left).
     #[inline]
     fn at(&self, x: usize, y: usize, d: usize, from_right: bool) -> Option<f32> {
@@ -188,7 +211,15 @@ fn cost_scale(left: &FeatureMap, right: &FeatureMap) -> f32 {
     }
 }
 
-/// Best disparity of one pixel if it is unique enough (`best < threshold * second`).
+/// libelas' support-point window: the costs of the four pixels at `(±STEP, ±STEP)` are summed.
+const SUPPORT_STEP: usize = 2;
+/// libelas' margin of a support-point candidate (`window_size + u_step`).
+const SUPPORT_BORDER: usize = 3 + SUPPORT_STEP;
+
+/// Best disparity of one support-point candidate if it is unique enough (`best < threshold *
+/// second`), as libelas' `computeMatchingDisparity`: the pixel needs `support_texture`, a
+/// margin of [`SUPPORT_BORDER`] and at least 10 disparities; the cost of a disparity is the sum
+/// of the descriptor costs at the four corners `(±2, ±2)` around it.
 fn unique_match(
     c: &Costs<'_>,
     x: usize,
@@ -196,11 +227,33 @@ fn unique_match(
     cfg: &ElasConfig,
     from_right: bool,
 ) -> Option<usize> {
+    let (w, h) = (c.left.width(), c.left.height());
+    let b = SUPPORT_BORDER;
+    if x < b || y < b || x + b + 1 > w || y + b + 1 > h {
+        return None;
+    }
+    // As libelas: "we require at least some texture".
+    if !c.textured(x, y, from_right, cfg.support_texture) {
+        return None;
+    }
+    let room = if from_right { w - x - b - 1 } else { x - b };
+    let hi = cfg.disp_max.min(room);
+    if hi < cfg.disp_min + 10 {
+        return None;
+    }
+    let s = SUPPORT_STEP;
+    let corners = [
+        (x - s, y - s),
+        (x + s, y - s),
+        (x - s, y + s),
+        (x + s, y + s),
+    ];
     let (mut best, mut second, mut arg) = (f32::INFINITY, f32::INFINITY, None);
-    for d in cfg.disp_min..=cfg.disp_max {
-        let Some(v) = c.at(x, y, d, from_right) else {
-            continue;
-        };
+    for d in cfg.disp_min..=hi {
+        let mut v = 0.0;
+        for &(u, t) in &corners {
+            v += c.at(u, t, d, from_right)?;
+        }
         if v < best {
             second = best;
             best = v;
@@ -220,6 +273,7 @@ fn unique_match(
 pub fn support_points(
     left: &FeatureMap,
     right: &FeatureMap,
+    texture: Option<[&Image<f32>; 2]>,
     cfg: &ElasConfig,
 ) -> Vec<SupportPoint> {
     use rayon::prelude::*;
@@ -227,6 +281,7 @@ pub fn support_points(
         left,
         right,
         scale: 1.0,
+        texture,
     };
     let (w, h) = (left.width(), left.height());
     let step = cfg.candidate_stepsize.max(1);
@@ -336,17 +391,41 @@ fn plane(p: [SupportPoint; 3]) -> Option<[f32; 3]> {
     Some([a, b, p[0].d - a * p[0].x - b * p[0].y])
 }
 
-/// Per-pixel plane prior: each pixel inside a triangle gets its plane's disparity (NaN outside).
+/// The plane prior of every pixel: its triangle's plane.
+#[derive(Debug, Clone)]
+pub struct PlanePrior {
+    /// The plane's disparity (NaN outside every triangle).
+    pub disparity: Image<f32>,
+    /// Whether the plane is flat enough for its Gaussian prior: libelas' `|a| < 0.7` for the
+    /// x-slope in this view and in the other one. Pixels of steeper planes still search around
+    /// the plane, with the cost alone.
+    pub flat: Mask,
+}
+
+/// libelas' slope limit of a plane that gets the Gaussian prior.
+const MAX_PLANE_SLOPE: f32 = 0.7;
+
+/// Per-pixel plane prior of the left image (or, `from_right`, of the right one, whose support
+/// points and triangles are given in right-image coordinates).
 pub fn plane_prior(
     support: &[SupportPoint],
     triangles: &[[usize; 3]],
     w: usize,
     h: usize,
-) -> Image<f32> {
+    from_right: bool,
+) -> PlanePrior {
     let mut mu = vec![f32::NAN; w * h];
+    let mut flat = vec![false; w * h];
     for t in triangles {
         let p = [support[t[0]], support[t[1]], support[t[2]]];
         let Some([a, b, c]) = plane(p) else { continue };
+        // The x-slope of the same plane in the other view: x_r = x - d (left) or x = x_r + d.
+        let other = if from_right {
+            a / (1.0 + a)
+        } else {
+            a / (1.0 - a)
+        };
+        let is_flat = a.abs() < MAX_PLANE_SLOPE && other.abs() < MAX_PLANE_SLOPE;
         let (x0, x1) = (
             p.iter().map(|q| q.x).fold(f32::INFINITY, f32::min),
             p.iter().map(|q| q.x).fold(f32::NEG_INFINITY, f32::max),
@@ -370,11 +449,15 @@ pub fn plane_prior(
                 let inside = e.iter().all(|v| v * area >= -1e-3 * area.abs());
                 if inside {
                     mu[y * w + x] = a * xf + b * yf + c;
+                    flat[y * w + x] = is_flat;
                 }
             }
         }
     }
-    Image::from_vec(w, h, 1, mu).expect("w * h values")
+    PlanePrior {
+        disparity: Image::from_vec(w, h, 1, mu).expect("w * h values"),
+        flat: Image::from_vec(w, h, 1, flat).expect("w * h values"),
+    }
 }
 
 /// Candidate disparities per grid cell: support-point disparities (±1) in the cell and its
@@ -414,47 +497,71 @@ fn candidate_grid(
     )
 }
 
-/// Dense matching of one image under the prior (`from_right`: the right image's disparities).
+/// Dense matching of one image under the prior (`from_right`: the right image's disparities),
+/// as libelas' `findMatch`: the grid's candidate disparities with their cost alone, and those
+/// within the plane radius (`max(ceil(sigma * sradius), 2)`) of the plane's (truncated)
+/// disparity with the prior `(ln gamma - ln(gamma + exp(-delta² / 2 sigma²))) / beta` added to the
+/// cost, on flat enough planes. Pixels outside every triangle stay unmatched unless
+/// `match_outside` (the fallback without a plane prior).
 fn dense(
     c: &Costs<'_>,
-    mu: &Image<f32>,
+    prior: &PlanePrior,
     grid: &(usize, Vec<Vec<usize>>),
     cfg: &ElasConfig,
     from_right: bool,
+    match_outside: bool,
 ) -> Image<f32> {
     use rayon::prelude::*;
+    let mu = &prior.disparity;
     let (w, h) = mu.size();
     let g = cfg.grid_size.max(1);
+    let radius = (cfg.sigma * cfg.sradius).ceil().max(2.0) as usize;
     let two_s2 = 2.0 * cfg.sigma * cfg.sigma;
-    let log_gamma = cfg.gamma.max(1e-6).ln();
+    let (gamma, beta) = (cfg.gamma.max(1e-6), cfg.beta.max(1e-9));
+    let bonus: Vec<f32> = (0..=radius)
+        .map(|delta| {
+            let d2 = (delta * delta) as f32;
+            (gamma.ln() - (gamma + (-d2 / two_s2).exp()).ln()) / beta
+        })
+        .collect();
     let mut out = vec![f32::NAN; w * h];
     out.par_chunks_mut(w).enumerate().for_each(|(y, row)| {
-        let mut cands: Vec<usize> = Vec::new();
         for (x, o) in row.iter_mut().enumerate() {
-            cands.clear();
+            if cfg.match_texture > 0.0 && !c.textured(x, y, from_right, cfg.match_texture) {
+                continue;
+            }
             let m = mu.get(x, y, 0);
-            if m.is_finite() {
-                let lo = (m - cfg.sradius).floor().max(cfg.disp_min as f32) as usize;
-                let hi = (m + cfg.sradius).ceil().min(cfg.disp_max as f32);
-                if hi >= lo as f32 {
-                    cands.extend(lo..=hi as usize);
+            if !m.is_finite() && !match_outside {
+                continue;
+            }
+            // The plane's disparity range (empty without a plane).
+            let (lo, hi) = if m.is_finite() {
+                let dp = m.max(0.0) as usize;
+                (
+                    dp.saturating_sub(radius).max(cfg.disp_min),
+                    (dp + radius).min(cfg.disp_max),
+                )
+            } else {
+                (1, 0)
+            };
+            let mut best = (f32::INFINITY, f32::NAN);
+            let mut consider = |d: usize, extra: f32| {
+                if let Some(cost) = c.at(x, y, d, from_right) {
+                    let e = cost + extra;
+                    if e < best.0 {
+                        best = (e, d as f32);
+                    }
+                }
+            };
+            for &d in &grid.1[(y / g) * grid.0 + x / g] {
+                if d < lo || d > hi {
+                    consider(d, 0.0);
                 }
             }
-            cands.extend_from_slice(&grid.1[(y / g) * grid.0 + x / g]);
-            let mut best = (f32::INFINITY, f32::NAN);
-            for &d in &cands {
-                let Some(cost) = c.at(x, y, d, from_right) else {
-                    continue;
-                };
-                let prior = if m.is_finite() && (d as f32 - m).abs() <= cfg.sradius {
-                    (cfg.gamma + (-(d as f32 - m).powi(2) / two_s2).exp()).ln()
-                } else {
-                    log_gamma
-                };
-                let e = cfg.beta * cost - prior;
-                if e < best.0 {
-                    best = (e, d as f32);
-                }
+            let flat = prior.flat.get(x, y, 0);
+            for d in lo..=hi {
+                let delta = d.abs_diff(m.max(0.0) as usize);
+                consider(d, if flat { bonus[delta.min(radius)] } else { 0.0 });
             }
             *o = best.1;
         }
@@ -483,8 +590,10 @@ fn left_right(left: &mut Image<f32>, right: &Image<f32>, threshold: f32) {
 }
 
 /// Fills gaps up to `max_gap` along rows, then columns: with the mean of both ends when they
-/// agree within 3 px, else with the smaller (background) one, as libelas.
-pub fn interpolate_gaps(img: &mut Image<f32>, max_gap: usize) {
+/// agree within 3 px, else with the smaller (background) one, as libelas. With `extrapolate`
+/// (libelas does it with `add_corners`, for a full-size map), each row's first and last valid
+/// disparity are also copied up to `max_gap` pixels towards the image border.
+pub fn interpolate_gaps(img: &mut Image<f32>, max_gap: usize, extrapolate: bool) {
     let (w, h) = img.size();
     let fill = |line: &mut [f32]| {
         let n = line.len();
@@ -513,6 +622,17 @@ pub fn interpolate_gaps(img: &mut Image<f32>, max_gap: usize) {
     for y in 0..h {
         let row = &mut img.as_mut_slice()[y * w..(y + 1) * w];
         fill(row);
+        if extrapolate {
+            if let Some(first) = row.iter().position(|v| v.is_finite()) {
+                let v = row[first];
+                row[first.saturating_sub(max_gap)..first].fill(v);
+            }
+            if let Some(last) = row.iter().rposition(|v| v.is_finite()) {
+                let v = row[last];
+                let end = (last + max_gap).min(w - 1);
+                row[last..=end].fill(v);
+            }
+        }
     }
     let mut col = vec![0f32; h];
     for x in 0..w {
@@ -549,13 +669,58 @@ fn adaptive_mean(img: &Image<f32>) -> Image<f32> {
     .expect("same size")
 }
 
-/// ELAS on two feature maps of the same descriptor (`x_right = x_left - d`).
+/// libelas' [`texture`](crate::descriptor::sobel::texture), read off a map of the ELAS Sobel descriptor itself.
+fn native_texture(map: &FeatureMap) -> Option<Image<f32>> {
+    let crate::descriptor::Features::Float(f) = &map.features else {
+        return None;
+    };
+    if !map.native_elas_costs {
+        return None;
+    }
+    Some(
+        Image::from_fn(f.width(), f.height(), 1, |x, y, _| {
+            f.pixel(x, y).iter().map(|b| (b - 128.0).abs()).sum()
+        })
+        .expect("same size"),
+    )
+}
+
+/// ELAS on two feature maps of the same descriptor (`x_right = x_left - d`). The texture tests
+/// use the maps' own texture when they are ELAS Sobel maps; for any other descriptor they are
+/// skipped: give the images' [`texture`](crate::descriptor::sobel::texture) to [`elas_stereo_textured`] to keep them.
 pub fn elas_stereo(
     left: &FeatureMap,
     right: &FeatureMap,
     config: &ElasConfig,
 ) -> Result<ElasOutput, MatchError> {
+    let own = native_texture(left).zip(native_texture(right));
+    let texture = own.as_ref().map(|(l, r)| [l, r]);
+    elas_stereo_textured(left, right, texture, config)
+}
+
+/// ELAS with the [`texture`](crate::descriptor::sobel::texture) of the left and right image for its texture tests (`None`: no
+/// test), as libelas, whose tests read the ELAS Sobel descriptor of the images.
+pub fn elas_stereo_textured(
+    left: &FeatureMap,
+    right: &FeatureMap,
+    texture: Option<[&Image<f32>; 2]>,
+    config: &ElasConfig,
+) -> Result<ElasOutput, MatchError> {
     left.check_compatible(right)?;
+    if let Some(t) = texture {
+        if t.iter().any(|t| t.size() != (left.width(), left.height())) {
+            return Err(MatchError::InvalidParameter {
+                name: "texture",
+                message: format!(
+                    "texture maps of {:?} and {:?} for {}x{} feature maps",
+                    t[0].size(),
+                    t[1].size(),
+                    left.width(),
+                    left.height()
+                ),
+            });
+        }
+    }
     let (w, h) = (left.width(), left.height());
     if config.disp_max >= w {
         // The same rule as WTA and SGM: no silent clamping, the range asked for is the range run.
@@ -578,8 +743,9 @@ pub fn elas_stereo(
         left,
         right,
         scale: cost_scale(left, right),
+        texture,
     };
-    let mut support = support_points(left, right, &cfg);
+    let mut support = support_points(left, right, texture, &cfg);
     let mut fallback = None;
     if support.len() < 3 {
         fallback = Some(format!(
@@ -595,7 +761,7 @@ pub fn elas_stereo(
     } else {
         Vec::new()
     };
-    let mu_l = plane_prior(&support, &triangles, w, h);
+    let mu_l = plane_prior(&support, &triangles, w, h, false);
     // The right image's prior: the same support points seen from the right (x - d).
     let support_r: Vec<SupportPoint> = support
         .iter()
@@ -609,7 +775,7 @@ pub fn elas_stereo(
     } else {
         triangulate(&support_r)
     };
-    let mu_r = plane_prior(&support_r, &tri_r, w, h);
+    let mu_r = plane_prior(&support_r, &tri_r, w, h, true);
     let full: Vec<usize> = (cfg.disp_min..=cfg.disp_max).collect();
     let (grid_l, grid_r) = if fallback.is_some() {
         let g = cfg.grid_size.max(1);
@@ -624,11 +790,12 @@ pub fn elas_stereo(
             candidate_grid(&support_r, w, h, &cfg),
         )
     };
-    let mut dl = dense(&c, &mu_l, &grid_l, &cfg, false);
-    let dr = dense(&c, &mu_r, &grid_r, &cfg, true);
+    let outside = fallback.is_some();
+    let mut dl = dense(&c, &mu_l, &grid_l, &cfg, false, outside);
+    let dr = dense(&c, &mu_r, &grid_r, &cfg, true, outside);
     left_right(&mut dl, &dr, cfg.lr_threshold);
     super::remove_speckles(&mut dl, cfg.speckle_sim_threshold, cfg.speckle_size);
-    interpolate_gaps(&mut dl, cfg.ipol_gap_width);
+    interpolate_gaps(&mut dl, cfg.ipol_gap_width, cfg.add_corners);
     if cfg.filter_adaptive_mean {
         dl = adaptive_mean(&dl);
     }
@@ -698,7 +865,7 @@ mod tests {
             disp_max: 32,
             ..ElasConfig::middlebury()
         };
-        let s = support_points(&fl, &fr, &cfg);
+        let s = support_points(&fl, &fr, None, &cfg);
         assert!(s.len() > 100, "{} support points", s.len());
         let bad = s
             .iter()
@@ -716,7 +883,7 @@ mod tests {
             tri.len(),
             s.len()
         );
-        let mu = plane_prior(&s, &tri, 160, 120);
+        let mu = plane_prior(&s, &tri, 160, 120, false).disparity;
         let (e, density) = epe(&mu, &gt, 10);
         assert!(e < 0.5 && density > 0.9, "prior EPE {e}, covered {density}");
     }
@@ -811,8 +978,114 @@ mod tests {
         }
         super::super::remove_speckles(&mut img, 1.0, 4);
         assert!(img.get(3, 3, 0).is_nan());
-        interpolate_gaps(&mut img, 5);
+        interpolate_gaps(&mut img, 5, false);
         assert_eq!(img.get(9, 5, 0), 5.0);
         assert!(img.as_slice().iter().all(|v| v.is_finite()));
+    }
+
+    #[test]
+    fn border_gaps_are_extrapolated_only_when_asked() {
+        let row = [
+            f32::NAN,
+            f32::NAN,
+            5.0,
+            f32::NAN,
+            7.0,
+            f32::NAN,
+            f32::NAN,
+            f32::NAN,
+        ];
+        let make = || Image::from_vec(8, 1, 1, row.to_vec()).expect("size");
+        let mut plain = make();
+        interpolate_gaps(&mut plain, 2, false);
+        assert!(plain.get(0, 0, 0).is_nan() && plain.get(7, 0, 0).is_nan());
+        assert_eq!(plain.get(3, 0, 0), 6.0, "mean of ends within 3 px");
+        let mut full = make();
+        interpolate_gaps(&mut full, 2, true);
+        // Up to 2 px towards each border: x = 0, 1 from x = 2; x = 5, 6 from x = 4; x = 7 stays.
+        assert_eq!(full.get(0, 0, 0), 5.0);
+        assert_eq!(full.get(1, 0, 0), 5.0);
+        assert_eq!(full.get(6, 0, 0), 7.0);
+        assert!(full.get(7, 0, 0).is_nan());
+    }
+
+    #[test]
+    fn steep_planes_get_no_gaussian_prior() {
+        let pts = |a: f32| {
+            [(10.0, 10.0), (60.0, 10.0), (10.0, 60.0)].map(|(x, y)| SupportPoint {
+                x,
+                y,
+                d: 5.0 + a * x,
+            })
+        };
+        for (a, flat) in [(0.1, true), (0.5, false), (-0.8, false)] {
+            // a = 0.5 is under 0.7 here but a / (1 - a) = 1 in the right view.
+            let p = plane_prior(&pts(a), &[[0, 1, 2]], 70, 70, false);
+            assert!(p.disparity.get(20, 20, 0).is_finite());
+            assert_eq!(p.flat.get(20, 20, 0), flat, "slope {a}");
+            assert!(!p.flat.get(65, 65, 0), "outside the triangle");
+        }
+    }
+
+    #[test]
+    fn no_support_point_where_the_image_has_no_texture() {
+        let (l, r, _) = planar_scene(160, 120);
+        let c = Census::default();
+        let (fl, fr) = (c.describe(&l).expect("l"), c.describe(&r).expect("r"));
+        let cfg = ElasConfig {
+            disp_max: 32,
+            ..ElasConfig::middlebury()
+        };
+        // A texture map that says the left half of both images is flat.
+        let half =
+            Image::from_fn(160, 120, 1, |x, _, _| if x < 80 { 0.0 } else { 100.0 }).expect("size");
+        let all = support_points(&fl, &fr, None, &cfg);
+        let some = support_points(&fl, &fr, Some([&half, &half]), &cfg);
+        assert!(
+            all.iter().any(|p| p.x < 70.0),
+            "census alone matches the left half"
+        );
+        assert!(!some.is_empty() && some.iter().all(|p| p.x >= 80.0));
+    }
+
+    #[test]
+    fn sobel_maps_carry_their_own_texture() {
+        let (l, r, _) = planar_scene(120, 90);
+        let (fl, fr) = (
+            SobelElas.describe(&l).expect("l"),
+            SobelElas.describe(&r).expect("r"),
+        );
+        let (tl, tr) = (
+            crate::descriptor::sobel::texture(&l),
+            crate::descriptor::sobel::texture(&r),
+        );
+        assert_eq!(
+            native_texture(&fl).expect("native").as_slice(),
+            tl.as_slice()
+        );
+        // A threshold at the median texture removes about half of the candidates.
+        let mut sorted = tl.as_slice().to_vec();
+        sorted.sort_by(f32::total_cmp);
+        let cfg = ElasConfig {
+            disp_max: 24,
+            support_texture: sorted[sorted.len() / 2],
+            ..ElasConfig::middlebury()
+        };
+        let own = elas_stereo(&fl, &fr, &cfg).expect("own");
+        let given = elas_stereo_textured(&fl, &fr, Some([&tl, &tr]), &cfg).expect("given");
+        let none = elas_stereo_textured(&fl, &fr, None, &cfg).expect("none");
+        assert_eq!(own.support, given.support);
+        assert!(
+            own.support.len() < none.support.len(),
+            "the test removes some"
+        );
+        let small = Image::filled(10, 10, 1, 1.0f32).expect("size");
+        assert!(matches!(
+            elas_stereo_textured(&fl, &fr, Some([&small, &small]), &cfg),
+            Err(MatchError::InvalidParameter {
+                name: "texture",
+                ..
+            })
+        ));
     }
 }

@@ -18,7 +18,7 @@ use thiserror::Error;
 use crate::descriptor::{FeatureMap, Features};
 
 pub use cpm::{cpm, CpmConfig, CpmOutput};
-pub use elas::{elas_stereo, ElasConfig, ElasOutput};
+pub use elas::{elas_stereo, elas_stereo_textured, ElasConfig, ElasOutput};
 pub use flow::{FeaturePyramid, FlowCost, FlowMatch};
 pub use flowfields::{flowfields, FlowFieldsConfig, FlowFieldsOutput};
 pub use interp::{epic_interpolate, gradient_edges, EpicConfig};
