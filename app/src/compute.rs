@@ -6,7 +6,7 @@ use std::path::PathBuf;
 use std::sync::Arc;
 use std::time::Instant;
 
-use sdc_engine::analysis::Pca;
+use sdc_engine::analysis::{support_overlay, Pca, SupportCounts};
 use sdc_engine::descriptor::FeatureMap;
 use sdc_engine::descriptor_eval::{evaluate_feature_maps, DescriptorEvalConfig, DescriptorReport};
 use sdc_engine::eval::{self, DescriptorOptions, StereoMatcher};
@@ -166,6 +166,9 @@ pub struct Matched {
     pub error: Option<Image<u8>>,
     /// Metrics of `map`.
     pub regions: RegionMetrics,
+    /// ELAS: its support points over the first image (green right, red wrong, yellow no GT)
+    /// and how many are right.
+    pub support: Option<(Image<u8>, SupportCounts)>,
     /// Flow: the metrics of every stage (matching, filtered, interpolated); empty for stereo.
     pub stages: Vec<(String, RegionMetrics)>,
     pub max_disp: usize,
@@ -189,9 +192,18 @@ pub fn run_matcher(
     p.set(0.1, "matching");
     let t0 = Instant::now();
     let texture = eval::stereo_texture(m, &scene.first, &scene.second);
-    let map = eval::match_stereo(&d.first, &d.second, texture.as_ref(), m, max_disp)
+    let out = eval::match_stereo_full(&d.first, &d.second, texture.as_ref(), m, max_disp)
         .map_err(|e| e.to_string())?;
     let seconds = t0.elapsed().as_secs_f64();
+    let support = (m == StereoMatcher::Elas).then(|| {
+        support_overlay(
+            &scene.first,
+            &out.support,
+            scene.gt.as_ref(),
+            DEFAULT_THRESHOLD_PX,
+        )
+    });
+    let map = out.disparity;
     p.check()?;
     let regions = eval::gt_regions(scene, &map, DEFAULT_THRESHOLD_PX).map_err(|e| e.to_string())?;
     let colour = viz::colorize_disparity(
@@ -213,6 +225,7 @@ pub fn run_matcher(
         colour,
         error,
         regions,
+        support,
         stages: Vec::new(),
         max_disp,
         seconds,
@@ -268,6 +281,7 @@ fn run_flow_matcher(
         colour,
         error,
         regions: final_regions,
+        support: None,
         stages,
         max_disp: 0,
         seconds,

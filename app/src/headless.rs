@@ -196,6 +196,9 @@ pub fn run(config: &HeadlessConfig) -> Result<HeadlessOutput> {
         if let Some(e) = &r.error {
             map(format!("error_{d}_{m}.png"), engine_png(e)?);
         }
+        if let Some((overlay, _)) = &r.support {
+            map(format!("support_{d}_{m}.png"), engine_png(overlay)?);
+        }
     }
     // Scene flow: the last stage's D1, D2 and flow per descriptor, with their error maps.
     for (d, sf) in app.state().scene_flow() {
@@ -250,6 +253,12 @@ fn metrics_json(app: &ExplorerApp) -> serde_json::Value {
             // A disparity range only means something for stereo.
             if scene.is_some_and(|s| s.task != sdc_engine::scene::Task::Flow) {
                 v["max_disp"] = serde_json::json!(r.max_disp);
+            }
+            if let Some((_, c)) = &r.support {
+                v["support"] = serde_json::json!({
+                    "points": c.points, "with_gt": c.with_gt, "wrong": c.wrong,
+                    "wrong_percent": c.wrong_percent(),
+                });
             }
             v
         })

@@ -4,7 +4,8 @@
 //! `cargo run --release -p sdc-engine --example elas_probe -- DATA sobel,sdc`
 //!
 //! With `ELAS_PROBE_PNG=DIR` it also writes, per scene and descriptor, the support points over
-//! the grey first image (green: within 3 px of the GT, red: wrong, blue: no GT).
+//! the grey first image (green: within 3 px of the GT, red: wrong, yellow: no GT).
+use sdc_engine::analysis::support_overlay;
 use sdc_engine::descriptor::sobel::texture;
 use sdc_engine::eval::{default_max_disp, gt_regions, make_descriptor, DescriptorOptions};
 use sdc_engine::matching::{elas_stereo_textured, ElasConfig};
@@ -33,46 +34,11 @@ fn main() {
             };
             let (tl, tr) = (texture(&s.first), texture(&s.second));
             let out = elas_stereo_textured(&fl, &fr, Some([&tl, &tr]), &c).expect("elas");
-            let gt = s.gt.as_ref().expect("gt");
-            let (mut n, mut bad) = (0, 0);
-            for p in &out.support {
-                let g = gt.get(p.x as usize, p.y as usize, 0);
-                if g.is_finite() && g > 0.0 {
-                    n += 1;
-                    if (g - p.d).abs() > 3.0 {
-                        bad += 1;
-                    }
-                }
-            }
+            let (overlay, counts) = support_overlay(&s.first, &out.support, s.gt.as_ref(), 3.0);
             if let Ok(dir) = std::env::var("ELAS_PROBE_PNG") {
-                // Support points over the grey first image: green right, red wrong.
-                let (w, h) = (s.first.width(), s.first.height());
-                let mut px = vec![0u8; w * h * 3];
-                for y in 0..h {
-                    for x in 0..w {
-                        let v = s.first.pixel(x, y);
-                        let g = (v.iter().sum::<f32>() / v.len() as f32 * 160.0) as u8;
-                        px[(y * w + x) * 3..][..3].copy_from_slice(&[g, g, g]);
-                    }
-                }
-                for p in &out.support {
-                    let g = gt.get(p.x as usize, p.y as usize, 0);
-                    let c = if !g.is_finite() {
-                        [0, 0, 255]
-                    } else if (g - p.d).abs() > 3.0 {
-                        [255, 0, 0]
-                    } else {
-                        [0, 255, 0]
-                    };
-                    let (x0, y0) = (p.x as usize, p.y as usize);
-                    for y in y0.saturating_sub(1)..(y0 + 2).min(h) {
-                        for x in x0.saturating_sub(1)..(x0 + 2).min(w) {
-                            px[(y * w + x) * 3..][..3].copy_from_slice(&c);
-                        }
-                    }
-                }
                 let file = format!("{dir}/{name}_{}.png", sname.replace('/', "_"));
-                image::RgbImage::from_raw(w as u32, h as u32, px)
+                let (w, h) = overlay.size();
+                image::RgbImage::from_raw(w as u32, h as u32, overlay.into_vec())
                     .expect("w * h * 3 bytes")
                     .save(file)
                     .expect("write");
@@ -83,9 +49,10 @@ fn main() {
                 .expect("gt")
                 .bad_all;
             println!(
-                "{name} {sname}: support {} (with GT {n}, wrong {:.1} %), bad3_all {b:.1}",
-                out.support.len(),
-                100.0 * bad as f64 / n.max(1) as f64
+                "{name} {sname}: support {} (with GT {}, wrong {:.1} %), bad3_all {b:.1}",
+                counts.points,
+                counts.with_gt,
+                counts.wrong_percent().unwrap_or(0.0)
             );
         }
     }

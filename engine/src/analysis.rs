@@ -322,6 +322,81 @@ pub fn difference_map(
     )
 }
 
+/// How many of ELAS' support points are right.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
+pub struct SupportCounts {
+    /// All support points (the added image corners included).
+    pub points: usize,
+    /// Those on a pixel with GT.
+    pub with_gt: usize,
+    /// Those more than the threshold off the GT.
+    pub wrong: usize,
+}
+
+impl SupportCounts {
+    /// Wrong support points in % of those with GT (`None` without any).
+    pub fn wrong_percent(&self) -> Option<f64> {
+        (self.with_gt > 0).then(|| 100.0 * self.wrong as f64 / self.with_gt as f64)
+    }
+}
+
+/// ELAS' support points over the (dimmed, grey) first image, each a 3×3 dot: green within
+/// `threshold` of the GT disparity, red beyond it, yellow where the GT has no value (all yellow
+/// without GT). Shows where a descriptor's matches seed ELAS' plane prior, and where they
+/// mislead it.
+pub fn support_overlay(
+    image: &Image<f32>,
+    support: &[crate::matching::elas::SupportPoint],
+    gt: Option<&Image<f32>>,
+    threshold: f32,
+) -> (Image<u8>, SupportCounts) {
+    let (w, h) = image.size();
+    let grey = image.to_gray_u8();
+    let mut out = Vec::with_capacity(w * h * 3);
+    for &g in grey.as_slice() {
+        let v = (u16::from(g) * 5 / 8) as u8;
+        out.extend_from_slice(&[v, v, v]);
+    }
+    let mut counts = SupportCounts {
+        points: support.len(),
+        ..SupportCounts::default()
+    };
+    for p in support {
+        if !(p.x.is_finite() && p.y.is_finite() && p.x >= 0.0 && p.y >= 0.0) {
+            continue;
+        }
+        let (x0, y0) = (p.x.round() as usize, p.y.round() as usize);
+        if x0 >= w || y0 >= h {
+            continue;
+        }
+        let g = gt
+            .filter(|g| g.size() == (w, h))
+            .map(|g| g.get(x0, y0, 0))
+            .filter(|v| v.is_finite());
+        let colour = match g {
+            Some(g) => {
+                counts.with_gt += 1;
+                if (g - p.d).abs() > threshold {
+                    counts.wrong += 1;
+                    [235, 40, 40]
+                } else {
+                    [40, 220, 60]
+                }
+            }
+            None => [230, 210, 40],
+        };
+        for y in y0.saturating_sub(1)..(y0 + 2).min(h) {
+            for x in x0.saturating_sub(1)..(x0 + 2).min(w) {
+                out[(y * w + x) * 3..][..3].copy_from_slice(&colour);
+            }
+        }
+    }
+    (
+        Image::from_vec(w, h, 3, out).expect("3 values per pixel"),
+        counts,
+    )
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -440,5 +515,48 @@ mod tests {
         assert_eq!(img.pixel(0, 0), &[230, 40, 40]);
         assert_eq!(img.pixel(1, 0), &[40, 200, 60]);
         assert_eq!(img.pixel(3, 0), &[0, 0, 0]);
+    }
+
+    #[test]
+    fn support_overlay_colours_and_counts_support_points() {
+        use crate::matching::elas::SupportPoint;
+        let img = Image::filled(20, 10, 1, 0.5f32).expect("size");
+        let mut gt = Image::filled(20, 10, 1, 4.0f32).expect("size");
+        gt.set(15, 5, 0, f32::NAN);
+        let pts = [
+            SupportPoint {
+                x: 3.0,
+                y: 3.0,
+                d: 5.0,
+            }, // within 3 px
+            SupportPoint {
+                x: 8.0,
+                y: 6.0,
+                d: 9.5,
+            }, // 5.5 px off
+            SupportPoint {
+                x: 15.0,
+                y: 5.0,
+                d: 1.0,
+            }, // no GT there
+            SupportPoint {
+                x: 40.0,
+                y: 5.0,
+                d: 1.0,
+            }, // outside the image
+        ];
+        let (o, c) = support_overlay(&img, &pts, Some(&gt), 3.0);
+        assert_eq!((c.points, c.with_gt, c.wrong), (4, 2, 1));
+        assert_eq!(c.wrong_percent(), Some(50.0));
+        assert_eq!(o.pixel(3, 3), &[40, 220, 60]);
+        assert_eq!(o.pixel(9, 7), &[235, 40, 40], "the dot is 3x3");
+        assert_eq!(o.pixel(15, 5), &[230, 210, 40]);
+        let bg = o.pixel(0, 9)[0];
+        assert!(
+            bg > 0 && bg < 128 && o.pixel(0, 9).iter().all(|&v| v == bg),
+            "dim grey"
+        );
+        let (_, none) = support_overlay(&img, &pts, None, 3.0);
+        assert_eq!((none.with_gt, none.wrong_percent()), (0, None));
     }
 }

@@ -288,6 +288,26 @@ pub fn match_stereo(
     matcher: StereoMatcher,
     max_disp: usize,
 ) -> Result<Image<f32>, EvalError> {
+    Ok(match_stereo_full(left, right, texture, matcher, max_disp)?.disparity)
+}
+
+/// A stereo matcher's result with what it found on the way.
+#[derive(Debug, Clone)]
+pub struct StereoMatch {
+    /// NaN = no estimate.
+    pub disparity: Image<f32>,
+    /// ELAS: its support points (left-image pixels with their disparity); empty otherwise.
+    pub support: Vec<crate::matching::elas::SupportPoint>,
+}
+
+/// [`match_stereo`] that also returns ELAS' support points.
+pub fn match_stereo_full(
+    left: &FeatureMap,
+    right: &FeatureMap,
+    texture: Option<&[Image<f32>; 2]>,
+    matcher: StereoMatcher,
+    max_disp: usize,
+) -> Result<StereoMatch, EvalError> {
     // One range rule for every matcher, checked before any of them allocates.
     let w = left.width();
     if max_disp >= w {
@@ -323,20 +343,26 @@ pub fn match_stereo(
             message: e.to_string(),
         })?;
     }
+    let only = |disparity| StereoMatch {
+        disparity,
+        support: Vec::new(),
+    };
     Ok(match matcher {
-        StereoMatcher::Wta => {
-            wta_stereo(left, right, &WtaConfig::default().with_max_disp(max_disp))?
-        }
-        StereoMatcher::Sgm => sgm_stereo(
+        StereoMatcher::Wta => only(wta_stereo(
+            left,
+            right,
+            &WtaConfig::default().with_max_disp(max_disp),
+        )?),
+        StereoMatcher::Sgm => only(sgm_stereo(
             left,
             right,
             &SgmConfig {
                 max_disp,
                 ..SgmConfig::default()
             },
-        )?,
+        )?),
         StereoMatcher::Elas => {
-            crate::matching::elas_stereo_textured(
+            let out = crate::matching::elas_stereo_textured(
                 left,
                 right,
                 texture.map(|[l, r]| [l, r]),
@@ -344,8 +370,11 @@ pub fn match_stereo(
                     disp_max: max_disp,
                     ..crate::matching::ElasConfig::middlebury()
                 },
-            )?
-            .disparity
+            )?;
+            StereoMatch {
+                disparity: out.disparity,
+                support: out.support,
+            }
         }
     })
 }

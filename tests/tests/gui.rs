@@ -102,6 +102,30 @@ fn explorer_loads_computes_clicks_and_compares() {
 }
 
 #[test]
+fn matchers_view_shows_elas_support_points_on_request() {
+    let mut h = harness(AppConfig {
+        descriptors: vec!["census".into()],
+        matchers: vec!["elas".into()],
+        compute_on_start: true,
+        ..AppConfig::default()
+    });
+    settle(&mut h);
+    assert!(h.state().errors().is_empty(), "{:?}", h.state().errors());
+    h.get_by_label("Matchers").click();
+    settle(&mut h);
+    h.get_by_label("census elas error");
+    assert!(h.query_by_label("census elas support points").is_none());
+    h.get_by_label_contains("show its support points").click();
+    settle(&mut h);
+    h.get_by_label("census elas support points");
+    assert!(h.query_by_label("census elas error").is_none());
+    assert!(
+        h.query_by_label_contains("support points ·").is_some(),
+        "the count under the overlay"
+    );
+}
+
+#[test]
 fn curves_view_scores_the_ticked_descriptors() {
     let mut h = harness(AppConfig {
         descriptors: vec!["census".into(), "sobel".into()],

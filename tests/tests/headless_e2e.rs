@@ -68,6 +68,50 @@ fn headless_writes_screenshots_maps_metrics_and_a_self_contained_report() {
 }
 
 #[test]
+fn headless_writes_elas_support_points_with_their_accuracy() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let out = dir.path().join("report");
+    let run = sdc([
+        "--headless",
+        "--out",
+        out.to_str().expect("utf-8 path"),
+        "--descriptors",
+        "census",
+        "--matchers",
+        "sgm,elas",
+        "--views",
+        "matchers",
+    ]);
+    assert!(run.ok, "{}", run.stderr);
+    assert!(out.join("support_census_elas.png").is_file());
+    assert!(!out.join("support_census_sgm.png").exists(), "SGM has none");
+    let m: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(out.join("metrics.json")).expect("json"))
+            .expect("json");
+    let matchers = m["matchers"].as_array().expect("matchers");
+    let elas = matchers
+        .iter()
+        .find(|r| r["matcher"] == "elas")
+        .expect("elas");
+    let s = &elas["support"];
+    let (points, with_gt, wrong) = (
+        s["points"].as_u64().expect("points"),
+        s["with_gt"].as_u64().expect("with_gt"),
+        s["wrong"].as_u64().expect("wrong"),
+    );
+    // A 450x375 image on a 5-px grid has at most ~6700 candidates; census finds thousands of
+    // support points on cones, nearly all with GT and few wrong.
+    assert!(points > 1000 && points < 7000, "{s}");
+    assert!(with_gt <= points && with_gt > points * 9 / 10, "{s}");
+    assert!(wrong < with_gt / 10, "{s}");
+    let sgm = matchers
+        .iter()
+        .find(|r| r["matcher"] == "sgm")
+        .expect("sgm");
+    assert!(sgm.get("support").is_none());
+}
+
+#[test]
 fn headless_rejects_bad_options_clearly() {
     let dir = tempfile::tempdir().expect("tempdir");
     let out = dir.path().to_str().expect("utf-8").to_string();

@@ -35,7 +35,7 @@ fn headless_run_streams_images_maps_costs_and_metrics() {
         "--descriptors",
         "census",
         "--matchers",
-        "wta",
+        "wta,elas",
         "--views",
         "images",
         "--rerun-save",
@@ -43,7 +43,13 @@ fn headless_run_streams_images_maps_costs_and_metrics() {
     ]);
     assert!(r.ok, "{}", r.stderr);
     let e = entities(&rrd);
+    assert!(
+        !e.contains("/matchers/census/wta/support"),
+        "only ELAS has support points"
+    );
     for want in [
+        "/matchers/census/elas/support",
+        "/matchers/census/elas/support_wrong_percent",
         "/scene/first",
         "/scene/second",
         "/scene/ground_truth",

@@ -105,6 +105,15 @@ impl RerunLog {
         if let Some(e) = &m.error {
             self.log(&format!("{base}/error"), &rerun_image(e));
         }
+        if let Some((overlay, counts)) = &m.support {
+            self.log(&format!("{base}/support"), &rerun_image(overlay));
+            if let Some(p) = counts.wrong_percent() {
+                self.log(
+                    &format!("{base}/support_wrong_percent"),
+                    &rerun::Scalars::single(p),
+                );
+            }
+        }
         if let Some(all) = &m.regions.all {
             self.log(
                 &format!("{base}/bad3_all"),

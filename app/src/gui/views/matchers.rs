@@ -17,6 +17,8 @@ use crate::gui::MatchKey;
 /// The matcher view's own state: the two results compared, and their difference map.
 #[derive(Debug, Default)]
 pub(crate) struct MatchersView {
+    /// ELAS' cell beside its disparity shows its support points instead of the error map.
+    show_support: bool,
     diff: (Option<MatchKey>, Option<MatchKey>),
     diff_cache: Option<(MatchKey, MatchKey, Image<u8>, analysis::DifferenceCounts)>,
 }
@@ -30,6 +32,14 @@ impl ViewUi for MatchersView {
             return;
         }
         let ctx = ui.ctx().clone();
+        if matched.values().any(|r| r.support.is_some()) {
+            ui.checkbox(
+                &mut self.show_support,
+                "ELAS: show its support points (green right, red > 3 px off, yellow no GT) \
+                 instead of the error map",
+            );
+        }
+        let show_support = self.show_support;
         let descs: Vec<String> = matched
             .keys()
             .map(|k| k.0.clone())
@@ -56,7 +66,15 @@ impl ViewUi for MatchersView {
                         "disparity"
                     };
                     ui.strong(format!("{m}: {what}"));
-                    ui.strong(format!("{m}: error"));
+                    let support = show_support
+                        && matched
+                            .iter()
+                            .any(|(k, r)| &k.1 == m && r.support.is_some());
+                    ui.strong(if support {
+                        format!("{m}: support points")
+                    } else {
+                        format!("{m}: error")
+                    });
                 }
                 ui.end_row();
                 for d in &descs {
@@ -97,8 +115,26 @@ impl ViewUi for MatchersView {
                                         );
                                     }
                                 });
-                                match &r.error {
-                                    Some(e) => {
+                                match (&r.support, &r.error) {
+                                    (Some((overlay, counts)), _) if show_support => {
+                                        let t = cx.textures.get(
+                                            &ctx,
+                                            &format!("support:{d}:{m}"),
+                                            || overlay.clone(),
+                                        );
+                                        ui.vertical(|ui| {
+                                            image_view_ui(
+                                                ui,
+                                                &t,
+                                                size,
+                                                cell_w,
+                                                cx.xform,
+                                                &format!("{d} {m} support points"),
+                                            );
+                                            ui.label(support_line(counts));
+                                        });
+                                    }
+                                    (_, Some(e)) => {
                                         let t =
                                             cx.textures
                                                 .get(&ctx, &format!("err:{d}:{m}"), || e.clone());
@@ -114,7 +150,7 @@ impl ViewUi for MatchersView {
                                             );
                                         });
                                     }
-                                    None => {
+                                    (_, None) => {
                                         ui.label("no GT");
                                     }
                                 }
@@ -238,5 +274,15 @@ fn metrics_line(m: Option<&ErrorMetrics>) -> String {
             m.density
         ),
         None => "no ground truth".into(),
+    }
+}
+
+fn support_line(c: &sdc_engine::analysis::SupportCounts) -> String {
+    match c.wrong_percent() {
+        Some(p) => format!(
+            "{} support points · {p:.1} % of {} with GT > 3 px off",
+            c.points, c.with_gt
+        ),
+        None => format!("{} support points (no GT)", c.points),
     }
 }
