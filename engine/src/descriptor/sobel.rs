@@ -59,27 +59,30 @@ pub fn sobel_bytes(gray: &Image<u8>) -> (Image<u8>, Image<u8>) {
     (du, dv)
 }
 
+/// The byte at `(x, y)` with coordinates clamped into the image (edge pixels replicated).
+fn clamped(img: &Image<u8>, x: isize, y: isize) -> f32 {
+    let (w, h) = img.size();
+    f32::from(img.get(
+        x.clamp(0, w as isize - 1) as usize,
+        y.clamp(0, h as isize - 1) as usize,
+        0,
+    ))
+}
+
 /// libelas' texture of every pixel: the sum of `|b - 128|` over the 16 bytes of its descriptor
 /// (0 on a flat patch), what libelas' `support_texture` / `match_texture` tests read.
 pub fn texture(image: &Image<f32>) -> Image<f32> {
     let (du, dv) = sobel_bytes(&image.to_gray_u8());
     let (w, h) = du.size();
-    let get = |img: &Image<u8>, x: isize, y: isize| {
-        f32::from(img.get(
-            x.clamp(0, w as isize - 1) as usize,
-            y.clamp(0, h as isize - 1) as usize,
-            0,
-        ))
-    };
     Image::from_fn(w, h, 1, |x, y, _| {
         let (x, y) = (x as isize, y as isize);
         let du_sum: f32 = DU
             .iter()
-            .map(|&(dx, dy)| (get(&du, x + dx, y + dy) - 128.0).abs())
+            .map(|&(dx, dy)| (clamped(&du, x + dx, y + dy) - 128.0).abs())
             .sum();
         let dv_sum: f32 = DV
             .iter()
-            .map(|&(dx, dy)| (get(&dv, x + dx, y + dy) - 128.0).abs())
+            .map(|&(dx, dy)| (clamped(&dv, x + dx, y + dy) - 128.0).abs())
             .sum();
         du_sum + dv_sum
     })
@@ -107,18 +110,11 @@ impl Descriptor for SobelElas {
     fn describe_unchecked(&self, image: &Image<f32>) -> Result<FeatureMap, DescriptorError> {
         let (du, dv) = sobel_bytes(&image.to_gray_u8());
         let (w, h) = du.size();
-        let get = |img: &Image<u8>, x: isize, y: isize| {
-            f32::from(img.get(
-                x.clamp(0, w as isize - 1) as usize,
-                y.clamp(0, h as isize - 1) as usize,
-                0,
-            ))
-        };
         let mut out = Vec::with_capacity(w * h * 16);
         for y in 0..h as isize {
             for x in 0..w as isize {
-                out.extend(DU.iter().map(|&(dx, dy)| get(&du, x + dx, y + dy)));
-                out.extend(DV.iter().map(|&(dx, dy)| get(&dv, x + dx, y + dy)));
+                out.extend(DU.iter().map(|&(dx, dy)| clamped(&du, x + dx, y + dy)));
+                out.extend(DV.iter().map(|&(dx, dy)| clamped(&dv, x + dx, y + dy)));
             }
         }
         Ok(FeatureMap {

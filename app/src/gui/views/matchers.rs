@@ -115,12 +115,24 @@ impl ViewUi for MatchersView {
                                         );
                                     }
                                 });
-                                match (&r.support, &r.error) {
-                                    (Some((overlay, counts)), _) if show_support => {
+                                // The second cell: ELAS' support points or the error map,
+                                // top-aligned like the disparity cell beside it.
+                                let second = match (&r.support, &r.error) {
+                                    (Some((overlay, counts)), _) if show_support => Some((
+                                        "support",
+                                        "support points",
+                                        overlay,
+                                        Some(support_line(counts)),
+                                    )),
+                                    (_, Some(e)) => Some(("err", "error", e, None)),
+                                    (_, None) => None,
+                                };
+                                match second {
+                                    Some((key, what, img, caption)) => {
                                         let t = cx.textures.get(
                                             &ctx,
-                                            &format!("support:{d}:{m}"),
-                                            || overlay.clone(),
+                                            &format!("{key}:{d}:{m}"),
+                                            || img.clone(),
                                         );
                                         ui.vertical(|ui| {
                                             image_view_ui(
@@ -129,28 +141,14 @@ impl ViewUi for MatchersView {
                                                 size,
                                                 cell_w,
                                                 cx.xform,
-                                                &format!("{d} {m} support points"),
+                                                &format!("{d} {m} {what}"),
                                             );
-                                            ui.label(support_line(counts));
+                                            if let Some(c) = caption {
+                                                ui.label(c);
+                                            }
                                         });
                                     }
-                                    (_, Some(e)) => {
-                                        let t =
-                                            cx.textures
-                                                .get(&ctx, &format!("err:{d}:{m}"), || e.clone());
-                                        // Top-aligned like the disparity cell beside it.
-                                        ui.vertical(|ui| {
-                                            image_view_ui(
-                                                ui,
-                                                &t,
-                                                size,
-                                                cell_w,
-                                                cx.xform,
-                                                &format!("{d} {m} error"),
-                                            );
-                                        });
-                                    }
-                                    (_, None) => {
+                                    None => {
                                         ui.label("no GT");
                                     }
                                 }
