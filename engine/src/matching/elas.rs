@@ -299,41 +299,95 @@ pub fn support_points(
                 })
         })
         .collect();
-    // Consistency: neighbours on the candidate grid within the window with similar disparity.
+    // The candidate grid, as libelas' `D_can` (NaN = no candidate).
     let (gw, gh) = (w / step + 1, h / step + 1);
     let mut cell = vec![f32::NAN; gw * gh];
     for &(x, y, d) in &grid {
         cell[(y / step) * gw + x / step] = d;
     }
-    let r = cfg.incon_window_size as isize;
-    grid.into_iter()
-        .filter(|&(x, y, d)| {
-            let (cx, cy) = ((x / step) as isize, (y / step) as isize);
+    remove_inconsistent(&mut cell, gw, gh, cfg);
+    // Support points on straight lines are redundant (libelas: 5 cells, 1 disparity).
+    remove_redundant(&mut cell, gw, gh, true);
+    remove_redundant(&mut cell, gw, gh, false);
+    let mut out = Vec::new();
+    for u in 0..gw {
+        for v in 0..gh {
+            let d = cell[v * gw + u];
+            if d.is_finite() {
+                out.push(SupportPoint {
+                    x: (u * step) as f32,
+                    y: (v * step) as f32,
+                    d,
+                });
+            }
+        }
+    }
+    out
+}
+
+/// libelas' `removeInconsistentSupportPoints`, in place and in its order (columns outer): a
+/// candidate needs `incon_min_support` candidates (itself included) within the window whose
+/// disparity differs by at most `incon_threshold`.
+fn remove_inconsistent(cell: &mut [f32], gw: usize, gh: usize, cfg: &ElasConfig) {
+    let r = cfg.incon_window_size;
+    for u in 0..gw {
+        for v in 0..gh {
+            let d = cell[v * gw + u];
+            if !d.is_finite() {
+                continue;
+            }
             let mut n = 0;
-            for dy in -r..=r {
-                for dx in -r..=r {
-                    let (u, v) = (cx + dx, cy + dy);
-                    if (dx, dy) == (0, 0) || u < 0 || v < 0 || u as usize >= gw || v as usize >= gh
-                    {
-                        continue;
-                    }
-                    let e = cell[v as usize * gw + u as usize];
+            for u2 in u.saturating_sub(r)..(u + r + 1).min(gw) {
+                for v2 in v.saturating_sub(r)..(v + r + 1).min(gh) {
+                    let e = cell[v2 * gw + u2];
                     if e.is_finite() && (e - d).abs() <= cfg.incon_threshold {
                         n += 1;
                     }
                 }
             }
-            n >= cfg.incon_min_support
-        })
-        .map(|(x, y, d)| SupportPoint {
-            x: x as f32,
-            y: y as f32,
-            d,
-        })
-        .collect()
+            if n < cfg.incon_min_support {
+                cell[v * gw + u] = f32::NAN;
+            }
+        }
+    }
 }
 
-/// Adds the four image corners with the disparity of the nearest support point.
+/// libelas' `removeRedundantSupportPoints` (5 cells, 1 disparity), in place: a candidate with a
+/// candidate of nearly its disparity within 5 cells on both sides (above and below, or left and
+/// right) adds nothing to the triangulation and is removed.
+fn remove_redundant(cell: &mut [f32], gw: usize, gh: usize, vertical: bool) {
+    const MAX_DIST: isize = 5;
+    const THRESHOLD: f32 = 1.0;
+    for u in 0..gw {
+        for v in 0..gh {
+            let d = cell[v * gw + u];
+            if !d.is_finite() {
+                continue;
+            }
+            let supported = |dir: isize| {
+                (1..=MAX_DIST).any(|j| {
+                    let (u2, v2) = if vertical {
+                        (u as isize, v as isize + dir * j)
+                    } else {
+                        (u as isize + dir * j, v as isize)
+                    };
+                    if u2 < 0 || v2 < 0 || u2 as usize >= gw || v2 as usize >= gh {
+                        return false;
+                    }
+                    let e = cell[v2 as usize * gw + u2 as usize];
+                    e.is_finite() && (e - d).abs() <= THRESHOLD
+                })
+            };
+            if supported(-1) && supported(1) {
+                cell[v * gw + u] = f32::NAN;
+            }
+        }
+    }
+}
+
+/// Adds the four image corners with the disparity of the nearest support point, and, as
+/// libelas, the two right corners moved right by their disparity, so that the right image's
+/// triangulation (at `x - d`) reaches its right border too.
 fn add_corners(support: &mut Vec<SupportPoint>, w: usize, h: usize) {
     if support.is_empty() {
         return;
@@ -354,6 +408,11 @@ fn add_corners(support: &mut Vec<SupportPoint>, w: usize, h: usize) {
             })
             .map_or(0.0, |p| p.d);
         support.push(SupportPoint { x, y, d: near });
+    }
+    let n = support.len();
+    for i in [n - 3, n - 1] {
+        let p = support[i];
+        support.push(SupportPoint { x: p.x + p.d, ..p });
     }
 }
 
@@ -472,10 +531,12 @@ fn candidate_grid(
     let (gw, gh) = (w.div_ceil(g), h.div_ceil(g));
     let mut sets = vec![std::collections::BTreeSet::new(); gw * gh];
     for p in support {
-        let (cx, cy) = (
-            (p.x as usize / g).min(gw - 1) as isize,
-            (p.y as usize / g).min(gh - 1) as isize,
-        );
+        // As libelas: a point outside the image (the right image's extra corners) adds nothing.
+        let (cx, cy) = ((p.x / g as f32).floor(), (p.y / g as f32).floor());
+        if cx < 0.0 || cy < 0.0 || cx >= gw as f32 || cy >= gh as f32 {
+            continue;
+        }
+        let (cx, cy) = (cx as isize, cy as isize);
         for dy in -1..=1 {
             for dx in -1..=1 {
                 let (u, v) = (cx + dx, cy + dy);
@@ -765,10 +826,7 @@ pub fn elas_stereo_textured(
     // The right image's prior: the same support points seen from the right (x - d).
     let support_r: Vec<SupportPoint> = support
         .iter()
-        .map(|p| SupportPoint {
-            x: (p.x - p.d).max(0.0),
-            ..*p
-        })
+        .map(|p| SupportPoint { x: p.x - p.d, ..*p })
         .collect();
     let tri_r = if triangles.is_empty() {
         Vec::new()
@@ -866,7 +924,8 @@ mod tests {
             ..ElasConfig::middlebury()
         };
         let s = support_points(&fl, &fr, None, &cfg);
-        assert!(s.len() > 100, "{} support points", s.len());
+        // One plane: most candidates are redundant (libelas keeps few on a plane).
+        assert!(s.len() > 20, "{} support points", s.len());
         let bad = s
             .iter()
             .filter(|p| (p.d - gt.get(p.x as usize, p.y as usize, 0)).abs() > 1.0)
@@ -1075,10 +1134,15 @@ mod tests {
         let given = elas_stereo_textured(&fl, &fr, Some([&tl, &tr]), &cfg).expect("given");
         let none = elas_stereo_textured(&fl, &fr, None, &cfg).expect("none");
         assert_eq!(own.support, given.support);
-        assert!(
-            own.support.len() < none.support.len(),
-            "the test removes some"
-        );
+        // Every support point but the added corners has the texture; without the test, some
+        // do not.
+        let textured = |p: &SupportPoint| {
+            let (x, y) = (p.x as usize, p.y as usize);
+            x >= tl.width() || y >= tl.height() || tl.get(x, y, 0) >= cfg.support_texture
+        };
+        let inner = |out: &ElasOutput| out.support.len() - 6;
+        assert!(own.support[..inner(&own)].iter().all(textured));
+        assert!(!none.support[..inner(&none)].iter().all(textured));
         let small = Image::filled(10, 10, 1, 1.0f32).expect("size");
         assert!(matches!(
             elas_stereo_textured(&fl, &fr, Some([&small, &small]), &cfg),
@@ -1087,5 +1151,31 @@ mod tests {
                 ..
             })
         ));
+    }
+
+    #[test]
+    fn inconsistent_and_redundant_candidates_are_removed_as_libelas() {
+        let cfg = ElasConfig::middlebury();
+        // A 12 x 12 candidate grid at disparity 10 with one outlier at 40.
+        let (gw, gh) = (12, 12);
+        let mut cell = vec![10.0f32; gw * gh];
+        cell[5 * gw + 5] = 40.0;
+        remove_inconsistent(&mut cell, gw, gh, &cfg);
+        assert!(cell[5 * gw + 5].is_nan(), "no consistent neighbour");
+        assert_eq!(cell.iter().filter(|v| v.is_finite()).count(), gw * gh - 1);
+        // Along one column: equal disparities with candidates on both sides are redundant.
+        let mut col = vec![f32::NAN; gw * gh];
+        for v in 0..gh {
+            col[v * gw + 3] = 10.0;
+        }
+        col[6 * gw + 3] = 20.0; // a step: kept, and so are its neighbours
+        remove_redundant(&mut col, gw, gh, true);
+        let kept: Vec<usize> = (0..gh).filter(|&v| col[v * gw + 3].is_finite()).collect();
+        assert!(
+            kept.contains(&0) && kept.contains(&(gh - 1)),
+            "{kept:?}: the ends"
+        );
+        assert!(kept.contains(&6), "{kept:?}: the step");
+        assert!(kept.len() < gh / 2, "{kept:?}");
     }
 }
