@@ -429,7 +429,7 @@ fn elas_on_the_sample_beats_wta_and_is_dense() {
     let wta = json(&sdc(["eval", "--matcher", "wta", "--json"]));
     let elas = json(&sdc(["eval", "--matcher", "elas", "--json"]));
     assert_eq!(elas["matcher"], "elas");
-    // Measured: census + ELAS 8.8 % bad3_all at 100 % density vs WTA 42.8 % at 66 %.
+    // Measured: census + ELAS 8.5 % bad3_all at 100 % density vs WTA 42.8 % at 66 %.
     assert!(
         num(&elas, "bad3_all") < num(&wta, "bad3_all") / 2.0,
         "{elas}"

@@ -59,7 +59,7 @@ pub struct ElasConfig {
     pub speckle_size: usize,
     /// Gaps up to this width are interpolated (row- then column-wise).
     pub ipol_gap_width: usize,
-    /// 3×3 median filter of the result.
+    /// libelas' median filter of the result: 7 taps along rows, then along columns.
     pub filter_median: bool,
     /// Adaptive (edge-preserving) mean filter of the result.
     pub filter_adaptive_mean: bool,
@@ -707,27 +707,97 @@ pub fn interpolate_gaps(img: &mut Image<f32>, max_gap: usize, extrapolate: bool)
     }
 }
 
-/// Edge-preserving mean: neighbours within 2 px of the centre's disparity, 5×5.
-fn adaptive_mean(img: &Image<f32>) -> Image<f32> {
+/// libelas' `median`: on every valid pixel at least 3 px from the border, the median of 7 along
+/// its row, then of 7 along its column of that result. Invalid neighbours take part as the
+/// lowest values (libelas' -10). Unlike libelas, whose intermediate map is zero within 3 px of
+/// the border, the column pass there reads the unfiltered disparities.
+pub fn separable_median(img: &Image<f32>) -> Image<f32> {
+    const R: usize = 3;
     let (w, h) = img.size();
-    Image::from_fn(w, h, 1, |x, y, _| {
-        let c = img.get(x, y, 0);
-        if !c.is_finite() {
-            return c;
+    if w <= 2 * R || h <= 2 * R {
+        return img.clone();
+    }
+    let key = |v: f32| if v.is_finite() { v } else { f32::NEG_INFINITY };
+    let median = |vals: &mut [f32; 2 * R + 1]| {
+        vals.sort_unstable_by(f32::total_cmp);
+        let m = vals[R];
+        if m.is_finite() {
+            m
+        } else {
+            f32::NAN
         }
-        let (mut s, mut n) = (0.0, 0.0);
-        for yy in y.saturating_sub(2)..(y + 3).min(h) {
-            for xx in x.saturating_sub(2)..(x + 3).min(w) {
-                let v = img.get(xx, yy, 0);
-                if v.is_finite() && (v - c).abs() <= 2.0 {
-                    s += v;
-                    n += 1.0;
+    };
+    let mut rows = img.clone();
+    let mut vals = [0f32; 2 * R + 1];
+    for y in R..h - R {
+        for x in R..w - R {
+            if img.get(x, y, 0).is_finite() {
+                for (i, v) in vals.iter_mut().enumerate() {
+                    *v = key(img.get(x + i - R, y, 0));
+                }
+                rows.set(x, y, 0, median(&mut vals));
+            }
+        }
+    }
+    let mut out = img.clone();
+    for y in R..h - R {
+        for x in R..w - R {
+            if img.get(x, y, 0).is_finite() {
+                for (i, v) in vals.iter_mut().enumerate() {
+                    *v = key(rows.get(x, y + i - R, 0));
+                }
+                out.set(x, y, 0, median(&mut vals));
+            }
+        }
+    }
+    out
+}
+
+/// libelas' `adaptiveMean` (full resolution), an approximate bilateral filter: along rows, then
+/// along columns of that result, each valid pixel becomes the mean of the 8 values at offsets
+/// -4..=3 weighted by `max(0, 4 - |d - d_centre|)` (invalid ones weigh nothing); rows and
+/// columns within 3 px of the border are left as they are (libelas leaves them unset).
+pub fn adaptive_mean(img: &Image<f32>) -> Image<f32> {
+    const BORDER: usize = 3;
+    let (w, h) = img.size();
+    if w < 8 || h < 8 {
+        return img.clone();
+    }
+    let pass = |src: &Image<f32>, along_rows: bool| {
+        let mut out = src.clone();
+        let (n, m) = if along_rows { (w, h) } else { (h, w) };
+        // `i` runs along the filtered direction, `j` across it.
+        for j in BORDER..m - BORDER {
+            for i in 4..n - BORDER {
+                let at = |k: usize| {
+                    if along_rows {
+                        src.get(k, j, 0)
+                    } else {
+                        src.get(j, k, 0)
+                    }
+                };
+                let c = at(i);
+                if !c.is_finite() {
+                    continue;
+                }
+                let (mut sum, mut weight) = (0.0f32, 0.0f32);
+                for k in i - 4..i + 4 {
+                    let v = at(k);
+                    if v.is_finite() {
+                        let wt = (4.0 - (v - c).abs()).max(0.0);
+                        sum += v * wt;
+                        weight += wt;
+                    }
+                }
+                if weight > 0.0 {
+                    let (x, y) = if along_rows { (i, j) } else { (j, i) };
+                    out.set(x, y, 0, sum / weight);
                 }
             }
         }
-        s / n
-    })
-    .expect("same size")
+        out
+    };
+    pass(&pass(img, true), false)
 }
 
 /// libelas' [`texture`](crate::descriptor::sobel::texture), read off a map of the ELAS Sobel descriptor itself.
@@ -858,7 +928,7 @@ pub fn elas_stereo_textured(
         dl = adaptive_mean(&dl);
     }
     if cfg.filter_median {
-        dl = super::median3(&dl);
+        dl = separable_median(&dl);
     }
     Ok(ElasOutput {
         disparity: dl,
@@ -1177,5 +1247,45 @@ mod tests {
         );
         assert!(kept.contains(&6), "{kept:?}: the step");
         assert!(kept.len() < gh / 2, "{kept:?}");
+    }
+
+    #[test]
+    fn separable_median_removes_thin_spikes_and_keeps_borders_and_gaps() {
+        let mut img = Image::filled(16, 12, 1, 10.0f32).expect("size");
+        img.set(8, 6, 0, 50.0); // a spike
+        for y in 0..12 {
+            img.set(4, y, 0, 30.0); // a one-pixel-wide vertical line: gone after the row pass
+        }
+        img.set(11, 5, 0, f32::NAN); // a gap stays a gap
+        img.set(0, 0, 0, 99.0); // within 3 px of the border: untouched
+        let out = separable_median(&img);
+        assert_eq!(out.get(8, 6, 0), 10.0);
+        assert_eq!(out.get(4, 6, 0), 10.0);
+        assert!(out.get(11, 5, 0).is_nan());
+        assert_eq!(out.get(0, 0, 0), 99.0);
+        assert_eq!(out.get(4, 1, 0), 30.0, "border rows keep the line");
+        // A step edge stays where it is.
+        let step =
+            Image::from_fn(16, 12, 1, |x, _, _| if x < 8 { 5.0 } else { 20.0 }).expect("size");
+        assert_eq!(separable_median(&step).as_slice(), step.as_slice());
+    }
+
+    #[test]
+    fn adaptive_mean_smooths_within_a_surface_not_across_edges() {
+        // Noise of ±1 on two surfaces 20 apart.
+        let img = Image::from_fn(24, 16, 1, |x, y, _| {
+            let base = if x < 12 { 10.0 } else { 30.0 };
+            base + if (x + y) % 2 == 0 { 1.0 } else { -1.0 }
+        })
+        .expect("size");
+        let out = adaptive_mean(&img);
+        for (x, y) in [(6, 8), (18, 8)] {
+            let base = if x < 12 { 10.0 } else { 30.0 };
+            assert!((out.get(x, y, 0) - base).abs() < 0.5, "({x}, {y}) smoothed");
+        }
+        // Next to the edge the other surface has no weight.
+        assert!((out.get(11, 8, 0) - 10.0).abs() < 1.01);
+        assert!((out.get(12, 8, 0) - 30.0).abs() < 1.01);
+        assert_eq!(out.get(1, 1, 0), img.get(1, 1, 0), "border untouched");
     }
 }
