@@ -640,7 +640,8 @@ fn left_right(left: &mut Image<f32>, right: &Image<f32>, threshold: f32) {
             }
             let xr = x as f32 - d;
             let ok = xr >= 0.0 && {
-                let r = right.get((xr.round() as usize).min(w - 1), y, 0);
+                // As libelas: the right pixel is the truncated `x - d`.
+                let r = right.get((xr as usize).min(w - 1), y, 0);
                 r.is_finite() && (r - d).abs() <= threshold
             };
             if !ok {
