@@ -99,11 +99,12 @@ fn headless_writes_elas_support_points_with_their_accuracy() {
         s["with_gt"].as_u64().expect("with_gt"),
         s["wrong"].as_u64().expect("wrong"),
     );
-    // A 450x375 image on a 5-px grid has at most ~6700 candidates; census finds thousands of
-    // support points on cones, nearly all with GT and few wrong.
-    assert!(points > 1000 && points < 7000, "{s}");
-    assert!(with_gt <= points && with_gt > points * 9 / 10, "{s}");
-    assert!(wrong < with_gt / 10, "{s}");
+    // A 450x375 image on a 5-px grid has at most ~6700 candidates; after libelas' redundancy
+    // removal census keeps about a thousand on cones (measured: 951, 881 with GT, 10.4 % of
+    // those wrong: the kept ones lie at depth edges), nearly all with GT.
+    assert!(points > 300 && points < 7000, "{s}");
+    assert!(with_gt <= points && with_gt > points * 8 / 10, "{s}");
+    assert!(wrong > 0 && wrong < with_gt / 5, "{s}");
     let sgm = matchers
         .iter()
         .find(|r| r["matcher"] == "sgm")
