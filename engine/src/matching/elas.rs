@@ -1,8 +1,12 @@
-//! ELAS (Geiger, Roser & Urtasun, ACCV 2010; after libelas): robust support points on a grid,
-//! their Delaunay triangulation as a piecewise-planar disparity prior, dense matching under the
-//! generative model (descriptor cost weighted by `beta`, prior `gamma + exp(-(d-mu)²/2σ²)`
-//! within `sradius` of the plane, plus the disparities of nearby support points), left-right
-//! consistency, speckle removal, gap interpolation and median / adaptive-mean filtering.
+//! ELAS (Geiger, Roser & Urtasun, ACCV 2010; after libelas, step by step): robust support
+//! points on a grid (libelas' 4-corner window, texture test, uniqueness and left-right checks,
+//! in-place consistency and redundancy filtering, corner points), their Delaunay triangulation
+//! as a piecewise-planar disparity prior, dense matching under the generative model
+//! (descriptor cost weighted by `beta`, prior `gamma + exp(-(d-mu)²/2σ²)` within the plane
+//! radius on planes that are not too slanted, plus the disparities of nearby support points),
+//! left-right consistency, speckle removal, gap interpolation with border extrapolation and
+//! libelas' median / adaptive-mean filters. Its texture tests read the images' libelas texture
+//! ([`crate::descriptor::sobel::texture`]) whatever descriptor gives the costs.
 //!
 //! Any descriptor works. The ELAS Sobel descriptor's L1 costs are used as they are, as in
 //! libelas, whose `beta` is tuned for them; every other descriptor's distances are scaled so
