@@ -6,9 +6,10 @@
 //! With `ELAS_PROBE_PNG=DIR` it also writes, per scene and descriptor, the support points over
 //! the grey first image (green: within 3 px of the GT, red: wrong, yellow: no GT).
 use sdc_engine::analysis::support_overlay;
-use sdc_engine::descriptor::sobel::texture;
-use sdc_engine::eval::{default_max_disp, gt_regions, make_descriptor, DescriptorOptions};
-use sdc_engine::matching::{elas_stereo_textured, ElasConfig};
+use sdc_engine::eval::{
+    default_max_disp, gt_regions, make_descriptor, match_stereo_full, stereo_texture,
+    DescriptorOptions, StereoMatcher,
+};
 use sdc_engine::scene::{load_all, Task};
 
 fn main() {
@@ -28,12 +29,16 @@ fn main() {
         for (sname, s) in &scenes {
             let fl = d.describe(&s.first).expect("describe");
             let fr = d.describe(&s.second).expect("describe");
-            let c = ElasConfig {
-                disp_max: default_max_disp(s),
-                ..ElasConfig::middlebury()
-            };
-            let (tl, tr) = (texture(&s.first), texture(&s.second));
-            let out = elas_stereo_textured(&fl, &fr, Some([&tl, &tr]), &c).expect("elas");
+            // The same ELAS run as `sdc eval --matcher elas`, with its support points.
+            let texture = stereo_texture(StereoMatcher::Elas, &s.first, &s.second);
+            let out = match_stereo_full(
+                &fl,
+                &fr,
+                texture.as_ref(),
+                StereoMatcher::Elas,
+                default_max_disp(s),
+            )
+            .expect("elas");
             let (overlay, counts) = support_overlay(&s.first, &out.support, s.gt.as_ref(), 3.0);
             if let Ok(dir) = std::env::var("ELAS_PROBE_PNG") {
                 let file = format!("{dir}/{name}_{}.png", sname.replace('/', "_"));
