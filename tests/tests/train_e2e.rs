@@ -75,6 +75,34 @@ fn train_writes_weights_log_and_resumes_exactly() {
     assert!(r.ok, "{}", r.stderr);
     let d = max_diff(&describe(&a), &describe(&b));
     assert!(d < 1e-5, "resumed weights differ by {d}");
+    // Resuming with other step-shaping settings than the run's is refused (a default --lr
+    // once replaced a run's own), naming the setting and the run's command.
+    let before = std::fs::read(b.join("checkpoint/state.json")).expect("state");
+    for (extra, name) in [
+        (&["--lr", "0.01"][..], "learning_rate: run 0.001, now 0.01"),
+        (&["--seed", "5"][..], "seed: run 0, now 5"),
+        (&["--margin", "1.5"][..], "margin"),
+        (&["--warp", "0.2"][..], "warp"),
+    ] {
+        let mut args = extra.to_vec();
+        args.push("--resume");
+        let r = train(&b, "8", &args);
+        let errors: Vec<&str> = r.stderr.lines().filter(|l| l.contains("error")).collect();
+        assert!(
+            !r.ok
+                && errors.len() == 1
+                && errors[0].contains("train_config.json")
+                && errors[0].contains(name)
+                && errors[0].contains("--preset tiny"),
+            "{extra:?}: {}",
+            r.stderr
+        );
+    }
+    assert_eq!(
+        std::fs::read(b.join("checkpoint/state.json")).expect("state"),
+        before,
+        "a refused resume leaves the checkpoint as it was"
+    );
     // The trained folder works as --weights.
     let v = json(&sdc([
         "eval",

@@ -56,7 +56,11 @@ pub struct TrainArgs {
     /// Output folder: weights (model.bpk + config.json), log.csv, train_config.json, checkpoint/.
     #[arg(long)]
     pub out: PathBuf,
-    /// Continue the run in --out from its last checkpoint.
+    /// Continue the run in --out from its last checkpoint, with the run's own settings: every
+    /// option that shapes the steps (--lr, --seed, --batch, --tau, --margin, --warp, --synthetic,
+    /// --photometric, --dataset-weights, --data) must be given as when the run started (checked
+    /// against its train_config.json); --steps may grow (the learning-rate curve stays the run's)
+    /// and --val-every may change.
     #[arg(long)]
     pub resume: bool,
     #[arg(long, default_value_t = 0)]
@@ -88,7 +92,7 @@ pub struct TrainArgs {
     /// negative alike) are cut on a grid deformed by I + J, J a random local flow gradient
     /// with entries in [-G, G] (stereo: its first row only, the disparity gradient of a slant),
     /// so the descriptor learns the scale, shear and rotation of real correspondences. 0: off
-    /// (the paper's). Below 0.45. Pass the same value with --resume
+    /// (the paper's). Below 0.45. A resumed run must be given the same value (checked)
     #[arg(long, default_value_t = 0.0, value_name = "G")]
     pub warp: f32,
     /// Hinge threshold tau on squared distances (default: TrainConfig's).
@@ -398,6 +402,14 @@ pub fn run(args: &TrainArgs) -> Result<()> {
         "fast" | "burn" => "flex",
         other => other,
     })?;
+    let mut config = config;
+    if args.resume {
+        let now = serde_json::json!({
+            "run": config, "data": args.data, "train_scenes": train_names, "validation_scenes": val_names,
+            "synthetic": args.synthetic, "photometric": args.photometric, "dataset_weights": args.dataset_weights,
+        });
+        resume_settings(&args.out.join("train_config.json"), &now, &mut config)?;
+    }
     let mut run = TrainingRun::new(config.clone(), train, &val, &device)?;
     if fast {
         run.use_fast_trainer(
@@ -514,6 +526,133 @@ pub fn run(args: &TrainArgs) -> Result<()> {
     nn::save_weights(&args.out, &run.trainer.inference_net(), &net, true)?;
     write_done(&args.out, &val_names)?;
     Ok(())
+}
+
+/// A run resumes with its own training settings: `saved` is the run's `train_config.json`,
+/// `now` the same record for this command. Every setting that shapes the steps (learning rate,
+/// seed, batch, loss, augmentation, sampling, scenes) must match, or the resumed run would go on
+/// silently as another run (e.g. a default `--lr` replacing the run's). `--steps` and
+/// `--val-every` may change; the learning-rate schedule stays the run's (its decay interval is
+/// taken from the saved settings, so a longer `--steps` extends the run on the same curve).
+fn resume_settings(
+    saved_path: &Path,
+    now: &serde_json::Value,
+    config: &mut RunConfig,
+) -> Result<()> {
+    let bytes = sdc_engine::io::read_bytes(saved_path, &Limits::default())
+        .context("--resume needs the run's settings, written when the run started")?;
+    let saved: serde_json::Value = serde_json::from_slice(&bytes)
+        .with_context(|| format!("{}: not a train_config.json", saved_path.display()))?;
+    if let Some(d) = saved
+        .pointer("/run/train/decay_every")
+        .and_then(serde_json::Value::as_f64)
+        .filter(|d| d.is_finite() && *d > 0.0)
+    {
+        config.train.decay_every = d;
+    }
+    let mut now = now.clone();
+    now["run"] = serde_json::to_value(&*config)?;
+    let mut diffs = Vec::new();
+    setting_differences("", &saved, &now, &mut diffs);
+    if !diffs.is_empty() {
+        // The run's command without what --resume replaces (--init, --overwrite).
+        let mut command = Vec::new();
+        let mut skip_value = false;
+        for a in saved["command"]
+            .as_array()
+            .into_iter()
+            .flatten()
+            .filter_map(serde_json::Value::as_str)
+        {
+            if std::mem::take(&mut skip_value) {
+                continue;
+            }
+            if a == "--init" {
+                skip_value = true;
+            } else if a != "--overwrite" && !a.starts_with("--init=") {
+                command.push(a);
+            }
+        }
+        let command = command.join(" ");
+        bail!(
+            "{}: --resume with other settings than the run's ({}); resume with the run's own options: {command} --resume",
+            saved_path.display(),
+            diffs.join("; ")
+        );
+    }
+    Ok(())
+}
+
+/// Settings that differ between the saved record and this command's, as `key: run X, now Y`
+/// (numbers to f32 precision, lists of more than 8 entries summarised). Keys only one side has (older runs) are skipped, and
+/// so are those a resumed run may change.
+fn setting_differences(
+    key: &str,
+    saved: &serde_json::Value,
+    now: &serde_json::Value,
+    out: &mut Vec<String>,
+) {
+    use serde_json::Value;
+    const FREE: &[&str] = &["run.steps", "run.val_every", "command", "backend", "data"];
+    if FREE.contains(&key) {
+        return;
+    }
+    match (saved, now) {
+        (Value::Object(a), Value::Object(b)) => {
+            for (k, va) in a {
+                if let Some(vb) = b.get(k) {
+                    let sub = if key.is_empty() {
+                        k.clone()
+                    } else {
+                        format!("{key}.{k}")
+                    };
+                    setting_differences(&sub, va, vb, out);
+                }
+            }
+        }
+        (Value::Number(a), Value::Number(b)) => {
+            // Relative 1e-6: f32 settings come back from JSON a few ulps apart.
+            let (x, y) = (
+                a.as_f64().unwrap_or(f64::NAN),
+                b.as_f64().unwrap_or(f64::NAN),
+            );
+            if !(x == y || (x - y).abs() <= 1e-6 * x.abs().max(y.abs())) {
+                out.push(format!("{}: run {a}, now {b}", short(key)));
+            }
+        }
+        (Value::Array(a), Value::Array(b)) => {
+            let mut inner = Vec::new();
+            if a.len() == b.len() {
+                for (x, y) in a.iter().zip(b) {
+                    setting_differences(key, x, y, &mut inner);
+                }
+            }
+            if a.len() != b.len() || !inner.is_empty() {
+                out.push(if a.len() > 8 || b.len() > 8 {
+                    format!(
+                        "{}: {} entries in the run, {} now, not the same",
+                        short(key),
+                        a.len(),
+                        b.len()
+                    )
+                } else {
+                    format!("{}: run {saved}, now {now}", short(key))
+                });
+            }
+        }
+        (a, b) => {
+            if a != b {
+                out.push(format!("{}: run {a}, now {b}", short(key)));
+            }
+        }
+    }
+}
+
+/// `run.train.learning_rate` → `learning_rate`: the setting's own name.
+fn short(key: &str) -> &str {
+    key.strip_prefix("run.train.")
+        .or_else(|| key.strip_prefix("run."))
+        .unwrap_or(key)
 }
 
 fn write_done(out: &Path, val: &[String]) -> Result<()> {
