@@ -58,9 +58,9 @@ pub struct TrainArgs {
     pub out: PathBuf,
     /// Continue the run in --out from its last checkpoint, with the run's own settings: every
     /// option that shapes the steps (--lr, --seed, --batch, --tau, --margin, --warp, --synthetic,
-    /// --photometric, --dataset-weights, --data) must be given as when the run started (checked
-    /// against its train_config.json); --steps may grow (the learning-rate curve stays the run's)
-    /// and --val-every may change.
+    /// --photometric, --dataset-weights, and the scenes found under --data) must be as when the
+    /// run started (checked against its train_config.json); --steps may grow (the learning-rate
+    /// curve stays the run's) and --val-every may change.
     #[arg(long)]
     pub resume: bool,
     #[arg(long, default_value_t = 0)]
@@ -584,8 +584,8 @@ fn resume_settings(
 }
 
 /// Settings that differ between the saved record and this command's, as `key: run X, now Y`
-/// (numbers to f32 precision, lists of more than 8 entries summarised). Keys only one side has (older runs) are skipped, and
-/// so are those a resumed run may change.
+/// (numbers to f32 precision, lists of more than 8 entries summarised). Keys only one side has
+/// (older runs) are skipped, and so are those a resumed run may change.
 fn setting_differences(
     key: &str,
     saved: &serde_json::Value,
