@@ -103,6 +103,22 @@ fn train_writes_weights_log_and_resumes_exactly() {
         before,
         "a refused resume leaves the checkpoint as it was"
     );
+    // A longer --steps extends the run on its own learning-rate curve: decay by 0.7 every step
+    // (a tenth of the first --steps, at least 1), not every 2 steps (a tenth of 20).
+    let r = train(&b, "20", &["--resume"]);
+    assert!(r.ok, "{}", r.stderr);
+    let log = std::fs::read_to_string(b.join("log.csv")).expect("log");
+    let lr8: f64 = log
+        .lines()
+        .find(|l| l.starts_with("8,"))
+        .and_then(|l| l.split(',').nth(1))
+        .and_then(|v| v.parse().ok())
+        .expect("step 8 in the log");
+    let want = 0.001 * 0.7f64.powi(8);
+    assert!(
+        (lr8 - want).abs() < 1e-9,
+        "lr at step 8: {lr8}, want {want}"
+    );
     // The trained folder works as --weights.
     let v = json(&sdc([
         "eval",
