@@ -402,13 +402,16 @@ pub fn run(args: &TrainArgs) -> Result<()> {
         "fast" | "burn" => "flex",
         other => other,
     })?;
-    let mut config = config;
-    if args.resume {
-        let now = serde_json::json!({
+    // The run's settings as its train_config.json records them (a resume is checked against them).
+    let settings = |config: &RunConfig| {
+        serde_json::json!({
             "run": config, "data": args.data, "train_scenes": train_names, "validation_scenes": val_names,
             "synthetic": args.synthetic, "photometric": args.photometric, "dataset_weights": args.dataset_weights,
-        });
-        resume_settings(&args.out.join("train_config.json"), &now, &mut config)?;
+        })
+    };
+    let mut config = config;
+    if args.resume {
+        resume_settings(&args.out.join("train_config.json"), settings, &mut config)?;
     }
     let mut run = TrainingRun::new(config.clone(), train, &val, &device)?;
     if fast {
@@ -431,11 +434,9 @@ pub fn run(args: &TrainArgs) -> Result<()> {
             .with_context(|| format!("resuming from {}", ckpt.display()))?;
         eprintln!("resumed at step {}", run.state.step);
     } else {
-        let info = serde_json::json!({
-            "run": config, "backend": run.trainer.describe(), "data": args.data, "train_scenes": train_names, "validation_scenes": val_names,
-            "synthetic": args.synthetic, "photometric": args.photometric, "dataset_weights": args.dataset_weights,
-            "command": std::env::args().collect::<Vec<_>>(),
-        });
+        let mut info = settings(&config);
+        info["backend"] = run.trainer.describe().into();
+        info["command"] = std::env::args().collect::<Vec<_>>().into();
         sdc_engine::io::write_atomic(
             &args.out.join("train_config.json"),
             &serde_json::to_vec_pretty(&info)?,
@@ -528,15 +529,15 @@ pub fn run(args: &TrainArgs) -> Result<()> {
     Ok(())
 }
 
-/// A run resumes with its own training settings: `saved` is the run's `train_config.json`,
-/// `now` the same record for this command. Every setting that shapes the steps (learning rate,
+/// A run resumes with its own training settings: `saved_path` is the run's `train_config.json`,
+/// `settings` makes the same record for this command's config. Every setting that shapes the steps (learning rate,
 /// seed, batch, loss, augmentation, sampling, scenes) must match, or the resumed run would go on
 /// silently as another run (e.g. a default `--lr` replacing the run's). `--steps` and
 /// `--val-every` may change; the learning-rate schedule stays the run's (its decay interval is
 /// taken from the saved settings, so a longer `--steps` extends the run on the same curve).
 fn resume_settings(
     saved_path: &Path,
-    now: &serde_json::Value,
+    settings: impl Fn(&RunConfig) -> serde_json::Value,
     config: &mut RunConfig,
 ) -> Result<()> {
     let bytes = sdc_engine::io::read_bytes(saved_path, &Limits::default())
@@ -550,8 +551,7 @@ fn resume_settings(
     {
         config.train.decay_every = d;
     }
-    let mut now = now.clone();
-    now["run"] = serde_json::to_value(&*config)?;
+    let now = settings(config);
     let mut diffs = Vec::new();
     setting_differences("", &saved, &now, &mut diffs);
     if !diffs.is_empty() {
