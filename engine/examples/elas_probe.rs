@@ -10,20 +10,13 @@ use sdc_engine::eval::{
     default_max_disp, gt_regions, make_descriptor, match_stereo_full, stereo_texture,
     DescriptorOptions, StereoMatcher,
 };
-use sdc_engine::scene::{load_all, Task};
+use sdc_engine::scene::Task;
+
+mod common;
 
 fn main() {
-    let args: Vec<String> = std::env::args().collect();
-    if args.len() != 3 {
-        eprintln!("usage: elas_probe DATA DESCRIPTORS (comma-separated)");
-        std::process::exit(2);
-    }
-    let root = std::path::PathBuf::from(&args[1]);
-    let limits = sdc_engine::io::Limits::default();
-    let scenes: Vec<_> = load_all(&root, Some(Task::Stereo), &limits)
-        .into_iter()
-        .filter_map(|(f, s)| s.ok().map(|s| (f.name, s)))
-        .collect();
+    let args = common::args(2, "elas_probe DATA DESCRIPTORS (comma-separated)");
+    let scenes = common::scenes(&args[1], Task::Stereo);
     for name in args[2].split(',') {
         let (d, _) = make_descriptor(name, &DescriptorOptions::default()).expect("descriptor");
         for (sname, s) in &scenes {

@@ -9,21 +9,14 @@
 use sdc_engine::descriptor::{Descriptor, SobelElas};
 use sdc_engine::eval::{default_max_disp, gt_regions, make_descriptor, DescriptorOptions};
 use sdc_engine::matching::{elas_stereo, sgm_stereo, ElasConfig, SgmConfig};
-use sdc_engine::scene::{load_all, Task};
+use sdc_engine::scene::Task;
+
+mod common;
 
 fn main() {
-    let args: Vec<String> = std::env::args().collect();
-    if args.len() != 3 {
-        eprintln!("usage: matcher_sweep DATA DESCRIPTORS (comma-separated)");
-        std::process::exit(2);
-    }
-    let root = std::path::PathBuf::from(&args[1]);
+    let args = common::args(2, "matcher_sweep DATA DESCRIPTORS (comma-separated)");
     let names: Vec<&str> = args[2].split(',').collect();
-    let limits = sdc_engine::io::Limits::default();
-    let scenes: Vec<_> = load_all(&root, Some(Task::Stereo), &limits)
-        .into_iter()
-        .filter_map(|(f, s)| s.ok().map(|s| (f.name, s)))
-        .collect();
+    let scenes = common::scenes(&args[1], Task::Stereo);
     let sgm_grid: Vec<(u16, u16)> = vec![
         (10, 120),
         (5, 60),

@@ -7,23 +7,20 @@
 //! `cargo run --release -p sdc-engine --example ring_probe -- DATA sdc,daisy flow|stereo`
 use sdc_engine::descriptor_eval::{distance, robustness, vector_at};
 use sdc_engine::eval::{make_descriptor, DescriptorOptions};
-use sdc_engine::scene::{load_all, Task};
+use sdc_engine::scene::Task;
 use sdc_engine::triplets::{sample_triplets, TripletConfig};
+
+mod common;
+
 fn main() {
-    let a: Vec<String> = std::env::args().collect();
-    if a.len() != 4 {
-        eprintln!("usage: ring_probe DATA DESCRIPTORS flow|stereo");
-        std::process::exit(2);
-    }
-    let root = std::path::PathBuf::from(&a[1]);
+    let a = common::args(3, "ring_probe DATA DESCRIPTORS flow|stereo");
     let task = if a[3] == "flow" {
         Task::Flow
     } else {
         Task::Stereo
     };
     let r = 50isize;
-    for (f, s) in load_all(&root, Some(task), &sdc_engine::io::Limits::default()) {
-        let Ok(s) = s else { continue };
+    for (scene_name, s) in common::scenes(&a[1], task) {
         let t = sample_triplets(
             &s,
             &TripletConfig {
@@ -127,7 +124,7 @@ fn main() {
             );
             let n = t.len();
             println!("{} {name}: ring-50 failures {nb}/{n}; d0 median {:.3}; mean d0 ok {:.3} fail {:.3}; ring min at failures {:.3}; random-pair {:.3}; motion contrast (40 px) ok {:.1} fail {:.1}; local flow gradient ok {:.3} fail {:.3}",
-                f.name, d0s[n / 2], ok_d0 / (n - nb).max(1) as f32, bad_d0 / nb.max(1) as f32, bad_min / nb.max(1) as f32, rand_d / n as f32, mc_ok / (n - nb).max(1) as f32, mc_bad / nb.max(1) as f32, jac_ok / (n - nb).max(1) as f32, jac_bad / nb.max(1) as f32);
+                scene_name, d0s[n / 2], ok_d0 / (n - nb).max(1) as f32, bad_d0 / nb.max(1) as f32, bad_min / nb.max(1) as f32, rand_d / n as f32, mc_ok / (n - nb).max(1) as f32, mc_bad / nb.max(1) as f32, jac_ok / (n - nb).max(1) as f32, jac_bad / nb.max(1) as f32);
         }
     }
 }

@@ -5,21 +5,14 @@
 //! `cargo run -p sdc-engine --example sgm_quant -- DATA sdc 1,4,16`
 use sdc_engine::eval::{default_max_disp, gt_regions, make_descriptor, DescriptorOptions};
 use sdc_engine::matching::{sgm_stereo, CostMapping, SgmConfig};
-use sdc_engine::scene::{load_all, Task};
+use sdc_engine::scene::Task;
+
+mod common;
 
 fn main() {
-    let args: Vec<String> = std::env::args().collect();
-    if args.len() != 4 {
-        eprintln!("usage: sgm_quant DATA DESCRIPTORS K1,K2,...");
-        std::process::exit(2);
-    }
-    let root = std::path::PathBuf::from(&args[1]);
+    let args = common::args(3, "sgm_quant DATA DESCRIPTORS K1,K2,...");
     let ks: Vec<u16> = args[3].split(',').map(|k| k.parse().expect("k")).collect();
-    let limits = sdc_engine::io::Limits::default();
-    let scenes: Vec<_> = load_all(&root, Some(Task::Stereo), &limits)
-        .into_iter()
-        .filter_map(|(f, s)| s.ok().map(|s| (f.name, s)))
-        .collect();
+    let scenes = common::scenes(&args[1], Task::Stereo);
     for name in args[2].split(',') {
         let (d, _) = make_descriptor(name, &DescriptorOptions::default()).expect("descriptor");
         let mut sums = vec![0f64; ks.len() + 1];
