@@ -4,7 +4,7 @@
 //!
 //! `cargo run -p sdc-engine --example sgm_quant -- DATA sdc 1,4,16`
 use sdc_engine::eval::{default_max_disp, gt_regions, make_descriptor, DescriptorOptions};
-use sdc_engine::matching::{sgm_stereo, CostMapping, SgmConfig};
+use sdc_engine::matching::{auto_cost_scale, sgm_stereo, CostMapping, SgmConfig};
 use sdc_engine::scene::Task;
 
 mod common;
@@ -20,18 +20,7 @@ fn main() {
             let fl = d.describe(&s.first).expect("describe");
             let fr = d.describe(&s.second).expect("describe");
             let md = default_max_disp(s);
-            // The auto mapping's sample: a 32x32 grid of pixels, 8 disparities each.
-            let (w, h) = (fl.width(), fl.height());
-            let mut sample = Vec::new();
-            for y in (0..h).step_by((h / 32).max(1)) {
-                for x in (0..w).step_by((w / 32).max(1)) {
-                    for dd in (0..(md + 1).min(x + 1)).step_by(((md + 1) / 8).max(1)) {
-                        sample.push(fl.distance_to((x, y), &fr, (x - dd, y)));
-                    }
-                }
-            }
-            sample.sort_by(f32::total_cmp);
-            let s0 = 31.0 / sample[sample.len() * 95 / 100];
+            let s0 = auto_cost_scale(&fl, &fr, md + 1);
             let bad = |c: &SgmConfig| {
                 let disp = sgm_stereo(&fl, &fr, c).expect("sgm");
                 gt_regions(s, &disp, 3.0)

@@ -22,7 +22,9 @@ pub use elas::{elas_stereo, elas_stereo_textured, ElasConfig, ElasOutput};
 pub use flow::{FeaturePyramid, FlowCost, FlowMatch};
 pub use flowfields::{flowfields, FlowFieldsConfig, FlowFieldsOutput};
 pub use interp::{epic_interpolate, gradient_edges, EpicConfig};
-pub use sgm::{sgm_stereo, sgm_stereo_planned, CostMapping, CostStorage, SgmConfig, SgmPlan};
+pub use sgm::{
+    auto_cost_scale, sgm_stereo, sgm_stereo_planned, CostMapping, CostStorage, SgmConfig, SgmPlan,
+};
 pub use wta::{wta_stereo, WtaConfig};
 
 /// Errors from matchers.

@@ -130,28 +130,37 @@ impl SgmConfig {
 const MAX_COST: u16 = 4000;
 
 fn cost_scale(left: &FeatureMap, right: &FeatureMap, nd: usize, mapping: CostMapping) -> f32 {
-    match (mapping, &left.features) {
-        (CostMapping::Scale(s), _) => s,
-        (CostMapping::Auto, Features::Binary { .. }) => 1.0,
-        (CostMapping::Auto, Features::Float(_)) => {
-            // Sample costs on a sparse grid of pixels and disparities.
-            let (w, h) = (left.width(), left.height());
-            let mut sample = Vec::new();
-            for y in (0..h).step_by((h / 32).max(1)) {
-                for x in (0..w).step_by((w / 32).max(1)) {
-                    for d in (0..nd.min(x + 1)).step_by((nd / 8).max(1)) {
-                        sample.push(left.distance_to((x, y), right, (x - d, y)));
-                    }
-                }
-            }
-            sample.sort_by(f32::total_cmp);
-            let p95 = sample.get(sample.len() * 95 / 100).copied().unwrap_or(1.0);
-            if p95 > 0.0 {
-                31.0 / p95
-            } else {
-                1.0
+    match mapping {
+        CostMapping::Scale(s) => s,
+        CostMapping::Auto => auto_cost_scale(left, right, nd),
+    }
+}
+
+/// The scale [`CostMapping::Auto`] applies to `left`'s distances to `right` with `nd`
+/// disparities: 1 for binary descriptors (Hamming distances are used as they are); for float
+/// descriptors, `31 / p95` where `p95` is the 95th percentile of distances sampled on a sparse
+/// grid (about 32 × 32 pixels, 8 disparities each), so typical costs span the range the default
+/// P1 = 10 / P2 = 120 were set for (census's). 1 when that percentile is 0.
+pub fn auto_cost_scale(left: &FeatureMap, right: &FeatureMap, nd: usize) -> f32 {
+    if let Features::Binary { .. } = &left.features {
+        return 1.0;
+    }
+    // Sample costs on a sparse grid of pixels and disparities.
+    let (w, h) = (left.width(), left.height());
+    let mut sample = Vec::new();
+    for y in (0..h).step_by((h / 32).max(1)) {
+        for x in (0..w).step_by((w / 32).max(1)) {
+            for d in (0..nd.min(x + 1)).step_by((nd / 8).max(1)) {
+                sample.push(left.distance_to((x, y), right, (x - d, y)));
             }
         }
+    }
+    sample.sort_by(f32::total_cmp);
+    let p95 = sample.get(sample.len() * 95 / 100).copied().unwrap_or(1.0);
+    if p95 > 0.0 {
+        31.0 / p95
+    } else {
+        1.0
     }
 }
 
@@ -1199,7 +1208,7 @@ mod tests {
     }
 
     use super::*;
-    use crate::descriptor::{Census, Descriptor};
+    use crate::descriptor::{Census, Descriptor, Distance};
 
     fn texture(x: usize, y: usize) -> f32 {
         crate::imgproc::noise(x, y, 0)
@@ -1281,6 +1290,46 @@ mod tests {
                 "the case must keep some and reject some: {kept}"
             );
         }
+    }
+
+    #[test]
+    fn auto_cost_scale_keeps_binary_costs_and_scales_float_ones_inversely(
+    ) -> Result<(), Box<dyn std::error::Error>> {
+        let (w, h, nd) = (64, 40, 16);
+        let left = Image::from_fn(w, h, 1, |x, y, _| texture(x, y))?;
+        let right = Image::from_fn(w, h, 1, |x, y, _| texture(x + 3, y))?;
+        let c = Census::default();
+        assert_eq!(
+            auto_cost_scale(&c.describe(&left)?, &c.describe(&right)?, nd),
+            1.0
+        );
+        let float = |img: &Image<f32>, k: f32| FeatureMap {
+            features: Features::Float(img.map(|v| v * k)),
+            distance: Distance::L1,
+            native_elas_costs: false,
+        };
+        let s1 = auto_cost_scale(&float(&left, 1.0), &float(&right, 1.0), nd);
+        let s4 = auto_cost_scale(&float(&left, 4.0), &float(&right, 4.0), nd);
+        assert!(s1.is_finite() && s1 > 0.0, "{s1}");
+        // Distances four times as large get a quarter of the scale: the same cost levels.
+        assert!((s1 / s4 - 4.0).abs() < 1e-3, "{s1} vs {s4}");
+        // Identical, constant maps have no spread: the scale stays 1 (no division by 0).
+        let flat = Image::from_fn(w, h, 1, |_, _, _| 0.5f32)?;
+        assert_eq!(
+            auto_cost_scale(&float(&flat, 1.0), &float(&flat, 1.0), nd),
+            1.0
+        );
+        // A fixed mapping is used as given.
+        assert_eq!(
+            cost_scale(
+                &float(&left, 1.0),
+                &float(&right, 1.0),
+                nd,
+                CostMapping::Scale(0.25)
+            ),
+            0.25
+        );
+        Ok(())
     }
 
     #[test]
