@@ -139,8 +139,11 @@ fn cost_scale(left: &FeatureMap, right: &FeatureMap, nd: usize, mapping: CostMap
 /// The scale [`CostMapping::Auto`] applies to `left`'s distances to `right` with `nd`
 /// disparities: 1 for binary descriptors (Hamming distances are used as they are); for float
 /// descriptors, `31 / p95` where `p95` is the 95th percentile of distances sampled on a sparse
-/// grid (about 32 × 32 pixels, 8 disparities each), so typical costs span the range the default
-/// P1 = 10 / P2 = 120 were set for (census's). 1 when that percentile is 0.
+/// grid (about 32 × 32 pixels, 8 disparities each), so that they fill the 31 levels of the
+/// reference's census, which the default P1 = 10 / P2 = 120 were set for. 1 when that percentile
+/// is 0. (On real scenes census's own sampled 95th percentile is lower, 23–26; measured on
+/// training scenes, lighter smoothing helps census more than SDC, so this mapping does not
+/// handicap a float descriptor against census: `assets/weights/sdc/TRAINING.md`.)
 pub fn auto_cost_scale(left: &FeatureMap, right: &FeatureMap, nd: usize) -> f32 {
     if let Features::Binary { .. } = &left.features {
         return 1.0;
