@@ -12,7 +12,7 @@
 //!
 //! `cargo run -p sdc-engine --example sgm_quant -- DATA census,sdc k1,k4,f1.4,f2.5`
 use sdc_engine::eval::{default_max_disp, gt_regions, make_descriptor, DescriptorOptions};
-use sdc_engine::matching::{auto_cost_scale, sgm_stereo, CostMapping, SgmConfig};
+use sdc_engine::matching::{auto_cost_scale, cost_sample, sgm_stereo, CostMapping, SgmConfig};
 use sdc_engine::scene::Task;
 
 mod common;
@@ -20,18 +20,16 @@ mod common;
 /// One variant of the mapping: P1 / P2 multiplied by the first, the default scale by the second.
 /// A bare positive integer N is `kN`.
 fn parse_variant(v: &str) -> Option<(u16, f32)> {
-    if let Ok(k) = v.parse::<u16>() {
-        return (k > 0).then_some((k, f32::from(k)));
+    if let Some(x) = v.strip_prefix('f') {
+        return x.parse::<f32>().ok().filter(|&f| f > 0.0).map(|f| (1, f));
     }
-    match v.split_at_checked(1)? {
-        ("k", n) => n
-            .parse::<u16>()
-            .ok()
-            .filter(|&k| k > 0)
-            .map(|k| (k, f32::from(k))),
-        ("f", x) => x.parse::<f32>().ok().filter(|&f| f > 0.0).map(|f| (1, f)),
-        _ => None,
-    }
+    let k = v
+        .strip_prefix('k')
+        .unwrap_or(v)
+        .parse::<u16>()
+        .ok()
+        .filter(|&k| k > 0)?;
+    Some((k, f32::from(k)))
 }
 
 fn main() {
@@ -55,16 +53,7 @@ fn main() {
             let fr = d.describe(&s.second).expect("describe");
             let md = default_max_disp(s);
             let nd = md + 1;
-            let (w, h) = (fl.width(), fl.height());
-            let mut sample = Vec::new();
-            for y in (0..h).step_by((h / 32).max(1)) {
-                for x in (0..w).step_by((w / 32).max(1)) {
-                    for dd in (0..nd.min(x + 1)).step_by((nd / 8).max(1)) {
-                        sample.push(fl.distance_to((x, y), &fr, (x - dd, y)));
-                    }
-                }
-            }
-            sample.sort_by(f32::total_cmp);
+            let sample = cost_sample(&fl, &fr, nd);
             let q = |p: usize| sample[sample.len() * p / 100];
             let s0 = auto_cost_scale(&fl, &fr, nd);
             let bad = |c: &SgmConfig| {

@@ -23,7 +23,8 @@ pub use flow::{FeaturePyramid, FlowCost, FlowMatch};
 pub use flowfields::{flowfields, FlowFieldsConfig, FlowFieldsOutput};
 pub use interp::{epic_interpolate, gradient_edges, EpicConfig};
 pub use sgm::{
-    auto_cost_scale, sgm_stereo, sgm_stereo_planned, CostMapping, CostStorage, SgmConfig, SgmPlan,
+    auto_cost_scale, cost_sample, sgm_stereo, sgm_stereo_planned, CostMapping, CostStorage,
+    SgmConfig, SgmPlan,
 };
 pub use wta::{wta_stereo, WtaConfig};
 

@@ -148,7 +148,18 @@ pub fn auto_cost_scale(left: &FeatureMap, right: &FeatureMap, nd: usize) -> f32 
     if let Features::Binary { .. } = &left.features {
         return 1.0;
     }
-    // Sample costs on a sparse grid of pixels and disparities.
+    let sample = cost_sample(left, right, nd);
+    let p95 = sample.get(sample.len() * 95 / 100).copied().unwrap_or(1.0);
+    if p95 > 0.0 {
+        31.0 / p95
+    } else {
+        1.0
+    }
+}
+
+/// The sample [`auto_cost_scale`] reads, sorted: `left`'s distances to `right` on a sparse grid
+/// of pixels (about 32 × 32) and disparities (8 of the `nd`, within the image).
+pub fn cost_sample(left: &FeatureMap, right: &FeatureMap, nd: usize) -> Vec<f32> {
     let (w, h) = (left.width(), left.height());
     let mut sample = Vec::new();
     for y in (0..h).step_by((h / 32).max(1)) {
@@ -159,12 +170,7 @@ pub fn auto_cost_scale(left: &FeatureMap, right: &FeatureMap, nd: usize) -> f32 
         }
     }
     sample.sort_by(f32::total_cmp);
-    let p95 = sample.get(sample.len() * 95 / 100).copied().unwrap_or(1.0);
-    if p95 > 0.0 {
-        31.0 / p95
-    } else {
-        1.0
-    }
+    sample
 }
 
 /// The volumes' stride per pixel is `nd` rounded up to a multiple of this many `u16` lanes (one
