@@ -60,6 +60,17 @@ impl Matcher {
         }
     }
 
+    /// The descriptor the matcher was published with, which the paper's Tables 2–4 compare SDC
+    /// against ("Original"): the 9×7 symmetric census of the SGM implementation the paper uses
+    /// (also WTA's), libelas' Sobel descriptor for ELAS, SIFT for CPM and FlowFields++.
+    pub fn original_descriptor(self) -> DescriptorKind {
+        match self {
+            Self::Stereo(StereoMatcher::Wta | StereoMatcher::Sgm) => DescriptorKind::Census,
+            Self::Stereo(StereoMatcher::Elas) => DescriptorKind::Sobel,
+            Self::Flow(FlowMatcher::Cpm | FlowMatcher::Ffpp) => DescriptorKind::Sift,
+        }
+    }
+
     /// What `sdc eval` runs when no matcher is named: WTA for stereo, CPM for flow.
     pub fn default_for(task: Task) -> Self {
         match task {
@@ -142,6 +153,11 @@ mod tests {
         assert!(e.to_string().contains("wta, sgm, elas"), "{e}");
         assert_eq!(Matcher::for_task(Task::Flow).count(), 2);
         assert_eq!(Matcher::for_task(Task::Stereo).count(), 3);
+        let original = |m: &str| Matcher::from_name(m).expect(m).original_descriptor();
+        assert_eq!(original("sgm"), DescriptorKind::Census);
+        assert_eq!(original("elas"), DescriptorKind::Sobel);
+        assert_eq!(original("ff++"), DescriptorKind::Sift);
+        assert_eq!(original("cpm"), DescriptorKind::Sift);
         for d in DescriptorKind::ALL {
             assert_eq!(DescriptorKind::from_name(d.name()), Some(d));
         }

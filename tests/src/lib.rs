@@ -99,14 +99,23 @@ pub fn json(run: &Run) -> serde_json::Value {
 /// `a.png` / `b.png`, plus the exact `gt.flo` (unknown where the motion leaves the image).
 /// Returns the three paths.
 pub fn write_shifted_flow_pair(dir: &Path) -> (PathBuf, PathBuf, PathBuf) {
+    write_noisy_shifted_flow_pair(dir, 0.0)
+}
+
+/// [`write_shifted_flow_pair`] with deterministic uniform noise of amplitude `noise` (in [0, 1]
+/// grey units) added to the second image, so that descriptors differ on it.
+pub fn write_noisy_shifted_flow_pair(dir: &Path, noise: f32) -> (PathBuf, PathBuf, PathBuf) {
     use sdc_engine::image::Image;
     let (w, h, (u, v)) = (200usize, 150usize, (7i64, -4i64));
     let a = sdc_engine::imgproc::octave_texture(w, h, 4);
     let inside = |x: i64, y: i64| x >= 0 && y >= 0 && (x as usize) < w && (y as usize) < h;
     let b = Image::from_fn(w, h, 1, |x, y, _| {
         let (sx, sy) = (x as i64 - u, y as i64 - v);
+        // A fixed hash of the pixel in [-1, 1).
+        let hash = ((x * 7919 + y * 104_729) as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15) >> 40;
+        let n = noise * (hash as f32 / (1u64 << 23) as f32 - 1.0);
         if inside(sx, sy) {
-            a.get(sx as usize, sy as usize, 0)
+            a.get(sx as usize, sy as usize, 0) + n
         } else {
             0.5
         }

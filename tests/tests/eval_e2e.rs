@@ -471,3 +471,103 @@ fn bf16_and_fp32_tiny_agree_inside_the_matchers_on_the_sample() {
     let r = sdc(["eval", "--descriptor", "tiny", "--precision", "fp16"]);
     assert!(!r.ok && r.stderr.contains("fp16"), "{}", r.stderr);
 }
+
+/// The numbers of `line` that follow its first `skip` whitespace-separated words, `%` signs
+/// dropped; `original` stays a word.
+fn cells(line: &str, skip: usize) -> Vec<String> {
+    line.split_whitespace()
+        .skip(skip)
+        .filter(|t| *t != "%")
+        .map(str::to_string)
+        .collect()
+}
+
+#[test]
+fn batch_table_ends_with_means_and_the_change_against_each_matchers_original() {
+    let tmp = tempfile::tempdir().expect("tempdir");
+    for scene in ["cones", "tsukuba"] {
+        let to = tmp.path().join(scene);
+        std::fs::create_dir(&to).expect("mkdir");
+        for f in std::fs::read_dir(assets().join(scene)).expect("asset folder") {
+            let f = f.expect("entry").path();
+            std::fs::copy(&f, to.join(f.file_name().expect("name"))).expect("copy");
+        }
+    }
+    let data = tmp.path().display().to_string();
+    let args = [
+        "eval",
+        "--data",
+        &data,
+        "--matchers",
+        "wta,sgm",
+        "--descriptors",
+        "census,sobel",
+    ];
+    let r = sdc(args);
+    assert!(r.ok, "{}", r.stderr);
+    let v = json(&sdc(args.iter().copied().chain(["--json"])));
+    let runs = v.as_array().expect("array");
+    // The means over both scenes from the JSON reports: bad3_all over all pixels; noc only
+    // from cones, the one scene with an occlusion mask.
+    let mean_of = |m: &str, d: &str| {
+        let rs: Vec<&serde_json::Value> = runs
+            .iter()
+            .filter(|r| r["matcher"] == m && r["descriptor"] == d)
+            .collect();
+        assert_eq!(rs.len(), 2, "{m}+{d}");
+        let all = rs.iter().map(|r| num(r, "bad3_all")).sum::<f64>() / 2.0;
+        let noc: Vec<f64> = rs
+            .iter()
+            .filter_map(|r| r["regions"]["noc"]["bad_all"].as_f64())
+            .collect();
+        assert_eq!(noc.len(), 1, "{m}+{d}: noc from cones only");
+        (noc[0], all)
+    };
+    let header = r.stdout.lines().next().expect("header");
+    let cols = cells(header, 5);
+    assert_eq!(cols, ["wta+census", "wta+sobel", "sgm+census", "sgm+sobel"]);
+    let mean_line = r
+        .stdout
+        .lines()
+        .find(|l| l.starts_with("mean (2 scenes; noc 1)"))
+        .unwrap_or_else(|| panic!("no mean row in\n{}", r.stdout));
+    let change_line = r
+        .stdout
+        .lines()
+        .find(|l| l.starts_with("vs original"))
+        .unwrap_or_else(|| panic!("no change row in\n{}", r.stdout));
+    let means = cells(mean_line, 5);
+    let changes = cells(change_line, 2);
+    assert_eq!(means.len(), 8, "{mean_line}");
+    assert_eq!(changes.len(), 4, "{change_line}");
+    for (i, col) in cols.iter().enumerate() {
+        let (m, d) = col.split_once('+').expect("matcher+descriptor");
+        let (noc, all) = mean_of(m, d);
+        let (got_noc, got_all) = means[2 * i].split_once('/').expect("noc/all");
+        let close = |got: &str, want: f64| {
+            let got: f64 = got.parse().expect("number");
+            assert!(
+                (got - want).abs() <= 0.051,
+                "{col}: {got} against {want:.3}"
+            );
+        };
+        close(got_noc, noc);
+        close(got_all, all);
+        if d == "census" {
+            assert_eq!(changes[i], "original", "{col}");
+        } else {
+            let (bnoc, ball) = mean_of(m, "census");
+            let (cn, ca) = changes[i].split_once('/').expect("noc/all change");
+            let close_pct = |got: &str, x: f64, b: f64| {
+                let got: f64 = got.parse().expect("number");
+                let want = 100.0 * (x - b) / b;
+                assert!(
+                    (got - want).abs() <= 0.051,
+                    "{col}: {got} % against {want:.3} %"
+                );
+            };
+            close_pct(cn, noc, bnoc);
+            close_pct(ca, all, ball);
+        }
+    }
+}

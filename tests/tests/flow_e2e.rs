@@ -1,7 +1,7 @@
 //! End-to-end runs of `sdc eval --task flow` (CPM, FlowFields++, interpolation) on a generated
 //! pair with exact GT and, when present, on the flow scenes of `../shared/data`.
 
-use sdc_tests::{json, sdc, shared_data, write_shifted_flow_pair};
+use sdc_tests::{json, sdc, shared_data, write_noisy_shifted_flow_pair, write_shifted_flow_pair};
 
 fn num(v: &serde_json::Value, key: &str) -> f64 {
     v[key]
@@ -184,4 +184,114 @@ fn explicit_sintel_files_with_occ_and_invalid_masks_equal_the_scene_folder() {
         assert_eq!(s["regions"], f["regions"], "{stage}");
     }
     assert!(by_files["stages"]["matching"]["regions"]["occ"]["gt_pixels"].as_u64() > Some(1000));
+}
+
+#[test]
+fn batch_flow_table_ends_with_means_and_the_change_against_sift() {
+    let tmp = tempfile::tempdir().expect("tempdir");
+    // Two noisy copies of the shifted pair as Middlebury-flow folders (frame10 -> frame11,
+    // flow10): the noise leaves both descriptors some outliers.
+    for (scene, noise) in [("s1", 0.1), ("s2", 0.2)] {
+        let dir = tmp.path().join(scene);
+        std::fs::create_dir(&dir).expect("mkdir");
+        let (a, b, g) = write_noisy_shifted_flow_pair(&dir, noise);
+        for (from, to) in [(a, "frame10.png"), (b, "frame11.png"), (g, "flow10.flo")] {
+            std::fs::rename(from, dir.join(to)).expect("rename");
+        }
+    }
+    let data = tmp.path().display().to_string();
+    let args = [
+        "eval",
+        "--data",
+        &data,
+        "--task",
+        "flow",
+        "--matchers",
+        "cpm",
+        "--descriptors",
+        "sift,census",
+    ];
+    let r = sdc(args);
+    assert!(r.ok, "{}", r.stderr);
+    let v = json(&sdc(args.iter().copied().chain(["--json"])));
+    let runs = v.as_array().expect("array");
+    let mean_of = |d: &str, stage: &str, key: &str| {
+        let xs: Vec<f64> = runs
+            .iter()
+            .filter(|r| r["descriptor"] == d)
+            .map(|r| num(&r["stages"][stage], key))
+            .collect();
+        assert_eq!(xs.len(), 2, "{d}");
+        xs.iter().sum::<f64>() / 2.0
+    };
+    let row = |label: &str, col: &str| -> Vec<String> {
+        let line = r
+            .stdout
+            .lines()
+            .find(|l| l.starts_with(label) && l.contains(col))
+            .unwrap_or_else(|| panic!("no `{label}` row for {col} in\n{}", r.stdout));
+        line[label.len()..]
+            .split_whitespace()
+            .skip(1)
+            .filter(|t| !matches!(*t, "%" | "/" | "pt"))
+            .map(str::to_string)
+            .collect()
+    };
+    let close = |got: &str, want: f64, what: &str| {
+        let got: f64 = got.parse().unwrap_or_else(|_| panic!("{what}: `{got}`"));
+        assert!(
+            (got - want).abs() <= 0.051,
+            "{what}: {got} against {want:.3}"
+        );
+    };
+    // mean row: matching bad3, filtered bad3/density, interpolated bad3 (CPM: no filtered
+    // stage of its own, so it repeats matching).
+    for d in ["sift", "census"] {
+        let m = row("mean (2 scenes)", &format!("cpm+{d}"));
+        assert_eq!(m.len(), 3, "{m:?}");
+        close(&m[0], mean_of(d, "matching", "bad3"), "matching bad3");
+        let (fb, fd) = m[1].split_once('/').expect("bad3/density");
+        close(fb, mean_of(d, "matching", "bad3"), "filtered bad3");
+        close(fd, mean_of(d, "matching", "density"), "filtered density");
+        close(
+            &m[2],
+            mean_of(d, "interpolated", "bad3"),
+            "interpolated bad3",
+        );
+    }
+    let c = row("vs original", "cpm+census");
+    assert_eq!(c.len(), 4, "{c:?}");
+    // Relative change against SIFT's mean; none (`-`) where SIFT's mean is 0 (it can be on
+    // this exact shift).
+    let pct = |stage: &str| {
+        let (x, b) = (
+            mean_of("census", stage, "bad3"),
+            mean_of("sift", stage, "bad3"),
+        );
+        (b != 0.0).then(|| 100.0 * (x - b) / b)
+    };
+    let close_change = |got: &str, want: Option<f64>, what: &str| match want {
+        Some(w) => close(got, w, what),
+        None => assert_eq!(got, "-", "{what}"),
+    };
+    close_change(&c[0], pct("matching"), "matching change");
+    close_change(&c[1], pct("matching"), "filtered change");
+    close(
+        &c[2],
+        mean_of("census", "matching", "density") - mean_of("sift", "matching", "density"),
+        "density change in points",
+    );
+    close_change(&c[3], pct("interpolated"), "interpolated change");
+    assert!(
+        pct("interpolated").is_some(),
+        "the pair must leave SIFT some interpolation outliers for a relative change:\n{}",
+        r.stdout
+    );
+    assert!(
+        !r.stdout
+            .lines()
+            .any(|l| l.starts_with("vs original") && l.contains("cpm+sift")),
+        "SIFT is CPM's original:\n{}",
+        r.stdout
+    );
 }

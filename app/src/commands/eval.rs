@@ -423,8 +423,15 @@ fn eval_data(args: &EvalArgs, dir: &Path) -> Result<()> {
 /// matching, after filtering (with the density of GT pixels covered) and after interpolation.
 /// CPM's matches are already checked, so its "filtered" column repeats them.
 fn print_flow_table(reports: &[FlowReport]) {
+    let summary = flow_summary(reports);
+    // Wide enough for every scene name and summary label.
+    let w = reports
+        .iter()
+        .map(|r| r.scene.len())
+        .chain(summary.iter().map(|(l, _)| l.len()))
+        .fold(22, usize::max);
     println!(
-        "{:<22} {:<14} {:>15} {:>22} {:>15}",
+        "{:<w$} {:<14} {:>15} {:>22} {:>15}",
         "scene", "matcher+desc", "match EPE/bad3", "filtered EPE/bad3/dens", "interp EPE/bad3"
     );
     let st = |s: &flow_eval::StageReport| format!("{}/{}", fmt_opt(s.epe, 2), fmt_opt(s.bad3, 1));
@@ -432,7 +439,7 @@ fn print_flow_table(reports: &[FlowReport]) {
         let matching = &r.stages.matching;
         let filt = r.stages.filtered.as_ref().unwrap_or(matching);
         println!(
-            "{:<22} {:<14} {:>15} {:>22} {:>15}",
+            "{:<w$} {:<14} {:>15} {:>22} {:>15}",
             r.scene,
             format!("{}+{}", r.matcher, r.descriptor),
             st(matching),
@@ -440,31 +447,203 @@ fn print_flow_table(reports: &[FlowReport]) {
             st(&r.stages.interpolated)
         );
     }
-}
-
-/// The paper's Table 2 layout: one row per scene, per matcher x descriptor the bad-3 % over
-/// non-occluded / all GT pixels (pixels without an estimate count as outliers) and the EPE.
-fn print_table(reports: &[StereoReport]) {
-    let mut cols: Vec<(String, String)> = Vec::new();
-    for r in reports {
-        let c = (r.matcher.clone(), r.descriptor.clone());
-        if !cols.contains(&c) {
-            cols.push(c);
+    for (label, cells) in summary {
+        for (col, cell) in cells {
+            println!(
+                "{label:<w$} {col:<14} {:>15} {:>22} {:>15}",
+                cell[0], cell[1], cell[2]
+            );
         }
     }
-    print!("{:<26}", "scene (bad3_all noc/all %, EPE)");
-    for (m, d) in &cols {
-        print!(" {:>22}", format!("{m}+{d}"));
+}
+
+/// The columns (matcher, descriptor) of a batch's reports, in the order they first appear.
+fn columns<'a>(keys: impl Iterator<Item = (&'a str, &'a str)>) -> Vec<(String, String)> {
+    let mut cols: Vec<(String, String)> = Vec::new();
+    for (m, d) in keys {
+        if !cols.iter().any(|(cm, cd)| cm == m && cd == d) {
+            cols.push((m.to_string(), d.to_string()));
+        }
     }
-    println!();
+    cols
+}
+
+/// The original descriptor of the matcher named `matcher`
+/// ([`Matcher::original_descriptor`]), the paper's baseline for it.
+fn original_of(matcher: &str) -> Option<&'static str> {
+    Matcher::from_name(matcher)
+        .ok()
+        .map(|m| m.original_descriptor().name())
+}
+
+/// Relative change in % of `x` against `base` (none against a base of 0).
+fn change(x: f64, base: f64) -> Option<f64> {
+    (base != 0.0).then(|| 100.0 * (x - base) / base)
+}
+
+fn fmt_change(v: Option<f64>) -> String {
+    v.map_or_else(|| "-".into(), |x| format!("{x:+.1}"))
+}
+
+/// The scenes of `scenes` where every column has a value (`has`): means are taken over these
+/// only, so that the columns compare on the same scenes.
+fn common_scenes<'a>(
+    scenes: &[&'a str],
+    cols: &[(String, String)],
+    has: impl Fn(&str, &(String, String)) -> bool,
+) -> Vec<&'a str> {
+    scenes
+        .iter()
+        .copied()
+        .filter(|s| cols.iter().all(|c| has(s, c)))
+        .collect()
+}
+
+/// Mean of `values` (`None` if any is missing or there are none).
+fn mean(values: impl Iterator<Item = Option<f64>>) -> Option<f64> {
+    let (mut sum, mut n) = (0.0, 0usize);
+    for v in values {
+        sum += v?;
+        n += 1;
+    }
+    (n > 0).then(|| sum / n as f64)
+}
+
+/// One column's cells of a flow summary row: its name (`matcher+descriptor`) and the matching,
+/// filtered and interpolated values.
+type FlowSummaryCell = (String, [String; 3]);
+
+/// The summary under the flow table: per column, the mean over the scenes every column has
+/// (bad3 % after matching, after filtering with its density, after interpolation), then its
+/// change against the same matcher with its original descriptor (bad3: relative %, density:
+/// percentage points).
+fn flow_summary(reports: &[FlowReport]) -> Vec<(String, Vec<FlowSummaryCell>)> {
+    let cols = columns(
+        reports
+            .iter()
+            .map(|r| (r.matcher.as_str(), r.descriptor.as_str())),
+    );
     let mut scenes: Vec<&str> = Vec::new();
     for r in reports {
         if !scenes.contains(&r.scene.as_str()) {
             scenes.push(&r.scene);
         }
     }
-    for s in scenes {
-        print!("{s:<26}");
+    let cell = |s: &str, (m, d): &(String, String)| {
+        reports
+            .iter()
+            .find(|r| r.scene == s && &r.matcher == m && &r.descriptor == d)
+    };
+    // bad3 after matching, after filtering, its density, bad3 after interpolation.
+    let values = |r: &FlowReport| {
+        let filt = r.stages.filtered.as_ref().unwrap_or(&r.stages.matching);
+        [
+            r.stages.matching.bad3,
+            filt.bad3,
+            filt.density,
+            r.stages.interpolated.bad3,
+        ]
+    };
+    let common = common_scenes(&scenes, &cols, |s, c| {
+        cell(s, c).is_some_and(|r| values(r).iter().all(Option::is_some))
+    });
+    if common.is_empty() {
+        return Vec::new();
+    }
+    let means: Vec<[f64; 4]> = cols
+        .iter()
+        .map(|c| {
+            let rs: Vec<[Option<f64>; 4]> = common
+                .iter()
+                .filter_map(|s| cell(s, c).map(values))
+                .collect();
+            std::array::from_fn(|i| mean(rs.iter().map(|v| v[i])).unwrap_or(f64::NAN))
+        })
+        .collect();
+    let name = |(m, d): &(String, String)| format!("{m}+{d}");
+    let mean_cells = cols
+        .iter()
+        .zip(&means)
+        .map(|(c, v)| {
+            (
+                name(c),
+                [
+                    format!("{:.1}", v[0]),
+                    format!("{:.1}/{:.1}", v[1], v[2]),
+                    format!("{:.1}", v[3]),
+                ],
+            )
+        })
+        .collect();
+    let mut change_cells = Vec::new();
+    for (c, v) in cols.iter().zip(&means) {
+        let Some(orig) = original_of(&c.0) else {
+            continue;
+        };
+        if c.1 == orig {
+            continue;
+        }
+        let Some(b) = cols
+            .iter()
+            .position(|o| o.0 == c.0 && o.1 == orig)
+            .map(|i| means[i])
+        else {
+            continue;
+        };
+        change_cells.push((
+            name(c),
+            [
+                format!("{} %", fmt_change(change(v[0], b[0]))),
+                format!(
+                    "{} % / {:+.1} pt",
+                    fmt_change(change(v[1], b[1])),
+                    v[2] - b[2]
+                ),
+                format!("{} %", fmt_change(change(v[3], b[3]))),
+            ],
+        ));
+    }
+    let mut out = vec![(format!("mean ({} scenes)", common.len()), mean_cells)];
+    if !change_cells.is_empty() {
+        out.push(("vs original".to_string(), change_cells));
+    }
+    out
+}
+
+/// The paper's Table 2 layout: one row per scene, per matcher x descriptor the bad-3 % over
+/// non-occluded / all GT pixels (pixels without an estimate count as outliers) and the EPE.
+///
+/// Two rows follow the scenes: per column the mean over the scenes every column has a bad3_all
+/// for, and its relative change (noc / all, %) against the same matcher with its original
+/// descriptor ([`Matcher::original_descriptor`]: census for SGM and WTA, Sobel for ELAS), the
+/// paper's "Original" against "SDC".
+fn print_table(reports: &[StereoReport]) {
+    let cols = columns(
+        reports
+            .iter()
+            .map(|r| (r.matcher.as_str(), r.descriptor.as_str())),
+    );
+    let mut scenes: Vec<&str> = Vec::new();
+    for r in reports {
+        if !scenes.contains(&r.scene.as_str()) {
+            scenes.push(&r.scene);
+        }
+    }
+    let summary = stereo_summary(reports, &cols, &scenes);
+    let title = "scene (bad3_all noc/all %, EPE)";
+    // Wide enough for every scene name and summary label.
+    let w = scenes
+        .iter()
+        .map(|s| s.len())
+        .chain(summary.iter().map(|(l, _)| l.len()))
+        .fold(title.len(), usize::max);
+    print!("{title:<w$}");
+    for (m, d) in &cols {
+        print!(" {:>22}", format!("{m}+{d}"));
+    }
+    println!();
+    for &s in &scenes {
+        print!("{s:<w$}");
         for (m, d) in &cols {
             let cell = reports
                 .iter()
@@ -481,4 +660,88 @@ fn print_table(reports: &[StereoReport]) {
         }
         println!();
     }
+    for (label, cells) in summary {
+        print!("{label:<w$}");
+        for cell in cells {
+            print!(" {cell:>22}");
+        }
+        println!();
+    }
+}
+
+/// The mean and the change-against-the-original rows under [`print_table`], one cell per
+/// column: `original` for a matcher's original descriptor itself, empty where that original is
+/// not in the table (the change row is left out if no column has one).
+fn stereo_summary(
+    reports: &[StereoReport],
+    cols: &[(String, String)],
+    scenes: &[&str],
+) -> Vec<(String, Vec<String>)> {
+    let cell = |s: &str, (m, d): &(String, String)| {
+        reports
+            .iter()
+            .find(|r| r.scene == s && &r.matcher == m && &r.descriptor == d)
+    };
+    let common = common_scenes(scenes, cols, |s, c| {
+        cell(s, c).is_some_and(|r| r.bad3_all.is_some())
+    });
+    if common.is_empty() {
+        return Vec::new();
+    }
+    // The noc means are over the scenes with an occlusion mask (the same for every column).
+    let with_noc = common_scenes(&common, cols, |s, c| {
+        cell(s, c).is_some_and(|r| r.regions.noc.is_some())
+    });
+    // Per column: noc bad3_all, all bad3_all, EPE.
+    let means: Vec<(Option<f64>, f64, Option<f64>)> = cols
+        .iter()
+        .map(|c| {
+            let rs: Vec<&StereoReport> = common.iter().filter_map(|s| cell(s, c)).collect();
+            let noc = with_noc
+                .iter()
+                .filter_map(|s| cell(s, c))
+                .map(|r| r.regions.noc.map(|n| n.bad_all));
+            (
+                mean(noc),
+                mean(rs.iter().map(|r| r.bad3_all)).unwrap_or(f64::NAN),
+                mean(rs.iter().map(|r| r.epe)),
+            )
+        })
+        .collect();
+    let noc_text = |v: Option<f64>| v.map_or_else(|| "-".to_string(), |x| format!("{x:.1}"));
+    let mean_row = means
+        .iter()
+        .map(|&(noc, all, epe)| format!("{}/{all:.1} {}", noc_text(noc), fmt_opt(epe, 2)))
+        .collect();
+    let change_row: Vec<String> = cols
+        .iter()
+        .zip(&means)
+        .map(|(c, &(noc, all, _))| {
+            let Some(orig) = original_of(&c.0) else {
+                return String::new();
+            };
+            if c.1 == orig {
+                return "original".to_string();
+            }
+            let Some(&(bnoc, ball, _)) = cols
+                .iter()
+                .position(|o| o.0 == c.0 && o.1 == orig)
+                .map(|i| &means[i])
+            else {
+                return String::new();
+            };
+            let noc = noc.zip(bnoc).and_then(|(x, b)| change(x, b));
+            format!("{}/{} %", fmt_change(noc), fmt_change(change(all, ball)))
+        })
+        .collect();
+    let label = if with_noc.len() == common.len() {
+        format!("mean ({} scenes)", common.len())
+    } else {
+        format!("mean ({} scenes; noc {})", common.len(), with_noc.len())
+    };
+    let mut out = vec![(label, mean_row)];
+    if change_row.iter().any(|c| !c.is_empty() && c != "original") {
+        out.push(("vs original".to_string(), change_row));
+    }
+    out
 }
