@@ -448,10 +448,76 @@ pub fn fmt_opt(v: Option<f64>, digits: usize) -> String {
     v.map_or_else(|| "-".into(), |x| format!("{x:.digits$}"))
 }
 
+/// The original descriptor of the matcher named `matcher`
+/// ([`sdc_engine::registry::Matcher::original_descriptor`]), the paper's baseline for it.
+pub fn original_of(matcher: &str) -> Option<&'static str> {
+    sdc_engine::registry::Matcher::from_name(matcher)
+        .ok()
+        .map(|m| m.original_descriptor().name())
+}
+
+/// Relative change in % of `x` against `base` (none against a base of 0).
+pub fn change(x: f64, base: f64) -> Option<f64> {
+    (base != 0.0).then(|| 100.0 * (x - base) / base)
+}
+
+/// A relative change with its sign and one decimal, `-` where there is none.
+pub fn fmt_change(v: Option<f64>) -> String {
+    v.map_or_else(|| "-".into(), |x| format!("{x:+.1}"))
+}
+
+/// The "vs original" cell of a metrics table for descriptor `d` in matcher `m`: the relative
+/// change (%) of its bad3_all against the same matcher with its original descriptor,
+/// `original` for that descriptor itself, `-` where either has no value (not run, no GT).
+/// `bad_all(descriptor, matcher)` reads the computed results.
+pub fn vs_original_cell(bad_all: impl Fn(&str, &str) -> Option<f64>, d: &str, m: &str) -> String {
+    let Some(orig) = original_of(m) else {
+        return "-".into();
+    };
+    if d == orig {
+        return "original".into();
+    }
+    match (bad_all(d, m), bad_all(orig, m)) {
+        (Some(x), Some(b)) => match change(x, b) {
+            Some(c) => format!("{c:+.1} % vs {orig}"),
+            None => "-".into(),
+        },
+        _ => "-".into(),
+    }
+}
+
 /// The warning for a learned descriptor running untrained weights (`weights` as the engine
 /// describes them), printed once per descriptor.
 pub fn warn_if_untrained(name: &str, weights: Option<&str>) {
     if let Some(w) = weights.filter(|w| w.starts_with("untrained")) {
         eprintln!("warning: {name} has {w} weights; pass --weights for a trained network");
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn vs_original_cell_compares_with_each_matchers_own_descriptor() {
+        let bad = |d: &str, m: &str| match (d, m) {
+            ("census", "sgm") => Some(20.0),
+            ("sdc", "sgm") => Some(15.0),
+            ("sobel", "elas") => Some(10.0),
+            ("sdc", "elas") => Some(11.0),
+            ("sift", "cpm") => Some(0.0),
+            ("sdc", "cpm") => Some(3.0),
+            _ => None,
+        };
+        assert_eq!(vs_original_cell(bad, "sdc", "sgm"), "-25.0 % vs census");
+        assert_eq!(vs_original_cell(bad, "sdc", "elas"), "+10.0 % vs sobel");
+        assert_eq!(vs_original_cell(bad, "census", "sgm"), "original");
+        assert_eq!(vs_original_cell(bad, "sobel", "elas"), "original");
+        // The original not computed, a base of 0, an unknown matcher: no change.
+        assert_eq!(vs_original_cell(bad, "sdc", "wta"), "-");
+        assert_eq!(vs_original_cell(bad, "sdc", "cpm"), "-");
+        assert_eq!(vs_original_cell(bad, "sdc", "nope"), "-");
+        assert_eq!(original_of("ff++"), Some("sift"));
+        assert_eq!(fmt_change(change(12.0, 8.0)), "+50.0");
     }
 }

@@ -351,18 +351,25 @@ fn report_html(
             "no ground truth"
         }
     ));
-    h.push_str("<h2>Matchers (3 px threshold)</h2><table><tr><th>descriptor</th><th>matcher</th><th>EPE all</th><th>bad3 all %</th><th>bad3 noc %</th><th>density %</th><th>seconds</th></tr>");
+    h.push_str("<h2>Matchers (3 px threshold)</h2><table><tr><th>descriptor</th><th>matcher</th><th>EPE all</th><th>bad3 all %</th><th>bad3 noc %</th><th>density %</th><th>bad3 all vs original</th><th>seconds</th></tr>");
     let f = |v: Option<f64>, d: usize| v.map_or("-".to_string(), |v| format!("{v:.d$}"));
-    for ((d, m), r) in app.matched() {
+    let matched = app.matched();
+    let bad_all = |d: &str, m: &str| {
+        matched
+            .get(&(d.to_string(), m.to_string()))
+            .and_then(|r| r.regions.all.as_ref().map(|a| a.bad_all))
+    };
+    for ((d, m), r) in matched {
         let all = r.regions.all.as_ref();
         h.push_str(&format!(
-            "<tr><td>{}</td><td>{}</td><td>{}</td><td>{}</td><td>{}</td><td>{}</td><td>{:.2}</td></tr>",
+            "<tr><td>{}</td><td>{}</td><td>{}</td><td>{}</td><td>{}</td><td>{}</td><td>{}</td><td>{:.2}</td></tr>",
             esc(d),
             esc(m),
             f(all.and_then(|a| a.epe), 3),
             f(all.map(|a| a.bad_all), 2),
             f(r.regions.noc.as_ref().map(|a| a.bad_all), 2),
             f(all.map(|a| a.density), 1),
+            esc(&crate::compute::vs_original_cell(bad_all, d, m)),
             r.seconds
         ));
     }

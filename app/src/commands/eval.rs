@@ -224,7 +224,7 @@ fn print_flow_human(r: &FlowReport, out: Option<&Path>) {
     }
 }
 
-use crate::compute::fmt_opt;
+use crate::compute::{change, fmt_change, fmt_opt, original_of};
 
 fn print_human(r: &StereoReport, out: Option<&Path>) {
     println!(
@@ -466,23 +466,6 @@ fn columns<'a>(keys: impl Iterator<Item = (&'a str, &'a str)>) -> Vec<(String, S
         }
     }
     cols
-}
-
-/// The original descriptor of the matcher named `matcher`
-/// ([`Matcher::original_descriptor`]), the paper's baseline for it.
-fn original_of(matcher: &str) -> Option<&'static str> {
-    Matcher::from_name(matcher)
-        .ok()
-        .map(|m| m.original_descriptor().name())
-}
-
-/// Relative change in % of `x` against `base` (none against a base of 0).
-fn change(x: f64, base: f64) -> Option<f64> {
-    (base != 0.0).then(|| 100.0 * (x - base) / base)
-}
-
-fn fmt_change(v: Option<f64>) -> String {
-    v.map_or_else(|| "-".into(), |x| format!("{x:+.1}"))
 }
 
 /// The scenes of `scenes` where every column has a value (`has`): means are taken over these

@@ -9,7 +9,7 @@ use sdc_engine::metrics::ErrorMetrics;
 use sdc_engine::scene::{Scene, Task};
 
 use super::{ViewCx, ViewUi};
-use crate::compute::fmt_opt;
+use crate::compute::{fmt_opt, vs_original_cell};
 use crate::gui::theme::descriptor_colour;
 use crate::gui::widgets::image_view_ui;
 use crate::gui::MatchKey;
@@ -174,11 +174,17 @@ impl ViewUi for MatchersView {
                     "bad3 all %",
                     "bad3 noc %",
                     "density %",
+                    "bad3 all vs original",
                     "match s",
                 ] {
                     ui.strong(h);
                 }
                 ui.end_row();
+                let bad_all = |d: &str, m: &str| {
+                    matched
+                        .get(&(d.to_string(), m.to_string()))
+                        .and_then(|r| r.regions.all.as_ref().map(|a| a.bad_all))
+                };
                 for ((d, m), r) in matched {
                     let all = r.regions.all.as_ref();
                     ui.colored_label(descriptor_colour(d), d.as_str());
@@ -187,6 +193,7 @@ impl ViewUi for MatchersView {
                     ui.label(fmt_opt(all.map(|a| a.bad_all), 2));
                     ui.label(fmt_opt(r.regions.noc.as_ref().map(|a| a.bad_all), 2));
                     ui.label(fmt_opt(all.map(|a| a.density), 1));
+                    ui.label(vs_original_cell(bad_all, d, m));
                     ui.label(format!("{:.2}", r.seconds));
                     ui.end_row();
                 }
