@@ -456,6 +456,24 @@ pub fn original_of(matcher: &str) -> Option<&'static str> {
         .map(|m| m.original_descriptor().name())
 }
 
+/// Mean of `values` (`None` if any is missing or there are none).
+pub fn mean(values: impl Iterator<Item = Option<f64>>) -> Option<f64> {
+    let (mut sum, mut n) = (0.0, 0usize);
+    for v in values {
+        sum += v?;
+        n += 1;
+    }
+    (n > 0).then(|| sum / n as f64)
+}
+
+/// The label of a summary row of means: `mean (1 scene)`, `mean (5 scenes)`.
+pub fn mean_label(scenes: usize) -> String {
+    format!(
+        "mean ({scenes} scene{})",
+        if scenes == 1 { "" } else { "s" }
+    )
+}
+
 /// Relative change in % of `x` against `base` (none against a base of 0).
 pub fn change(x: f64, base: f64) -> Option<f64> {
     (base != 0.0).then(|| 100.0 * (x - base) / base)

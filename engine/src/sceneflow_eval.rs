@@ -15,6 +15,11 @@ use crate::matching::ego_motion::RigidMotion;
 use crate::matching::sff::{scene_flow_fields, QuadPyramids, SffConfig, SffOutput};
 use crate::scene::{Quadruplet, SceneFlowGt};
 
+/// The descriptor SceneFlowFields was published with (SIFTFlow's dense SIFT), which the
+/// paper's Table 5 compares SDC against.
+pub const SFF_ORIGINAL_DESCRIPTOR: crate::registry::DescriptorKind =
+    crate::registry::DescriptorKind::Sift;
+
 /// KITTI's outlier thresholds: absolute (px) and relative.
 pub const OUTLIER_PX: f64 = 3.0;
 pub const OUTLIER_RELATIVE: f64 = 0.05;

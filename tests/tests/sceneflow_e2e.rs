@@ -338,6 +338,73 @@ fn a_scene_flow_toml_is_a_quadruplet_and_not_a_pair() {
         r["ego_motion"].is_object(),
         "calibration from the TOML: {r}"
     );
+    // A descriptor grid ends with the means and the change against SIFT, SFF's original.
+    let grid = [
+        "eval",
+        "--task",
+        "sceneflow",
+        "--data",
+        dir.path().to_str().expect("utf-8"),
+        "--descriptors",
+        "sift,census",
+    ];
+    let text = sdc_tests::sdc(grid);
+    assert!(text.ok, "{}", text.stderr);
+    let v = sdc_tests::json(&sdc_tests::sdc(grid.iter().copied().chain(["--json"])));
+    let d1 = |d: &str, stage: &str| {
+        v.as_array()
+            .expect("array")
+            .iter()
+            .find(|r| r["descriptor"] == d)
+            .expect(d)["stages"][stage]["d1"]["outliers"]
+            .as_f64()
+            .expect("D1 outliers")
+    };
+    // The D1 value of the `stage`-th stage cell (`d1/d2/fl/sf`; no D2 / flow GT here: `-`).
+    let first = |line: &str, stage: usize| -> String {
+        let cells: Vec<&str> = line
+            .split_whitespace()
+            .filter(|t| t.split('/').count() == 4)
+            .collect();
+        assert_eq!(cells.len(), 4, "four stages in {line}");
+        let parts: Vec<&str> = cells[stage].split('/').collect();
+        assert_eq!(&parts[1..], ["-", "-", "-"], "{line}");
+        parts[0].to_string()
+    };
+    let line = |prefix: &str, d: &str| {
+        let l = text
+            .stdout
+            .lines()
+            .find(|l| l.starts_with(prefix) && l.split_whitespace().any(|t| t == d))
+            .unwrap_or_else(|| panic!("no `{prefix}` row for {d}:\n{}", text.stdout));
+        l[prefix.len()..].to_string()
+    };
+    for d in ["sift", "census"] {
+        let l = line("mean (1 scene)", d);
+        for (i, stage) in [(0, "matching"), (1, "filtered"), (2, "interpolated")] {
+            let got: f64 = first(&l, i).parse().expect("number");
+            assert!((got - d1(d, stage)).abs() <= 0.0051, "{d} {stage}: {got}");
+        }
+    }
+    let l = line("vs sift %", "census");
+    for (i, stage) in [(0, "matching"), (1, "filtered"), (2, "interpolated")] {
+        let (x, b) = (d1("census", stage), d1("sift", stage));
+        let got = first(&l, i);
+        if b == 0.0 {
+            assert_eq!(got, "-", "{stage}");
+        } else {
+            let got: f64 = got.parse().expect("number");
+            let want = 100.0 * (x - b) / b;
+            assert!((got - want).abs() <= 0.051, "{stage}: {got} against {want}");
+        }
+    }
+    assert!(
+        !text.stdout.lines().any(|l| l
+            .strip_prefix("vs sift %")
+            .is_some_and(|rest| rest.split_whitespace().next() == Some("sift"))),
+        "no change row for SIFT itself:\n{}",
+        text.stdout
+    );
     // --out writes every stage's maps (no D2 / flow GT here: no error maps for them).
     let out = dir.path().join("out");
     let r = sdc_tests::sdc([

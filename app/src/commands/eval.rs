@@ -224,7 +224,7 @@ fn print_flow_human(r: &FlowReport, out: Option<&Path>) {
     }
 }
 
-use crate::compute::{change, fmt_change, fmt_opt, original_of};
+use crate::compute::{change, fmt_change, fmt_opt, mean, mean_label, original_of};
 
 fn print_human(r: &StereoReport, out: Option<&Path>) {
     println!(
@@ -482,16 +482,6 @@ fn common_scenes<'a>(
         .collect()
 }
 
-/// Mean of `values` (`None` if any is missing or there are none).
-fn mean(values: impl Iterator<Item = Option<f64>>) -> Option<f64> {
-    let (mut sum, mut n) = (0.0, 0usize);
-    for v in values {
-        sum += v?;
-        n += 1;
-    }
-    (n > 0).then(|| sum / n as f64)
-}
-
 /// One column's cells of a flow summary row: its name (`matcher+descriptor`) and the matching,
 /// filtered and interpolated values.
 type FlowSummaryCell = (String, [String; 3]);
@@ -586,7 +576,7 @@ fn flow_summary(reports: &[FlowReport]) -> Vec<(String, Vec<FlowSummaryCell>)> {
             ],
         ));
     }
-    let mut out = vec![(format!("mean ({} scenes)", common.len()), mean_cells)];
+    let mut out = vec![(mean_label(common.len()), mean_cells)];
     if !change_cells.is_empty() {
         out.push(("vs original".to_string(), change_cells));
     }
@@ -718,9 +708,13 @@ fn stereo_summary(
         })
         .collect();
     let label = if with_noc.len() == common.len() {
-        format!("mean ({} scenes)", common.len())
+        mean_label(common.len())
     } else {
-        format!("mean ({} scenes; noc {})", common.len(), with_noc.len())
+        format!(
+            "{}; noc {})",
+            mean_label(common.len()).trim_end_matches(')'),
+            with_noc.len()
+        )
     };
     let mut out = vec![(label, mean_row)];
     if change_row.iter().any(|c| !c.is_empty() && c != "original") {

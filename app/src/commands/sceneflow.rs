@@ -8,11 +8,12 @@ use sdc_engine::registry::DescriptorKind;
 use sdc_engine::report;
 use sdc_engine::scene::{self, Quadruplet};
 use sdc_engine::sceneflow_eval::{
-    evaluate_scene_flow, ComponentMetrics, SceneFlowReport, SceneFlowStage,
+    evaluate_scene_flow, ComponentMetrics, SceneFlowReport, SceneFlowStage, SFF_ORIGINAL_DESCRIPTOR,
 };
 
 use super::eval::EvalArgs;
 use crate::args::DescriptorArgs;
+use crate::compute::{change, fmt_change, fmt_opt, mean, mean_label};
 
 /// The SFF parameters from the flow options of `eval` (interpolation, consistency).
 fn sff_config(args: &EvalArgs) -> Result<SffConfig> {
@@ -192,8 +193,9 @@ fn print_human(r: &SceneFlowReport) {
 /// The paper's Table 5 layout: per scene and descriptor, the outliers of D1 / D2 / Fl / SF
 /// after each stage, with the filtered density.
 fn print_table(reports: &[SceneFlowReport]) {
+    let w = reports.iter().map(|r| r.scene.len()).fold(20, usize::max);
     println!(
-        "{:<20} {:<8} {:>27} {:>33} {:>27} {:>27}",
+        "{:<w$} {:<8} {:>27} {:>33} {:>27} {:>27}",
         "scene",
         "desc",
         "matching D1/D2/Fl/SF %",
@@ -210,10 +212,11 @@ fn print_table(reports: &[SceneFlowReport]) {
             pct(s.all.sf)
         )
     };
+    let w = reports.iter().map(|r| r.scene.len()).fold(20, usize::max);
     for r in reports {
         let st = &r.stages;
         println!(
-            "{:<20} {:<8} {:>27} {:>33} {:>27} {:>27}",
+            "{:<w$} {:<8} {:>27} {:>33} {:>27} {:>27}",
             r.scene,
             r.descriptor,
             four(&st.matching),
@@ -231,4 +234,109 @@ fn print_table(reports: &[SceneFlowReport]) {
                 .map_or_else(|| "skipped".into(), four)
         );
     }
+    for (label, rows) in summary(reports) {
+        for (d, cells) in rows {
+            println!(
+                "{label:<w$} {d:<8} {:>27} {:>33} {:>27} {:>27}",
+                cells[0], cells[1], cells[2], cells[3]
+            );
+        }
+    }
+}
+
+/// A stage's D1 / D2 / Fl / SF outliers (%) and its density.
+fn stage_values(s: Option<&SceneFlowStage>) -> [Option<f64>; 5] {
+    let o = |c: Option<ComponentMetrics>| c.map(|c| c.outliers);
+    s.map_or([None; 5], |s| {
+        [
+            o(s.all.d1),
+            o(s.all.d2),
+            o(s.all.fl),
+            o(s.all.sf),
+            s.all.density,
+        ]
+    })
+}
+
+/// One descriptor's cells of a summary row: its name and one cell per stage.
+type SummaryCells = (String, [String; 4]);
+
+/// The rows under the Table 5 layout: per descriptor the mean over the quadruplets every
+/// descriptor ran on (per value, `-` where a quadruplet lacks it: no such GT, a skipped
+/// refinement), then its change against SFF's original descriptor
+/// ([`SFF_ORIGINAL_DESCRIPTOR`], SIFT): outliers relative in %, density in percentage points.
+fn summary(reports: &[SceneFlowReport]) -> Vec<(String, Vec<SummaryCells>)> {
+    let mut descs: Vec<&str> = Vec::new();
+    let mut scenes: Vec<&str> = Vec::new();
+    for r in reports {
+        if !descs.contains(&r.descriptor.as_str()) {
+            descs.push(&r.descriptor);
+        }
+        if !scenes.contains(&r.scene.as_str()) {
+            scenes.push(&r.scene);
+        }
+    }
+    let get = |s: &str, d: &str| reports.iter().find(|r| r.scene == s && r.descriptor == d);
+    let common: Vec<&str> = scenes
+        .into_iter()
+        .filter(|s| descs.iter().all(|d| get(s, d).is_some()))
+        .collect();
+    if common.is_empty() {
+        return Vec::new();
+    }
+    // Per descriptor, per stage: the five means.
+    let means: Vec<[[Option<f64>; 5]; 4]> = descs
+        .iter()
+        .map(|d| {
+            let rs: Vec<&SceneFlowReport> = common.iter().filter_map(|s| get(s, d)).collect();
+            std::array::from_fn(|stage| {
+                std::array::from_fn(|i| {
+                    mean(
+                        rs.iter()
+                            .map(|r| stage_values(r.stages.named()[stage].1)[i]),
+                    )
+                })
+            })
+        })
+        .collect();
+    let four = |v: &[Option<f64>; 5], f: &dyn Fn(Option<f64>) -> String| {
+        format!("{}/{}/{}/{}", f(v[0]), f(v[1]), f(v[2]), f(v[3]))
+    };
+    let plain = |v: Option<f64>| fmt_opt(v, 2);
+    let cells = |m: &[[Option<f64>; 5]; 4], f: &dyn Fn(Option<f64>) -> String, dens: String| {
+        [
+            four(&m[0], f),
+            format!("{} ({dens})", four(&m[1], f)),
+            four(&m[2], f),
+            four(&m[3], f),
+        ]
+    };
+    let mean_rows = descs
+        .iter()
+        .zip(&means)
+        .map(|(d, m)| (d.to_string(), cells(m, &plain, fmt_opt(m[1][4], 1))))
+        .collect();
+    let mut out = vec![(mean_label(common.len()), mean_rows)];
+    let orig = SFF_ORIGINAL_DESCRIPTOR.name();
+    if let Some(b) = descs.iter().position(|d| *d == orig).map(|i| means[i]) {
+        let rows: Vec<(String, [String; 4])> = descs
+            .iter()
+            .zip(&means)
+            .filter(|(d, _)| **d != orig)
+            .map(|(d, m)| {
+                // Relative changes, stage by stage and value by value, against the original.
+                let rel: [[Option<f64>; 5]; 4] = std::array::from_fn(|st| {
+                    std::array::from_fn(|i| m[st][i].zip(b[st][i]).and_then(|(x, y)| change(x, y)))
+                });
+                let dens = m[1][4]
+                    .zip(b[1][4])
+                    .map_or_else(|| "-".to_string(), |(x, y)| format!("{:+.1} pt", x - y));
+                (d.to_string(), cells(&rel, &|v| fmt_change(v), dens))
+            })
+            .collect();
+        if !rows.is_empty() {
+            out.push((format!("vs {orig} %"), rows));
+        }
+    }
+    out
 }
