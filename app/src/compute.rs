@@ -466,6 +466,19 @@ pub fn mean(values: impl Iterator<Item = Option<f64>>) -> Option<f64> {
     (n > 0).then(|| sum / n as f64)
 }
 
+/// The distinct values of `items` in the order they first appear (a table's scenes, columns).
+pub fn first_appearances<'a, T: PartialEq + ?Sized>(
+    items: impl Iterator<Item = &'a T>,
+) -> Vec<&'a T> {
+    let mut out: Vec<&T> = Vec::new();
+    for x in items {
+        if !out.contains(&x) {
+            out.push(x);
+        }
+    }
+    out
+}
+
 /// The label of a summary row of means: `mean (1 scene)`, `mean (5 scenes)`.
 pub fn mean_label(scenes: usize) -> String {
     format!(

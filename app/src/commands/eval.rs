@@ -224,7 +224,9 @@ fn print_flow_human(r: &FlowReport, out: Option<&Path>) {
     }
 }
 
-use crate::compute::{change, fmt_change, fmt_opt, mean, mean_label, original_of};
+use crate::compute::{
+    change, first_appearances, fmt_change, fmt_opt, mean, mean_label, original_of,
+};
 
 fn print_human(r: &StereoReport, out: Option<&Path>) {
     println!(
@@ -459,13 +461,11 @@ fn print_flow_table(reports: &[FlowReport]) {
 
 /// The columns (matcher, descriptor) of a batch's reports, in the order they first appear.
 fn columns<'a>(keys: impl Iterator<Item = (&'a str, &'a str)>) -> Vec<(String, String)> {
-    let mut cols: Vec<(String, String)> = Vec::new();
-    for (m, d) in keys {
-        if !cols.iter().any(|(cm, cd)| cm == m && cd == d) {
-            cols.push((m.to_string(), d.to_string()));
-        }
-    }
-    cols
+    let keys: Vec<(&str, &str)> = keys.collect();
+    first_appearances(keys.iter())
+        .into_iter()
+        .map(|&(m, d)| (m.to_string(), d.to_string()))
+        .collect()
 }
 
 /// The scenes of `scenes` where every column has a value (`has`): means are taken over these
@@ -496,12 +496,7 @@ fn flow_summary(reports: &[FlowReport]) -> Vec<(String, Vec<FlowSummaryCell>)> {
             .iter()
             .map(|r| (r.matcher.as_str(), r.descriptor.as_str())),
     );
-    let mut scenes: Vec<&str> = Vec::new();
-    for r in reports {
-        if !scenes.contains(&r.scene.as_str()) {
-            scenes.push(&r.scene);
-        }
-    }
+    let scenes = first_appearances(reports.iter().map(|r| r.scene.as_str()));
     let cell = |s: &str, (m, d): &(String, String)| {
         reports
             .iter()
@@ -596,12 +591,7 @@ fn print_table(reports: &[StereoReport]) {
             .iter()
             .map(|r| (r.matcher.as_str(), r.descriptor.as_str())),
     );
-    let mut scenes: Vec<&str> = Vec::new();
-    for r in reports {
-        if !scenes.contains(&r.scene.as_str()) {
-            scenes.push(&r.scene);
-        }
-    }
+    let scenes = first_appearances(reports.iter().map(|r| r.scene.as_str()));
     let summary = stereo_summary(reports, &cols, &scenes);
     let title = "scene (bad3_all noc/all %, EPE)";
     // Wide enough for every scene name and summary label.

@@ -13,7 +13,7 @@ use sdc_engine::sceneflow_eval::{
 
 use super::eval::EvalArgs;
 use crate::args::DescriptorArgs;
-use crate::compute::{change, fmt_change, fmt_opt, mean, mean_label};
+use crate::compute::{change, first_appearances, fmt_change, fmt_opt, mean, mean_label};
 
 /// The SFF parameters from the flow options of `eval` (interpolation, consistency).
 fn sff_config(args: &EvalArgs) -> Result<SffConfig> {
@@ -266,16 +266,8 @@ type SummaryCells = (String, [String; 4]);
 /// refinement), then its change against SFF's original descriptor
 /// ([`SFF_ORIGINAL_DESCRIPTOR`], SIFT): outliers relative in %, density in percentage points.
 fn summary(reports: &[SceneFlowReport]) -> Vec<(String, Vec<SummaryCells>)> {
-    let mut descs: Vec<&str> = Vec::new();
-    let mut scenes: Vec<&str> = Vec::new();
-    for r in reports {
-        if !descs.contains(&r.descriptor.as_str()) {
-            descs.push(&r.descriptor);
-        }
-        if !scenes.contains(&r.scene.as_str()) {
-            scenes.push(&r.scene);
-        }
-    }
+    let descs = first_appearances(reports.iter().map(|r| r.descriptor.as_str()));
+    let scenes = first_appearances(reports.iter().map(|r| r.scene.as_str()));
     let get = |s: &str, d: &str| reports.iter().find(|r| r.scene == s && r.descriptor == d);
     let common: Vec<&str> = scenes
         .into_iter()
