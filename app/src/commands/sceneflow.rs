@@ -193,7 +193,13 @@ fn print_human(r: &SceneFlowReport) {
 /// The paper's Table 5 layout: per scene and descriptor, the outliers of D1 / D2 / Fl / SF
 /// after each stage, with the filtered density.
 fn print_table(reports: &[SceneFlowReport]) {
-    let w = reports.iter().map(|r| r.scene.len()).fold(20, usize::max);
+    let summary = summary(reports);
+    // Wide enough for every scene name and summary label.
+    let w = reports
+        .iter()
+        .map(|r| r.scene.len())
+        .chain(summary.iter().map(|(l, _)| l.len()))
+        .fold(20, usize::max);
     println!(
         "{:<w$} {:<8} {:>27} {:>33} {:>27} {:>27}",
         "scene",
@@ -212,7 +218,6 @@ fn print_table(reports: &[SceneFlowReport]) {
             pct(s.all.sf)
         )
     };
-    let w = reports.iter().map(|r| r.scene.len()).fold(20, usize::max);
     for r in reports {
         let st = &r.stages;
         println!(
@@ -234,7 +239,7 @@ fn print_table(reports: &[SceneFlowReport]) {
                 .map_or_else(|| "skipped".into(), four)
         );
     }
-    for (label, rows) in summary(reports) {
+    for (label, rows) in summary {
         for (d, cells) in rows {
             println!(
                 "{label:<w$} {d:<8} {:>27} {:>33} {:>27} {:>27}",
