@@ -479,12 +479,14 @@ pub fn first_appearances<'a, T: PartialEq + ?Sized>(
     out
 }
 
-/// The label of a summary row of means: `mean (1 scene)`, `mean (5 scenes)`.
-pub fn mean_label(scenes: usize) -> String {
-    format!(
-        "mean ({scenes} scene{})",
-        if scenes == 1 { "" } else { "s" }
-    )
+/// The label of a summary row of means: `mean (1 scene)`, `mean (5 scenes)`, or with the
+/// number of scenes its noc means cover where that differs: `mean (5 scenes; noc 3)`.
+pub fn mean_label(scenes: usize, noc: Option<usize>) -> String {
+    let plural = if scenes == 1 { "" } else { "s" };
+    match noc.filter(|&n| n != scenes) {
+        Some(n) => format!("mean ({scenes} scene{plural}; noc {n})"),
+        None => format!("mean ({scenes} scene{plural})"),
+    }
 }
 
 /// Relative change in % of `x` against `base` (none against a base of 0).

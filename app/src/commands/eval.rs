@@ -468,6 +468,30 @@ fn columns<'a>(keys: impl Iterator<Item = (&'a str, &'a str)>) -> Vec<(String, S
         .collect()
 }
 
+/// What a column (matcher, descriptor) of a table is compared with.
+enum Baseline {
+    /// The column is its matcher's original descriptor.
+    Itself,
+    /// The index of the column of its matcher's original descriptor.
+    Column(usize),
+    /// Its matcher has no original descriptor, or that is not in the table.
+    Missing,
+}
+
+/// Where `c`'s baseline is among `cols`: the same matcher with its original descriptor
+/// ([`Matcher::original_descriptor`]).
+fn baseline(cols: &[(String, String)], c: &(String, String)) -> Baseline {
+    let Some(orig) = original_of(&c.0) else {
+        return Baseline::Missing;
+    };
+    if c.1 == orig {
+        return Baseline::Itself;
+    }
+    cols.iter()
+        .position(|o| o.0 == c.0 && o.1 == orig)
+        .map_or(Baseline::Missing, Baseline::Column)
+}
+
 /// The scenes of `scenes` where every column has a value (`has`): means are taken over these
 /// only, so that the columns compare on the same scenes.
 fn common_scenes<'a>(
@@ -545,19 +569,10 @@ fn flow_summary(reports: &[FlowReport]) -> Vec<(String, Vec<FlowSummaryCell>)> {
         .collect();
     let mut change_cells = Vec::new();
     for (c, v) in cols.iter().zip(&means) {
-        let Some(orig) = original_of(&c.0) else {
+        let Baseline::Column(i) = baseline(&cols, c) else {
             continue;
         };
-        if c.1 == orig {
-            continue;
-        }
-        let Some(b) = cols
-            .iter()
-            .position(|o| o.0 == c.0 && o.1 == orig)
-            .map(|i| means[i])
-        else {
-            continue;
-        };
+        let b = means[i];
         change_cells.push((
             name(c),
             [
@@ -571,7 +586,7 @@ fn flow_summary(reports: &[FlowReport]) -> Vec<(String, Vec<FlowSummaryCell>)> {
             ],
         ));
     }
-    let mut out = vec![(mean_label(common.len()), mean_cells)];
+    let mut out = vec![(mean_label(common.len(), None), mean_cells)];
     if !change_cells.is_empty() {
         out.push(("vs original".to_string(), change_cells));
     }
@@ -671,42 +686,24 @@ fn stereo_summary(
             )
         })
         .collect();
-    let noc_text = |v: Option<f64>| v.map_or_else(|| "-".to_string(), |x| format!("{x:.1}"));
     let mean_row = means
         .iter()
-        .map(|&(noc, all, epe)| format!("{}/{all:.1} {}", noc_text(noc), fmt_opt(epe, 2)))
+        .map(|&(noc, all, epe)| format!("{}/{all:.1} {}", fmt_opt(noc, 1), fmt_opt(epe, 2)))
         .collect();
     let change_row: Vec<String> = cols
         .iter()
         .zip(&means)
         .map(|(c, &(noc, all, _))| {
-            let Some(orig) = original_of(&c.0) else {
-                return String::new();
-            };
-            if c.1 == orig {
-                return "original".to_string();
-            }
-            let Some(&(bnoc, ball, _)) = cols
-                .iter()
-                .position(|o| o.0 == c.0 && o.1 == orig)
-                .map(|i| &means[i])
-            else {
-                return String::new();
+            let (bnoc, ball, _) = match baseline(cols, c) {
+                Baseline::Itself => return "original".to_string(),
+                Baseline::Missing => return String::new(),
+                Baseline::Column(i) => means[i],
             };
             let noc = noc.zip(bnoc).and_then(|(x, b)| change(x, b));
             format!("{}/{} %", fmt_change(noc), fmt_change(change(all, ball)))
         })
         .collect();
-    let label = if with_noc.len() == common.len() {
-        mean_label(common.len())
-    } else {
-        format!(
-            "{}; noc {})",
-            mean_label(common.len()).trim_end_matches(')'),
-            with_noc.len()
-        )
-    };
-    let mut out = vec![(label, mean_row)];
+    let mut out = vec![(mean_label(common.len(), Some(with_noc.len())), mean_row)];
     if change_row.iter().any(|c| !c.is_empty() && c != "original") {
         out.push(("vs original".to_string(), change_row));
     }

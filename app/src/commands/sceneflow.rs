@@ -313,7 +313,7 @@ fn summary(reports: &[SceneFlowReport]) -> Vec<(String, Vec<SummaryCells>)> {
         .zip(&means)
         .map(|(d, m)| (d.to_string(), cells(m, &plain, fmt_opt(m[1][4], 1))))
         .collect();
-    let mut out = vec![(mean_label(common.len()), mean_rows)];
+    let mut out = vec![(mean_label(common.len(), None), mean_rows)];
     let orig = SFF_ORIGINAL_DESCRIPTOR.name();
     if let Some(b) = descs.iter().position(|d| *d == orig).map(|i| means[i]) {
         let rows: Vec<(String, [String; 4])> = descs
