@@ -120,7 +120,7 @@ pub(crate) fn load_scene(
 /// Options that build a descriptor.
 #[derive(Debug, Clone, clap::Args)]
 pub struct DescriptorArgs {
-    /// Descriptor: census, sdc, tiny.
+    /// Descriptor: census, brief, sift, daisy, sobel (hand-made), sdc, tiny (learned).
     #[arg(long, default_value = "census")]
     pub descriptor: String,
     /// Weights of sdc / tiny: a folder (model.bpk + config.json), a .bpk, or a PyTorch
@@ -153,6 +153,15 @@ impl DescriptorArgs {
     pub fn build(&self) -> Result<(Box<dyn Descriptor>, Option<String>)> {
         if self.tile_pixels == 0 {
             bail!("--tile-pixels must be positive");
+        }
+        if let Some(w) = &self.weights {
+            if !sdc_engine::registry::DescriptorKind::is_learned_name(&self.descriptor) {
+                bail!(
+                    "--weights {}: `{}` takes no weights (only sdc and tiny do)",
+                    w.display(),
+                    self.descriptor
+                );
+            }
         }
         let (d, weights) = eval::make_descriptor(
             &self.descriptor,

@@ -5,6 +5,7 @@ use clap::{Parser, Subcommand};
 
 use crate::commands::average::AverageArgs;
 use crate::commands::bench::{BenchDescriptorArgs, BenchMatcherArgs, BenchTrainArgs};
+use crate::commands::describe::DescribeArgs;
 use crate::commands::eval::EvalArgs;
 use crate::commands::explore::GuiArgs;
 use crate::commands::train::TrainArgs;
@@ -33,6 +34,9 @@ pub enum Command {
     /// Describe a pair, match it and compare with the ground truth. Without a pair, runs on the
     /// embedded sample scene (Middlebury 2003 cones).
     Eval(EvalArgs),
+    /// Write the dense descriptor of each image as a NumPy .npy array (for matchers outside
+    /// SDC Explorer), optionally with the maps' PCA as PNG.
+    Describe(DescribeArgs),
     /// Evaluate descriptors on triplets sampled from the ground truth: accuracy, ROC (AUC,
     /// FPR at 95 % TPR) and robustness curves (the paper's Table 1 and Figure 5).
     Triplets(TripletsArgs),
@@ -62,6 +66,7 @@ pub fn run(cli: Cli) -> Result<()> {
     }
     match cli.command {
         Some(Command::Eval(args)) => crate::commands::eval::run(&args),
+        Some(Command::Describe(args)) => crate::commands::describe::run(&args),
         Some(Command::Triplets(args)) => crate::commands::triplets::run(&args),
         Some(Command::Train(args)) => crate::commands::train::run(&args),
         Some(Command::Average(args)) => crate::commands::average::run(&args),

@@ -415,14 +415,49 @@ pub fn evaluate_stereo(
             scene.name, scene.task
         )));
     }
-    let max_disp = config.max_disp.unwrap_or_else(|| default_max_disp(scene));
     let t0 = Instant::now();
     let fl = descriptor.describe(&scene.first)?;
     let fr = descriptor.describe(&scene.second)?;
     let describe = t0.elapsed().as_secs_f64();
+    evaluate_stereo_features(
+        scene,
+        descriptor.name(),
+        [&fl, &fr],
+        describe,
+        matcher,
+        config,
+    )
+}
+
+/// [`evaluate_stereo`] on feature maps computed already (e.g. read with
+/// [`crate::descriptor::read_feature_map`]), reported under `descriptor`; `describe`: the
+/// seconds they took, if known. The maps must have the scene's size.
+pub fn evaluate_stereo_features(
+    scene: &Scene,
+    descriptor: &str,
+    [fl, fr]: [&FeatureMap; 2],
+    describe: f64,
+    matcher: StereoMatcher,
+    config: &StereoEvalConfig,
+) -> Result<StereoRun, EvalError> {
+    if scene.task != Task::Stereo {
+        return Err(EvalError::Unsupported(format!(
+            "scene `{}` is a {} scene, not stereo",
+            scene.name, scene.task
+        )));
+    }
+    let (w, h) = scene.first.size();
+    if (fl.width(), fl.height()) != (w, h) {
+        return Err(EvalError::Unsupported(format!(
+            "feature maps of {}x{} for images of {w}x{h}",
+            fl.width(),
+            fl.height()
+        )));
+    }
+    let max_disp = config.max_disp.unwrap_or_else(|| default_max_disp(scene));
     let t1 = Instant::now();
     let texture = stereo_texture(matcher, &scene.first, &scene.second);
-    let disparity = match_stereo(&fl, &fr, texture.as_ref(), matcher, max_disp)?;
+    let disparity = match_stereo(fl, fr, texture.as_ref(), matcher, max_disp)?;
     let matching = t1.elapsed().as_secs_f64();
     let regions = gt_regions(scene, &disparity, config.threshold)?;
     let all = regions.all;
@@ -430,7 +465,7 @@ pub fn evaluate_stereo(
         report: StereoReport {
             task: Task::Stereo,
             scene: scene.name.clone(),
-            descriptor: descriptor.name().to_string(),
+            descriptor: descriptor.to_string(),
             weights: None,
             matcher: matcher.name().to_string(),
             width: scene.width(),

@@ -3,7 +3,8 @@
 
 use std::path::{Path, PathBuf};
 
-use anyhow::{bail, Result};
+use anyhow::{bail, Context, Result};
+use sdc_engine::descriptor::{read_feature_map, Distance};
 use sdc_engine::eval::{self, StereoEvalConfig, StereoMatcher, StereoReport};
 use sdc_engine::flow_eval::{self, FlowEvalConfig, FlowMatcher, FlowReport};
 use sdc_engine::io::Limits;
@@ -36,6 +37,19 @@ pub struct EvalArgs {
     /// With --data: comma-separated descriptors for a matcher x descriptor table.
     #[arg(long, value_delimiter = ',', requires = "data")]
     pub descriptors: Vec<String>,
+    /// Stereo: match a descriptor computed elsewhere instead of --descriptor: the left
+    /// image's feature map as a .npy array of shape (height, width, dim): float32 / float64,
+    /// or uint8 (packed bits, Hamming); e.g. from `sdc describe` or `np.save`.
+    #[arg(long, requires = "features_right", conflicts_with_all = ["data", "descriptor", "weights", "untrained"])]
+    pub features_left: Option<PathBuf>,
+    /// Stereo: the right image's feature map (as --features-left).
+    #[arg(long, requires = "features_left")]
+    pub features_right: Option<PathBuf>,
+    /// How the vectors of --features-left / --features-right are compared: l2 or l1 (float
+    /// arrays; l2 by default), hamming (uint8 arrays of packed bits, their default; l1 or l2
+    /// reads uint8 values as numbers).
+    #[arg(long, requires = "features_left", value_parser = parse_distance)]
+    pub feature_distance: Option<Distance>,
     /// Outlier threshold in pixels.
     #[arg(long, default_value_t = 3.0)]
     pub threshold: f32,
@@ -147,15 +161,32 @@ pub fn run(args: &EvalArgs) -> Result<()> {
     if let Matcher::Flow(_) = matcher {
         flow_config(args)?;
     }
-    let learned = DescriptorKind::is_learned_name;
-    if let Some(w) = &args.descriptor.weights {
-        if !learned(&args.descriptor.descriptor) {
+    if let (Some(left), Some(right)) = (&args.features_left, &args.features_right) {
+        let Matcher::Stereo(m) = matcher else {
             bail!(
-                "--weights {}: `{}` takes no weights (only sdc and tiny do)",
-                w.display(),
-                args.descriptor.descriptor
+                "--features-left / --features-right are for stereo matchers: the flow matchers \
+                 describe an image pyramid, and a feature file holds one level"
             );
-        }
+        };
+        let config = eval_config(args)?;
+        let t0 = std::time::Instant::now();
+        let maps = [left, right].map(|p| read_features(p, &scene, args.feature_distance));
+        let [fl, fr] = maps;
+        let (fl, fr) = (fl?, fr?);
+        let name = left
+            .file_stem()
+            .map(|s| s.to_string_lossy().into_owned())
+            .unwrap_or_else(|| "features".into());
+        let run = eval::evaluate_stereo_features(
+            &scene,
+            &name,
+            [&fl, &fr],
+            t0.elapsed().as_secs_f64(),
+            m,
+            &config,
+        )
+        .with_context(|| format!("{} and {}", left.display(), right.display()))?;
+        return finish_stereo(args, &scene, run);
     }
     let (descriptor, weights) = args.descriptor.build()?;
     match matcher {
@@ -163,14 +194,7 @@ pub fn run(args: &EvalArgs) -> Result<()> {
             let config = eval_config(args)?;
             let mut run = eval::evaluate_stereo(&scene, descriptor.as_ref(), m, &config)?;
             run.report.weights = weights;
-            if let Some(out) = &args.out {
-                report::write_stereo_outputs(out, &scene, &run, args.overwrite)?;
-            }
-            if args.json {
-                println!("{}", serde_json::to_string(&run.report)?);
-            } else {
-                print_human(&run.report, args.out.as_deref());
-            }
+            finish_stereo(args, &scene, run)?;
         }
         Matcher::Flow(m) => {
             let config = flow_config(args)?;
@@ -187,6 +211,47 @@ pub fn run(args: &EvalArgs) -> Result<()> {
         }
     }
     Ok(())
+}
+
+/// Writes `--out` and prints a stereo run.
+fn finish_stereo(args: &EvalArgs, scene: &scene::Scene, run: eval::StereoRun) -> Result<()> {
+    if let Some(out) = &args.out {
+        report::write_stereo_outputs(out, scene, &run, args.overwrite)?;
+    }
+    if args.json {
+        println!("{}", serde_json::to_string(&run.report)?);
+    } else {
+        print_human(&run.report, args.out.as_deref());
+    }
+    Ok(())
+}
+
+/// A feature map of `--features-left` / `--features-right`, checked against the scene's size.
+fn read_features(
+    path: &Path,
+    scene: &scene::Scene,
+    distance: Option<Distance>,
+) -> Result<sdc_engine::descriptor::FeatureMap> {
+    let map = read_feature_map(path, &Limits::default(), distance)?;
+    let (w, h) = scene.first.size();
+    if (map.width(), map.height()) != (w, h) {
+        bail!(
+            "{}: a feature map of {}x{} for images of {w}x{h}",
+            path.display(),
+            map.width(),
+            map.height()
+        );
+    }
+    Ok(map)
+}
+
+pub(crate) fn parse_distance(s: &str) -> Result<Distance, String> {
+    match s {
+        "l1" => Ok(Distance::L1),
+        "l2" => Ok(Distance::L2),
+        "hamming" => Ok(Distance::Hamming),
+        _ => Err(format!("`{s}` is not a distance (l1, l2, hamming)")),
+    }
 }
 
 fn print_flow_human(r: &FlowReport, out: Option<&Path>) {

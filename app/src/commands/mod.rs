@@ -4,6 +4,7 @@
 
 pub mod average;
 pub mod bench;
+pub mod describe;
 pub mod eval;
 pub mod explore;
 pub mod sceneflow;

@@ -10,6 +10,7 @@ pub mod daisy;
 pub mod sdc;
 pub mod sift;
 pub mod sobel;
+pub mod stored;
 
 use thiserror::Error;
 
@@ -21,6 +22,7 @@ pub use daisy::{Daisy, DaisyConfig};
 pub use sdc::SdcDescriptor;
 pub use sift::{DenseSift, DenseSiftConfig};
 pub use sobel::SobelElas;
+pub use stored::{read_feature_map, write_feature_map};
 
 /// Errors computing descriptors.
 #[derive(Debug, Error)]

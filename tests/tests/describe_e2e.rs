@@ -1,0 +1,151 @@
+//! `sdc describe` writes feature maps as `.npy`, and `sdc eval --features-left/--features-right`
+//! matches them: a descriptor taken out and brought back gives the matcher's result of the
+//! descriptor itself.
+
+use sdc_tests::{assets, json, sdc, write_shifted_flow_pair};
+
+fn cones(name: &str) -> String {
+    assets().join("cones").join(name).display().to_string()
+}
+
+#[test]
+fn a_described_pair_matched_from_its_files_gives_the_descriptors_own_result() {
+    let tmp = tempfile::tempdir().expect("tempdir");
+    let out = tmp.path().join("features");
+    let out_s = out.display().to_string();
+    let scene = assets().join("cones").display().to_string();
+    for (descriptor, matcher) in [("census", "sgm"), ("sift", "wta"), ("census", "elas")] {
+        let r = sdc([
+            "describe",
+            &cones("im2.png"),
+            &cones("im6.png"),
+            "--descriptor",
+            descriptor,
+            "--out",
+            &out_s,
+            "--pca",
+            "--overwrite",
+        ]);
+        assert!(r.ok, "{}", r.stderr);
+        assert!(r.stderr.contains("450x375"), "{}", r.stderr);
+        let own = json(&sdc([
+            "eval",
+            "--scene",
+            &scene,
+            "--descriptor",
+            descriptor,
+            "--matcher",
+            matcher,
+            "--json",
+        ]));
+        let left = out
+            .join(format!("im2.{descriptor}.npy"))
+            .display()
+            .to_string();
+        let right = out
+            .join(format!("im6.{descriptor}.npy"))
+            .display()
+            .to_string();
+        let from_files = json(&sdc([
+            "eval",
+            "--scene",
+            &scene,
+            "--features-left",
+            &left,
+            "--features-right",
+            &right,
+            "--matcher",
+            matcher,
+            "--json",
+        ]));
+        assert_eq!(from_files["descriptor"], format!("im2.{descriptor}"));
+        for key in ["bad3_all", "epe", "density", "max_disp"] {
+            assert!(own[key].is_number(), "{key}: {own}");
+            assert_eq!(own[key], from_files[key], "{descriptor} + {matcher}: {key}");
+        }
+        for png in ["im2", "im6"] {
+            let p = out.join(format!("{png}.{descriptor}.pca.png"));
+            let img = sdc_engine::io::read_image(&p, &Default::default()).expect("pca png");
+            assert_eq!(img.image.size(), (450, 375));
+            assert_eq!(img.image.channels(), 3);
+        }
+    }
+}
+
+#[test]
+fn describe_refuses_to_overwrite_and_leaves_the_old_files() {
+    let tmp = tempfile::tempdir().expect("tempdir");
+    let out = tmp.path().display().to_string();
+    let args = ["describe", &cones("im2.png"), "--out", &out];
+    assert!(sdc(args).ok);
+    let path = tmp.path().join("im2.census.npy");
+    std::fs::write(&path, b"mine").expect("write");
+    let r = sdc(args);
+    assert!(!r.ok);
+    assert!(
+        r.stderr.contains("im2.census.npy") && r.stderr.contains("--overwrite"),
+        "{}",
+        r.stderr
+    );
+    assert_eq!(std::fs::read(&path).expect("read"), b"mine");
+    assert!(sdc(args.iter().copied().chain(["--overwrite"])).ok);
+    let back = sdc_engine::descriptor::read_feature_map(&path, &Default::default(), None)
+        .expect("a feature map again");
+    assert_eq!((back.width(), back.height(), back.dim()), (450, 375, 32));
+}
+
+#[test]
+fn feature_files_that_do_not_fit_the_scene_are_refused_naming_the_file() {
+    let tmp = tempfile::tempdir().expect("tempdir");
+    let out = tmp.path().display().to_string();
+    assert!(
+        sdc([
+            "describe",
+            &cones("im2.png"),
+            &cones("im6.png"),
+            "--out",
+            &out
+        ])
+        .ok
+    );
+    let npy = |n: &str| tmp.path().join(n).display().to_string();
+    let tsukuba = assets().join("tsukuba").display().to_string();
+    let r = sdc([
+        "eval",
+        "--scene",
+        &tsukuba,
+        "--features-left",
+        &npy("im2.census.npy"),
+        "--features-right",
+        &npy("im6.census.npy"),
+    ]);
+    assert!(!r.ok);
+    assert!(
+        r.stderr.contains("im2.census.npy") && r.stderr.contains("450x375"),
+        "{}",
+        r.stderr
+    );
+    assert_eq!(r.stderr.trim().lines().count(), 1, "{}", r.stderr);
+    // A flow pair: the flow matchers need a pyramid, which one feature file is not.
+    let (a, b, gt) = write_shifted_flow_pair(tmp.path());
+    let (a, b, gt) = (
+        a.display().to_string(),
+        b.display().to_string(),
+        gt.display().to_string(),
+    );
+    let r = sdc([
+        "eval",
+        "--left",
+        &a,
+        "--right",
+        &b,
+        "--gt",
+        &gt,
+        "--features-left",
+        &npy("im2.census.npy"),
+        "--features-right",
+        &npy("im6.census.npy"),
+    ]);
+    assert!(!r.ok);
+    assert!(r.stderr.contains("stereo matchers"), "{}", r.stderr);
+}
