@@ -1,10 +1,10 @@
 //! Argument pieces shared by the commands: scene arguments and loading, descriptor
 //! arguments and construction, the small value parsers.
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 
 use anyhow::{bail, Context, Result};
-use sdc_engine::descriptor::Descriptor;
+use sdc_engine::descriptor::{read_feature_map, Descriptor, Distance, FeatureMap};
 use sdc_engine::eval::{self, DescriptorOptions};
 use sdc_engine::io::{Limits, MaskEncoding};
 use sdc_engine::nn::{InferenceBackend, Precision};
@@ -117,12 +117,51 @@ pub(crate) fn load_scene(
     Ok(scene)
 }
 
+/// Feature maps computed elsewhere (`.npy`, e.g. from `sdc describe` or `np.save`) for the
+/// pair of one scene; shared by `eval` and `triplets`.
+#[derive(Debug, Clone, clap::Args)]
+pub struct FeatureFileArgs {
+    /// The first (left) image's feature map as a .npy array of shape (height, width, dim):
+    /// float32 / float64, or uint8 (packed bits, Hamming). Needs --features-right.
+    #[arg(long, requires = "features_right", conflicts_with = "data")]
+    pub features_left: Option<PathBuf>,
+    /// The second (right) image's feature map (as --features-left).
+    #[arg(long, requires = "features_left")]
+    pub features_right: Option<PathBuf>,
+    /// How the vectors of --features-left / --features-right are compared: l2 or l1 (float
+    /// arrays; l2 by default), hamming (uint8 arrays of packed bits, their default; l1 or l2
+    /// reads uint8 values as numbers).
+    #[arg(long, requires = "features_left", value_parser = parse_distance)]
+    pub feature_distance: Option<Distance>,
+}
+
+impl FeatureFileArgs {
+    /// The two maps, checked against `scene`, and the name they are reported under (the
+    /// first file's stem); `None` without --features-left.
+    pub fn load(&self, scene: &Scene) -> Result<Option<(String, [FeatureMap; 2])>> {
+        let (Some(left), Some(right)) = (&self.features_left, &self.features_right) else {
+            return Ok(None);
+        };
+        let fl = read_features(left, scene, self.feature_distance)?;
+        let fr = read_features(right, scene, self.feature_distance)?;
+        if let Err(e) = fl.check_same_kind(&fr) {
+            bail!("{} and {}: {e}", left.display(), right.display());
+        }
+        let name = left
+            .file_stem()
+            .map(|s| s.to_string_lossy().into_owned())
+            .unwrap_or_else(|| "features".into());
+        Ok(Some((name, [fl, fr])))
+    }
+}
+
 /// Options that build a descriptor.
 #[derive(Debug, Clone, clap::Args)]
 pub struct DescriptorArgs {
     /// Descriptor: census, brief, sift, daisy, sobel (hand-made), sdc, tiny (learned).
-    #[arg(long, default_value = "census")]
-    pub descriptor: String,
+    /// Default: census.
+    #[arg(long)]
+    pub descriptor: Option<String>,
     /// Weights of sdc / tiny: a folder (model.bpk + config.json), a .bpk, or a PyTorch
     /// .pt/.pth / .safetensors state_dict. Without it: the shipped trained weights
     /// (`assets/weights/sdc`, `assets/weights/tiny`, embedded in the binary).
@@ -150,21 +189,26 @@ pub struct DescriptorArgs {
 }
 
 impl DescriptorArgs {
+    /// The descriptor asked for, census by default.
+    pub fn name(&self) -> &str {
+        self.descriptor.as_deref().unwrap_or("census")
+    }
+
     pub fn build(&self) -> Result<(Box<dyn Descriptor>, Option<String>)> {
         if self.tile_pixels == 0 {
             bail!("--tile-pixels must be positive");
         }
         if let Some(w) = &self.weights {
-            if !sdc_engine::registry::DescriptorKind::is_learned_name(&self.descriptor) {
+            if !sdc_engine::registry::DescriptorKind::is_learned_name(self.name()) {
                 bail!(
                     "--weights {}: `{}` takes no weights (only sdc and tiny do)",
                     w.display(),
-                    self.descriptor
+                    self.name()
                 );
             }
         }
         let (d, weights) = eval::make_descriptor(
-            &self.descriptor,
+            self.name(),
             &DescriptorOptions {
                 weights: self.weights.clone(),
                 seed: self.seed,
@@ -191,6 +235,30 @@ pub(crate) fn apply_precision(precision: Option<Precision>) -> Result<()> {
         }
     }
     Ok(())
+}
+
+/// A feature map of `--features-left` / `--features-right`, checked against the scene's size.
+fn read_features(path: &Path, scene: &Scene, distance: Option<Distance>) -> Result<FeatureMap> {
+    let map = read_feature_map(path, &Limits::default(), distance)?;
+    let (w, h) = scene.first.size();
+    if (map.width(), map.height()) != (w, h) {
+        bail!(
+            "{}: a feature map of {}x{} for images of {w}x{h}",
+            path.display(),
+            map.width(),
+            map.height()
+        );
+    }
+    Ok(map)
+}
+
+pub(crate) fn parse_distance(s: &str) -> Result<Distance, String> {
+    match s {
+        "l1" => Ok(Distance::L1),
+        "l2" => Ok(Distance::L2),
+        "hamming" => Ok(Distance::Hamming),
+        _ => Err(format!("`{s}` is not a distance (l1, l2, hamming)")),
+    }
 }
 
 pub(crate) fn parse_backend(s: &str) -> Result<InferenceBackend, String> {

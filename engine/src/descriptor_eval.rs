@@ -326,6 +326,60 @@ mod tests {
         assert_eq!(r.points.last(), Some(&(1.0, 1.0)));
     }
 
+    /// Maps computed elsewhere are measured on the triplets the descriptors get: the same
+    /// numbers as the descriptor that made them; maps of another size are refused.
+    #[test]
+    fn feature_maps_are_measured_on_the_descriptors_triplets() {
+        use crate::descriptor::{Census, Descriptor};
+        let image = crate::imgproc::octave_texture(96, 64, 3);
+        let config = crate::synthetic::SyntheticConfig::default();
+        let scenes: Vec<_> = [crate::scene::Task::Stereo, crate::scene::Task::Flow]
+            .into_iter()
+            .map(|t| crate::synthetic::synthetic_scene("s", t, &image, None, &config, 3))
+            .collect();
+        let census = Census::default();
+        let maps: Vec<[FeatureMap; 2]> = scenes
+            .iter()
+            .map(|s| [&s.first, &s.second].map(|i| census.describe(i).expect("census")))
+            .collect();
+        let refs: Vec<[&FeatureMap; 2]> = maps.iter().map(|[a, b]| [a, b]).collect();
+        let config = DescriptorEvalConfig {
+            triplets: crate::triplets::TripletConfig {
+                count: 300,
+                ..Default::default()
+            },
+            max_radius: 20,
+            ..Default::default()
+        };
+        let sources = [
+            Source::Descriptor(&census),
+            Source::Maps {
+                name: "files",
+                maps: &refs,
+            },
+        ];
+        let out = evaluate_sources(&scenes, &sources, &config).expect("evaluates");
+        let (a, b) = (&out[0].1, &out[1].1);
+        assert_eq!(out[1].0, "files");
+        assert!(a.triplets > 100, "{}", a.triplets);
+        assert_eq!(
+            (a.accuracy, a.auc, a.triplets, &a.robustness_at),
+            (b.accuracy, b.auc, b.triplets, &b.robustness_at)
+        );
+        let small = census.describe(&image.subsample(2)).expect("census");
+        let wrong = [[&small, &small], refs[1]];
+        let e = evaluate_sources(
+            &scenes,
+            &[Source::Maps {
+                name: "files",
+                maps: &wrong,
+            }],
+            &config,
+        )
+        .expect_err("wrong size");
+        assert!(e.to_string().contains("48x32"), "{e}");
+    }
+
     #[test]
     fn roc_known_partial_case() {
         // pos {1, 3}, neg {2, 4}: P(neg > pos) = 3/4.
@@ -437,18 +491,87 @@ pub fn evaluate_descriptors(
     descriptors: &[&dyn crate::descriptor::Descriptor],
     config: &DescriptorEvalConfig,
 ) -> Result<Vec<(String, DescriptorReport)>, crate::descriptor::DescriptorError> {
-    let usable: Vec<&crate::scene::Scene> = scenes.iter().filter(|s| s.gt.is_some()).collect();
+    let sources: Vec<Source<'_>> = descriptors.iter().map(|d| Source::Descriptor(*d)).collect();
+    evaluate_sources(scenes, &sources, config)
+}
+
+/// What [`evaluate_sources`] measures.
+#[derive(Clone, Copy)]
+pub enum Source<'a> {
+    /// A descriptor, run on each scene's two images.
+    Descriptor(&'a dyn crate::descriptor::Descriptor),
+    /// Feature maps computed already (e.g. read from `.npy` files): one `[first, second]`
+    /// pair per scene of the list, in its order, each of its scene's size.
+    Maps {
+        name: &'a str,
+        maps: &'a [[&'a FeatureMap; 2]],
+    },
+}
+
+impl std::fmt::Debug for Source<'_> {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            Self::Descriptor(d) => write!(f, "Descriptor({})", d.name()),
+            Self::Maps { name, maps } => write!(f, "Maps({name}, {} pairs)", maps.len()),
+        }
+    }
+}
+
+/// [`evaluate_descriptors`] on descriptors and feature maps computed elsewhere alike: the
+/// same triplets for all of them.
+pub fn evaluate_sources(
+    scenes: &[crate::scene::Scene],
+    sources: &[Source<'_>],
+    config: &DescriptorEvalConfig,
+) -> Result<Vec<(String, DescriptorReport)>, crate::descriptor::DescriptorError> {
+    let failed = |name: &str, message: String| crate::descriptor::DescriptorError::Failed {
+        descriptor: name.to_string(),
+        message,
+    };
+    for source in sources {
+        if let Source::Maps { name, maps } = source {
+            if maps.len() != scenes.len() {
+                return Err(failed(
+                    name,
+                    format!("{} map pairs for {} scenes", maps.len(), scenes.len()),
+                ));
+            }
+            for (s, pair) in scenes.iter().zip(maps.iter()) {
+                for m in pair {
+                    if (m.width(), m.height()) != s.first.size() {
+                        return Err(failed(
+                            name,
+                            format!(
+                                "a feature map of {}x{} for scene `{}` of {}x{}",
+                                m.width(),
+                                m.height(),
+                                s.name,
+                                s.width(),
+                                s.height()
+                            ),
+                        ));
+                    }
+                }
+                if let Err(e) = pair[0].check_same_kind(pair[1]) {
+                    return Err(failed(name, format!("scene `{}`: {e}", s.name)));
+                }
+            }
+        }
+    }
+    let usable: Vec<usize> = (0..scenes.len())
+        .filter(|&i| scenes[i].gt.is_some())
+        .collect();
     let per_scene = config.triplets.count.div_ceil(usable.len().max(1));
     let sampled: Vec<Vec<Triplet>> = usable
         .iter()
         .enumerate()
-        .map(|(i, s)| {
+        .map(|(i, &s)| {
             let c = crate::triplets::TripletConfig {
                 count: per_scene,
                 seed: config.triplets.seed.wrapping_add(i as u64),
                 ..config.triplets
             };
-            crate::triplets::sample_triplets(s, &c)
+            crate::triplets::sample_triplets(&scenes[s], &c)
         })
         .collect();
     if sampled.iter().all(Vec::is_empty) {
@@ -462,19 +585,29 @@ pub fn evaluate_descriptors(
         });
     }
     let mut out = Vec::new();
-    for d in descriptors {
+    for source in sources {
         let mut acc = Accumulator::new(config);
-        for (s, t) in usable.iter().zip(&sampled) {
+        for (&i, t) in usable.iter().zip(&sampled) {
             if t.is_empty() {
                 continue;
             }
-            let t0 = std::time::Instant::now();
-            let f1 = d.describe(&s.first)?;
-            let f2 = d.describe(&s.second)?;
-            acc.seconds += t0.elapsed().as_secs_f64();
-            acc.add(&f1, &f2, t, s.task);
+            let s = &scenes[i];
+            match source {
+                Source::Descriptor(d) => {
+                    let t0 = std::time::Instant::now();
+                    let f1 = d.describe(&s.first)?;
+                    let f2 = d.describe(&s.second)?;
+                    acc.seconds += t0.elapsed().as_secs_f64();
+                    acc.add(&f1, &f2, t, s.task);
+                }
+                Source::Maps { maps, .. } => acc.add(maps[i][0], maps[i][1], t, s.task),
+            }
         }
-        out.push((d.name().to_string(), acc.finish()));
+        let name = match source {
+            Source::Descriptor(d) => d.name(),
+            Source::Maps { name, .. } => name,
+        };
+        out.push((name.to_string(), acc.finish()));
     }
     Ok(out)
 }

@@ -149,3 +149,44 @@ fn feature_files_that_do_not_fit_the_scene_are_refused_naming_the_file() {
     assert!(!r.ok);
     assert!(r.stderr.contains("stereo matchers"), "{}", r.stderr);
 }
+
+#[test]
+fn triplets_measure_feature_files_beside_the_descriptors_on_the_same_triplets() {
+    let tmp = tempfile::tempdir().expect("tempdir");
+    let out = tmp.path().join("f");
+    let out_s = out.display().to_string();
+    // A flow pair: triplets need no pyramid, so feature files work for flow here.
+    let (a, b, gt) = write_shifted_flow_pair(tmp.path());
+    let (a, b, gt) = (
+        a.display().to_string(),
+        b.display().to_string(),
+        gt.display().to_string(),
+    );
+    let r = sdc(["describe", &a, &b, "--descriptor", "sift", "--out", &out_s]);
+    assert!(r.ok, "{}", r.stderr);
+    let npy = |n: &str| out.join(n).display().to_string();
+    let v = json(&sdc([
+        "triplets",
+        "--left",
+        &a,
+        "--right",
+        &b,
+        "--gt",
+        &gt,
+        "--descriptors",
+        "census,sift",
+        "--count",
+        "400",
+        "--features-left",
+        &npy("a.sift.npy"),
+        "--features-right",
+        &npy("b.sift.npy"),
+        "--json",
+    ]));
+    let d = &v["descriptors"];
+    for key in ["accuracy", "auc", "fpr95", "robustness_at", "triplets"] {
+        assert!(!d["sift"][key].is_null(), "{key}: {v}");
+        assert_eq!(d["sift"][key], d["a.sift"][key], "{key}");
+    }
+    assert!(d["census"]["triplets"] == d["a.sift"]["triplets"]);
+}

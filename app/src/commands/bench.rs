@@ -306,8 +306,8 @@ pub fn descriptor(args: &BenchDescriptorArgs) -> Result<()> {
         Ok(())
     })?;
     let median = median(&times);
-    let macs = sdc_engine::nn::SdcNetConfig::preset(&args.descriptor.descriptor)
-        .map(|c| c.macs_per_pixel());
+    let macs =
+        sdc_engine::nn::SdcNetConfig::preset(args.descriptor.name()).map(|c| c.macs_per_pixel());
     let gflop = macs.map(|m| 2.0 * m as f64 * (args.width * args.height) as f64 / 1e9);
     let learned = macs.is_some();
     // The same default as the descriptor just built.

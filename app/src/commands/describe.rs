@@ -73,7 +73,7 @@ pub(crate) fn distance_name(d: Distance) -> &'static str {
 }
 
 pub fn run(args: &DescribeArgs) -> Result<()> {
-    let name = args.descriptor.descriptor.clone();
+    let name = args.descriptor.name().to_string();
     let mut names = Vec::new();
     let mut stems = BTreeSet::new();
     for image in &args.images {

@@ -3,8 +3,7 @@
 
 use std::path::{Path, PathBuf};
 
-use anyhow::{bail, Context, Result};
-use sdc_engine::descriptor::{read_feature_map, Distance};
+use anyhow::{bail, Result};
 use sdc_engine::eval::{self, StereoEvalConfig, StereoMatcher, StereoReport};
 use sdc_engine::flow_eval::{self, FlowEvalConfig, FlowMatcher, FlowReport};
 use sdc_engine::io::Limits;
@@ -13,7 +12,7 @@ use sdc_engine::scene::{self, Task};
 
 use sdc_engine::registry::{DescriptorKind, Matcher};
 
-use crate::args::{load_scene, DescriptorArgs, SceneArgs};
+use crate::args::{load_scene, DescriptorArgs, FeatureFileArgs, SceneArgs};
 
 #[derive(Debug, clap::Args)]
 pub struct EvalArgs {
@@ -37,19 +36,9 @@ pub struct EvalArgs {
     /// With --data: comma-separated descriptors for a matcher x descriptor table.
     #[arg(long, value_delimiter = ',', requires = "data")]
     pub descriptors: Vec<String>,
-    /// Stereo: match a descriptor computed elsewhere instead of --descriptor: the left
-    /// image's feature map as a .npy array of shape (height, width, dim): float32 / float64,
-    /// or uint8 (packed bits, Hamming); e.g. from `sdc describe` or `np.save`.
-    #[arg(long, requires = "features_right", conflicts_with_all = ["data", "descriptor", "weights", "untrained"])]
-    pub features_left: Option<PathBuf>,
-    /// Stereo: the right image's feature map (as --features-left).
-    #[arg(long, requires = "features_left")]
-    pub features_right: Option<PathBuf>,
-    /// How the vectors of --features-left / --features-right are compared: l2 or l1 (float
-    /// arrays; l2 by default), hamming (uint8 arrays of packed bits, their default; l1 or l2
-    /// reads uint8 values as numbers).
-    #[arg(long, requires = "features_left", value_parser = parse_distance)]
-    pub feature_distance: Option<Distance>,
+    /// Stereo: match a descriptor computed elsewhere (`.npy` files) instead of --descriptor.
+    #[command(flatten)]
+    pub features: FeatureFileArgs,
     /// Outlier threshold in pixels.
     #[arg(long, default_value_t = 3.0)]
     pub threshold: f32,
@@ -161,32 +150,22 @@ pub fn run(args: &EvalArgs) -> Result<()> {
     if let Matcher::Flow(_) = matcher {
         flow_config(args)?;
     }
-    if let (Some(left), Some(right)) = (&args.features_left, &args.features_right) {
+    if args.features.features_left.is_some() {
+        let d = &args.descriptor;
+        if d.descriptor.is_some() || d.weights.is_some() || d.untrained {
+            bail!("--features-left / --features-right replace --descriptor, --weights and --untrained: give one or the other");
+        }
         let Matcher::Stereo(m) = matcher else {
             bail!(
                 "--features-left / --features-right are for stereo matchers: the flow matchers \
                  describe an image pyramid, and a feature file holds one level"
             );
         };
-        let config = eval_config(args)?;
-        let t0 = std::time::Instant::now();
-        let maps = [left, right].map(|p| read_features(p, &scene, args.feature_distance));
-        let [fl, fr] = maps;
-        let (fl, fr) = (fl?, fr?);
-        let name = left
-            .file_stem()
-            .map(|s| s.to_string_lossy().into_owned())
-            .unwrap_or_else(|| "features".into());
-        let run = eval::evaluate_stereo_features(
-            &scene,
-            &name,
-            [&fl, &fr],
-            t0.elapsed().as_secs_f64(),
-            m,
-            &config,
-        )
-        .with_context(|| format!("{} and {}", left.display(), right.display()))?;
-        return finish_stereo(args, &scene, run);
+        if let Some((name, [fl, fr])) = args.features.load(&scene)? {
+            let config = eval_config(args)?;
+            let run = eval::evaluate_stereo_features(&scene, &name, [&fl, &fr], 0.0, m, &config)?;
+            return finish_stereo(args, &scene, run);
+        }
     }
     let (descriptor, weights) = args.descriptor.build()?;
     match matcher {
@@ -224,34 +203,6 @@ fn finish_stereo(args: &EvalArgs, scene: &scene::Scene, run: eval::StereoRun) ->
         print_human(&run.report, args.out.as_deref());
     }
     Ok(())
-}
-
-/// A feature map of `--features-left` / `--features-right`, checked against the scene's size.
-fn read_features(
-    path: &Path,
-    scene: &scene::Scene,
-    distance: Option<Distance>,
-) -> Result<sdc_engine::descriptor::FeatureMap> {
-    let map = read_feature_map(path, &Limits::default(), distance)?;
-    let (w, h) = scene.first.size();
-    if (map.width(), map.height()) != (w, h) {
-        bail!(
-            "{}: a feature map of {}x{} for images of {w}x{h}",
-            path.display(),
-            map.width(),
-            map.height()
-        );
-    }
-    Ok(map)
-}
-
-pub(crate) fn parse_distance(s: &str) -> Result<Distance, String> {
-    match s {
-        "l1" => Ok(Distance::L1),
-        "l2" => Ok(Distance::L2),
-        "hamming" => Ok(Distance::Hamming),
-        _ => Err(format!("`{s}` is not a distance (l1, l2, hamming)")),
-    }
 }
 
 fn print_flow_human(r: &FlowReport, out: Option<&Path>) {
@@ -354,7 +305,7 @@ fn eval_data(args: &EvalArgs, dir: &Path) -> Result<()> {
         }
     }
     let names = if args.descriptors.is_empty() {
-        vec![args.descriptor.descriptor.clone()]
+        vec![args.descriptor.name().to_string()]
     } else {
         args.descriptors.clone()
     };
@@ -371,7 +322,7 @@ fn eval_data(args: &EvalArgs, dir: &Path) -> Result<()> {
     let mut descriptors = Vec::new();
     for n in &names {
         let d = DescriptorArgs {
-            descriptor: n.clone(),
+            descriptor: Some(n.clone()),
             // Weights go to the learned descriptors only.
             weights: args.descriptor.weights.clone().filter(|_| learned(n)),
             ..args.descriptor.clone()

@@ -56,14 +56,14 @@ pub fn run(args: &EvalArgs) -> Result<()> {
         (None, None) => bail!("--task sceneflow needs --scene DIR or --data DIR"),
     };
     let names = if args.descriptors.is_empty() {
-        vec![args.descriptor.descriptor.clone()]
+        vec![args.descriptor.name().to_string()]
     } else {
         args.descriptors.clone()
     };
     let mut descriptors = Vec::new();
     for n in &names {
         let d = DescriptorArgs {
-            descriptor: n.clone(),
+            descriptor: Some(n.clone()),
             weights: args
                 .descriptor
                 .weights

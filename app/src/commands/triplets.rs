@@ -5,7 +5,9 @@ use std::path::PathBuf;
 
 use anyhow::{bail, Context, Result};
 use sdc_engine::descriptor::Descriptor;
-use sdc_engine::descriptor_eval::{evaluate_descriptors, DescriptorEvalConfig, DescriptorReport};
+use sdc_engine::descriptor_eval::{
+    evaluate_sources, DescriptorEvalConfig, DescriptorReport, Source,
+};
 use sdc_engine::eval::{self, DescriptorOptions};
 use sdc_engine::io::{self, Limits};
 use sdc_engine::plot::{LinePlot, Series};
@@ -13,7 +15,7 @@ use sdc_engine::scene::{self, Scene};
 use sdc_engine::triplets::TripletConfig;
 use sdc_engine::viz;
 
-use crate::args::{load_scene, parse_backend, SceneArgs};
+use crate::args::{load_scene, parse_backend, FeatureFileArgs, SceneArgs};
 use sdc_engine::nn::{InferenceBackend, Precision};
 
 #[derive(Debug, clap::Args)]
@@ -46,6 +48,10 @@ pub struct TripletsArgs {
     /// CPU has a bf16 unit).
     #[arg(long)]
     pub precision: Option<Precision>,
+    /// A descriptor computed elsewhere (`.npy` feature maps of the scene's two images),
+    /// measured on the same triplets as --descriptors.
+    #[command(flatten)]
+    pub features: FeatureFileArgs,
     /// Largest robustness radius in pixels.
     #[arg(long, default_value_t = 100)]
     pub max_radius: usize,
@@ -127,7 +133,22 @@ pub fn run(args: &TripletsArgs) -> Result<()> {
         }
         built.push(d);
     }
-    let refs: Vec<&dyn Descriptor> = built.iter().map(|d| d.as_ref()).collect();
+    // `--features-*` conflict with --data: one scene, one pair of maps.
+    let files = match scenes.as_slice() {
+        [scene] => args.features.load(scene)?,
+        _ => None,
+    };
+    let pairs = files.as_ref().map(|(_, [a, b])| [[a, b]]);
+    let mut sources: Vec<Source<'_>> = built
+        .iter()
+        .map(|d| Source::Descriptor(d.as_ref()))
+        .collect();
+    if let (Some((name, _)), Some(maps)) = (&files, &pairs) {
+        if args.descriptors.iter().any(|d| d == name) {
+            bail!("--features-left: its name `{name}` is also in --descriptors; rename the file");
+        }
+        sources.push(Source::Maps { name, maps });
+    }
     let config = DescriptorEvalConfig {
         triplets: TripletConfig {
             count: args.count,
@@ -137,7 +158,7 @@ pub fn run(args: &TripletsArgs) -> Result<()> {
         max_radius: args.max_radius,
         ..DescriptorEvalConfig::default()
     };
-    let results = evaluate_descriptors(&scenes, &refs, &config)?;
+    let results = evaluate_sources(&scenes, &sources, &config)?;
     let report = Report {
         count: results.first().map_or(0, |(_, r)| r.triplets),
         seed: args.seed,
@@ -158,8 +179,14 @@ pub fn run(args: &TripletsArgs) -> Result<()> {
             report.scenes.len(),
             report.scenes.join(", ")
         );
+        let nw = results
+            .iter()
+            .map(|(n, _)| n.len())
+            .max()
+            .unwrap_or(0)
+            .max(10);
         println!(
-            "{:<10} {:>10} {:>8} {:>8} {:>10} {:>10} {:>10}",
+            "{:<nw$} {:>10} {:>8} {:>8} {:>10} {:>10} {:>10}",
             "descriptor", "accuracy%", "AUC", "FPR95", "within10%", "at10%", "at50%"
         );
         for (name, r) in &results {
@@ -167,7 +194,7 @@ pub fn run(args: &TripletsArgs) -> Result<()> {
                 v.get(k.min(args.max_radius) - 1).map_or(f64::NAN, |p| p.1)
             };
             println!(
-                "{name:<10} {:>10.2} {:>8.4} {:>8.4} {:>10.2} {:>10.2} {:>10.2}",
+                "{name:<nw$} {:>10.2} {:>8.4} {:>8.4} {:>10.2} {:>10.2} {:>10.2}",
                 r.accuracy,
                 r.auc,
                 r.fpr95,
