@@ -4,7 +4,7 @@
 use std::path::{Path, PathBuf};
 
 use anyhow::{bail, Context, Result};
-use sdc_engine::descriptor::{read_feature_map, Descriptor, Distance, FeatureMap};
+use sdc_engine::descriptor::{Descriptor, Distance, FeatureMap};
 use sdc_engine::eval::{self, DescriptorOptions};
 use sdc_engine::io::{Limits, MaskEncoding};
 use sdc_engine::nn::{InferenceBackend, Precision};
@@ -123,7 +123,7 @@ pub(crate) fn load_scene(
 pub struct FeatureFileArgs {
     /// The first (left) image's feature map as a .npy array of shape (height, width, dim):
     /// float32 / float64, or uint8 (packed bits, Hamming). Needs --features-right.
-    #[arg(long, requires = "features_right", conflicts_with = "data")]
+    #[arg(long, requires = "features_right")]
     pub features_left: Option<PathBuf>,
     /// The second (right) image's feature map (as --features-left).
     #[arg(long, requires = "features_left")]
@@ -136,22 +136,36 @@ pub struct FeatureFileArgs {
 }
 
 impl FeatureFileArgs {
-    /// The two maps, checked against `scene`, and the name they are reported under (the
-    /// first file's stem); `None` without --features-left.
+    /// The files given, named by the first one's stem; `None` without --features-left.
+    pub fn files(&self) -> Option<crate::compute::FeatureFiles> {
+        let (left, right) = (self.features_left.clone()?, self.features_right.clone()?);
+        Some(crate::compute::FeatureFiles::new(
+            left,
+            right,
+            self.feature_distance,
+        ))
+    }
+
+    /// The two maps, checked against `scene`, and the name they are reported under;
+    /// `None` without --features-left.
     pub fn load(&self, scene: &Scene) -> Result<Option<(String, [FeatureMap; 2])>> {
-        let (Some(left), Some(right)) = (&self.features_left, &self.features_right) else {
+        let Some(files) = self.files() else {
             return Ok(None);
         };
-        let fl = read_features(left, scene, self.feature_distance)?;
-        let fr = read_features(right, scene, self.feature_distance)?;
-        if let Err(e) = fl.check_same_kind(&fr) {
-            bail!("{} and {}: {e}", left.display(), right.display());
+        let maps = files.read(scene).map_err(anyhow::Error::msg)?;
+        Ok(Some((files.name, maps)))
+    }
+
+    /// Refuses the files with --data (they belong to one pair).
+    pub fn check_not_with_data(&self, data: Option<&Path>) -> Result<()> {
+        if let (Some(f), Some(d)) = (&self.features_left, data) {
+            bail!(
+                "--features-left {}: feature files belong to one pair, not to every scene of --data {}",
+                f.display(),
+                d.display()
+            );
         }
-        let name = left
-            .file_stem()
-            .map(|s| s.to_string_lossy().into_owned())
-            .unwrap_or_else(|| "features".into());
-        Ok(Some((name, [fl, fr])))
+        Ok(())
     }
 }
 
@@ -235,21 +249,6 @@ pub(crate) fn apply_precision(precision: Option<Precision>) -> Result<()> {
         }
     }
     Ok(())
-}
-
-/// A feature map of `--features-left` / `--features-right`, checked against the scene's size.
-fn read_features(path: &Path, scene: &Scene, distance: Option<Distance>) -> Result<FeatureMap> {
-    let map = read_feature_map(path, &Limits::default(), distance)?;
-    let (w, h) = scene.first.size();
-    if (map.width(), map.height()) != (w, h) {
-        bail!(
-            "{}: a feature map of {}x{} for images of {w}x{h}",
-            path.display(),
-            map.width(),
-            map.height()
-        );
-    }
-    Ok(map)
 }
 
 pub(crate) fn parse_distance(s: &str) -> Result<Distance, String> {

@@ -7,7 +7,7 @@ use std::sync::Arc;
 use std::time::Instant;
 
 use sdc_engine::analysis::{support_overlay, Pca, SupportCounts};
-use sdc_engine::descriptor::FeatureMap;
+use sdc_engine::descriptor::{read_feature_map, Distance, FeatureMap};
 use sdc_engine::descriptor_eval::{evaluate_feature_maps, DescriptorEvalConfig, DescriptorReport};
 use sdc_engine::eval::{self, DescriptorOptions, StereoMatcher};
 use sdc_engine::flow_eval::{self, FlowEvalConfig, FlowMatcher};
@@ -108,12 +108,71 @@ pub fn load(source: &SceneSource) -> Result<Scene, String> {
     r.map_err(|e| e.to_string())
 }
 
+/// A descriptor computed elsewhere: `.npy` feature maps of a pair's two images (`sdc
+/// describe`, `np.save`), shown and matched under `name`.
+#[derive(Debug, Clone, PartialEq)]
+pub struct FeatureFiles {
+    pub name: String,
+    pub first: PathBuf,
+    pub second: PathBuf,
+    /// How the vectors are compared; `None`: l2 for float arrays, Hamming for uint8 ones.
+    pub distance: Option<Distance>,
+}
+
+impl FeatureFiles {
+    /// Named by the first file's stem.
+    pub fn new(first: PathBuf, second: PathBuf, distance: Option<Distance>) -> Self {
+        let name = first
+            .file_stem()
+            .map(|s| s.to_string_lossy().into_owned())
+            .filter(|s| !s.is_empty())
+            .unwrap_or_else(|| "features".into());
+        Self {
+            name,
+            first,
+            second,
+            distance,
+        }
+    }
+
+    /// Reads both maps, checked against `scene`'s size and against each other; errors name
+    /// the file.
+    pub fn read(&self, scene: &Scene) -> Result<[FeatureMap; 2], String> {
+        let (w, h) = scene.first.size();
+        let read = |path: &std::path::Path| {
+            let map = read_feature_map(path, &Limits::default(), self.distance)
+                .map_err(|e| e.to_string())?;
+            if (map.width(), map.height()) != (w, h) {
+                return Err(format!(
+                    "{}: a feature map of {}x{} for images of {w}x{h}",
+                    path.display(),
+                    map.width(),
+                    map.height()
+                ));
+            }
+            Ok(map)
+        };
+        let (first, second) = (read(&self.first)?, read(&self.second)?);
+        first.check_same_kind(&second).map_err(|e| {
+            format!(
+                "{} and {}: {e}",
+                self.first.display(),
+                self.second.display()
+            )
+        })?;
+        Ok([first, second])
+    }
+}
+
 /// One descriptor computed on both images of a scene.
 #[derive(Debug)]
 pub struct Described {
     pub name: String,
-    /// Weights of a learned descriptor (path, "shipped …", "untrained …").
+    /// Weights of a learned descriptor (path, "shipped …", "untrained …"); for feature files,
+    /// their paths.
     pub weights: Option<String>,
+    /// Read from feature files (no descriptor to run on other images, e.g. a pyramid).
+    pub from_files: bool,
     pub first: Arc<FeatureMap>,
     pub second: Arc<FeatureMap>,
     /// Both images projected with one PCA fitted on both (RGB).
@@ -139,6 +198,18 @@ pub fn describe(
     let second = d.describe(&scene.second).map_err(|e| e.to_string())?;
     let seconds = t0.elapsed().as_secs_f64();
     p.check()?;
+    described(name, weights, false, [first, second], seconds, p)
+}
+
+/// The [`Described`] of two maps, with their shared PCA.
+fn described(
+    name: &str,
+    weights: Option<String>,
+    from_files: bool,
+    [first, second]: [FeatureMap; 2],
+    seconds: f64,
+    p: &Progress,
+) -> Result<Described, String> {
     p.set(0.95, "PCA");
     let pca = Pca::fit(&[&first, &second], 4000, 0)
         .ok_or_else(|| format!("{name}: empty feature map"))?;
@@ -147,11 +218,25 @@ pub fn describe(
     Ok(Described {
         name: name.to_string(),
         weights,
+        from_files,
         first: Arc::new(first),
         second: Arc::new(second),
         pca,
         seconds,
     })
+}
+
+/// Reads feature files as a [`Described`] (runs in a job: large maps take a while).
+pub fn load_features(
+    scene: &Scene,
+    files: &FeatureFiles,
+    p: &Progress,
+) -> Result<Described, String> {
+    p.set(0.1, "reading feature files");
+    let maps = files.read(scene)?;
+    p.check()?;
+    let paths = format!("{} + {}", files.first.display(), files.second.display());
+    described(&files.name, Some(paths), true, maps, 0.0, p)
 }
 
 /// One matcher's result on one descriptor.
@@ -174,6 +259,11 @@ pub struct Matched {
     pub max_disp: usize,
     pub seconds: f64,
 }
+
+/// Why feature files do not go into the flow matchers (and SceneFlowFields).
+pub const FEATURE_FILES_NO_PYRAMID: &str = "feature files hold one map per image: the flow \
+     matchers describe an image pyramid (and SceneFlowFields four images), so they take \
+     descriptors, not files";
 
 /// Runs a matcher on cached feature maps: a stereo matcher, or a flow matcher plus the
 /// interpolation (the coarser pyramid levels it needs are described here with `options`).
@@ -240,6 +330,9 @@ fn run_flow_matcher(
     p: &Progress,
 ) -> Result<Matched, String> {
     let m = FlowMatcher::from_name(matcher).map_err(|e| e.to_string())?;
+    if d.from_files {
+        return Err(FEATURE_FILES_NO_PYRAMID.into());
+    }
     let err = |e: sdc_engine::eval::EvalError| e.to_string();
     p.set(0.05, "describing the pyramid levels");
     let (desc, _) = eval::make_descriptor(&d.name, options).map_err(err)?;

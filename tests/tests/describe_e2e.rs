@@ -147,7 +147,7 @@ fn feature_files_that_do_not_fit_the_scene_are_refused_naming_the_file() {
         &npy("im6.census.npy"),
     ]);
     assert!(!r.ok);
-    assert!(r.stderr.contains("stereo matchers"), "{}", r.stderr);
+    assert!(r.stderr.contains("image pyramid"), "{}", r.stderr);
 }
 
 #[test]
@@ -189,4 +189,63 @@ fn triplets_measure_feature_files_beside_the_descriptors_on_the_same_triplets() 
         assert_eq!(d["sift"][key], d["a.sift"][key], "{key}");
     }
     assert!(d["census"]["triplets"] == d["a.sift"]["triplets"]);
+}
+
+#[test]
+fn the_explorer_shows_feature_files_beside_the_descriptors() {
+    let tmp = tempfile::tempdir().expect("tempdir");
+    let feats = tmp.path().join("f");
+    let feats_s = feats.display().to_string();
+    let r = sdc([
+        "describe",
+        &cones("im2.png"),
+        &cones("im6.png"),
+        "--out",
+        &feats_s,
+    ]);
+    assert!(r.ok, "{}", r.stderr);
+    let out = tmp.path().join("report");
+    let out_s = out.display().to_string();
+    let npy = |n: &str| feats.join(n).display().to_string();
+    let r = sdc([
+        "--headless",
+        "--out",
+        &out_s,
+        "--descriptors",
+        "census",
+        "--matchers",
+        "wta",
+        "--views",
+        "matchers",
+        "--features-left",
+        &npy("im2.census.npy"),
+        "--features-right",
+        &npy("im6.census.npy"),
+    ]);
+    assert!(r.ok, "{}", r.stderr);
+    let m: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(out.join("metrics.json")).expect("metrics"))
+            .expect("json");
+    assert_eq!(m["errors"], serde_json::json!([]));
+    let files = m["descriptors"]
+        .as_array()
+        .expect("descriptors")
+        .iter()
+        .find(|d| d["descriptor"] == "im2.census")
+        .expect("the files are a descriptor");
+    assert!(files["weights"]
+        .as_str()
+        .is_some_and(|w| w.contains("im6.census.npy")));
+    let bad = |d: &str| {
+        m["matchers"]
+            .as_array()
+            .expect("matchers")
+            .iter()
+            .find(|r| r["descriptor"] == d)
+            .map(|r| r["all"]["bad_all"].clone())
+            .expect("a result")
+    };
+    assert!(bad("census").is_number());
+    assert_eq!(bad("census"), bad("im2.census"));
+    assert!(out.join("pca_im2.census_1.png").is_file());
 }

@@ -113,8 +113,16 @@ pub(crate) fn flow_config(args: &EvalArgs) -> Result<FlowEvalConfig> {
 
 pub fn run(args: &EvalArgs) -> Result<()> {
     if args.source.is_scene_flow() {
+        if args.features.features_left.is_some() {
+            bail!(
+                "--features-left / --features-right: {}",
+                crate::compute::FEATURE_FILES_NO_PYRAMID
+            );
+        }
         return super::sceneflow::run(args);
     }
+    args.features
+        .check_not_with_data(args.source.data.as_deref())?;
     if let Some(dir) = &args.source.data {
         return eval_data(args, dir);
     }
@@ -157,8 +165,9 @@ pub fn run(args: &EvalArgs) -> Result<()> {
         }
         let Matcher::Stereo(m) = matcher else {
             bail!(
-                "--features-left / --features-right are for stereo matchers: the flow matchers \
-                 describe an image pyramid, and a feature file holds one level"
+                "--features-left / --features-right with `{}`: {}",
+                matcher.name(),
+                crate::compute::FEATURE_FILES_NO_PYRAMID
             );
         };
         if let Some((name, [fl, fr])) = args.features.load(&scene)? {

@@ -36,6 +36,9 @@ pub struct GuiArgs {
     /// Weights of a learned descriptor, `sdc=PATH` or `tiny=PATH`; repeatable.
     #[arg(long)]
     pub weights: Vec<String>,
+    /// A descriptor computed elsewhere, shown and matched beside the others (ticked).
+    #[command(flatten)]
+    pub features: crate::args::FeatureFileArgs,
     /// Arithmetic of sdc / tiny: bf16 (CPU matrix units) or fp32. Default: bf16 where the CPU
     /// has a bf16 unit, else fp32.
     #[arg(long)]
@@ -108,6 +111,7 @@ pub fn run(args: &GuiArgs) -> Result<()> {
         descriptors: args.descriptors.clone(),
         matchers,
         weights,
+        features: args.features.files().into_iter().collect(),
         compute_on_start: false,
         pixel,
         curve_triplets: args.curve_triplets.max(10),

@@ -85,6 +85,8 @@ pub struct AppConfig {
     pub matchers: Vec<String>,
     /// Weights per learned descriptor (`sdc`, `tiny`).
     pub weights: BTreeMap<String, PathBuf>,
+    /// Descriptors computed elsewhere for the scene loaded at start (ticked at start).
+    pub features: Vec<crate::compute::FeatureFiles>,
     /// Start computing the ticked descriptors × matchers (and curves) right away.
     pub compute_on_start: bool,
     /// Pixel selected in the cost view at start.
@@ -102,6 +104,7 @@ impl Default for AppConfig {
             descriptors: vec!["census".into(), "tiny".into()],
             matchers: vec!["wta".into(), "sgm".into(), "elas".into(), "cpm".into()],
             weights: BTreeMap::new(),
+            features: Vec::new(),
             compute_on_start: false,
             pixel: None,
             curve_triplets: 1000,

@@ -11,7 +11,9 @@ pub fn descriptor_colour(name: &str) -> Color32 {
         "brief" => Color32::from_rgb(150, 90, 230),
         "sift" => Color32::from_rgb(40, 190, 90),
         "daisy" => Color32::from_rgb(30, 190, 200),
-        _ => Color32::from_rgb(200, 200, 80),
+        "sobel" => Color32::from_rgb(200, 200, 80),
+        // Feature files (descriptors computed elsewhere).
+        _ => Color32::from_rgb(235, 110, 200),
     }
 }
 

@@ -48,6 +48,31 @@ impl Controls {
                 });
             }
         }
+        for (name, files) in state.feature_files() {
+            let mut on = state.is_descriptor_selected(name);
+            let label = RichText::new(name).color(descriptor_colour(name));
+            let r = ui.checkbox(&mut on, label).on_hover_text(format!(
+                "feature files:\n{}\n{}",
+                files.first.display(),
+                files.second.display()
+            ));
+            if r.changed() {
+                commands.push(Command::SetDescriptor(name.clone(), on));
+            }
+        }
+        if ui
+            .add_enabled(
+                state.scene().is_some(),
+                egui::Button::new("Add feature files…"),
+            )
+            .on_hover_text(
+                "A descriptor computed elsewhere: the two images' feature maps as .npy \
+                 (height, width, dim), e.g. from `sdc describe` or np.save",
+            )
+            .clicked()
+        {
+            commands.push(Command::PickFeatures);
+        }
         ui.separator();
         ui.strong("Matchers to run");
         let task = state.scene().map_or(Task::Stereo, |s| s.task);
@@ -102,11 +127,13 @@ impl Controls {
         ui.separator();
         ui.strong("Computed");
         for (name, d) in state.described() {
-            ui.add(
-                egui::Label::new(format!("{name}: {}-d, {:.2} s", d.first.dim(), d.seconds))
-                    .truncate(),
-            )
-            .on_hover_text(d.weights.clone().unwrap_or_else(|| "hand-crafted".into()));
+            let how = if d.from_files {
+                "from files".to_string()
+            } else {
+                format!("{:.2} s", d.seconds)
+            };
+            ui.add(egui::Label::new(format!("{name}: {}-d, {how}", d.first.dim())).truncate())
+                .on_hover_text(d.weights.clone().unwrap_or_else(|| "hand-crafted".into()));
         }
     }
 }

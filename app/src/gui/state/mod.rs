@@ -13,7 +13,7 @@ use sdc_engine::registry::Matcher;
 use sdc_engine::scene::{Scene, Task};
 
 use super::{AppConfig, View};
-use crate::compute::{self, Described, Matched, SceneFlowResult, SceneSource};
+use crate::compute::{self, Described, FeatureFiles, Matched, SceneFlowResult, SceneSource};
 use crate::jobs::{Job, Progress};
 use sdc_engine::scene::Quadruplet;
 
@@ -58,6 +58,10 @@ pub enum Command {
     SetMatcher(String, bool),
     /// Weights of a learned descriptor (a path; empty = the default); drops its results.
     SetWeights(String, String),
+    /// Adds feature files of the current pair as a descriptor (ticked).
+    AddFeatures(FeatureFiles),
+    /// Opens the file dialogs for the two feature files of the current pair.
+    PickFeatures,
     /// Pins the pixel of the cost view.
     SetPixel((usize, usize)),
     CancelDescribe(String),
@@ -89,6 +93,10 @@ pub struct State {
     selected_descriptors: BTreeSet<String>,
     selected_matchers: BTreeSet<String>,
     weights_text: BTreeMap<String, String>,
+    /// Descriptors computed elsewhere, by name: feature files of the current pair (dropped
+    /// with it when another scene loads).
+    features: BTreeMap<String, FeatureFiles>,
+    picking_features: Option<Job<Option<FeatureFiles>>>,
     described: BTreeMap<String, Arc<Described>>,
     describing: BTreeMap<String, Job<Described>>,
     matched: BTreeMap<MatchKey, Arc<Matched>>,
@@ -143,6 +151,8 @@ impl State {
                 .iter()
                 .map(|(k, v)| (k.clone(), v.display().to_string()))
                 .collect(),
+            features: BTreeMap::new(),
+            picking_features: None,
             described: BTreeMap::new(),
             describing: BTreeMap::new(),
             matched: BTreeMap::new(),
@@ -173,6 +183,9 @@ impl State {
             }
         }
         s.load(s.source.clone());
+        for f in s.config.features.clone() {
+            s.add_features(f);
+        }
         if s.config.compute_on_start {
             s.request_compute();
             s.want_curves = true;
@@ -261,6 +274,11 @@ impl State {
         self.selected_matchers.contains(name)
     }
 
+    /// The feature files shown as descriptors, by name.
+    pub fn feature_files(&self) -> &BTreeMap<String, FeatureFiles> {
+        &self.features
+    }
+
     /// The weights text of a learned descriptor (empty = its default).
     pub fn weights_text(&self, name: &str) -> &str {
         self.weights_text.get(name).map_or("", String::as_str)
@@ -273,6 +291,7 @@ impl State {
     /// Any job running (or anything requested and not yet done)?
     pub fn busy(&self) -> bool {
         self.loading.is_some()
+            || self.picking_features.is_some()
             || !self.describing.is_empty()
             || !self.matching.is_empty()
             || self.curves_job.is_some()
@@ -362,6 +381,8 @@ impl State {
                     self.forget_descriptor(&name);
                 }
             }
+            Command::AddFeatures(f) => self.add_features(f),
+            Command::PickFeatures => self.pick_features(),
             Command::SetPixel(p) => self.pixel = Some(p),
             Command::CancelDescribe(k) => {
                 if let Some(j) = self.describing.remove(&k) {
@@ -414,6 +435,11 @@ impl State {
         self.curves = None;
         self.curves_job = None;
         self.failed.clear();
+        for name in std::mem::take(&mut self.features).into_keys() {
+            self.selected_descriptors.remove(&name);
+            self.want_described.remove(&name);
+            self.want_matched.retain(|k| k.0 != name);
+        }
         self.scene = None;
         self.folder_tasks.clear();
         self.revision += 1;
@@ -447,6 +473,55 @@ impl State {
                         .pick_files()
                         .and_then(super::source_from_paths)
                 })
+            },
+        ));
+    }
+
+    /// Adds `files` as a descriptor of the current pair, ticked; files of the same name
+    /// replace the earlier ones (and their results). A name of a built-in descriptor is
+    /// refused: its results would be mixed up.
+    fn add_features(&mut self, files: FeatureFiles) {
+        if sdc_engine::registry::DescriptorKind::from_name(&files.name).is_some() {
+            self.errors.push(format!(
+                "{}: `{}` is the name of a built-in descriptor; rename the file",
+                files.first.display(),
+                files.name
+            ));
+            return;
+        }
+        let name = files.name.clone();
+        self.forget_descriptor(&name);
+        self.failed.retain(|f| match f {
+            Failure::Describe(d) | Failure::SceneFlow(d) => *d != name,
+            Failure::Match(k) => k.0 != name,
+            Failure::Curves => true,
+        });
+        self.features.insert(name.clone(), files);
+        self.selected_descriptors.insert(name);
+    }
+
+    fn pick_features(&mut self) {
+        if self.picking_features.is_some() {
+            return;
+        }
+        let wake = self.wake.clone();
+        self.picking_features = Some(Job::spawn(
+            "file dialog",
+            move || wake(),
+            move |_| {
+                let pick = |title: &str| {
+                    rfd::FileDialog::new()
+                        .set_title(title)
+                        .add_filter("NumPy arrays", &["npy"])
+                        .pick_file()
+                };
+                let Some(first) = pick("The first (left) image's feature map (.npy)") else {
+                    return Ok(None);
+                };
+                let Some(second) = pick("The second (right) image's feature map (.npy)") else {
+                    return Ok(None);
+                };
+                Ok(Some(FeatureFiles::new(first, second, None)))
             },
         ));
     }
@@ -582,5 +657,62 @@ mod tests {
         );
         s.apply(Command::DismissErrors);
         assert!(s.errors().is_empty());
+    }
+
+    /// Feature files of the pair are one more descriptor: read, matched, in the curves; a
+    /// built-in name is refused; loading another scene drops them.
+    #[test]
+    fn feature_files_are_a_descriptor_of_their_pair_only() {
+        let tmp = tempfile::tempdir().expect("tempdir");
+        let sample = crate::sample::sample_scene().expect("sample");
+        let census = sdc_engine::descriptor::Census::default();
+        let paths = ["left", "right"].map(|n| tmp.path().join(format!("{n}.mine.npy")));
+        for (img, p) in [&sample.first, &sample.second].into_iter().zip(&paths) {
+            let map = sdc_engine::descriptor::Descriptor::describe(&census, img).expect("census");
+            sdc_engine::descriptor::write_feature_map(p, &map, false).expect("write");
+        }
+        let files = FeatureFiles::new(paths[0].clone(), paths[1].clone(), None);
+        assert_eq!(files.name, "left.mine");
+        let config = AppConfig {
+            descriptors: vec!["census".into()],
+            matchers: vec!["wta".into()],
+            features: vec![files.clone()],
+            ..AppConfig::default()
+        };
+        let mut s = State::new(config, Arc::new(|| {}));
+        settle(&mut s);
+        assert!(s.is_descriptor_selected("left.mine"));
+        s.apply(Command::Compute);
+        s.apply(Command::ComputeCurves);
+        settle(&mut s);
+        assert!(s.errors().is_empty(), "{:?}", s.errors());
+        assert!(s.described()["left.mine"].from_files);
+        let bad = |d: &str| {
+            s.matched()[&(d.to_string(), "wta".to_string())]
+                .regions
+                .all
+                .map(|m| m.bad_all)
+        };
+        assert!(bad("census").is_some());
+        assert_eq!(bad("census"), bad("left.mine"));
+        let curves = s.curves().expect("curves");
+        assert_eq!(curves.len(), 2);
+        assert_eq!(curves[0].1.auc, curves[1].1.auc);
+        // A built-in name would mix results up.
+        let clash = FeatureFiles {
+            name: "sift".into(),
+            ..files.clone()
+        };
+        s.apply(Command::AddFeatures(clash));
+        assert!(
+            s.errors().iter().any(|e| e.contains("built-in")),
+            "{:?}",
+            s.errors()
+        );
+        assert!(!s.feature_files().contains_key("sift"));
+        s.apply(Command::Load(SceneSource::Sample));
+        settle(&mut s);
+        assert!(s.feature_files().is_empty());
+        assert!(!s.is_descriptor_selected("left.mine"));
     }
 }

@@ -35,6 +35,14 @@ impl State {
                 Err(e) => self.errors.push(e),
             }
         }
+        if let Some(Poll::Done(r)) = self.picking_features.as_ref().map(Job::poll) {
+            self.picking_features = None;
+            match r {
+                Ok(Some(files)) => self.add_features(files),
+                Ok(None) => {}
+                Err(e) => self.errors.push(e),
+            }
+        }
         for (k, r) in take_finished(&mut self.describing) {
             self.revision += 1;
             match r {
@@ -171,14 +179,19 @@ impl State {
                 self.options_for(&d),
                 self.wake.clone(),
             );
-            self.describing.insert(
-                d.clone(),
-                Job::spawn(
+            let job = match self.features.get(&d).cloned() {
+                Some(files) => Job::spawn(
+                    format!("reading {d}"),
+                    move || wake(),
+                    move |p| compute::load_features(&s, &files, p),
+                ),
+                None => Job::spawn(
                     format!("describing with {d}"),
                     move || wake(),
                     move |p| compute::describe(&s, &name, &opts, p),
                 ),
-            );
+            };
+            self.describing.insert(d.clone(), job);
         }
         let max_disp = eval::default_max_disp(&scene);
         for k in self.want_matched.clone() {
@@ -211,6 +224,12 @@ impl State {
                     || self.scene_flow_jobs.contains_key(&d)
                     || self.failed.contains(&Failure::SceneFlow(d.clone()))
                 {
+                    continue;
+                }
+                if self.features.contains_key(&d) {
+                    self.errors
+                        .push(format!("{d} + sff: {}", compute::FEATURE_FILES_NO_PYRAMID));
+                    self.failed.insert(Failure::SceneFlow(d));
                     continue;
                 }
                 let (q, name, opts, wake) = (
