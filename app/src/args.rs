@@ -131,7 +131,7 @@ pub struct FeatureFileArgs {
     /// How the vectors of --features-left / --features-right are compared: l2 or l1 (float
     /// arrays; l2 by default), hamming (uint8 arrays of packed bits, their default; l1 or l2
     /// reads uint8 values as numbers).
-    #[arg(long, requires = "features_left", value_parser = parse_distance)]
+    #[arg(long, value_parser = parse_distance)]
     pub feature_distance: Option<Distance>,
 }
 
@@ -156,13 +156,20 @@ impl FeatureFileArgs {
         Ok(Some((files.name, maps)))
     }
 
-    /// Refuses the files with --data (they belong to one pair).
-    pub fn check_not_with_data(&self, data: Option<&Path>) -> Result<()> {
+    /// Refuses the files with --data (they belong to one pair; `sdc eval` has
+    /// --features-dir for that), and --feature-distance without any feature files
+    /// (`features_dir`: whether the command was given a folder of them).
+    pub fn check(&self, data: Option<&Path>, features_dir: bool) -> Result<()> {
         if let (Some(f), Some(d)) = (&self.features_left, data) {
             bail!(
                 "--features-left {}: feature files belong to one pair, not to every scene of --data {}",
                 f.display(),
                 d.display()
+            );
+        }
+        if self.feature_distance.is_some() && self.features_left.is_none() && !features_dir {
+            bail!(
+                "--feature-distance: no feature files given (--features-left / --features-right)"
             );
         }
         Ok(())

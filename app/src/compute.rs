@@ -120,15 +120,10 @@ pub struct FeatureFiles {
 }
 
 impl FeatureFiles {
-    /// Named by the first file's stem.
+    /// Named by the first file's stem ([`files_name`]).
     pub fn new(first: PathBuf, second: PathBuf, distance: Option<Distance>) -> Self {
-        let name = first
-            .file_stem()
-            .map(|s| s.to_string_lossy().into_owned())
-            .filter(|s| !s.is_empty())
-            .unwrap_or_else(|| "features".into());
         Self {
-            name,
+            name: files_name(first.file_stem()),
             first,
             second,
             distance,
@@ -161,6 +156,21 @@ impl FeatureFiles {
             )
         })?;
         Ok([first, second])
+    }
+}
+
+/// The name feature files are shown and reported under: `raw` (a file stem or folder name),
+/// with `-files` appended when it is a built-in descriptor's name (their results would be
+/// mixed up), `features` when empty.
+pub fn files_name(raw: Option<&std::ffi::OsStr>) -> String {
+    let name = raw
+        .map(|s| s.to_string_lossy().into_owned())
+        .filter(|s| !s.is_empty())
+        .unwrap_or_else(|| "features".into());
+    if sdc_engine::registry::DescriptorKind::from_name(&name).is_some() {
+        format!("{name}-files")
+    } else {
+        name
     }
 }
 

@@ -249,3 +249,74 @@ fn the_explorer_shows_feature_files_beside_the_descriptors() {
     assert_eq!(bad("census"), bad("im2.census"));
     assert!(out.join("pca_im2.census_1.png").is_file());
 }
+
+#[test]
+fn a_described_data_folder_is_one_more_column_of_the_batch_table() {
+    let tmp = tempfile::tempdir().expect("tempdir");
+    let data = tmp.path().join("data");
+    for scene in ["cones", "tsukuba"] {
+        let to = data.join(scene);
+        std::fs::create_dir_all(&to).expect("mkdir");
+        for f in std::fs::read_dir(assets().join(scene)).expect("asset folder") {
+            let f = f.expect("entry").path();
+            std::fs::copy(&f, to.join(f.file_name().expect("name"))).expect("copy");
+        }
+    }
+    let data_s = data.display().to_string();
+    let feats = tmp.path().join("feats").join("mine");
+    let feats_s = feats.display().to_string();
+    let r = sdc([
+        "describe",
+        "--data",
+        &data_s,
+        "--descriptor",
+        "sobel",
+        "--out",
+        &feats_s,
+    ]);
+    assert!(r.ok, "{}", r.stderr);
+    for scene in ["cones", "tsukuba"] {
+        for f in ["first.npy", "second.npy"] {
+            assert!(feats.join(scene).join(f).is_file(), "{scene}/{f}");
+        }
+    }
+    let args = [
+        "eval",
+        "--data",
+        &data_s,
+        "--matchers",
+        "wta,sgm",
+        "--descriptors",
+        "census,sobel",
+        "--features-dir",
+        &feats_s,
+        "--feature-distance",
+        "l1",
+    ];
+    let table = sdc(args);
+    assert!(table.ok, "{}", table.stderr);
+    assert!(table.stdout.contains("sgm+mine"), "{}", table.stdout);
+    let v = json(&sdc(args.iter().copied().chain(["--json"])));
+    let runs = v.as_array().expect("array");
+    let get = |m: &str, d: &str, s: &str| {
+        runs.iter()
+            .find(|r| r["matcher"] == m && r["descriptor"] == d && r["scene"] == s)
+            .map(|r| r["bad3_all"].clone())
+            .unwrap_or_else(|| panic!("{m}+{d} on {s}: {v}"))
+    };
+    for m in ["wta", "sgm"] {
+        for s in ["cones", "tsukuba"] {
+            assert!(get(m, "sobel", s).is_number());
+            assert_eq!(get(m, "sobel", s), get(m, "mine", s), "{m} on {s}");
+        }
+    }
+    // A folder missing a scene's files fails that scene, naming the file.
+    std::fs::remove_file(feats.join("tsukuba").join("second.npy")).expect("rm");
+    let r = sdc(args);
+    assert!(!r.ok);
+    assert!(
+        r.stderr.contains("tsukuba") && r.stderr.contains("second.npy"),
+        "{}",
+        r.stderr
+    );
+}

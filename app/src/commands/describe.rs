@@ -19,8 +19,13 @@ pub struct DescribeArgs {
     /// --out, an array of shape (height, width, dim): float32 for float descriptors, the
     /// packed bits as uint8 for census and BRIEF (`np.unpackbits(a, axis=2,
     /// bitorder='little')`).
-    #[arg(required = true)]
+    #[arg(required_unless_present = "data", conflicts_with = "data")]
     pub images: Vec<PathBuf>,
+    /// Every scene under this folder instead: each pair's maps go to
+    /// `--out/<scene>[/<task>]/first.npy` and `second.npy` (the layout `sdc eval --data
+    /// --features-dir` reads).
+    #[arg(long)]
+    pub data: Option<PathBuf>,
     #[command(flatten)]
     pub descriptor: DescriptorArgs,
     /// Output folder (created if missing).
@@ -72,7 +77,14 @@ pub(crate) fn distance_name(d: Distance) -> &'static str {
     }
 }
 
+/// The files of one scene's pair in a features folder (see [`DescribeArgs::data`]).
+pub const PAIR_FILES: [&str; 2] = ["first.npy", "second.npy"];
+const PAIR_PCA: [&str; 2] = ["first.pca.png", "second.pca.png"];
+
 pub fn run(args: &DescribeArgs) -> Result<()> {
+    if let Some(data) = &args.data {
+        return run_data(args, data);
+    }
     let name = args.descriptor.name().to_string();
     let mut names = Vec::new();
     let mut stems = BTreeSet::new();
@@ -140,6 +152,66 @@ pub fn run(args: &DescribeArgs) -> Result<()> {
     staging.commit(&all, &all)?;
     if let Some(w) = weights {
         eprintln!("{name} weights: {w}");
+    }
+    Ok(())
+}
+
+/// `--data`: every pair under `data` into `--out/<scene>[/<task>]/`, scene by scene; a scene
+/// that fails is reported and the others go on (the exit status says some failed).
+fn run_data(args: &DescribeArgs, data: &Path) -> Result<()> {
+    let found = sdc_engine::scene::discover_scenes(data);
+    if found.is_empty() {
+        bail!("{}: no scenes found", data.display());
+    }
+    let mut names: Vec<&str> = PAIR_FILES.to_vec();
+    if args.pca {
+        names.extend(PAIR_PCA);
+    }
+    for f in &found {
+        report::check_outputs(&f.out_dir(&args.out), &names, args.overwrite)?;
+    }
+    let (descriptor, weights) = args.descriptor.build()?;
+    let limits = Limits::default();
+    let mut failed = 0;
+    for f in &found {
+        let dir = f.out_dir(&args.out);
+        let one = || -> Result<String> {
+            let scene = f.load(&limits)?;
+            let staging = report::Staging::new(&dir, &names, args.overwrite)?;
+            let maps = [&scene.first, &scene.second].map(|i| descriptor.describe(i));
+            let [a, b] = maps;
+            let maps = [a?, b?];
+            for (map, file) in maps.iter().zip(PAIR_FILES) {
+                stored::write_feature_map(&staging.path(file), map, true)?;
+            }
+            if args.pca {
+                let pca = Pca::fit(&[&maps[0], &maps[1]], 4000, 0).context("empty feature map")?;
+                for (map, file) in maps.iter().zip(PAIR_PCA) {
+                    viz::write_png(&staging.path(file), &pca.to_rgb(map), true)?;
+                }
+            }
+            staging.commit(&names, &names)?;
+            Ok(format!(
+                "{}x{} {} pair, {}",
+                scene.width(),
+                scene.height(),
+                scene.task,
+                layout(&maps[0])
+            ))
+        };
+        match one() {
+            Ok(what) => eprintln!("{}: {what} -> {}", f.name, dir.display()),
+            Err(e) => {
+                eprintln!("error: {}: {}", f.name, crate::error_text(&e));
+                failed += 1;
+            }
+        }
+    }
+    if let Some(w) = weights {
+        eprintln!("{} weights: {w}", args.descriptor.name());
+    }
+    if failed > 0 {
+        bail!("{failed} of {} pairs failed (see above)", found.len());
     }
     Ok(())
 }

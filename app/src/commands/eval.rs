@@ -39,6 +39,11 @@ pub struct EvalArgs {
     /// Stereo: match a descriptor computed elsewhere (`.npy` files) instead of --descriptor.
     #[command(flatten)]
     pub features: FeatureFileArgs,
+    /// With --data: one more column, a descriptor computed elsewhere: each pair's `.npy`
+    /// maps in `DIR/<scene>[/<task>]/first.npy` and `second.npy` (as `sdc describe --data`
+    /// writes them), named after DIR; stereo matchers only.
+    #[arg(long, requires = "data")]
+    pub features_dir: Option<PathBuf>,
     /// Outlier threshold in pixels.
     #[arg(long, default_value_t = 3.0)]
     pub threshold: f32,
@@ -122,7 +127,7 @@ pub fn run(args: &EvalArgs) -> Result<()> {
         return super::sceneflow::run(args);
     }
     args.features
-        .check_not_with_data(args.source.data.as_deref())?;
+        .check(args.source.data.as_deref(), args.features_dir.is_some())?;
     if let Some(dir) = &args.source.data {
         return eval_data(args, dir);
     }
@@ -338,7 +343,28 @@ fn eval_data(args: &EvalArgs, dir: &Path) -> Result<()> {
         };
         descriptors.push(d.build()?);
     }
-    let grid = matchers.len() * descriptors.len() > 1;
+    // The column of --features-dir: (name, folder).
+    let files_column = match &args.features_dir {
+        Some(fd) => {
+            if let Some(m) = matchers.iter().find(|m| m.task() != Task::Stereo) {
+                bail!(
+                    "--features-dir with `{}`: {}",
+                    m.name(),
+                    crate::compute::FEATURE_FILES_NO_PYRAMID
+                );
+            }
+            if !fd.is_dir() {
+                bail!("--features-dir {}: not a folder", fd.display());
+            }
+            let name = crate::compute::files_name(fd.file_name());
+            if names.contains(&name) {
+                bail!("--features-dir {}: its name `{name}` is also in --descriptors; rename the folder", fd.display());
+            }
+            Some((name, fd.clone()))
+        }
+        None => None,
+    };
+    let grid = matchers.len() * (descriptors.len() + usize::from(files_column.is_some())) > 1;
     let stereo_config = eval_config(args)?;
     let flow_cfg = flow_config(args)?;
     let mut stereo_reports = Vec::new();
@@ -404,6 +430,40 @@ fn eval_data(args: &EvalArgs, dir: &Path) -> Result<()> {
                             flow_reports.push(run.report);
                         }
                     }
+                }
+                if let (Some((name, fd)), Matcher::Stereo(m)) = (&files_column, matcher) {
+                    let pair = found.out_dir(fd);
+                    let [first, second] = super::describe::PAIR_FILES.map(|f| pair.join(f));
+                    let files = crate::compute::FeatureFiles {
+                        name: name.clone(),
+                        first,
+                        second,
+                        distance: args.features.feature_distance,
+                    };
+                    let [fl, fr] = files.read(&scene).map_err(anyhow::Error::msg)?;
+                    let mut run = eval::evaluate_stereo_features(
+                        &scene,
+                        name,
+                        [&fl, &fr],
+                        0.0,
+                        m,
+                        &stereo_config,
+                    )?;
+                    run.report.scene = rel.to_string();
+                    run.report.weights = Some(format!("files: {}", pair.display()));
+                    if let Some(out) = &args.out {
+                        let base = found.out_dir(out);
+                        let sub = if grid {
+                            base.join(format!("{}-{name}", matcher.name()))
+                        } else {
+                            base
+                        };
+                        report::write_stereo_outputs(&sub, &scene, &run, args.overwrite)?;
+                    }
+                    if !args.json && !grid {
+                        print_human(&run.report, None);
+                    }
+                    stereo_reports.push(run.report);
                 }
             }
             Ok(())

@@ -80,6 +80,7 @@ pub fn run(args: &GuiArgs) -> Result<()> {
     use crate::gui::{AppConfig, View};
     use sdc_engine::registry::{DescriptorKind, Matcher};
     apply_precision(args.precision)?;
+    args.features.check(None, false)?;
     let source = match (&args.scene_dir, &args.left, &args.right) {
         (Some(d), _, _) => SceneSource::Dir(d.clone()),
         (None, Some(l), Some(r)) => SceneSource::Files {

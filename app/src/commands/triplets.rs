@@ -112,8 +112,7 @@ pub fn run(args: &TripletsArgs) -> Result<()> {
     if args.count == 0 || args.max_radius == 0 {
         bail!("--count and --max-radius must be positive");
     }
-    args.features
-        .check_not_with_data(args.source.data.as_deref())?;
+    args.features.check(args.source.data.as_deref(), false)?;
     let weights = weights_for(args)?;
     let scenes = scenes(args)?;
     let mut built: Vec<Box<dyn Descriptor>> = Vec::new();
