@@ -384,33 +384,60 @@ fn eval_data(args: &EvalArgs, dir: &Path) -> Result<()> {
             if scene.gt.is_none() {
                 return Ok(());
             }
+            // The --features-dir maps of this pair, read once for every stereo matcher.
+            let files = match &files_column {
+                Some((name, fd)) if scene.task == Task::Stereo => {
+                    let pair = found.out_dir(fd);
+                    let [first, second] = super::describe::PAIR_FILES.map(|f| pair.join(f));
+                    let files = crate::compute::FeatureFiles {
+                        name: name.clone(),
+                        first,
+                        second,
+                        distance: args.features.feature_distance,
+                    };
+                    let maps = files.read(&scene).map_err(anyhow::Error::msg)?;
+                    Some((name, maps, format!("files: {}", pair.display())))
+                }
+                _ => None,
+            };
+            let sub_dir = |matcher: Matcher, column: &str| {
+                args.out.as_ref().map(|out| {
+                    let base = found.out_dir(out);
+                    if grid {
+                        base.join(format!("{}-{column}", matcher.name()))
+                    } else {
+                        base
+                    }
+                })
+            };
+            // Records a stereo run: the scene's relative name, its weights, --out, the line.
+            let mut record = |mut run: eval::StereoRun,
+                              weights: Option<String>,
+                              sub: Option<PathBuf>|
+             -> Result<()> {
+                run.report.scene = rel.to_string();
+                run.report.weights = weights;
+                if let Some(sub) = &sub {
+                    report::write_stereo_outputs(sub, &scene, &run, args.overwrite)?;
+                }
+                if !args.json && !grid {
+                    print_human(&run.report, None);
+                }
+                stereo_reports.push(run.report);
+                Ok(())
+            };
             for &matcher in matchers.iter().filter(|m| m.task() == scene.task) {
                 for (descriptor, weights) in &descriptors {
-                    let sub = args.out.as_ref().map(|out| {
-                        let base = found.out_dir(out);
-                        if grid {
-                            base.join(format!("{}-{}", matcher.name(), descriptor.name()))
-                        } else {
-                            base
-                        }
-                    });
+                    let sub = sub_dir(matcher, descriptor.name());
                     match matcher {
                         Matcher::Stereo(m) => {
-                            let mut run = eval::evaluate_stereo(
+                            let run = eval::evaluate_stereo(
                                 &scene,
                                 descriptor.as_ref(),
                                 m,
                                 &stereo_config,
                             )?;
-                            run.report.scene = rel.to_string();
-                            run.report.weights.clone_from(weights);
-                            if let Some(sub) = &sub {
-                                report::write_stereo_outputs(sub, &scene, &run, args.overwrite)?;
-                            }
-                            if !args.json && !grid {
-                                print_human(&run.report, None);
-                            }
-                            stereo_reports.push(run.report);
+                            record(run, weights.clone(), sub)?;
                         }
                         Matcher::Flow(m) => {
                             let mut run = flow_eval::evaluate_flow(
@@ -431,39 +458,16 @@ fn eval_data(args: &EvalArgs, dir: &Path) -> Result<()> {
                         }
                     }
                 }
-                if let (Some((name, fd)), Matcher::Stereo(m)) = (&files_column, matcher) {
-                    let pair = found.out_dir(fd);
-                    let [first, second] = super::describe::PAIR_FILES.map(|f| pair.join(f));
-                    let files = crate::compute::FeatureFiles {
-                        name: name.clone(),
-                        first,
-                        second,
-                        distance: args.features.feature_distance,
-                    };
-                    let [fl, fr] = files.read(&scene).map_err(anyhow::Error::msg)?;
-                    let mut run = eval::evaluate_stereo_features(
+                if let (Some((name, [fl, fr], weights)), Matcher::Stereo(m)) = (&files, matcher) {
+                    let run = eval::evaluate_stereo_features(
                         &scene,
                         name,
-                        [&fl, &fr],
+                        [fl, fr],
                         0.0,
                         m,
                         &stereo_config,
                     )?;
-                    run.report.scene = rel.to_string();
-                    run.report.weights = Some(format!("files: {}", pair.display()));
-                    if let Some(out) = &args.out {
-                        let base = found.out_dir(out);
-                        let sub = if grid {
-                            base.join(format!("{}-{name}", matcher.name()))
-                        } else {
-                            base
-                        };
-                        report::write_stereo_outputs(&sub, &scene, &run, args.overwrite)?;
-                    }
-                    if !args.json && !grid {
-                        print_human(&run.report, None);
-                    }
-                    stereo_reports.push(run.report);
+                    record(run, Some(weights.clone()), sub_dir(matcher, name))?;
                 }
             }
             Ok(())
