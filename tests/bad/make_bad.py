@@ -61,3 +61,19 @@ write("scene_unknown_key.toml", b'first = "pair_left_16x8.png"\nsecond = "pair_l
 write("scene_missing_image.toml", b'first = "does_not_exist.png"\nsecond = "pair_left_16x8.png"\n')
 write("scene_not_toml.toml", b"first = = =\n")
 write("scene_pair_mismatch.toml", b'first = "pair_left_16x8.png"\nsecond = "pair_right_8x8.png"\n')
+
+
+def npy(descr, shape, data, version=1):
+    """A .npy file as NumPy writes it (header padded to 64 bytes), with any data after it."""
+    dict_ = "{'descr': '%s', 'fortran_order': False, 'shape': %s, }" % (descr, shape)
+    pad = -(10 + len(dict_) + 1) % 64
+    header = (dict_ + " " * pad + "\n").encode()
+    return b"\x93NUMPY" + bytes([version, 0]) + struct.pack("<H", len(header)) + header + data
+
+
+write("truncated.npy", npy("<f4", "(4, 4, 2)", b"\x00" * 20))
+write("lying_shape.npy", npy("<f4", "(100000, 100000, 128)", b"\x00" * 16))
+write("not_numpy.npy", b"\x93NUMPX\x01\x00" + b"\x00" * 32)
+write("nan_features.npy", npy("<f4", "(1, 2, 2)", struct.pack("<4f", 0.5, float("nan"), 0.0, 1.0)))
+write("complex.npy", npy("<c8", "(2, 2)", b"\x00" * 32))
+write("bad_header.npy", npy("<f4", "[2, 2]", b"\x00" * 16))

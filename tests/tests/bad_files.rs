@@ -38,6 +38,14 @@ fn scaled(p: &Path) -> Result<(), String> {
 fn mask(p: &Path) -> Result<(), String> {
     err(io::read_mask(p, MaskEncoding::NonZero, &Limits::default()))
 }
+/// As the feature map of `sdc eval --features-left` reads it.
+fn npy_features(p: &Path) -> Result<(), String> {
+    err(sdc_engine::descriptor::read_feature_map(
+        p,
+        &Limits::default(),
+        None,
+    ))
+}
 fn scene_toml(p: &Path) -> Result<(), String> {
     err(Scene::from_toml(p, &Limits::default()))
 }
@@ -111,6 +119,12 @@ const TABLE: &[(&str, Reader, &str)] = &[
     ("scene_missing_image.toml", scene_toml, "does_not_exist.png"),
     ("scene_not_toml.toml", scene_toml, ""),
     ("scene_pair_mismatch.toml", scene_toml, "differs"),
+    ("truncated.npy", npy_features, "truncated"),
+    ("lying_shape.npy", npy_features, "refused"),
+    ("not_numpy.npy", npy_features, "magic"),
+    ("nan_features.npy", npy_features, "non-finite"),
+    ("complex.npy", npy_features, "dtype"),
+    ("bad_header.npy", npy_features, "unexpected value"),
 ];
 
 #[test]
