@@ -238,6 +238,16 @@ pub fn read_bytes(path: &Path, limits: &Limits) -> Result<Vec<u8>, IoError> {
 /// renamed over the target. Unless `overwrite`, an existing file is an error
 /// ([`IoError::Exists`]) and is left untouched.
 pub fn write_atomic(path: &Path, bytes: &[u8], overwrite: bool) -> Result<(), IoError> {
+    write_atomic_with(path, overwrite, |w| w.write_all(bytes))
+}
+
+/// [`write_atomic`] with the bytes streamed by `write` (through a buffer), so a large output
+/// is never held in memory whole.
+pub fn write_atomic_with(
+    path: &Path,
+    overwrite: bool,
+    write: impl FnOnce(&mut dyn Write) -> std::io::Result<()>,
+) -> Result<(), IoError> {
     let write_err = |source| IoError::Write {
         path: path.to_path_buf(),
         source,
@@ -260,8 +270,11 @@ pub fn write_atomic(path: &Path, bytes: &[u8], overwrite: bool) -> Result<(), Io
     let n = COUNTER.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
     let tmp = dir.join(format!(".{file_name}.{}.{n}.tmp", std::process::id()));
     let result = (|| {
-        let mut f = std::fs::File::create(&tmp)?;
-        f.write_all(bytes)?;
+        let mut f = std::io::BufWriter::new(std::fs::File::create(&tmp)?);
+        write(&mut f)?;
+        let f = f
+            .into_inner()
+            .map_err(std::io::IntoInnerError::into_error)?;
         f.sync_all()?;
         if !overwrite && path.exists() {
             return Err(std::io::Error::new(

@@ -10,9 +10,10 @@
 //! What is refused, before anything is allocated: a header over 64 KiB, a shape that is not
 //! 2-D or 3-D or exceeds [`Limits`], Fortran order, data shorter or longer than the shape.
 
+use std::io::Write;
 use std::path::Path;
 
-use super::{read_bytes, write_atomic, FormatError, IoError, Limits};
+use super::{read_bytes, write_atomic_with, FormatError, IoError, Limits};
 use crate::image::Image;
 
 const MAGIC: &[u8] = b"\x93NUMPY";
@@ -309,13 +310,22 @@ pub fn read_npy(path: &Path, limits: &Limits) -> Result<NpyImage, IoError> {
     decode_npy(&bytes, limits).map_err(|e| IoError::format(path, e))
 }
 
-/// Writes an array as `.npy`, atomically.
+/// Writes an array as `.npy`, atomically, streamed (a large map is not copied whole).
 pub fn write_npy(path: &Path, array: &NpyImage, overwrite: bool) -> Result<(), IoError> {
-    let bytes = match array {
-        NpyImage::F32(i) => encode_npy_f32(i),
-        NpyImage::U8(i) => encode_npy_u8(i),
-    };
-    write_atomic(path, &bytes, overwrite)
+    write_atomic_with(path, overwrite, |w| match array {
+        NpyImage::F32(i) => {
+            w.write_all(&header("<f4", i.height(), i.width(), i.channels()))?;
+            for chunk in i.as_slice().chunks(16_384) {
+                let bytes: Vec<u8> = chunk.iter().flat_map(|v| v.to_le_bytes()).collect();
+                w.write_all(&bytes)?;
+            }
+            Ok(())
+        }
+        NpyImage::U8(i) => {
+            w.write_all(&header("|u1", i.height(), i.width(), i.channels()))?;
+            w.write_all(i.as_slice())
+        }
+    })
 }
 
 #[cfg(test)]
@@ -340,6 +350,18 @@ mod tests {
             decode_npy(&encode_npy_u8(&bytes8), &lim()),
             Ok(NpyImage::U8(bytes8))
         );
+    }
+
+    #[test]
+    fn the_streamed_file_is_the_encoded_bytes() {
+        let dir = tempfile::tempdir().expect("tempdir");
+        let img =
+            Image::from_fn(70, 300, 3, |x, y, c| (x * 3 + y * 7 + c) as f32 * 0.01).expect("size");
+        let p = dir.path().join("a.npy");
+        write_npy(&p, &NpyImage::F32(img.clone()), false).expect("write");
+        assert_eq!(std::fs::read(&p).expect("read"), encode_npy_f32(&img));
+        let err = write_npy(&p, &NpyImage::F32(img), false).expect_err("exists");
+        assert!(matches!(err, IoError::Exists { .. }), "{err}");
     }
 
     /// Headers written by other versions of NumPy: 2-D shape, `L` suffixes, version 2.0,
