@@ -10,7 +10,6 @@
 //! What is refused, before anything is allocated: a header over 64 KiB, a shape that is not
 //! 2-D or 3-D or exceeds [`Limits`], Fortran order, data shorter or longer than the shape.
 
-use std::io::Write;
 use std::path::Path;
 
 use super::{read_bytes, write_atomic_with, FormatError, IoError, Limits};
