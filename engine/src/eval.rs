@@ -402,6 +402,16 @@ pub fn gt_regions(
     })
 }
 
+fn check_stereo(scene: &Scene) -> Result<(), EvalError> {
+    if scene.task != Task::Stereo {
+        return Err(EvalError::Unsupported(format!(
+            "scene `{}` is a {} scene, not stereo",
+            scene.name, scene.task
+        )));
+    }
+    Ok(())
+}
+
 /// Describes both images, matches and evaluates.
 pub fn evaluate_stereo(
     scene: &Scene,
@@ -409,12 +419,7 @@ pub fn evaluate_stereo(
     matcher: StereoMatcher,
     config: &StereoEvalConfig,
 ) -> Result<StereoRun, EvalError> {
-    if scene.task != Task::Stereo {
-        return Err(EvalError::Unsupported(format!(
-            "scene `{}` is a {} scene, not stereo",
-            scene.name, scene.task
-        )));
-    }
+    check_stereo(scene)?;
     let t0 = Instant::now();
     let fl = descriptor.describe(&scene.first)?;
     let fr = descriptor.describe(&scene.second)?;
@@ -440,12 +445,7 @@ pub fn evaluate_stereo_features(
     matcher: StereoMatcher,
     config: &StereoEvalConfig,
 ) -> Result<StereoRun, EvalError> {
-    if scene.task != Task::Stereo {
-        return Err(EvalError::Unsupported(format!(
-            "scene `{}` is a {} scene, not stereo",
-            scene.name, scene.task
-        )));
-    }
+    check_stereo(scene)?;
     let (w, h) = scene.first.size();
     if (fl.width(), fl.height()) != (w, h) {
         return Err(EvalError::Unsupported(format!(

@@ -88,6 +88,19 @@ where
         .into()
 }
 
+/// Copies the asset scenes `names` (folders of `assets/`) into `data/<name>`: a data folder
+/// for `--data` runs.
+pub fn copy_asset_scenes(data: &Path, names: &[&str]) {
+    for scene in names {
+        let to = data.join(scene);
+        std::fs::create_dir_all(&to).expect("mkdir");
+        for f in std::fs::read_dir(assets().join(scene)).expect("asset folder") {
+            let f = f.expect("entry").path();
+            std::fs::copy(&f, to.join(f.file_name().expect("name"))).expect("copy");
+        }
+    }
+}
+
 /// Parses stdout as exactly one JSON value.
 pub fn json(run: &Run) -> serde_json::Value {
     assert!(run.ok, "sdc failed: {}", run.stderr);

@@ -2,7 +2,7 @@
 //! matches them: a descriptor taken out and brought back gives the matcher's result of the
 //! descriptor itself.
 
-use sdc_tests::{assets, json, sdc, write_shifted_flow_pair};
+use sdc_tests::{assets, copy_asset_scenes, json, sdc, write_shifted_flow_pair};
 
 fn cones(name: &str) -> String {
     assets().join("cones").join(name).display().to_string()
@@ -254,14 +254,7 @@ fn the_explorer_shows_feature_files_beside_the_descriptors() {
 fn a_described_data_folder_is_one_more_column_of_the_batch_table() {
     let tmp = tempfile::tempdir().expect("tempdir");
     let data = tmp.path().join("data");
-    for scene in ["cones", "tsukuba"] {
-        let to = data.join(scene);
-        std::fs::create_dir_all(&to).expect("mkdir");
-        for f in std::fs::read_dir(assets().join(scene)).expect("asset folder") {
-            let f = f.expect("entry").path();
-            std::fs::copy(&f, to.join(f.file_name().expect("name"))).expect("copy");
-        }
-    }
+    copy_asset_scenes(&data, &["cones", "tsukuba"]);
     let data_s = data.display().to_string();
     let feats = tmp.path().join("feats").join("mine");
     let feats_s = feats.display().to_string();

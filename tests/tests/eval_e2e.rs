@@ -485,14 +485,7 @@ fn cells(line: &str, skip: usize) -> Vec<String> {
 #[test]
 fn batch_table_ends_with_means_and_the_change_against_each_matchers_original() {
     let tmp = tempfile::tempdir().expect("tempdir");
-    for scene in ["cones", "tsukuba"] {
-        let to = tmp.path().join(scene);
-        std::fs::create_dir(&to).expect("mkdir");
-        for f in std::fs::read_dir(assets().join(scene)).expect("asset folder") {
-            let f = f.expect("entry").path();
-            std::fs::copy(&f, to.join(f.file_name().expect("name"))).expect("copy");
-        }
-    }
+    sdc_tests::copy_asset_scenes(tmp.path(), &["cones", "tsukuba"]);
     let data = tmp.path().display().to_string();
     let args = [
         "eval",
