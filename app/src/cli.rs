@@ -8,6 +8,7 @@ use crate::commands::bench::{BenchDescriptorArgs, BenchMatcherArgs, BenchTrainAr
 use crate::commands::describe::DescribeArgs;
 use crate::commands::eval::EvalArgs;
 use crate::commands::explore::GuiArgs;
+use crate::commands::export::ExportArgs;
 use crate::commands::train::TrainArgs;
 use crate::commands::triplets::TripletsArgs;
 
@@ -44,6 +45,9 @@ pub enum Command {
     Train(TrainArgs),
     /// Average several weights of one architecture (e.g. checkpoints of one run) into one.
     Average(AverageArgs),
+    /// Write learned weights (the shipped ones, or --weights) as one .safetensors file for
+    /// PyTorch (bench/sdc_torch.py) and --weights.
+    Export(ExportArgs),
     /// Benchmarks (speed is measured here, not in tests).
     #[command(subcommand)]
     Bench(BenchCommand),
@@ -70,6 +74,7 @@ pub fn run(cli: Cli) -> Result<()> {
         Some(Command::Triplets(args)) => crate::commands::triplets::run(&args),
         Some(Command::Train(args)) => crate::commands::train::run(&args),
         Some(Command::Average(args)) => crate::commands::average::run(&args),
+        Some(Command::Export(args)) => crate::commands::export::run(&args),
         Some(Command::Bench(BenchCommand::Descriptor(args))) => {
             crate::commands::bench::descriptor(&args)
         }

@@ -7,6 +7,7 @@ pub mod bench;
 pub mod describe;
 pub mod eval;
 pub mod explore;
+pub mod export;
 pub mod sceneflow;
 pub mod train;
 pub mod triplets;

@@ -14,7 +14,10 @@ pub use crate::matmul::{Precision, Tier};
 pub use dense::{DenseSdc, InferenceBackend};
 pub use model::{SdcBlock, SdcBlockConfig, SdcNet, SdcNetConfig};
 pub use shipped::shipped_weights;
-pub use weights::{average_weights, load_weights, random_weights, save_weights, NnError};
+pub use weights::{
+    average_weights, load_weights, random_weights, safetensors_bytes, save_safetensors,
+    save_weights, NnError,
+};
 
 /// The CPU device used by default (burn's `flex` backend).
 pub fn default_device() -> burn::tensor::Device {

@@ -130,6 +130,39 @@ pub fn save_weights(
     Ok(())
 }
 
+/// The metadata key of [`safetensors_bytes`] that holds the architecture (`config.json`'s
+/// JSON).
+pub const SAFETENSORS_CONFIG_KEY: &str = "sdc_config";
+
+/// The weights as safetensors: one `F32` tensor per parameter under the module paths
+/// (`blocks.{i}.convs.{j}.weight` in PyTorch's `[out, in, k, k]` layout, `….bias`), so
+/// `bench/sdc_torch.py`'s module loads them with `load_state_dict`, and `--weights` reads them
+/// back; the architecture (`config.json`'s JSON) in the metadata key
+/// [`SAFETENSORS_CONFIG_KEY`].
+pub fn safetensors_bytes(net: &SdcNet, config: &SdcNetConfig) -> Result<Vec<u8>, NnError> {
+    let label = Path::new("safetensors");
+    let json = serde_json::to_string(config)
+        .map_err(|e| weights_err(label, format!("cannot serialise the config: {e}")))?;
+    let mut store = SafetensorsStore::from_bytes(None).metadata(SAFETENSORS_CONFIG_KEY, json);
+    net.save_into(&mut store)
+        .map_err(|e| weights_err(label, format!("cannot serialise: {e}")))?;
+    store
+        .get_bytes()
+        .map_err(|e| weights_err(label, format!("cannot serialise: {e}")))
+}
+
+/// Writes [`safetensors_bytes`] to `path`, atomically.
+pub fn save_safetensors(
+    path: &Path,
+    net: &SdcNet,
+    config: &SdcNetConfig,
+    overwrite: bool,
+) -> Result<(), NnError> {
+    let bytes = safetensors_bytes(net, config)?;
+    io::write_atomic(path, &bytes, overwrite)?;
+    Ok(())
+}
+
 /// Reads an [`SdcNetConfig`] from a `config.json`.
 pub fn read_config(path: &Path) -> Result<SdcNetConfig, NnError> {
     let bytes = io::read_bytes(path, &io::Limits::default())?;

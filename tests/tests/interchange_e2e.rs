@@ -1,6 +1,7 @@
-//! `sdc describe` writes feature maps as `.npy`, and `sdc eval --features-left/--features-right`
-//! matches them: a descriptor taken out and brought back gives the matcher's result of the
-//! descriptor itself.
+//! Descriptors and weights in and out: `sdc describe` writes feature maps as `.npy`, and
+//! `sdc eval --features-left/--features-right` (and `--features-dir`, `sdc triplets`, the
+//! explorer) match them: a descriptor taken out and brought back gives the matcher's result
+//! of the descriptor itself; `sdc export` writes weights that `--weights` reads back.
 
 use sdc_tests::{assets, copy_asset_scenes, json, sdc, write_shifted_flow_pair};
 
@@ -312,4 +313,40 @@ fn a_described_data_folder_is_one_more_column_of_the_batch_table() {
         "{}",
         r.stderr
     );
+}
+
+#[test]
+fn exported_weights_read_back_give_the_same_descriptor() {
+    let tmp = tempfile::tempdir().expect("tempdir");
+    let out = tmp.path().join("tiny.safetensors");
+    let out_s = out.display().to_string();
+    let r = sdc(["export", "--descriptor", "tiny", "--out", &out_s]);
+    assert!(r.ok, "{}", r.stderr);
+    let bytes = std::fs::read(&out).expect("written");
+    // safetensors: a little-endian u64 header length, then the JSON header.
+    let len = u64::from_le_bytes(bytes[..8].try_into().expect("8 bytes")) as usize;
+    let header: serde_json::Value = serde_json::from_slice(&bytes[8..8 + len]).expect("header");
+    assert_eq!(
+        header["blocks.0.convs.0.weight"]["shape"],
+        serde_json::json!([16, 3, 3, 3])
+    );
+    assert!(header["__metadata__"]["sdc_config"]
+        .as_str()
+        .is_some_and(|c| c.contains("\"tiny\"")));
+    let bad = |extra: &[&str]| {
+        let mut args = vec!["eval", "--descriptor", "tiny", "--matcher", "sgm", "--json"];
+        args.extend_from_slice(extra);
+        json(&sdc(args))["bad3_all"].clone()
+    };
+    assert!(bad(&[]).is_number());
+    assert_eq!(bad(&[]), bad(&["--weights", &out_s]));
+    // Refused: an existing file, another extension, a hand-made descriptor.
+    let r = sdc(["export", "--descriptor", "tiny", "--out", &out_s]);
+    assert!(!r.ok && r.stderr.contains("--overwrite"), "{}", r.stderr);
+    let pt = tmp.path().join("x.pt").display().to_string();
+    let r = sdc(["export", "--out", &pt]);
+    assert!(!r.ok && r.stderr.contains(".safetensors"), "{}", r.stderr);
+    let st = tmp.path().join("c.safetensors").display().to_string();
+    let r = sdc(["export", "--descriptor", "census", "--out", &st]);
+    assert!(!r.ok && r.stderr.contains("census"), "{}", r.stderr);
 }
