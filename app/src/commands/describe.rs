@@ -69,7 +69,7 @@ fn layout(map: &FeatureMap) -> String {
     }
 }
 
-pub(crate) fn distance_name(d: Distance) -> &'static str {
+fn distance_name(d: Distance) -> &'static str {
     match d {
         Distance::L1 => "l1",
         Distance::L2 => "l2",
@@ -112,11 +112,15 @@ pub fn run(args: &DescribeArgs) -> Result<()> {
         .collect::<Result<Vec<_>>>()?;
     let (descriptor, weights) = args.descriptor.build()?;
     if args.pca {
-        // The maps are held together for the shared projection.
-        let values_per_pixel = descriptor.dim().max(1) as u64;
+        // The maps are held together for the shared projection: floats, or 64-bit words
+        // of packed bits.
+        let bytes_per_pixel = match descriptor.distance() {
+            Distance::Hamming => descriptor.dim().div_ceil(64) * 8,
+            Distance::L1 | Distance::L2 => descriptor.dim() * 4,
+        } as u64;
         let bytes: u64 = images
             .iter()
-            .map(|i| (i.len_pixels() as u64).saturating_mul(values_per_pixel * 4))
+            .map(|i| (i.len_pixels() as u64).saturating_mul(bytes_per_pixel))
             .sum();
         budget::check(
             &format!("--pca over {} maps of `{name}`", images.len()),

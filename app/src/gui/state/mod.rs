@@ -291,7 +291,6 @@ impl State {
     /// Any job running (or anything requested and not yet done)?
     pub fn busy(&self) -> bool {
         self.loading.is_some()
-            || self.picking_features.is_some()
             || !self.describing.is_empty()
             || !self.matching.is_empty()
             || self.curves_job.is_some()
@@ -490,6 +489,17 @@ impl State {
             return;
         }
         let name = files.name.clone();
+        // Jobs still reading the files this replaces would bring back their results.
+        if let Some(j) = self.describing.remove(&name) {
+            j.progress.cancel();
+        }
+        self.matching.retain(|k, j| {
+            let keep = k.0 != name;
+            if !keep {
+                j.progress.cancel();
+            }
+            keep
+        });
         self.forget_descriptor(&name);
         self.failed.retain(|f| match f {
             Failure::Describe(d) | Failure::SceneFlow(d) => *d != name,
