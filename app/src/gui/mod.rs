@@ -308,10 +308,26 @@ fn dropped_files(ctx: &egui::Context) -> Vec<Command> {
             .filter(|p| !p.as_os_str().is_empty())
             .collect()
     });
+    if let Some(files) = features_from_paths(&dropped) {
+        return vec![Command::AddFeatures(files)];
+    }
     source_from_paths(dropped)
         .map(Command::Load)
         .into_iter()
         .collect()
+}
+
+/// Feature files of the loaded pair from two dropped `.npy` files: first and second sorted
+/// by name (`im2… < im6…`, `first < second`, `left < right`).
+pub fn features_from_paths(paths: &[PathBuf]) -> Option<crate::compute::FeatureFiles> {
+    let npy = |p: &PathBuf| p.extension().is_some_and(|e| e.eq_ignore_ascii_case("npy"));
+    if paths.len() != 2 || !paths.iter().all(npy) {
+        return None;
+    }
+    let mut sorted = paths.to_vec();
+    sorted.sort();
+    let [first, second]: [PathBuf; 2] = sorted.try_into().ok()?;
+    Some(crate::compute::FeatureFiles::new(first, second, None))
 }
 
 /// A scene from dropped / picked paths: one folder (or `.toml`) → that scene; two or three
@@ -409,5 +425,13 @@ mod tests {
         );
         assert_eq!(source_from_paths(vec![p("a.png"), p("gt.pfm")]), None);
         assert_eq!(source_from_paths(vec![]), None);
+        // Two .npy files are feature files of the loaded pair, first by name.
+        let f = features_from_paths(&[p("/f/im6.mine.npy"), p("/f/im2.mine.npy")]).expect("npy");
+        assert_eq!(
+            (f.name.as_str(), f.first),
+            ("im2.mine", p("/f/im2.mine.npy"))
+        );
+        assert!(features_from_paths(&[p("a.npy"), p("b.png")]).is_none());
+        assert!(features_from_paths(&[p("a.npy")]).is_none());
     }
 }
