@@ -358,9 +358,19 @@ mod tests {
                 maps: &refs,
             },
         ];
+        let load = |i: usize| Ok(maps[i].clone());
+        let sources = [
+            sources[0],
+            sources[1],
+            Source::Load {
+                name: "loaded",
+                load: &load,
+            },
+        ];
         let out = evaluate_sources(&scenes, &sources, &config).expect("evaluates");
         let (a, b) = (&out[0].1, &out[1].1);
         assert_eq!(out[1].0, "files");
+        assert_eq!((out[2].1.accuracy, out[2].1.auc), (a.accuracy, a.auc));
         assert!(a.triplets > 100, "{}", a.triplets);
         assert_eq!(
             (a.accuracy, a.auc, a.triplets, &a.robustness_at),
@@ -506,6 +516,12 @@ pub enum Source<'a> {
         name: &'a str,
         maps: &'a [[&'a FeatureMap; 2]],
     },
+    /// Feature maps read scene by scene, so one scene's are in memory at a time: `load`
+    /// gets the scene's index in the list (and says what failed, e.g. a missing file).
+    Load {
+        name: &'a str,
+        load: &'a (dyn Fn(usize) -> Result<[FeatureMap; 2], String> + Sync),
+    },
 }
 
 impl std::fmt::Debug for Source<'_> {
@@ -513,6 +529,7 @@ impl std::fmt::Debug for Source<'_> {
         match self {
             Self::Descriptor(d) => write!(f, "Descriptor({})", d.name()),
             Self::Maps { name, maps } => write!(f, "Maps({name}, {} pairs)", maps.len()),
+            Self::Load { name, .. } => write!(f, "Load({name})"),
         }
     }
 }
@@ -528,6 +545,27 @@ pub fn evaluate_sources(
         descriptor: name.to_string(),
         message,
     };
+    // Maps that do not fit their scene would be measured silently wrong.
+    let check_pair = |name: &str, s: &crate::scene::Scene, pair: [&FeatureMap; 2]| {
+        for m in pair {
+            if (m.width(), m.height()) != s.first.size() {
+                return Err(failed(
+                    name,
+                    format!(
+                        "a feature map of {}x{} for scene `{}` of {}x{}",
+                        m.width(),
+                        m.height(),
+                        s.name,
+                        s.width(),
+                        s.height()
+                    ),
+                ));
+            }
+        }
+        pair[0]
+            .check_same_kind(pair[1])
+            .map_err(|e| failed(name, format!("scene `{}`: {e}", s.name)))
+    };
     for source in sources {
         if let Source::Maps { name, maps } = source {
             if maps.len() != scenes.len() {
@@ -537,24 +575,7 @@ pub fn evaluate_sources(
                 ));
             }
             for (s, pair) in scenes.iter().zip(maps.iter()) {
-                for m in pair {
-                    if (m.width(), m.height()) != s.first.size() {
-                        return Err(failed(
-                            name,
-                            format!(
-                                "a feature map of {}x{} for scene `{}` of {}x{}",
-                                m.width(),
-                                m.height(),
-                                s.name,
-                                s.width(),
-                                s.height()
-                            ),
-                        ));
-                    }
-                }
-                if let Err(e) = pair[0].check_same_kind(pair[1]) {
-                    return Err(failed(name, format!("scene `{}`: {e}", s.name)));
-                }
+                check_pair(name, s, *pair)?;
             }
         }
     }
@@ -601,11 +622,16 @@ pub fn evaluate_sources(
                     acc.add(&f1, &f2, t, s.task);
                 }
                 Source::Maps { maps, .. } => acc.add(maps[i][0], maps[i][1], t, s.task),
+                Source::Load { name, load } => {
+                    let [a, b] = load(i).map_err(|m| failed(name, m))?;
+                    check_pair(name, s, [&a, &b])?;
+                    acc.add(&a, &b, t, s.task);
+                }
             }
         }
         let name = match source {
             Source::Descriptor(d) => d.name(),
-            Source::Maps { name, .. } => name,
+            Source::Maps { name, .. } | Source::Load { name, .. } => name,
         };
         out.push((name.to_string(), acc.finish()));
     }

@@ -304,6 +304,26 @@ fn a_described_data_folder_is_one_more_column_of_the_batch_table() {
             assert_eq!(get(m, "sobel", s), get(m, "mine", s), "{m} on {s}");
         }
     }
+    // The same folder in the triplet evaluation: the row of the descriptor that made it.
+    let v = json(&sdc([
+        "triplets",
+        "--data",
+        &data_s,
+        "--descriptors",
+        "census,sobel",
+        "--count",
+        "300",
+        "--features-dir",
+        &feats_s,
+        "--feature-distance",
+        "l1",
+        "--json",
+    ]));
+    let d = &v["descriptors"];
+    for key in ["accuracy", "auc", "robustness_at", "triplets"] {
+        assert!(!d["sobel"][key].is_null(), "{key}: {v}");
+        assert_eq!(d["sobel"][key], d["mine"][key], "{key}");
+    }
     // A folder missing a scene's files fails that scene, naming the file.
     std::fs::remove_file(feats.join("tsukuba").join("second.npy")).expect("rm");
     let r = sdc(args);

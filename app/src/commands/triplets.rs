@@ -4,7 +4,7 @@ use std::collections::BTreeMap;
 use std::path::PathBuf;
 
 use anyhow::{bail, Context, Result};
-use sdc_engine::descriptor::Descriptor;
+use sdc_engine::descriptor::{Descriptor, FeatureMap};
 use sdc_engine::descriptor_eval::{
     evaluate_sources, DescriptorEvalConfig, DescriptorReport, Source,
 };
@@ -52,6 +52,11 @@ pub struct TripletsArgs {
     /// measured on the same triplets as --descriptors.
     #[command(flatten)]
     pub features: FeatureFileArgs,
+    /// With --data: a descriptor computed elsewhere, each pair's maps in
+    /// `DIR/<scene>[/<task>]/first.npy` and `second.npy` (as `sdc describe --data` writes
+    /// them), read one scene at a time; named after DIR.
+    #[arg(long, requires = "data")]
+    pub features_dir: Option<PathBuf>,
     /// Largest robustness radius in pixels.
     #[arg(long, default_value_t = 100)]
     pub max_radius: usize,
@@ -80,7 +85,8 @@ fn weights_for(args: &TripletsArgs) -> Result<BTreeMap<String, PathBuf>> {
     crate::args::parse_named_weights(&args.weights, &args.descriptors)
 }
 
-fn scenes(args: &TripletsArgs) -> Result<Vec<Scene>> {
+/// The scenes with ground truth, each with where it was found (`--data`).
+fn scenes(args: &TripletsArgs) -> Result<Vec<(Scene, Option<scene::FoundScene>)>> {
     let limits = Limits::default();
     let src = &args.source;
     if src.is_scene_flow() {
@@ -89,20 +95,20 @@ fn scenes(args: &TripletsArgs) -> Result<Vec<Scene>> {
     let list = match &src.data {
         Some(dir) => {
             let mut v = Vec::new();
-            for (_, s) in scene::load_all(dir, src.pair_task(), &limits) {
+            for (found, s) in scene::load_all(dir, src.pair_task(), &limits) {
                 let s = s?;
                 if s.gt.is_some() {
-                    v.push(s);
+                    v.push((s, Some(found)));
                 }
             }
             v
         }
-        None => vec![load_scene(src, None, &limits)?],
+        None => vec![(load_scene(src, None, &limits)?, None)],
     };
     if list.is_empty() {
         bail!("no scene with ground truth to sample triplets from");
     }
-    if let Some(s) = list.iter().find(|s| s.gt.is_none()) {
+    if let Some((s, _)) = list.iter().find(|(s, _)| s.gt.is_none()) {
         bail!("scene `{}` has no ground truth: triplets need it", s.name);
     }
     Ok(list)
@@ -112,7 +118,8 @@ pub fn run(args: &TripletsArgs) -> Result<()> {
     if args.count == 0 || args.max_radius == 0 {
         bail!("--count and --max-radius must be positive");
     }
-    args.features.check(args.source.data.as_deref(), false)?;
+    args.features
+        .check(args.source.data.as_deref(), args.features_dir.is_some())?;
     let weights = weights_for(args)?;
     let scenes = scenes(args)?;
     let mut built: Vec<Box<dyn Descriptor>> = Vec::new();
@@ -135,6 +142,7 @@ pub fn run(args: &TripletsArgs) -> Result<()> {
         built.push(d);
     }
     // `--features-*` conflict with --data: one scene, one pair of maps.
+    let (scenes, found): (Vec<Scene>, Vec<Option<scene::FoundScene>>) = scenes.into_iter().unzip();
     let files = match scenes.as_slice() {
         [scene] => args.features.load(scene)?,
         _ => None,
@@ -149,6 +157,37 @@ pub fn run(args: &TripletsArgs) -> Result<()> {
             bail!("--features-left: its name `{name}` is also in --descriptors; rename the file");
         }
         sources.push(Source::Maps { name, maps });
+    }
+    // --features-dir: each scene's pair folder, read when its turn comes.
+    let dir_name = args
+        .features_dir
+        .as_ref()
+        .map(|fd| crate::compute::files_name(fd.file_name()));
+    let load = |i: usize| -> Result<[FeatureMap; 2], String> {
+        let (Some(fd), Some(f), Some(name)) = (&args.features_dir, &found[i], &dir_name) else {
+            return Err("no feature folder".into());
+        };
+        let pair = f.out_dir(fd);
+        let [first, second] = crate::commands::describe::PAIR_FILES.map(|n| pair.join(n));
+        crate::compute::FeatureFiles {
+            name: name.clone(),
+            first,
+            second,
+            distance: args.features.feature_distance,
+        }
+        .read(&scenes[i])
+    };
+    if let (Some(fd), Some(name)) = (&args.features_dir, &dir_name) {
+        if !fd.is_dir() {
+            bail!("--features-dir {}: not a folder", fd.display());
+        }
+        if args.descriptors.contains(name) {
+            bail!(
+                "--features-dir {}: its name `{name}` is also in --descriptors; rename the folder",
+                fd.display()
+            );
+        }
+        sources.push(Source::Load { name, load: &load });
     }
     let config = DescriptorEvalConfig {
         triplets: TripletConfig {
