@@ -177,7 +177,13 @@ pub fn run(args: &EvalArgs) -> Result<()> {
         };
         if let Some((name, [fl, fr])) = args.features.load(&scene)? {
             let config = eval_config(args)?;
-            let run = eval::evaluate_stereo_features(&scene, &name, [&fl, &fr], 0.0, m, &config)?;
+            let mut run =
+                eval::evaluate_stereo_features(&scene, &name, [&fl, &fr], 0.0, m, &config)?;
+            if let (Some(l), Some(r)) =
+                (&args.features.features_left, &args.features.features_right)
+            {
+                run.report.weights = Some(format!("files: {} + {}", l.display(), r.display()));
+            }
             return finish_stereo(args, &scene, run);
         }
     }
@@ -284,10 +290,17 @@ fn print_human(r: &StereoReport, out: Option<&Path>) {
             n.density
         );
     }
-    println!(
-        "  time: describe {:.3} s, match {:.3} s",
-        r.seconds.describe, r.seconds.matching
-    );
+    match r.weights.as_deref().and_then(|w| w.strip_prefix("files: ")) {
+        // Maps read from feature files: nothing was described here.
+        Some(files) => println!(
+            "  time: match {:.3} s (features from {files})",
+            r.seconds.matching
+        ),
+        None => println!(
+            "  time: describe {:.3} s, match {:.3} s",
+            r.seconds.describe, r.seconds.matching
+        ),
+    }
     if let Some(o) = out {
         println!("  outputs in {}", o.display());
     }
