@@ -14,3 +14,4 @@ bits = ((x[:, :, :1] + 2 * y[:, :, :1] + np.arange(12)) % 3 == 0).astype(np.uint
 np.save("bits_3x5x2.npy", np.packbits(bits, axis=2, bitorder="little"))
 np.save("fortran_3x5x4.npy", np.asfortranarray((x + y + k).astype(np.float32)))
 np.save("int32_3x5.npy", (x[:, :, 0] + y[:, :, 0]).astype(np.int32))
+np.save("float16_3x5x4.npy", (x * 100 + y * 10 + k - 7.5).astype(np.float16))

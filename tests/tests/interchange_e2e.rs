@@ -370,3 +370,37 @@ fn exported_weights_read_back_give_the_same_descriptor() {
     let r = sdc(["export", "--descriptor", "census", "--out", &st]);
     assert!(!r.ok && r.stderr.contains("census"), "{}", r.stderr);
 }
+
+#[test]
+fn float16_maps_are_half_the_size_and_match_nearly_alike() {
+    let tmp = tempfile::tempdir().expect("tempdir");
+    let out = tmp.path().display().to_string();
+    let r = sdc([
+        "describe",
+        &cones("im2.png"),
+        &cones("im6.png"),
+        "--descriptor",
+        "sift",
+        "--float16",
+        "--out",
+        &out,
+    ]);
+    assert!(r.ok, "{}", r.stderr);
+    assert!(r.stderr.contains("float16"), "{}", r.stderr);
+    let left = tmp.path().join("im2.sift.npy");
+    let size = std::fs::metadata(&left).expect("written").len();
+    assert_eq!(size, 128 + 450 * 375 * 128 * 2);
+    let scene = assets().join("cones").display().to_string();
+    let bad = |extra: &[&str]| {
+        let mut args = vec!["eval", "--scene", &scene, "--matcher", "sgm", "--json"];
+        args.extend_from_slice(extra);
+        json(&sdc(args))["bad3_all"].as_f64().expect("bad3_all")
+    };
+    let (l, r) = (
+        left.display().to_string(),
+        tmp.path().join("im6.sift.npy").display().to_string(),
+    );
+    let own = bad(&["--descriptor", "sift"]);
+    let half = bad(&["--features-left", &l, "--features-right", &r]);
+    assert!((own - half).abs() < 0.5, "sift {own} %, float16 files {half} %");
+}

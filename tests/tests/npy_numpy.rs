@@ -18,7 +18,12 @@ fn expected_f32() -> Image<f32> {
 #[test]
 fn numpy_arrays_read_as_numpy_wrote_them() {
     let lim = Limits::default();
-    for name in ["float32_3x5x4.npy", "bigendian_3x5x4.npy"] {
+    // The values are exact in float16 too.
+    for name in [
+        "float32_3x5x4.npy",
+        "bigendian_3x5x4.npy",
+        "float16_3x5x4.npy",
+    ] {
         let got = io::read_npy(&fixture(name), &lim).expect(name);
         assert_eq!(got, NpyImage::F32(expected_f32()), "{name}");
     }
@@ -46,6 +51,9 @@ fn numpy_arrays_read_as_numpy_wrote_them() {
 fn written_arrays_are_byte_identical_to_np_save() {
     let ours = io::encode_npy_f32(&expected_f32());
     let theirs = std::fs::read(fixture("float32_3x5x4.npy")).expect("fixture");
+    assert_eq!(ours, theirs);
+    let ours = io::encode_npy_f16(&expected_f32());
+    let theirs = std::fs::read(fixture("float16_3x5x4.npy")).expect("fixture");
     assert_eq!(ours, theirs);
 }
 

@@ -35,6 +35,10 @@ pub struct DescribeArgs {
     /// RGB, one projection fitted on all the images.
     #[arg(long)]
     pub pca: bool,
+    /// Store float maps as float16 (half the size; values rounded to 11 significant bits,
+    /// so matcher results may move slightly). Binary maps are bits either way.
+    #[arg(long)]
+    pub float16: bool,
     /// Replace existing files in --out.
     #[arg(long)]
     pub overwrite: bool,
@@ -54,11 +58,12 @@ fn output_names(image: &Path, descriptor: &str) -> Result<(String, String)> {
 }
 
 /// How a map is stored and compared, for the summary line.
-fn layout(map: &FeatureMap) -> String {
+fn layout(map: &FeatureMap, float16: bool) -> String {
     match &map.features {
         Features::Float(_) => format!(
-            "{} float32 per pixel, compared with {}",
+            "{} {} per pixel, compared with {}",
             map.dim(),
+            if float16 { "float16" } else { "float32" },
             distance_name(map.distance)
         ),
         Features::Binary { bits, .. } => format!(
@@ -133,13 +138,13 @@ pub fn run(args: &DescribeArgs) -> Result<()> {
     let mut maps = Vec::new();
     for ((path, image), (npy, _)) in args.images.iter().zip(&images).zip(&names) {
         let map = descriptor.describe(image)?;
-        stored::write_feature_map(&staging.path(npy), &map, true)?;
+        stored::write_feature_map(&staging.path(npy), &map, args.float16, true)?;
         eprintln!(
             "{}: {}x{}, {} -> {}",
             path.display(),
             map.width(),
             map.height(),
-            layout(&map),
+            layout(&map, args.float16),
             args.out.join(npy).display()
         );
         if args.pca {
@@ -186,7 +191,7 @@ fn run_data(args: &DescribeArgs, data: &Path) -> Result<()> {
             let [a, b] = maps;
             let maps = [a?, b?];
             for (map, file) in maps.iter().zip(PAIR_FILES) {
-                stored::write_feature_map(&staging.path(file), map, true)?;
+                stored::write_feature_map(&staging.path(file), map, args.float16, true)?;
             }
             if args.pca {
                 let pca = Pca::fit(&[&maps[0], &maps[1]], 4000, 0).context("empty feature map")?;
@@ -200,7 +205,7 @@ fn run_data(args: &DescribeArgs, data: &Path) -> Result<()> {
                 scene.width(),
                 scene.height(),
                 scene.task,
-                layout(&maps[0])
+                layout(&maps[0], args.float16)
             ))
         };
         match one() {

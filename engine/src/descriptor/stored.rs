@@ -100,9 +100,15 @@ pub fn read_feature_map(
     feature_map_from_npy(array, distance).map_err(|e| IoError::format(path, e))
 }
 
-/// Writes a feature map as `.npy`, atomically (see [`feature_map_to_npy`]).
-pub fn write_feature_map(path: &Path, map: &FeatureMap, overwrite: bool) -> Result<(), IoError> {
-    io::write_npy(path, &feature_map_to_npy(map), overwrite)
+/// Writes a feature map as `.npy`, atomically (see [`feature_map_to_npy`]); a float map as
+/// `float16` with `half` (half the size, 11 significant bits), else `float32`.
+pub fn write_feature_map(
+    path: &Path,
+    map: &FeatureMap,
+    half: bool,
+    overwrite: bool,
+) -> Result<(), IoError> {
+    io::write_npy(path, &feature_map_to_npy(map), half, overwrite)
 }
 
 #[cfg(test)]

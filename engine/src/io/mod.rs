@@ -33,7 +33,9 @@ pub use mask::{decode_mask, encode_mask, read_mask, write_mask, MaskEncoding};
 pub use middlebury::{
     decode_scaled_disparity, encode_scaled_disparity, read_scaled_disparity, write_scaled_disparity,
 };
-pub use npy::{decode_npy, encode_npy_f32, encode_npy_u8, read_npy, write_npy, NpyImage};
+pub use npy::{
+    decode_npy, encode_npy_f16, encode_npy_f32, encode_npy_u8, read_npy, write_npy, NpyImage,
+};
 pub use pfm::{decode_pfm, encode_pfm, read_pfm, write_pfm};
 
 /// Limits checked against header values *before* anything is allocated.

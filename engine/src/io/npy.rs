@@ -4,8 +4,8 @@
 //! major and a minor version byte, the header length (`u16` little-endian in 1.0, `u32` in
 //! 2.0 / 3.0), then a Python dict literal `{'descr': '<f4', 'fortran_order': False, 'shape':
 //! (h, w, c), }` padded with spaces to a multiple of 64 bytes and ended by `\n`, then the raw
-//! values. Read: `f4` and `f8` (either byte order; `f8` is narrowed to `f32`) and `u1`;
-//! written: `<f4` and `|u1`, version 1.0, as `np.save` does.
+//! values. Read: `f2`, `f4` and `f8` (either byte order; widened or narrowed to `f32`) and
+//! `u1`; written: `<f4`, `<f2` (half the size) and `|u1`, version 1.0, as `np.save` does.
 //!
 //! What is refused, before anything is allocated: a header over 64 KiB, a shape that is not
 //! 2-D or 3-D or exceeds [`Limits`], Fortran order, data shorter or longer than the shape.
@@ -40,6 +40,7 @@ impl NpyImage {
 
 #[derive(Debug, Clone, Copy, PartialEq)]
 enum Dtype {
+    F2 { little: bool },
     F4 { little: bool },
     F8 { little: bool },
     U1,
@@ -54,6 +55,7 @@ impl Dtype {
             _ => return Err(unsupported_dtype(descr)),
         };
         match (kind, order) {
+            ("f2", "<" | ">" | "=") => Ok(Self::F2 { little }),
             ("f4", "<" | ">" | "=") => Ok(Self::F4 { little }),
             ("f8", "<" | ">" | "=") => Ok(Self::F8 { little }),
             ("u1", _) => Ok(Self::U1),
@@ -63,6 +65,7 @@ impl Dtype {
 
     fn bytes(self) -> usize {
         match self {
+            Self::F2 { .. } => 2,
             Self::F4 { .. } => 4,
             Self::F8 { .. } => 8,
             Self::U1 => 1,
@@ -72,7 +75,7 @@ impl Dtype {
 
 fn unsupported_dtype(descr: &str) -> FormatError {
     FormatError::Unsupported(format!(
-        "dtype `{descr}` (float32, float64 or uint8 are read: `a.astype(np.float32)`)"
+        "dtype `{descr}` (float16, float32, float64 or uint8 are read: `a.astype(np.float32)`)"
     ))
 }
 
@@ -221,8 +224,8 @@ pub fn decode_npy(bytes: &[u8], limits: &Limits) -> Result<NpyImage, FormatError
     if c == 0 {
         return Err(FormatError::Header("shape has 0 channels".into()));
     }
-    // Checked as the decoded values (f32 for f8), before any allocation.
-    limits.check(w, h, c, dtype.bytes().min(4))?;
+    // Checked as the decoded values (f32 for f2 and f8), before any allocation.
+    limits.check(w, h, c, if dtype == Dtype::U1 { 1 } else { 4 })?;
     let n = w * h * c;
     let expected = (n as u64).saturating_mul(dtype.bytes() as u64);
     let actual = (bytes.len() - data_start) as u64;
@@ -236,6 +239,20 @@ pub fn decode_npy(bytes: &[u8], limits: &Limits) -> Result<NpyImage, FormatError
     let to_err = |e: crate::image::ImageError| FormatError::Codec(e.to_string());
     Ok(match dtype {
         Dtype::U1 => NpyImage::U8(Image::from_vec(w, h, c, data.to_vec()).map_err(to_err)?),
+        Dtype::F2 { little } => {
+            let values = data
+                .chunks_exact(2)
+                .map(|b| {
+                    let bits = if little {
+                        u16::from_le_bytes([b[0], b[1]])
+                    } else {
+                        u16::from_be_bytes([b[0], b[1]])
+                    };
+                    half::f16::from_bits(bits).to_f32()
+                })
+                .collect();
+            NpyImage::F32(Image::from_vec(w, h, c, values).map_err(to_err)?)
+        }
         Dtype::F4 { little } => {
             let values = data
                 .chunks_exact(4)
@@ -296,6 +313,17 @@ pub fn encode_npy_f32(img: &Image<f32>) -> Vec<u8> {
     out
 }
 
+/// Encodes a float image as a `<f2` array (IEEE half, rounded to nearest) of shape
+/// `(height, width, channels)`.
+pub fn encode_npy_f16(img: &Image<f32>) -> Vec<u8> {
+    let mut out = header("<f2", img.height(), img.width(), img.channels());
+    out.reserve(img.as_slice().len() * 2);
+    for v in img.as_slice() {
+        out.extend_from_slice(&half::f16::from_f32(*v).to_le_bytes());
+    }
+    out
+}
+
 /// Encodes a byte image as a `|u1` array of shape `(height, width, channels)`.
 pub fn encode_npy_u8(img: &Image<u8>) -> Vec<u8> {
     let mut out = header("|u1", img.height(), img.width(), img.channels());
@@ -309,13 +337,27 @@ pub fn read_npy(path: &Path, limits: &Limits) -> Result<NpyImage, IoError> {
     decode_npy(&bytes, limits).map_err(|e| IoError::format(path, e))
 }
 
-/// Writes an array as `.npy`, atomically, streamed (a large map is not copied whole).
-pub fn write_npy(path: &Path, array: &NpyImage, overwrite: bool) -> Result<(), IoError> {
+/// Writes an array as `.npy`, atomically, streamed (a large map is not copied whole); float
+/// arrays as `<f4`, or as `<f2` with `half`.
+pub fn write_npy(
+    path: &Path,
+    array: &NpyImage,
+    half: bool,
+    overwrite: bool,
+) -> Result<(), IoError> {
     write_atomic_with(path, overwrite, |w| match array {
         NpyImage::F32(i) => {
-            w.write_all(&header("<f4", i.height(), i.width(), i.channels()))?;
+            let descr = if half { "<f2" } else { "<f4" };
+            w.write_all(&header(descr, i.height(), i.width(), i.channels()))?;
             for chunk in i.as_slice().chunks(16_384) {
-                let bytes: Vec<u8> = chunk.iter().flat_map(|v| v.to_le_bytes()).collect();
+                let bytes: Vec<u8> = if half {
+                    chunk
+                        .iter()
+                        .flat_map(|v| half::f16::from_f32(*v).to_le_bytes())
+                        .collect()
+                } else {
+                    chunk.iter().flat_map(|v| v.to_le_bytes()).collect()
+                };
                 w.write_all(&bytes)?;
             }
             Ok(())
@@ -357,9 +399,18 @@ mod tests {
         let img =
             Image::from_fn(70, 300, 3, |x, y, c| (x * 3 + y * 7 + c) as f32 * 0.01).expect("size");
         let p = dir.path().join("a.npy");
-        write_npy(&p, &NpyImage::F32(img.clone()), false).expect("write");
+        write_npy(&p, &NpyImage::F32(img.clone()), false, false).expect("write");
         assert_eq!(std::fs::read(&p).expect("read"), encode_npy_f32(&img));
-        let err = write_npy(&p, &NpyImage::F32(img), false).expect_err("exists");
+        let h = dir.path().join("h.npy");
+        write_npy(&h, &NpyImage::F32(img.clone()), true, false).expect("write");
+        assert_eq!(std::fs::read(&h).expect("read"), encode_npy_f16(&img));
+        let NpyImage::F32(back) = decode_npy(&encode_npy_f16(&img), &lim()).expect("f2") else {
+            panic!("float");
+        };
+        for (a, b) in img.as_slice().iter().zip(back.as_slice()) {
+            assert!((a - b).abs() <= a.abs() / 1024.0, "{a} {b}");
+        }
+        let err = write_npy(&p, &NpyImage::F32(img), false, false).expect_err("exists");
         assert!(matches!(err, IoError::Exists { .. }), "{err}");
     }
 

@@ -679,7 +679,7 @@ mod tests {
         let paths = ["left", "right"].map(|n| tmp.path().join(format!("{n}.mine.npy")));
         for (img, p) in [&sample.first, &sample.second].into_iter().zip(&paths) {
             let map = sdc_engine::descriptor::Descriptor::describe(&census, img).expect("census");
-            sdc_engine::descriptor::write_feature_map(p, &map, false).expect("write");
+            sdc_engine::descriptor::write_feature_map(p, &map, false, false).expect("write");
         }
         let files = FeatureFiles::new(paths[0].clone(), paths[1].clone(), None);
         assert_eq!(files.name, "left.mine");
