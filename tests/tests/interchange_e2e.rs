@@ -402,5 +402,8 @@ fn float16_maps_are_half_the_size_and_match_nearly_alike() {
     );
     let own = bad(&["--descriptor", "sift"]);
     let half = bad(&["--features-left", &l, "--features-right", &r]);
-    assert!((own - half).abs() < 0.5, "sift {own} %, float16 files {half} %");
+    assert!(
+        (own - half).abs() < 0.5,
+        "sift {own} %, float16 files {half} %"
+    );
 }
