@@ -245,7 +245,12 @@ pub fn load_features(
     p.set(0.1, "reading feature files");
     let maps = files.read(scene)?;
     p.check()?;
-    let paths = format!("{} + {}", files.first.display(), files.second.display());
+    // As `sdc eval` names them in its reports.
+    let paths = format!(
+        "files: {} + {}",
+        files.first.display(),
+        files.second.display()
+    );
     described(&files.name, Some(paths), true, maps, 0.0, p)
 }
 
