@@ -159,6 +159,56 @@ impl FeatureFiles {
     }
 }
 
+/// The files of one pair in a feature folder (`sdc describe --data`'s layout).
+pub const PAIR_FILES: [&str; 2] = ["first.npy", "second.npy"];
+
+/// A folder of feature files, one pair per scene at `<dir>/<scene>[/<task>]/first.npy` and
+/// `second.npy` (`--features-dir`), reported under the folder's name.
+#[derive(Debug, Clone, PartialEq)]
+pub struct FeatureDir {
+    pub name: String,
+    pub dir: PathBuf,
+    pub distance: Option<Distance>,
+}
+
+impl FeatureDir {
+    /// The folder, refused when it is not one or when its name is among `listed` (the
+    /// descriptors of the same table).
+    pub fn open(
+        dir: &std::path::Path,
+        distance: Option<Distance>,
+        listed: &[String],
+    ) -> Result<Self, String> {
+        if !dir.is_dir() {
+            return Err(format!("--features-dir {}: not a folder", dir.display()));
+        }
+        let name = files_name(dir.file_name());
+        if listed.contains(&name) {
+            return Err(format!(
+                "--features-dir {}: its name `{name}` is also in --descriptors; rename the folder",
+                dir.display()
+            ));
+        }
+        Ok(Self {
+            name,
+            dir: dir.to_path_buf(),
+            distance,
+        })
+    }
+
+    /// The feature files of the pair `found`.
+    pub fn files(&self, found: &sdc_engine::scene::FoundScene) -> FeatureFiles {
+        let pair = found.out_dir(&self.dir);
+        let [first, second] = PAIR_FILES.map(|n| pair.join(n));
+        FeatureFiles {
+            name: self.name.clone(),
+            first,
+            second,
+            distance: self.distance,
+        }
+    }
+}
+
 /// The name feature files are shown and reported under: `raw` (a file stem or folder name),
 /// with `-files` appended when it is a built-in descriptor's name (their results would be
 /// mixed up), `features` when empty.

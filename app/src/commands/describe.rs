@@ -82,8 +82,7 @@ fn distance_name(d: Distance) -> &'static str {
     }
 }
 
-/// The files of one scene's pair in a features folder (see [`DescribeArgs::data`]).
-pub const PAIR_FILES: [&str; 2] = ["first.npy", "second.npy"];
+use crate::compute::PAIR_FILES;
 const PAIR_PCA: [&str; 2] = ["first.pca.png", "second.pca.png"];
 
 pub fn run(args: &DescribeArgs) -> Result<()> {

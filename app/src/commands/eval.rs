@@ -356,7 +356,7 @@ fn eval_data(args: &EvalArgs, dir: &Path) -> Result<()> {
         };
         descriptors.push(d.build()?);
     }
-    // The column of --features-dir: (name, folder).
+    // The column of --features-dir.
     let files_column = match &args.features_dir {
         Some(fd) => {
             if let Some(m) = matchers.iter().find(|m| m.task() != Task::Stereo) {
@@ -366,14 +366,9 @@ fn eval_data(args: &EvalArgs, dir: &Path) -> Result<()> {
                     crate::compute::FEATURE_FILES_NO_PYRAMID
                 );
             }
-            if !fd.is_dir() {
-                bail!("--features-dir {}: not a folder", fd.display());
-            }
-            let name = crate::compute::files_name(fd.file_name());
-            if names.contains(&name) {
-                bail!("--features-dir {}: its name `{name}` is also in --descriptors; rename the folder", fd.display());
-            }
-            Some((name, fd.clone()))
+            let dir = crate::compute::FeatureDir::open(fd, args.features.feature_distance, &names)
+                .map_err(anyhow::Error::msg)?;
+            Some(dir)
         }
         None => None,
     };
@@ -399,17 +394,11 @@ fn eval_data(args: &EvalArgs, dir: &Path) -> Result<()> {
             }
             // The --features-dir maps of this pair, read once for every stereo matcher.
             let files = match &files_column {
-                Some((name, fd)) if scene.task == Task::Stereo => {
-                    let pair = found.out_dir(fd);
-                    let [first, second] = super::describe::PAIR_FILES.map(|f| pair.join(f));
-                    let files = crate::compute::FeatureFiles {
-                        name: name.clone(),
-                        first,
-                        second,
-                        distance: args.features.feature_distance,
-                    };
+                Some(dir) if scene.task == Task::Stereo => {
+                    let files = dir.files(found);
                     let maps = files.read(&scene).map_err(anyhow::Error::msg)?;
-                    Some((name, maps, format!("files: {}", pair.display())))
+                    let pair = found.out_dir(&dir.dir);
+                    Some((&dir.name, maps, format!("files: {}", pair.display())))
                 }
                 _ => None,
             };

@@ -159,35 +159,24 @@ pub fn run(args: &TripletsArgs) -> Result<()> {
         sources.push(Source::Maps { name, maps });
     }
     // --features-dir: each scene's pair folder, read when its turn comes.
-    let dir_name = args
-        .features_dir
-        .as_ref()
-        .map(|fd| crate::compute::files_name(fd.file_name()));
-    let load = |i: usize| -> Result<[FeatureMap; 2], String> {
-        let (Some(fd), Some(f), Some(name)) = (&args.features_dir, &found[i], &dir_name) else {
-            return Err("no feature folder".into());
-        };
-        let pair = f.out_dir(fd);
-        let [first, second] = crate::commands::describe::PAIR_FILES.map(|n| pair.join(n));
-        crate::compute::FeatureFiles {
-            name: name.clone(),
-            first,
-            second,
-            distance: args.features.feature_distance,
-        }
-        .read(&scenes[i])
+    let dir = match &args.features_dir {
+        Some(fd) => Some(
+            crate::compute::FeatureDir::open(fd, args.features.feature_distance, &args.descriptors)
+                .map_err(anyhow::Error::msg)?,
+        ),
+        None => None,
     };
-    if let (Some(fd), Some(name)) = (&args.features_dir, &dir_name) {
-        if !fd.is_dir() {
-            bail!("--features-dir {}: not a folder", fd.display());
+    let load = |i: usize| -> Result<[FeatureMap; 2], String> {
+        match (&dir, &found[i]) {
+            (Some(dir), Some(f)) => dir.files(f).read(&scenes[i]),
+            _ => Err("no feature folder for this scene".into()),
         }
-        if args.descriptors.contains(name) {
-            bail!(
-                "--features-dir {}: its name `{name}` is also in --descriptors; rename the folder",
-                fd.display()
-            );
-        }
-        sources.push(Source::Load { name, load: &load });
+    };
+    if let Some(dir) = &dir {
+        sources.push(Source::Load {
+            name: &dir.name,
+            load: &load,
+        });
     }
     let config = DescriptorEvalConfig {
         triplets: TripletConfig {

@@ -18,19 +18,20 @@ use crate::io::{self, FormatError, IoError, Limits, NpyImage};
 pub fn feature_map_to_npy(map: &FeatureMap) -> NpyImage {
     match &map.features {
         Features::Float(img) => NpyImage::F32(img.clone()),
-        Features::Binary { words, bits } => {
-            let nbytes = bits.div_ceil(8);
-            let mut out = Vec::with_capacity(words.len_pixels() * nbytes);
-            for code in words.as_slice().chunks_exact(words.channels()) {
-                let bytes: Vec<u8> = code.iter().flat_map(|w| w.to_le_bytes()).collect();
-                out.extend_from_slice(&bytes[..nbytes]);
-            }
-            NpyImage::U8(
-                Image::from_vec(words.width(), words.height(), nbytes, out)
-                    .expect("nbytes per pixel of the map's own size"),
-            )
-        }
+        Features::Binary { words, bits } => NpyImage::U8(packed_bytes(words, *bits)),
     }
+}
+
+/// Binary codes as `ceil(bits / 8)` bytes per pixel, bit `k` in byte `k / 8`.
+fn packed_bytes(words: &Image<u64>, bits: usize) -> Image<u8> {
+    let nbytes = bits.div_ceil(8);
+    let mut out = Vec::with_capacity(words.len_pixels() * nbytes);
+    for code in words.as_slice().chunks_exact(words.channels()) {
+        let bytes: Vec<u8> = code.iter().flat_map(|w| w.to_le_bytes()).collect();
+        out.extend_from_slice(&bytes[..nbytes]);
+    }
+    Image::from_vec(words.width(), words.height(), nbytes, out)
+        .expect("nbytes per pixel of the map's own size")
 }
 
 /// A feature map from an array. `distance`: how its vectors are compared; `None` means L2
@@ -108,7 +109,13 @@ pub fn write_feature_map(
     half: bool,
     overwrite: bool,
 ) -> Result<(), IoError> {
-    io::write_npy(path, &feature_map_to_npy(map), half, overwrite)
+    match &map.features {
+        // Written from the map itself: a large float map is not copied first.
+        Features::Float(img) => io::write_npy_f32(path, img, half, overwrite),
+        Features::Binary { words, bits } => {
+            io::write_npy_u8(path, &packed_bytes(words, *bits), overwrite)
+        }
+    }
 }
 
 #[cfg(test)]

@@ -34,7 +34,8 @@ pub use middlebury::{
     decode_scaled_disparity, encode_scaled_disparity, read_scaled_disparity, write_scaled_disparity,
 };
 pub use npy::{
-    decode_npy, encode_npy_f16, encode_npy_f32, encode_npy_u8, read_npy, write_npy, NpyImage,
+    decode_npy, encode_npy_f16, encode_npy_f32, encode_npy_u8, read_npy, write_npy_f32,
+    write_npy_u8, NpyImage,
 };
 pub use pfm::{decode_pfm, encode_pfm, read_pfm, write_pfm};
 

@@ -237,51 +237,36 @@ pub fn decode_npy(bytes: &[u8], limits: &Limits) -> Result<NpyImage, FormatError
     }
     let data = &bytes[data_start..];
     let to_err = |e: crate::image::ImageError| FormatError::Codec(e.to_string());
-    Ok(match dtype {
-        Dtype::U1 => NpyImage::U8(Image::from_vec(w, h, c, data.to_vec()).map_err(to_err)?),
-        Dtype::F2 { little } => {
-            let values = data
-                .chunks_exact(2)
-                .map(|b| {
-                    let bits = if little {
-                        u16::from_le_bytes([b[0], b[1]])
-                    } else {
-                        u16::from_be_bytes([b[0], b[1]])
-                    };
-                    half::f16::from_bits(bits).to_f32()
-                })
-                .collect();
-            NpyImage::F32(Image::from_vec(w, h, c, values).map_err(to_err)?)
+    // Each value's bytes in little-endian order, then converted to f32.
+    fn value<const N: usize>(b: &[u8], little: bool) -> [u8; N] {
+        let mut v: [u8; N] = b.try_into().expect("chunks of N bytes");
+        if !little {
+            v.reverse();
         }
-        Dtype::F4 { little } => {
-            let values = data
-                .chunks_exact(4)
-                .map(|b| {
-                    let b = [b[0], b[1], b[2], b[3]];
-                    if little {
-                        f32::from_le_bytes(b)
-                    } else {
-                        f32::from_be_bytes(b)
-                    }
-                })
-                .collect();
-            NpyImage::F32(Image::from_vec(w, h, c, values).map_err(to_err)?)
+        v
+    }
+    let values: Vec<f32> = match dtype {
+        Dtype::U1 => {
+            return Ok(NpyImage::U8(
+                Image::from_vec(w, h, c, data.to_vec()).map_err(to_err)?,
+            ))
         }
-        Dtype::F8 { little } => {
-            let values = data
-                .chunks_exact(8)
-                .map(|b| {
-                    let b = [b[0], b[1], b[2], b[3], b[4], b[5], b[6], b[7]];
-                    (if little {
-                        f64::from_le_bytes(b)
-                    } else {
-                        f64::from_be_bytes(b)
-                    }) as f32
-                })
-                .collect();
-            NpyImage::F32(Image::from_vec(w, h, c, values).map_err(to_err)?)
-        }
-    })
+        Dtype::F2 { little } => data
+            .chunks_exact(2)
+            .map(|b| half::f16::from_le_bytes(value(b, little)).to_f32())
+            .collect(),
+        Dtype::F4 { little } => data
+            .chunks_exact(4)
+            .map(|b| f32::from_le_bytes(value(b, little)))
+            .collect(),
+        Dtype::F8 { little } => data
+            .chunks_exact(8)
+            .map(|b| f64::from_le_bytes(value(b, little)) as f32)
+            .collect(),
+    };
+    Ok(NpyImage::F32(
+        Image::from_vec(w, h, c, values).map_err(to_err)?,
+    ))
 }
 
 /// The version 1.0 header of a `(h, w, c)` C-order array of `descr`, padded to 64 bytes.
@@ -305,30 +290,49 @@ fn header(descr: &str, h: usize, w: usize, c: usize) -> Vec<u8> {
 
 /// Encodes a float image as a `<f4` array of shape `(height, width, channels)`.
 pub fn encode_npy_f32(img: &Image<f32>) -> Vec<u8> {
-    let mut out = header("<f4", img.height(), img.width(), img.channels());
-    out.reserve(img.as_slice().len() * 4);
-    for v in img.as_slice() {
-        out.extend_from_slice(&v.to_le_bytes());
-    }
+    let mut out = Vec::new();
+    write_f32(&mut out, img, false).expect("writing into memory cannot fail");
     out
 }
 
 /// Encodes a float image as a `<f2` array (IEEE half, rounded to nearest) of shape
 /// `(height, width, channels)`.
 pub fn encode_npy_f16(img: &Image<f32>) -> Vec<u8> {
-    let mut out = header("<f2", img.height(), img.width(), img.channels());
-    out.reserve(img.as_slice().len() * 2);
-    for v in img.as_slice() {
-        out.extend_from_slice(&half::f16::from_f32(*v).to_le_bytes());
-    }
+    let mut out = Vec::new();
+    write_f32(&mut out, img, true).expect("writing into memory cannot fail");
     out
 }
 
 /// Encodes a byte image as a `|u1` array of shape `(height, width, channels)`.
 pub fn encode_npy_u8(img: &Image<u8>) -> Vec<u8> {
-    let mut out = header("|u1", img.height(), img.width(), img.channels());
-    out.extend_from_slice(img.as_slice());
+    let mut out = Vec::new();
+    write_u8(&mut out, img).expect("writing into memory cannot fail");
     out
+}
+
+/// Writes the header and the values of a float image (`<f2` with `half`, else `<f4`),
+/// converted a block at a time: the one float encoder of [`encode_npy_f32`],
+/// [`encode_npy_f16`] and [`write_npy`].
+fn write_f32(w: &mut dyn std::io::Write, i: &Image<f32>, half: bool) -> std::io::Result<()> {
+    let descr = if half { "<f2" } else { "<f4" };
+    w.write_all(&header(descr, i.height(), i.width(), i.channels()))?;
+    for chunk in i.as_slice().chunks(16_384) {
+        let bytes: Vec<u8> = if half {
+            chunk
+                .iter()
+                .flat_map(|v| half::f16::from_f32(*v).to_le_bytes())
+                .collect()
+        } else {
+            chunk.iter().flat_map(|v| v.to_le_bytes()).collect()
+        };
+        w.write_all(&bytes)?;
+    }
+    Ok(())
+}
+
+fn write_u8(w: &mut dyn std::io::Write, i: &Image<u8>) -> std::io::Result<()> {
+    w.write_all(&header("|u1", i.height(), i.width(), i.channels()))?;
+    w.write_all(i.as_slice())
 }
 
 /// Reads a `.npy` file (see [`decode_npy`]).
@@ -337,36 +341,20 @@ pub fn read_npy(path: &Path, limits: &Limits) -> Result<NpyImage, IoError> {
     decode_npy(&bytes, limits).map_err(|e| IoError::format(path, e))
 }
 
-/// Writes an array as `.npy`, atomically, streamed (a large map is not copied whole); float
-/// arrays as `<f4`, or as `<f2` with `half`.
-pub fn write_npy(
+/// Writes a float image as `.npy` (`<f2` with `half`, else `<f4`), atomically and streamed:
+/// a large map is never copied whole.
+pub fn write_npy_f32(
     path: &Path,
-    array: &NpyImage,
+    img: &Image<f32>,
     half: bool,
     overwrite: bool,
 ) -> Result<(), IoError> {
-    write_atomic_with(path, overwrite, |w| match array {
-        NpyImage::F32(i) => {
-            let descr = if half { "<f2" } else { "<f4" };
-            w.write_all(&header(descr, i.height(), i.width(), i.channels()))?;
-            for chunk in i.as_slice().chunks(16_384) {
-                let bytes: Vec<u8> = if half {
-                    chunk
-                        .iter()
-                        .flat_map(|v| half::f16::from_f32(*v).to_le_bytes())
-                        .collect()
-                } else {
-                    chunk.iter().flat_map(|v| v.to_le_bytes()).collect()
-                };
-                w.write_all(&bytes)?;
-            }
-            Ok(())
-        }
-        NpyImage::U8(i) => {
-            w.write_all(&header("|u1", i.height(), i.width(), i.channels()))?;
-            w.write_all(i.as_slice())
-        }
-    })
+    write_atomic_with(path, overwrite, |w| write_f32(w, img, half))
+}
+
+/// Writes a byte image as a `|u1` `.npy`, atomically.
+pub fn write_npy_u8(path: &Path, img: &Image<u8>, overwrite: bool) -> Result<(), IoError> {
+    write_atomic_with(path, overwrite, |w| write_u8(w, img))
 }
 
 #[cfg(test)]
@@ -399,10 +387,10 @@ mod tests {
         let img =
             Image::from_fn(70, 300, 3, |x, y, c| (x * 3 + y * 7 + c) as f32 * 0.01).expect("size");
         let p = dir.path().join("a.npy");
-        write_npy(&p, &NpyImage::F32(img.clone()), false, false).expect("write");
+        write_npy_f32(&p, &img, false, false).expect("write");
         assert_eq!(std::fs::read(&p).expect("read"), encode_npy_f32(&img));
         let h = dir.path().join("h.npy");
-        write_npy(&h, &NpyImage::F32(img.clone()), true, false).expect("write");
+        write_npy_f32(&h, &img, true, false).expect("write");
         assert_eq!(std::fs::read(&h).expect("read"), encode_npy_f16(&img));
         let NpyImage::F32(back) = decode_npy(&encode_npy_f16(&img), &lim()).expect("f2") else {
             panic!("float");
@@ -410,7 +398,7 @@ mod tests {
         for (a, b) in img.as_slice().iter().zip(back.as_slice()) {
             assert!((a - b).abs() <= a.abs() / 1024.0, "{a} {b}");
         }
-        let err = write_npy(&p, &NpyImage::F32(img), false, false).expect_err("exists");
+        let err = write_npy_f32(&p, &img, false, false).expect_err("exists");
         assert!(matches!(err, IoError::Exists { .. }), "{err}");
     }
 
