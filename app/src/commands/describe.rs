@@ -12,6 +12,7 @@ use sdc_engine::io::{self, Limits};
 use sdc_engine::{budget, report, viz};
 
 use crate::args::DescriptorArgs;
+use crate::compute::PAIR_FILES;
 
 #[derive(Debug, clap::Args)]
 pub struct DescribeArgs {
@@ -82,7 +83,6 @@ fn distance_name(d: Distance) -> &'static str {
     }
 }
 
-use crate::compute::PAIR_FILES;
 const PAIR_PCA: [&str; 2] = ["first.pca.png", "second.pca.png"];
 
 pub fn run(args: &DescribeArgs) -> Result<()> {
