@@ -7,6 +7,7 @@ use std::sync::Arc;
 use std::time::Instant;
 
 use sdc_engine::analysis::{support_overlay, Pca, SupportCounts};
+use sdc_engine::breakdown::{self, Breakdown, BreakdownConfig};
 use sdc_engine::descriptor::{read_feature_map, Distance, FeatureMap};
 use sdc_engine::descriptor_eval::{evaluate_feature_maps, DescriptorEvalConfig, DescriptorReport};
 use sdc_engine::eval::{self, DescriptorOptions, StereoMatcher};
@@ -321,6 +322,9 @@ pub struct Matched {
     pub support: Option<(Image<u8>, SupportCounts)>,
     /// Flow: the metrics of every stage (matching, filtered, interpolated); empty for stereo.
     pub stages: Vec<(String, RegionMetrics)>,
+    /// The metrics of `map` per bin of texture, distance to a GT discontinuity and GT
+    /// magnitude (with GT).
+    pub breakdown: Option<Vec<Breakdown>>,
     pub max_disp: usize,
     pub seconds: f64,
 }
@@ -361,6 +365,7 @@ pub fn run_matcher(
     let map = out.disparity;
     p.check()?;
     let regions = eval::gt_regions(scene, &map, DEFAULT_THRESHOLD_PX).map_err(|e| e.to_string())?;
+    let breakdown = breakdown_of(scene, &map)?;
     let colour = viz::colorize_disparity(
         &map,
         viz::Range::Fixed {
@@ -382,9 +387,21 @@ pub fn run_matcher(
         regions,
         support,
         stages: Vec::new(),
+        breakdown,
         max_disp,
         seconds,
     })
+}
+
+/// The breakdown of a matcher's result (`None` without GT) with the default bins.
+fn breakdown_of(scene: &Scene, map: &Image<f32>) -> Result<Option<Vec<Breakdown>>, String> {
+    breakdown::of_scene(
+        scene,
+        map,
+        &BreakdownConfig::default(),
+        DEFAULT_THRESHOLD_PX,
+    )
+    .map_err(|e| e.to_string())
 }
 
 fn run_flow_matcher(
@@ -421,6 +438,7 @@ fn run_flow_matcher(
         stages.push(("filtered".to_string(), regions(f)?));
     }
     let final_regions = regions(&out.interpolated)?;
+    let breakdown = breakdown_of(scene, &out.interpolated)?;
     stages.push(("interpolated".to_string(), final_regions));
     let radius = scene
         .gt
@@ -441,6 +459,7 @@ fn run_flow_matcher(
         regions: final_regions,
         support: None,
         stages,
+        breakdown,
         max_disp: 0,
         seconds,
     })

@@ -254,6 +254,9 @@ fn metrics_json(app: &ExplorerApp) -> serde_json::Value {
             if scene.is_some_and(|s| s.task != sdc_engine::scene::Task::Flow) {
                 v["max_disp"] = serde_json::json!(r.max_disp);
             }
+            if let Some(b) = &r.breakdown {
+                v["breakdown"] = serde_json::json!(b);
+            }
             if let Some((_, c)) = &r.support {
                 v["support"] = serde_json::json!({
                     "points": c.points, "with_gt": c.with_gt, "wrong": c.wrong,
@@ -330,6 +333,52 @@ fn img_tag(dir: &Path, file: &str) -> Result<String> {
     ))
 }
 
+/// The breakdown tables: per criterion, each bin's share of the GT pixels and every result's
+/// bad3 % with its change against the matcher's original descriptor.
+fn breakdown_html(
+    h: &mut String,
+    matched: &std::collections::BTreeMap<
+        crate::gui::MatchKey,
+        std::sync::Arc<crate::compute::Matched>,
+    >,
+) {
+    use sdc_engine::breakdown::Criterion;
+    let results: Vec<(&str, &str, &[sdc_engine::breakdown::Breakdown])> = matched
+        .iter()
+        .filter_map(|((d, m), r)| Some((d.as_str(), m.as_str(), r.breakdown.as_deref()?)))
+        .collect();
+    let Some((_, _, first)) = results.first() else {
+        return;
+    };
+    h.push_str("<h2>Breakdown (bad3 % per bin)</h2>");
+    for (k, c) in Criterion::ALL.into_iter().enumerate() {
+        let Some(bins) = first.get(k).map(|b| &b.bins) else {
+            continue;
+        };
+        h.push_str(&format!(
+            "<h3>{}</h3><table><tr><th>bin</th><th>pixels %</th>",
+            esc(c.title())
+        ));
+        for (d, m, _) in &results {
+            h.push_str(&format!("<th>{} + {}</th>", esc(d), esc(m)));
+        }
+        h.push_str("</tr>");
+        for (i, bin) in bins.iter().enumerate() {
+            h.push_str(&format!(
+                "<tr><td>{}</td><td>{:.1}</td>",
+                esc(&bin.label),
+                bin.share
+            ));
+            for &(d, m, _) in &results {
+                let cell = crate::breakdown_text::bin_cell(&results, k, i, d, m);
+                h.push_str(&format!("<td>{}</td>", esc(&cell)));
+            }
+            h.push_str("</tr>");
+        }
+        h.push_str("</table>");
+    }
+}
+
 fn report_html(
     dir: &Path,
     app: &ExplorerApp,
@@ -374,6 +423,7 @@ fn report_html(
         ));
     }
     h.push_str("</table>");
+    breakdown_html(&mut h, matched);
     if let Some(c) = app.curves() {
         h.push_str("<h2>Triplets on this scene</h2><table><tr><th>descriptor</th><th>accuracy %</th><th>AUC</th><th>FPR@95</th><th>triplets</th></tr>");
         for (n, r) in c {

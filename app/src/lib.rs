@@ -3,6 +3,7 @@
 //! `main.rs` only forwards `argv` to [`main_with_args`], so tests drive the very same code.
 
 pub mod args;
+pub mod breakdown_text;
 pub mod cli;
 pub mod commands;
 pub mod compute;

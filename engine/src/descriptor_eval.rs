@@ -471,6 +471,28 @@ pub struct DescriptorReport {
     pub describe_seconds: f64,
     #[serde(skip)]
     pub roc: Vec<(f64, f64)>,
+    /// Accuracy and AUC per bin of the reference pixels' texture, distance to a GT
+    /// discontinuity and GT magnitude ([`evaluate_sources_binned`]).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub breakdown: Option<Vec<TripletBreakdown>>,
+}
+
+/// The triplets of one bin of a [`crate::breakdown::Criterion`] (by their reference pixel).
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+pub struct TripletBin {
+    /// As [`crate::breakdown::BinMetrics::label`].
+    pub label: String,
+    pub triplets: usize,
+    /// `None` without triplets.
+    pub accuracy: Option<f64>,
+    pub auc: Option<f64>,
+}
+
+/// One criterion's triplet bins.
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+pub struct TripletBreakdown {
+    pub criterion: crate::breakdown::Criterion,
+    pub bins: Vec<TripletBin>,
 }
 
 /// Settings of [`evaluate_descriptors`].
@@ -541,6 +563,19 @@ pub fn evaluate_sources(
     sources: &[Source<'_>],
     config: &DescriptorEvalConfig,
 ) -> Result<Vec<(String, DescriptorReport)>, crate::descriptor::DescriptorError> {
+    evaluate_sources_binned(scenes, sources, config, None)
+}
+
+/// [`evaluate_sources`] with, given `bins`, each report's accuracy and AUC per bin of the
+/// reference pixels ([`crate::breakdown`]: texture, distance to a GT discontinuity, GT
+/// magnitude): is a descriptor itself weaker in flat regions or near discontinuities, or only
+/// inside a matcher?
+pub fn evaluate_sources_binned(
+    scenes: &[crate::scene::Scene],
+    sources: &[Source<'_>],
+    config: &DescriptorEvalConfig,
+    bins: Option<&crate::breakdown::BreakdownConfig>,
+) -> Result<Vec<(String, DescriptorReport)>, crate::descriptor::DescriptorError> {
     let failed = |name: &str, message: String| crate::descriptor::DescriptorError::Failed {
         descriptor: name.to_string(),
         message,
@@ -605,27 +640,37 @@ pub fn evaluate_sources(
                 .join(", "),
         });
     }
+    // Each usable scene's pixel classes, made once for every source.
+    let classes: Vec<Option<crate::breakdown::PixelClasses>> = match bins {
+        Some(b) => usable
+            .iter()
+            .map(|&i| crate::breakdown::PixelClasses::of_scene(&scenes[i], b))
+            .collect::<Result<_, _>>()
+            .map_err(|e| failed("breakdown", e.to_string()))?,
+        None => usable.iter().map(|_| None).collect(),
+    };
     let mut out = Vec::new();
     for source in sources {
-        let mut acc = Accumulator::new(config);
-        for (&i, t) in usable.iter().zip(&sampled) {
+        let mut acc = Accumulator::new(config, bins);
+        for ((&i, t), classes) in usable.iter().zip(&sampled).zip(&classes) {
             if t.is_empty() {
                 continue;
             }
             let s = &scenes[i];
+            let c = classes.as_ref();
             match source {
                 Source::Descriptor(d) => {
                     let t0 = std::time::Instant::now();
                     let f1 = d.describe(&s.first)?;
                     let f2 = d.describe(&s.second)?;
                     acc.seconds += t0.elapsed().as_secs_f64();
-                    acc.add(&f1, &f2, t, s.task);
+                    acc.add(&f1, &f2, t, s.task, c);
                 }
-                Source::Maps { maps, .. } => acc.add(maps[i][0], maps[i][1], t, s.task),
+                Source::Maps { maps, .. } => acc.add(maps[i][0], maps[i][1], t, s.task, c),
                 Source::Load { name, load } => {
                     let [a, b] = load(i).map_err(|m| failed(name, m))?;
                     check_pair(name, s, [&a, &b])?;
-                    acc.add(&a, &b, t, s.task);
+                    acc.add(&a, &b, t, s.task, c);
                 }
             }
         }
@@ -645,21 +690,71 @@ struct Accumulator {
     seconds: f64,
     robustness_triplets: usize,
     max_radius: usize,
+    /// With a breakdown: per criterion its edges and each bin's distances.
+    bins: Option<Vec<BinDistances>>,
 }
 
+/// One criterion of a triplet breakdown: its bin edges and each bin's distances.
+type BinDistances = (crate::breakdown::Criterion, Vec<f32>, Vec<PairDistances>);
+
 impl Accumulator {
-    fn new(config: &DescriptorEvalConfig) -> Self {
+    fn new(
+        config: &DescriptorEvalConfig,
+        bins: Option<&crate::breakdown::BreakdownConfig>,
+    ) -> Self {
         Self {
             dist: PairDistances::default(),
             rob: RobustnessCounts::new(config.max_radius),
             seconds: 0.0,
             robustness_triplets: config.robustness_triplets,
             max_radius: config.max_radius,
+            bins: bins.map(|b| {
+                crate::breakdown::Criterion::ALL
+                    .iter()
+                    .map(|&c| {
+                        let e = b.edges(c).to_vec();
+                        let n = e.len() + 1;
+                        (c, e, vec![PairDistances::default(); n])
+                    })
+                    .collect()
+            }),
         }
     }
 
-    fn add(&mut self, f1: &FeatureMap, f2: &FeatureMap, t: &[Triplet], task: crate::scene::Task) {
-        self.dist.extend(PairDistances::from_triplets(f1, f2, t));
+    /// Adds one scene's triplets; `classes`: the scene's pixel classes, for the breakdown.
+    fn add(
+        &mut self,
+        f1: &FeatureMap,
+        f2: &FeatureMap,
+        t: &[Triplet],
+        task: crate::scene::Task,
+        classes: Option<&crate::breakdown::PixelClasses>,
+    ) {
+        let d = PairDistances::from_triplets(f1, f2, t);
+        if let (Some(bins), Some(classes)) = (self.bins.as_mut(), classes) {
+            let (w, h) = (classes.width(), f1.height());
+            // Each triplet's reference pixel, once for every criterion.
+            let pixels: Vec<usize> = t
+                .iter()
+                .map(|tr| {
+                    let x = (tr.reference.0.round().max(0.0) as usize).min(w - 1);
+                    let y = (tr.reference.1.round().max(0.0) as usize).min(h - 1);
+                    y * w + x
+                })
+                .collect();
+            for (criterion, _, slots) in bins.iter_mut() {
+                let Some(class) = classes.bins(*criterion) else {
+                    continue;
+                };
+                for (k, &p) in pixels.iter().enumerate() {
+                    if let Some(slot) = slots.get_mut(usize::from(class[p])) {
+                        slot.positive.push(d.positive[k]);
+                        slot.negative.push(d.negative[k]);
+                    }
+                }
+            }
+        }
+        self.dist.extend(d);
         let n = t.len().min(self.robustness_triplets);
         self.rob
             .add(&robustness(f1, f2, &t[..n], task, self.max_radius));
@@ -676,6 +771,26 @@ impl Accumulator {
             triplets: self.dist.positive.len(),
             describe_seconds: self.seconds,
             roc: r.points,
+            breakdown: self.bins.map(|bins| {
+                bins.into_iter()
+                    .map(|(criterion, edges, slots)| TripletBreakdown {
+                        criterion,
+                        bins: slots
+                            .iter()
+                            .enumerate()
+                            .map(|(i, d)| {
+                                let some = !d.positive.is_empty();
+                                TripletBin {
+                                    label: crate::breakdown::bin_label(&edges, i),
+                                    triplets: d.positive.len(),
+                                    accuracy: some.then(|| d.accuracy()),
+                                    auc: some.then(|| roc(&d.positive, &d.negative, 200).auc),
+                                }
+                            })
+                            .collect(),
+                    })
+                    .collect()
+            }),
         }
     }
 }
@@ -690,9 +805,9 @@ pub fn evaluate_feature_maps(
     let triplets = crate::triplets::sample_triplets(scene, &config.triplets);
     maps.iter()
         .map(|(name, f1, f2)| {
-            let mut acc = Accumulator::new(config);
+            let mut acc = Accumulator::new(config, None);
             if !triplets.is_empty() {
-                acc.add(f1, f2, &triplets, scene.task);
+                acc.add(f1, f2, &triplets, scene.task, None);
             }
             (name.to_string(), acc.finish())
         })

@@ -34,6 +34,8 @@ pub enum EvalError {
     Unsupported(String),
     #[error("metrics: {0}")]
     Metrics(#[from] crate::image::ImageError),
+    #[error(transparent)]
+    Breakdown(#[from] crate::breakdown::BreakdownError),
 }
 
 /// How to build a learned descriptor.
@@ -253,6 +255,10 @@ pub struct StereoReport {
     pub threshold: f32,
     pub regions: RegionMetrics,
     pub seconds: StageSeconds,
+    /// The metrics per bin of texture, distance to a GT discontinuity and GT magnitude
+    /// ([`crate::breakdown`]; `sdc eval --breakdown`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub breakdown: Option<Vec<crate::breakdown::Breakdown>>,
 }
 
 /// A stereo run: the report and the disparity map (NaN = no estimate).
@@ -260,6 +266,20 @@ pub struct StereoReport {
 pub struct StereoRun {
     pub report: StereoReport,
     pub disparity: Image<f32>,
+}
+
+impl StereoRun {
+    /// Adds the breakdown of the disparity by `classes` (the scene's:
+    /// [`crate::breakdown::PixelClasses::of_scene`]).
+    pub fn add_breakdown(
+        &mut self,
+        scene: &Scene,
+        classes: &crate::breakdown::PixelClasses,
+    ) -> Result<(), EvalError> {
+        self.report.breakdown =
+            classes.of_estimate(scene, &self.disparity, self.report.threshold)?;
+        Ok(())
+    }
 }
 
 /// What `matcher` needs of the images besides their features: for ELAS, libelas' texture of
@@ -480,6 +500,7 @@ pub fn evaluate_stereo_features(
             threshold: config.threshold,
             regions,
             seconds: StageSeconds { describe, matching },
+            breakdown: None,
         },
         disparity,
     })

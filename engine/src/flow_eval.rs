@@ -5,6 +5,7 @@
 
 use std::time::Instant;
 
+use crate::breakdown::PixelClasses;
 use crate::descriptor::{Descriptor, FeatureMap};
 use crate::eval::EvalError;
 use crate::image::Image;
@@ -93,6 +94,10 @@ pub struct StageReport {
     #[serde(skip_serializing_if = "Option::is_none")]
     pub matches: Option<usize>,
     pub regions: RegionMetrics,
+    /// The metrics per bin of texture, distance to a GT discontinuity and GT magnitude
+    /// ([`crate::breakdown`]; `sdc eval --breakdown`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub breakdown: Option<Vec<crate::breakdown::Breakdown>>,
 }
 
 /// The stages of the paper's Tables 3 / 4.
@@ -221,7 +226,27 @@ fn stage(
         evaluated_pixels: all.map_or(0, |m| m.evaluated_pixels),
         matches,
         regions,
+        breakdown: None,
     })
+}
+
+impl FlowRun {
+    /// Adds every stage's breakdown by `classes` (the scene's: [`PixelClasses::of_scene`]).
+    pub fn add_breakdown(
+        &mut self,
+        scene: &Scene,
+        classes: &PixelClasses,
+    ) -> Result<(), EvalError> {
+        let t = self.report.threshold;
+        let o = &self.outputs;
+        let st = &mut self.report.stages;
+        st.matching.breakdown = classes.of_estimate(scene, &o.matching, t)?;
+        if let (Some(r), Some(f)) = (st.filtered.as_mut(), o.filtered.as_ref()) {
+            r.breakdown = classes.of_estimate(scene, f, t)?;
+        }
+        st.interpolated.breakdown = classes.of_estimate(scene, &o.interpolated, t)?;
+        Ok(())
+    }
 }
 
 /// Describes, matches, interpolates and evaluates a flow scene.

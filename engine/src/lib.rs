@@ -7,6 +7,7 @@
 //! "no value" in every disparity map and flow field.
 
 pub mod analysis;
+pub mod breakdown;
 pub mod budget;
 pub mod descriptor;
 pub mod descriptor_eval;

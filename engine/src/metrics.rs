@@ -75,6 +75,113 @@ impl Acc {
     }
 }
 
+impl Acc {
+    /// Counts one GT pixel with its error and GT magnitude (`None`: no estimate).
+    fn add(&mut self, err: Option<(f64, f64)>, threshold: f32) {
+        self.gt += 1;
+        if let Some((err, mag)) = err {
+            self.est += 1;
+            self.sum += err;
+            if err > f64::from(threshold) {
+                self.bad += 1;
+            }
+            if err > 3.0 && err > 0.05 * mag {
+                self.kitti += 1;
+            }
+        }
+    }
+}
+
+/// `est`, `gt` and the masks have one size, and `est` the channels of `gt`.
+fn check_sizes<const N: usize>(
+    est: &Image<f32>,
+    gt: &Image<f32>,
+    masks: [Option<&Mask>; N],
+) -> Result<(), ImageError> {
+    est.check_same_size(gt)?;
+    for m in masks.into_iter().flatten() {
+        m.check_same_size(gt)?;
+    }
+    if est.channels() != gt.channels() {
+        return Err(ImageError::BufferSize {
+            width: est.width(),
+            height: est.height(),
+            channels: gt.channels(),
+            len: est.as_slice().len(),
+            expected: gt.as_slice().len(),
+        });
+    }
+    Ok(())
+}
+
+/// The GT pixels that `valid` keeps: their index and [`pixel_error`]'s error.
+fn gt_pixels<'a>(
+    est: &'a Image<f32>,
+    gt: &'a Image<f32>,
+    valid: Option<&'a Mask>,
+) -> impl Iterator<Item = (usize, Option<(f64, f64)>)> + 'a {
+    let c = gt.channels();
+    est.as_slice()
+        .chunks_exact(c)
+        .zip(gt.as_slice().chunks_exact(c))
+        .enumerate()
+        .filter(move |&(i, _)| valid.is_none_or(|m| m.as_slice()[i]))
+        .filter_map(|(i, (e, g))| {
+            let (has_gt, err) = pixel_error(e, g);
+            has_gt.then_some((i, err))
+        })
+}
+
+/// Metrics of `est` against `gt` per class of pixel: `class[i]` is pixel `i`'s class below
+/// `classes` (any other value leaves the pixel out). One entry per class, `None` where it has no
+/// GT pixel. `valid` as in [`evaluate`].
+pub fn evaluate_classes(
+    est: &Image<f32>,
+    gt: &Image<f32>,
+    valid: Option<&Mask>,
+    class: &[u8],
+    classes: usize,
+    threshold: f32,
+) -> Result<Vec<Option<ErrorMetrics>>, ImageError> {
+    check_sizes(est, gt, [valid])?;
+    if class.len() != gt.len_pixels() {
+        return Err(ImageError::BufferSize {
+            width: gt.width(),
+            height: gt.height(),
+            channels: 1,
+            len: class.len(),
+            expected: gt.len_pixels(),
+        });
+    }
+    let mut accs = vec![Acc::default(); classes];
+    for (i, err) in gt_pixels(est, gt, valid) {
+        if let Some(acc) = accs.get_mut(usize::from(class[i])) {
+            acc.add(err, threshold);
+        }
+    }
+    Ok(accs.into_iter().map(|a| a.finish(threshold)).collect())
+}
+
+/// The metrics of the union of disjoint pixel sets from theirs (counts added, so the result is
+/// what [`evaluate`] gives on all of them at once; the EPE sum within rounding). `None` when
+/// `parts` has no GT pixel; thresholds must agree (the first one is kept).
+pub fn pool<'a>(parts: impl IntoIterator<Item = &'a ErrorMetrics>) -> Option<ErrorMetrics> {
+    let mut acc = Acc::default();
+    let mut threshold = None;
+    for m in parts {
+        threshold.get_or_insert(m.threshold);
+        let count = |pct: Option<f64>, of: usize| {
+            pct.map_or(0, |p| (p * of as f64 / 100.0).round() as usize)
+        };
+        acc.gt += m.gt_pixels;
+        acc.est += m.evaluated_pixels;
+        acc.sum += m.epe.unwrap_or(0.0) * m.evaluated_pixels as f64;
+        acc.bad += count(m.bad, m.evaluated_pixels);
+        acc.kitti += count(m.kitti_outliers, m.evaluated_pixels);
+    }
+    acc.finish(threshold?)
+}
+
 /// Per-pixel error of an estimate (`None` = no GT or no estimate) and the GT magnitude.
 fn pixel_error(est: &[f32], gt: &[f32]) -> (bool, Option<(f64, f64)>) {
     if !gt.iter().all(|v| v.is_finite()) {
@@ -102,47 +209,12 @@ pub fn evaluate(
     noc: Option<&Mask>,
     threshold: f32,
 ) -> Result<RegionMetrics, ImageError> {
-    est.check_same_size(gt)?;
-    for m in [valid, noc].into_iter().flatten() {
-        m.check_same_size(gt)?;
-    }
-    if est.channels() != gt.channels() {
-        return Err(ImageError::BufferSize {
-            width: est.width(),
-            height: est.height(),
-            channels: gt.channels(),
-            len: est.as_slice().len(),
-            expected: gt.as_slice().len(),
-        });
-    }
-    let c = gt.channels();
+    check_sizes(est, gt, [valid, noc])?;
     let (mut all, mut n, mut o) = (Acc::default(), Acc::default(), Acc::default());
-    for (i, (e, g)) in est
-        .as_slice()
-        .chunks_exact(c)
-        .zip(gt.as_slice().chunks_exact(c))
-        .enumerate()
-    {
-        if valid.is_some_and(|m| !m.as_slice()[i]) {
-            continue;
-        }
-        let (has_gt, err) = pixel_error(e, g);
-        if !has_gt {
-            continue;
-        }
+    for (i, err) in gt_pixels(est, gt, valid) {
         let region = noc.map(|m| if m.as_slice()[i] { &mut n } else { &mut o });
         for acc in std::iter::once(&mut all).chain(region) {
-            acc.gt += 1;
-            if let Some((err, mag)) = err {
-                acc.est += 1;
-                acc.sum += err;
-                if err > f64::from(threshold) {
-                    acc.bad += 1;
-                }
-                if err > 3.0 && err > 0.05 * mag {
-                    acc.kitti += 1;
-                }
-            }
+            acc.add(err, threshold);
         }
     }
     Ok(RegionMetrics {

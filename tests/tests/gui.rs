@@ -126,6 +126,46 @@ fn matchers_view_shows_elas_support_points_on_request() {
 }
 
 #[test]
+fn breakdown_view_bins_every_result_and_compares_with_the_original() {
+    let mut h = harness(AppConfig {
+        descriptors: vec!["census".into(), "sift".into()],
+        matchers: vec!["sgm".into()],
+        compute_on_start: true,
+        ..AppConfig::default()
+    });
+    settle(&mut h);
+    assert!(h.state().errors().is_empty(), "{:?}", h.state().errors());
+    let m = h.state().matched();
+    for ((d, _), r) in m {
+        let all = r.regions.all.expect("cones has GT");
+        let b = r.breakdown.as_ref().expect("a breakdown with GT");
+        assert_eq!(b.len(), 3, "{d}: texture, edges, magnitude");
+        for c in b {
+            let px: usize = c
+                .bins
+                .iter()
+                .filter_map(|b| b.metrics)
+                .map(|m| m.gt_pixels)
+                .sum();
+            assert_eq!(px, all.gt_pixels, "{d} {:?}", c.criterion);
+        }
+    }
+    h.get_by_label("Breakdown").click();
+    settle(&mut h);
+    assert_eq!(h.state().view, View::Breakdown);
+    // One table per criterion, each with a column per result; sift's cells carry the change
+    // against census, SGM's original descriptor.
+    assert_eq!(h.query_all_by_label("sift + sgm").count(), 3);
+    assert_eq!(h.query_all_by_label("census + sgm").count(), 3);
+    assert!(
+        h.query_all_by_label_contains(" %)").count() >= 12,
+        "4 bins x 3 criteria"
+    );
+    h.get_by_label("distance to a GT discontinuity (px)");
+    h.snapshot_options("view_breakdown", &snapshot_options());
+}
+
+#[test]
 fn curves_view_scores_the_ticked_descriptors() {
     let mut h = harness(AppConfig {
         descriptors: vec!["census".into(), "sobel".into()],

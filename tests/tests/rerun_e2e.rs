@@ -57,6 +57,9 @@ fn headless_run_streams_images_maps_costs_and_metrics() {
         "/matchers/census/wta/disparity",
         "/matchers/census/wta/error",
         "/matchers/census/wta/bad3_all",
+        "/matchers/census/wta/breakdown/texture",
+        "/matchers/census/elas/breakdown/edges",
+        "/matchers/census/elas/breakdown/magnitude",
         "/costs/census",
     ] {
         assert!(e.contains(want), "{want} missing from {e:?}");

@@ -3,7 +3,8 @@
 
 use std::path::{Path, PathBuf};
 
-use anyhow::{bail, Result};
+use anyhow::{bail, Context, Result};
+use sdc_engine::breakdown::{BreakdownConfig, PixelClasses};
 use sdc_engine::eval::{self, StereoEvalConfig, StereoMatcher, StereoReport};
 use sdc_engine::flow_eval::{self, FlowEvalConfig, FlowMatcher, FlowReport};
 use sdc_engine::io::Limits;
@@ -59,6 +60,11 @@ pub struct EvalArgs {
     /// Flow: CPM forward-backward check threshold in pixels.
     #[arg(long, default_value_t = 3.0)]
     pub cpm_check: f32,
+    /// Split each run's GT pixels into bins of image texture, distance to a GT discontinuity
+    /// and GT disparity / flow length, and report each bin's metrics (`breakdown` in the
+    /// JSON; with --data, tables pooled over the scenes). Needs ground truth.
+    #[arg(long)]
+    pub breakdown: bool,
     /// Print exactly one JSON object (a JSON array with --data) on stdout.
     #[arg(long)]
     pub json: bool,
@@ -118,6 +124,9 @@ pub(crate) fn flow_config(args: &EvalArgs) -> Result<FlowEvalConfig> {
 
 pub fn run(args: &EvalArgs) -> Result<()> {
     if args.source.is_scene_flow() {
+        if args.breakdown {
+            bail!("--breakdown is for stereo and optical flow, not scene flow");
+        }
         if args.features.features_left.is_some() {
             bail!(
                 "--features-left / --features-right: {}",
@@ -163,6 +172,14 @@ pub fn run(args: &EvalArgs) -> Result<()> {
     if let Matcher::Flow(_) = matcher {
         flow_config(args)?;
     }
+    let classes = match args.breakdown {
+        true => Some(
+            PixelClasses::of_scene(&scene, &BreakdownConfig::default())?.with_context(|| {
+                format!("--breakdown: scene `{}` has no ground truth", scene.name)
+            })?,
+        ),
+        false => None,
+    };
     if args.features.features_left.is_some() {
         let d = &args.descriptor;
         if d.descriptor.is_some() || d.weights.is_some() || d.untrained {
@@ -184,7 +201,7 @@ pub fn run(args: &EvalArgs) -> Result<()> {
             {
                 run.report.weights = Some(format!("files: {} + {}", l.display(), r.display()));
             }
-            return finish_stereo(args, &scene, run);
+            return finish_stereo(args, &scene, run, classes.as_ref());
         }
     }
     let (descriptor, weights) = args.descriptor.build()?;
@@ -193,12 +210,15 @@ pub fn run(args: &EvalArgs) -> Result<()> {
             let config = eval_config(args)?;
             let mut run = eval::evaluate_stereo(&scene, descriptor.as_ref(), m, &config)?;
             run.report.weights = weights;
-            finish_stereo(args, &scene, run)?;
+            finish_stereo(args, &scene, run, classes.as_ref())?;
         }
         Matcher::Flow(m) => {
             let config = flow_config(args)?;
             let mut run = flow_eval::evaluate_flow(&scene, descriptor.as_ref(), m, &config)?;
             run.report.weights = weights;
+            if let Some(c) = &classes {
+                run.add_breakdown(&scene, c)?;
+            }
             if let Some(out) = &args.out {
                 report::write_flow_outputs(out, &scene, &run, args.overwrite)?;
             }
@@ -206,14 +226,26 @@ pub fn run(args: &EvalArgs) -> Result<()> {
                 println!("{}", serde_json::to_string(&run.report)?);
             } else {
                 print_flow_human(&run.report, args.out.as_deref());
+                if let Some(b) = &run.report.stages.interpolated.breakdown {
+                    println!("  (the interpolated flow)");
+                    crate::breakdown_text::print_run(b, run.report.threshold);
+                }
             }
         }
     }
     Ok(())
 }
 
-/// Writes `--out` and prints a stereo run.
-fn finish_stereo(args: &EvalArgs, scene: &scene::Scene, run: eval::StereoRun) -> Result<()> {
+/// Adds the breakdown by `classes`, writes `--out` and prints a stereo run.
+fn finish_stereo(
+    args: &EvalArgs,
+    scene: &scene::Scene,
+    mut run: eval::StereoRun,
+    classes: Option<&PixelClasses>,
+) -> Result<()> {
+    if let Some(c) = classes {
+        run.add_breakdown(scene, c)?;
+    }
     if let Some(out) = &args.out {
         report::write_stereo_outputs(out, scene, &run, args.overwrite)?;
     }
@@ -221,6 +253,9 @@ fn finish_stereo(args: &EvalArgs, scene: &scene::Scene, run: eval::StereoRun) ->
         println!("{}", serde_json::to_string(&run.report)?);
     } else {
         print_human(&run.report, args.out.as_deref());
+        if let Some(b) = &run.report.breakdown {
+            crate::breakdown_text::print_run(b, run.report.threshold);
+        }
     }
     Ok(())
 }
@@ -392,6 +427,11 @@ fn eval_data(args: &EvalArgs, dir: &Path) -> Result<()> {
             if scene.gt.is_none() {
                 return Ok(());
             }
+            // The scene's pixel bins, shared by every run of it.
+            let classes = match args.breakdown {
+                true => PixelClasses::of_scene(&scene, &BreakdownConfig::default())?,
+                false => None,
+            };
             // The --features-dir maps of this pair, read once for every stereo matcher.
             let files = match &files_column {
                 Some(dir) if scene.task == Task::Stereo => {
@@ -419,6 +459,9 @@ fn eval_data(args: &EvalArgs, dir: &Path) -> Result<()> {
              -> Result<()> {
                 run.report.scene = rel.to_string();
                 run.report.weights = weights;
+                if let Some(c) = &classes {
+                    run.add_breakdown(&scene, c)?;
+                }
                 if let Some(sub) = &sub {
                     report::write_stereo_outputs(sub, &scene, &run, args.overwrite)?;
                 }
@@ -450,6 +493,9 @@ fn eval_data(args: &EvalArgs, dir: &Path) -> Result<()> {
                             )?;
                             run.report.scene = rel.to_string();
                             run.report.weights.clone_from(weights);
+                            if let Some(c) = &classes {
+                                run.add_breakdown(&scene, c)?;
+                            }
                             if let Some(sub) = &sub {
                                 report::write_flow_outputs(sub, &scene, &run, args.overwrite)?;
                             }
@@ -492,12 +538,17 @@ fn eval_data(args: &EvalArgs, dir: &Path) -> Result<()> {
             all.push(serde_json::json!({ "scene": scene, "error": error }));
         }
         println!("{}", serde_json::to_string(&all)?);
-    } else if grid {
-        if !stereo_reports.is_empty() {
-            print_table(&stereo_reports);
+    } else {
+        if grid {
+            if !stereo_reports.is_empty() {
+                print_table(&stereo_reports);
+            }
+            if !flow_reports.is_empty() {
+                print_flow_table(&flow_reports);
+            }
         }
-        if !flow_reports.is_empty() {
-            print_flow_table(&flow_reports);
+        if args.breakdown {
+            print_pooled_breakdowns(&stereo_reports, &flow_reports)?;
         }
     }
     if !failures.is_empty() {
@@ -510,6 +561,38 @@ fn eval_data(args: &EvalArgs, dir: &Path) -> Result<()> {
         );
     }
     Ok(())
+}
+
+/// The `--breakdown` tables of a folder: the stereo runs' bins and the interpolated flow's,
+/// pooled over the scenes.
+fn print_pooled_breakdowns(stereo: &[StereoReport], flow: &[FlowReport]) -> Result<()> {
+    use crate::breakdown_text::{print_pooled, Entry};
+    fn entry<'a>(
+        scene: &'a str,
+        matcher: &'a str,
+        descriptor: &'a str,
+        b: &'a Option<Vec<sdc_engine::breakdown::Breakdown>>,
+    ) -> Option<Entry<'a>> {
+        b.as_deref().map(|breakdown| Entry {
+            scene,
+            matcher,
+            descriptor,
+            breakdown,
+        })
+    }
+    let s: Vec<Entry<'_>> = stereo
+        .iter()
+        .filter_map(|r| entry(&r.scene, &r.matcher, &r.descriptor, &r.breakdown))
+        .collect();
+    print_pooled(&s, "stereo")?;
+    let f: Vec<Entry<'_>> = flow
+        .iter()
+        .filter_map(|r| {
+            let b = &r.stages.interpolated.breakdown;
+            entry(&r.scene, &r.matcher, &r.descriptor, b)
+        })
+        .collect();
+    print_pooled(&f, "optical flow (interpolated)")
 }
 
 /// The paper's Tables 3 / 4 layout: per scene and matcher x descriptor, EPE and bad-3 % after

@@ -57,7 +57,7 @@ pub struct GuiArgs {
     #[arg(
         long,
         value_delimiter = ',',
-        default_value = "images,features,costs,matchers,curves,sceneflow"
+        default_value = "images,features,costs,matchers,breakdown,curves,sceneflow"
     )]
     pub views: Vec<String>,
     /// Pixel `X,Y` selected in the cost view (default: the image centre).

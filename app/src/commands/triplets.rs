@@ -4,9 +4,10 @@ use std::collections::BTreeMap;
 use std::path::PathBuf;
 
 use anyhow::{bail, Context, Result};
+use sdc_engine::breakdown::{BreakdownConfig, Criterion};
 use sdc_engine::descriptor::{Descriptor, FeatureMap};
 use sdc_engine::descriptor_eval::{
-    evaluate_sources, DescriptorEvalConfig, DescriptorReport, Source,
+    evaluate_sources_binned, DescriptorEvalConfig, DescriptorReport, Source,
 };
 use sdc_engine::eval::{self, DescriptorOptions};
 use sdc_engine::io::{self, Limits};
@@ -57,6 +58,10 @@ pub struct TripletsArgs {
     /// them), read one scene at a time; named after DIR.
     #[arg(long, requires = "data")]
     pub features_dir: Option<PathBuf>,
+    /// Accuracy and AUC per bin of the reference pixels' image texture, distance to a GT
+    /// discontinuity and GT magnitude (the bins of `sdc eval --breakdown`).
+    #[arg(long)]
+    pub breakdown: bool,
     /// Largest robustness radius in pixels.
     #[arg(long, default_value_t = 100)]
     pub max_radius: usize,
@@ -187,7 +192,8 @@ pub fn run(args: &TripletsArgs) -> Result<()> {
         max_radius: args.max_radius,
         ..DescriptorEvalConfig::default()
     };
-    let results = evaluate_sources(&scenes, &sources, &config)?;
+    let bins = args.breakdown.then(BreakdownConfig::default);
+    let results = evaluate_sources_binned(&scenes, &sources, &config, bins.as_ref())?;
     let report = Report {
         count: results.first().map_or(0, |(_, r)| r.triplets),
         seed: args.seed,
@@ -232,8 +238,41 @@ pub fn run(args: &TripletsArgs) -> Result<()> {
                 get(&r.robustness_at, 50)
             );
         }
+        print_breakdown(&results, nw);
     }
     Ok(())
+}
+
+/// The `--breakdown` tables: per criterion, each bin's triplets and every descriptor's
+/// accuracy % / AUC on them.
+fn print_breakdown(results: &[(String, DescriptorReport)], nw: usize) {
+    for (k, c) in Criterion::ALL.into_iter().enumerate() {
+        let Some(first) = results
+            .first()
+            .and_then(|(_, r)| r.breakdown.as_ref()?.get(k))
+        else {
+            return;
+        };
+        println!();
+        println!("accuracy % / AUC by the reference pixel's {}", c.title());
+        print!("{:<10} {:>9}", "bin", "triplets");
+        for (name, _) in results {
+            print!(" {:>w$}", name, w = nw.max(16));
+        }
+        println!();
+        for (i, bin) in first.bins.iter().enumerate() {
+            print!("{:<10} {:>9}", bin.label, bin.triplets);
+            for (_, r) in results {
+                let b = r.breakdown.as_ref().and_then(|b| b.get(k)?.bins.get(i));
+                let cell = match b.and_then(|b| b.accuracy.zip(b.auc)) {
+                    Some((acc, auc)) => format!("{acc:.1} / {auc:.3}"),
+                    None => "-".to_string(),
+                };
+                print!(" {cell:>w$}", w = nw.max(16));
+            }
+            println!();
+        }
+    }
 }
 
 fn write_outputs(

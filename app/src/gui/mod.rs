@@ -34,16 +34,18 @@ pub enum View {
     Features,
     Costs,
     Matchers,
+    Breakdown,
     Curves,
     SceneFlow,
 }
 
 impl View {
-    pub const ALL: [View; 6] = [
+    pub const ALL: [View; 7] = [
         View::Images,
         View::Features,
         View::Costs,
         View::Matchers,
+        View::Breakdown,
         View::Curves,
         View::SceneFlow,
     ];
@@ -54,6 +56,7 @@ impl View {
             View::Features => "features",
             View::Costs => "costs",
             View::Matchers => "matchers",
+            View::Breakdown => "breakdown",
             View::Curves => "curves",
             View::SceneFlow => "sceneflow",
         }
@@ -65,6 +68,7 @@ impl View {
             View::Features => "Feature PCA",
             View::Costs => "Match costs",
             View::Matchers => "Matchers",
+            View::Breakdown => "Breakdown",
             View::Curves => "Curves",
             View::SceneFlow => "Scene flow",
         }

@@ -127,6 +127,18 @@ impl RerunLog {
                 &rerun::Scalars::single(all.density),
             );
         }
+        // bad3 % per bin of each breakdown criterion (bins without pixels as 0).
+        for b in m.breakdown.iter().flatten() {
+            let values: Vec<f64> = b
+                .bins
+                .iter()
+                .map(|bin| bin.metrics.map_or(0.0, |m| m.bad_all))
+                .collect();
+            self.log(
+                &format!("{base}/breakdown/{}", b.criterion.name()),
+                &rerun::BarChart::new(values),
+            );
+        }
     }
 
     /// The last stage of a SceneFlowFields run: D1, D2 and flow with their error maps, and the

@@ -67,6 +67,13 @@ pub struct ElasConfig {
     pub filter_median: bool,
     /// Adaptive (edge-preserving) mean filter of the result.
     pub filter_adaptive_mean: bool,
+    /// Not in libelas; a research option, 0 (off) in every preset. When positive, dense
+    /// matching multiplies a pixel's costs by `min(1, texture / cost_texture_gate)` of its
+    /// [`texture`](crate::descriptor::sobel::texture), so that any descriptor's costs fade where
+    /// libelas' own Sobel costs are flat and the plane prior decides there
+    /// (`engine/examples/elas_gate.rs`).
+    #[serde(default)]
+    pub cost_texture_gate: f32,
 }
 
 impl ElasConfig {
@@ -94,6 +101,7 @@ impl ElasConfig {
             ipol_gap_width: 5000,
             filter_median: true,
             filter_adaptive_mean: false,
+            cost_texture_gate: 0.0,
         }
     }
 
@@ -166,8 +174,14 @@ impl Costs<'_> {
     /// always true when the texture is unknown.
     #[inline]
     fn textured(&self, x: usize, y: usize, from_right: bool, least: f32) -> bool {
+        self.texture_at(x, y, from_right).is_none_or(|t| t >= least)
+    }
+
+    /// The texture of left (or right) `(x, y)`, when known.
+    #[inline]
+    fn texture_at(&self, x: usize, y: usize, from_right: bool) -> Option<f32> {
         self.texture
-            .is_none_or(|t| t[usize::from(from_right)].get(x, y, 0) >= least)
+            .map(|t| t[usize::from(from_right)].get(x, y, 0))
     }
 
     /// Cost of left `(x, y)` at disparity `d` (left→right), or of right `(x, y)` (right→left).
@@ -610,9 +624,13 @@ fn dense(
                 (1, 0)
             };
             let mut best = (f32::INFINITY, f32::NAN);
+            let gate = match c.texture_at(x, y, from_right) {
+                Some(t) if cfg.cost_texture_gate > 0.0 => (t / cfg.cost_texture_gate).min(1.0),
+                _ => 1.0,
+            };
             let mut consider = |d: usize, extra: f32| {
                 if let Some(cost) = c.at(x, y, d, from_right) {
-                    let e = cost + extra;
+                    let e = cost * gate + extra;
                     if e < best.0 {
                         best = (e, d as f32);
                     }
@@ -1020,6 +1038,44 @@ mod tests {
         let mu = plane_prior(&s, &tri, 160, 120, false).disparity;
         let (e, density) = epe(&mu, &gt, 10);
         assert!(e < 0.5 && density > 0.9, "prior EPE {e}, covered {density}");
+    }
+
+    #[test]
+    fn the_cost_texture_gate_acts_only_below_its_texture() {
+        let (l, r, gt) = planar_scene(160, 120);
+        let c = Census::default();
+        let (fl, fr) = (c.describe(&l).expect("l"), c.describe(&r).expect("r"));
+        let (tl, tr) = (
+            crate::descriptor::sobel::texture(&l),
+            crate::descriptor::sobel::texture(&r),
+        );
+        let least = tl
+            .as_slice()
+            .iter()
+            .chain(tr.as_slice())
+            .copied()
+            .fold(f32::INFINITY, f32::min);
+        let run = |gate: f32| {
+            let cfg = ElasConfig {
+                disp_max: 32,
+                cost_texture_gate: gate,
+                ..ElasConfig::middlebury()
+            };
+            elas_stereo_textured(&fl, &fr, Some([&tl, &tr]), &cfg)
+                .expect("elas")
+                .disparity
+        };
+        let bits = |d: &Image<f32>| d.as_slice().iter().map(|v| v.to_bits()).collect::<Vec<_>>();
+        let off = run(0.0);
+        assert!(least > 1.0, "least texture {least}");
+        // At or below the least texture the gate is 1 everywhere: libelas' result, bit for bit.
+        assert_eq!(bits(&run(least)), bits(&off));
+        // Far above it every cost fades: the plane prior (from the unchanged support points)
+        // decides, and on a plane it is still right.
+        let faded = run(1e6);
+        assert_ne!(bits(&faded), bits(&off));
+        let (e, density) = epe(&faded, &gt, 6);
+        assert!(e < 1.0 && density > 0.8, "EPE {e}, density {density}");
     }
 
     #[test]

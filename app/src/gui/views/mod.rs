@@ -1,6 +1,7 @@
 //! The main views, one file each: a struct owning the view's own UI state behind [`ViewUi`].
 //! A view reads the state through [`ViewCx`] and asks for changes with commands.
 
+mod breakdown;
 mod costs;
 mod curves;
 mod features;
@@ -41,6 +42,7 @@ pub(crate) struct Views {
     features: features::FeaturesView,
     costs: costs::CostsView,
     matchers: matchers::MatchersView,
+    breakdown: breakdown::BreakdownView,
     curves: curves::CurvesView,
     scene_flow: sceneflow::SceneFlowView,
 }
@@ -52,6 +54,7 @@ impl Views {
             View::Features => &mut self.features,
             View::Costs => &mut self.costs,
             View::Matchers => &mut self.matchers,
+            View::Breakdown => &mut self.breakdown,
             View::Curves => &mut self.curves,
             View::SceneFlow => &mut self.scene_flow,
         }
