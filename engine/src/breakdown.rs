@@ -1,7 +1,7 @@
 //! Where a matcher's outliers are: the GT pixels of a scene split into bins by a property of
 //! the pixel, with the error metrics of every bin — the "why" behind a change of `bad3_all`.
 //!
-//! Three criteria, each read off the scene, never off an estimate, so every descriptor and
+//! Four criteria, each read off the scene, never off an estimate, so every descriptor and
 //! matcher is binned alike:
 //! * [`Criterion::Texture`]: the first image's texture around the pixel, the mean gradient
 //!   magnitude (central differences of the grey image, in grey levels of 0–255 per pixel) over
@@ -12,6 +12,11 @@
 //!   finds the jumps it samples). A large receptive field is expected to cost most near them
 //!   (foreground fattening).
 //! * [`Criterion::Magnitude`]: the GT disparity or flow length.
+//! * [`Criterion::Border`]: the distance to the nearest image border, in pixels: the left or
+//!   right one for disparity (the rows of a rectified pair are cut alike in both views), any of
+//!   the four for flow. A descriptor whose receptive field reaches past the border sees padding
+//!   there, and the two views' paddings differ where the match lies closer to the border than
+//!   the pixel (SDC: 40 px of its 81-px field, plus the disparity).
 //!
 //! Bin `i` of a criterion holds the values `edges[i-1] <= v < edges[i]` (the first bin from
 //! 0, the last one up to infinity). [`pool`] adds the bins of several scenes by their pixel
@@ -39,16 +44,23 @@ pub enum Criterion {
     Texture,
     Edges,
     Magnitude,
+    Border,
 }
 
 impl Criterion {
-    pub const ALL: [Criterion; 3] = [Criterion::Texture, Criterion::Edges, Criterion::Magnitude];
+    pub const ALL: [Criterion; 4] = [
+        Criterion::Texture,
+        Criterion::Edges,
+        Criterion::Magnitude,
+        Criterion::Border,
+    ];
 
     pub fn name(self) -> &'static str {
         match self {
             Criterion::Texture => "texture",
             Criterion::Edges => "edges",
             Criterion::Magnitude => "magnitude",
+            Criterion::Border => "border",
         }
     }
 
@@ -58,6 +70,7 @@ impl Criterion {
             Criterion::Texture => "image texture (mean |gradient|, grey levels / px)",
             Criterion::Edges => "distance to a GT discontinuity (px)",
             Criterion::Magnitude => "GT disparity / flow length (px)",
+            Criterion::Border => "distance to the image border (px; left / right for disparity)",
         }
     }
 }
@@ -77,6 +90,14 @@ pub struct BreakdownConfig {
     pub edge_edges: Vec<f32>,
     /// Upper edges of the GT magnitude bins (px), increasing. Default `[10, 25, 50]`.
     pub magnitude_edges: Vec<f32>,
+    /// Upper edges of the border-distance bins (px), increasing. Default `[20, 40, 80]`: half
+    /// of SDC's receptive field is 40 px.
+    #[serde(default = "default_border_edges")]
+    pub border_edges: Vec<f32>,
+}
+
+fn default_border_edges() -> Vec<f32> {
+    vec![20.0, 40.0, 80.0]
 }
 
 impl Default for BreakdownConfig {
@@ -87,6 +108,7 @@ impl Default for BreakdownConfig {
             edge_jump: 2.0,
             edge_edges: vec![2.0, 5.0, 10.0],
             magnitude_edges: vec![10.0, 25.0, 50.0],
+            border_edges: default_border_edges(),
         }
     }
 }
@@ -101,6 +123,7 @@ impl BreakdownConfig {
             Criterion::Texture => &self.texture_edges,
             Criterion::Edges => &self.edge_edges,
             Criterion::Magnitude => &self.magnitude_edges,
+            Criterion::Border => &self.border_edges,
         }
     }
 
@@ -247,6 +270,9 @@ impl PixelClasses {
                 Criterion::Texture => texture.as_slice().iter().map(|&v| bin_of(e, v)).collect(),
                 Criterion::Edges => distance.iter().map(|&d| bin_of(e, d as f32)).collect(),
                 Criterion::Magnitude => magnitude.iter().map(|&v| bin_of(e, v)).collect(),
+                Criterion::Border => border_distance(gt.width(), gt.height(), gt.channels() == 1)
+                    .map(|d| bin_of(e, d as f32))
+                    .collect(),
             };
             class.push(bins);
             edges.push((c, e.to_vec()));
@@ -422,6 +448,21 @@ pub fn pool<'a>(
         });
     }
     Ok(out)
+}
+
+/// Each pixel's distance (row-major) to the nearest image border of a `w x h` image: to the
+/// left or right one when `horizontal_only` (disparity), to any of the four otherwise (flow).
+pub fn border_distance(w: usize, h: usize, horizontal_only: bool) -> impl Iterator<Item = usize> {
+    (0..h).flat_map(move |y| {
+        (0..w).map(move |x| {
+            let across = x.min(w - 1 - x);
+            if horizontal_only {
+                across
+            } else {
+                across.min(y.min(h - 1 - y))
+            }
+        })
+    })
 }
 
 /// The mean gradient magnitude of `image`'s grey version (0–255 scale) over the
@@ -619,6 +660,36 @@ mod tests {
     }
 
     #[test]
+    fn border_distance_counts_to_the_nearest_side() -> Result<(), BreakdownError> {
+        // 7x5: disparity looks at the left and right borders only, flow at all four.
+        let d: Vec<usize> = border_distance(7, 5, true).collect();
+        assert_eq!(&d[..7], &[0, 1, 2, 3, 2, 1, 0]);
+        assert_eq!(&d[14..21], &[0, 1, 2, 3, 2, 1, 0], "rows alike");
+        let f: Vec<usize> = border_distance(7, 5, false).collect();
+        assert_eq!(&f[..7], &[0; 7], "the top row");
+        assert_eq!(
+            &f[14..21],
+            &[0, 1, 2, 2, 2, 1, 0],
+            "the middle row: 2 from top and bottom"
+        );
+        // Binned with edges [2]: a disparity GT puts columns 2–4 in the second bin; a flow GT
+        // only the middle row's columns 2–4.
+        let config = BreakdownConfig {
+            border_edges: vec![2.0],
+            ..BreakdownConfig::default()
+        };
+        let image = img(7, 5, 1, vec![0.5; 35]);
+        let disparity = PixelClasses::new(&image, &img(7, 5, 1, vec![1.0; 35]), &config)?;
+        let bins = disparity.bins(Criterion::Border).expect("border");
+        assert_eq!(bins.iter().filter(|&&b| b == 1).count(), 3 * 5);
+        let flow = PixelClasses::new(&image, &img(7, 5, 2, vec![1.0; 70]), &config)?;
+        let bins = flow.bins(Criterion::Border).expect("border");
+        assert_eq!(bins.iter().filter(|&&b| b == 1).count(), 3);
+        assert_eq!(&bins[14..21], &[0, 0, 1, 1, 1, 0, 0]);
+        Ok(())
+    }
+
+    #[test]
     fn bins_partition_the_gt_pixels_and_pool_back() -> Result<(), BreakdownError> {
         // A 16x4 image: flat left half, white noise on the right half; GT a step at x = 8
         // (disparity 4 left, 30 right); the estimate is right on the left, 5 px off on the
@@ -647,7 +718,7 @@ mod tests {
         let regions = metrics::evaluate(&est, &gt, None, Some(&noc), 3.0)?;
         let all = regions.all.expect("GT");
         let visible = regions.noc.expect("noc pixels");
-        assert_eq!(b.len(), 3);
+        assert_eq!(b.len(), Criterion::ALL.len());
         for crit in &b {
             let pixels: usize = crit
                 .bins

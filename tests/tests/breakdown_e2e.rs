@@ -35,7 +35,7 @@ fn the_bins_of_a_run_partition_its_pixels_and_add_up_to_its_metrics() {
         .iter()
         .map(|c| c["criterion"].as_str().expect("name"))
         .collect();
-    assert_eq!(names, ["texture", "edges", "magnitude"]);
+    assert_eq!(names, ["texture", "edges", "magnitude", "border"]);
     for c in b {
         let bins = bins(c);
         assert!(bins.len() >= 2, "cones fills several bins: {bins:?}");
@@ -199,7 +199,7 @@ fn every_flow_stage_has_its_bins() {
         let st = &v["stages"][stage];
         let gt = num(&st["regions"]["all"]["gt_pixels"]);
         let b = st["breakdown"].as_array().expect("a breakdown per stage");
-        assert_eq!(b.len(), 3);
+        assert_eq!(b.len(), 4);
         for c in b {
             let px: f64 = bins(c).iter().map(|b| b.1).sum();
             assert_eq!(px, gt, "{stage} {}", c["criterion"]);
@@ -232,7 +232,7 @@ fn triplets_per_bin_add_up_to_each_descriptors_accuracy() {
         let total = num(&d["triplets"]);
         let acc = num(&d["accuracy"]);
         let b = d["breakdown"].as_array().expect("a breakdown");
-        assert_eq!(b.len(), 3);
+        assert_eq!(b.len(), 4);
         for c in b {
             let bins = c["bins"].as_array().expect("bins");
             let n: f64 = bins.iter().map(|b| num(&b["triplets"])).sum();

@@ -139,7 +139,7 @@ fn breakdown_view_bins_every_result_and_compares_with_the_original() {
     for ((d, _), r) in m {
         let all = r.regions.all.expect("cones has GT");
         let b = r.breakdown.as_ref().expect("a breakdown with GT");
-        assert_eq!(b.len(), 3, "{d}: texture, edges, magnitude");
+        assert_eq!(b.len(), 4, "{d}: texture, edges, magnitude, border");
         for c in b {
             let px: usize = c
                 .bins
@@ -155,13 +155,14 @@ fn breakdown_view_bins_every_result_and_compares_with_the_original() {
     assert_eq!(h.state().view, View::Breakdown);
     // One table per criterion, each with a column per result; sift's cells carry the change
     // against census, SGM's original descriptor.
-    assert_eq!(h.query_all_by_label("sift + sgm").count(), 3);
-    assert_eq!(h.query_all_by_label("census + sgm").count(), 3);
+    assert_eq!(h.query_all_by_label("sift + sgm").count(), 4);
+    assert_eq!(h.query_all_by_label("census + sgm").count(), 4);
     assert!(
-        h.query_all_by_label_contains(" %)").count() >= 12,
-        "4 bins x 3 criteria"
+        h.query_all_by_label_contains(" %)").count() >= 16,
+        "4 bins x 4 criteria"
     );
     h.get_by_label("distance to a GT discontinuity (px)");
+    h.get_by_label("distance to the image border (px; left / right for disparity)");
     h.snapshot_options("view_breakdown", &snapshot_options());
 }
 

@@ -60,6 +60,7 @@ fn headless_run_streams_images_maps_costs_and_metrics() {
         "/matchers/census/wta/breakdown/texture",
         "/matchers/census/elas/breakdown/edges",
         "/matchers/census/elas/breakdown/magnitude",
+        "/matchers/census/elas/breakdown/border",
         "/costs/census",
     ] {
         assert!(e.contains(want), "{want} missing from {e:?}");

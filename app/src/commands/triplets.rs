@@ -59,7 +59,8 @@ pub struct TripletsArgs {
     #[arg(long, requires = "data")]
     pub features_dir: Option<PathBuf>,
     /// Accuracy and AUC per bin of the reference pixels' image texture, distance to a GT
-    /// discontinuity and GT magnitude (the bins of `sdc eval --breakdown`).
+    /// discontinuity, GT magnitude and distance to the image border (the bins of `sdc eval
+    /// --breakdown`).
     #[arg(long)]
     pub breakdown: bool,
     /// Largest robustness radius in pixels.

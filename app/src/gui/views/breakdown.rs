@@ -1,5 +1,6 @@
 //! Where each result's outliers are: bad3 % per bin of image texture, distance to a GT
-//! discontinuity and GT magnitude ([`sdc_engine::breakdown`]), one bar chart per criterion and
+//! discontinuity, GT magnitude and distance to the image border ([`sdc_engine::breakdown`]),
+//! one bar chart per criterion and
 //! matcher (bars coloured by descriptor) and a table with the change against the matcher's
 //! original descriptor.
 
@@ -34,7 +35,8 @@ impl ViewUi for BreakdownView {
         }
         ui.label(
             "bad3 % (GT pixels off by more than 3 px or without an estimate) in bins of the \
-             first image's texture, the distance to a GT discontinuity and the GT magnitude: \
+             first image's texture, the distance to a GT discontinuity, the GT magnitude and \
+             the distance to the image border: \
              where a descriptor helps a matcher, and where it hurts. Bins with under \
              0.1 % of the pixels are not drawn (the tables have them).",
         );
