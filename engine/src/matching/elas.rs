@@ -74,6 +74,15 @@ pub struct ElasConfig {
     /// (`engine/examples/elas_gate.rs`).
     #[serde(default)]
     pub cost_texture_gate: f32,
+    /// Not in libelas as a parameter; 0 (off) in every preset. libelas matches no pixel, and
+    /// takes no match, within its descriptor's window of the left or right border (`window_size`
+    /// 2 in dense matching, 3 + the step for support points), where the descriptor would read
+    /// past the image. When positive, the same rule with a descriptor's own half support of
+    /// `descriptor_margin` pixels (SDC: 40 of its 81-px receptive field): dense matching skips
+    /// pixels and matches within it, support candidates need it plus the step, and the gaps are
+    /// left to the interpolation (`engine/examples/elas_gate.rs`).
+    #[serde(default)]
+    pub descriptor_margin: usize,
 }
 
 impl ElasConfig {
@@ -102,6 +111,7 @@ impl ElasConfig {
             filter_median: true,
             filter_adaptive_mean: false,
             cost_texture_gate: 0.0,
+            descriptor_margin: 0,
         }
     }
 
@@ -167,6 +177,9 @@ struct Costs<'a> {
     scale: f32,
     /// [`texture`](crate::descriptor::sobel::texture) of the left and right image, when known.
     texture: Option<[&'a Image<f32>; 2]>,
+    /// [`ElasConfig::descriptor_margin`]: no cost within this many pixels of the left or right
+    /// border, of the pixel or of its match (0: every pixel).
+    margin: usize,
 }
 
 impl Costs<'_> {
@@ -187,6 +200,18 @@ impl Costs<'_> {
     /// Cost of left `(x, y)` at disparity `d` (left→right), or of right `(x, y)` (right→left).
     #[inline]
     fn at(&self, x: usize, y: usize, d: usize, from_right: bool) -> Option<f32> {
+        if self.margin > 0 {
+            let w = self.left.width();
+            let inside = |p: usize| p >= self.margin && p.saturating_add(self.margin) < w;
+            let other = if from_right {
+                x.checked_add(d)
+            } else {
+                x.checked_sub(d)
+            };
+            if !inside(x) || !other.is_some_and(inside) {
+                return None;
+            }
+        }
         if from_right {
             let xl = x + d;
             (xl < self.left.width())
@@ -246,8 +271,10 @@ fn unique_match(
     from_right: bool,
 ) -> Option<usize> {
     let (w, h) = (c.left.width(), c.left.height());
-    let b = SUPPORT_BORDER;
-    if x < b || y < b || x + b + 1 > w || y + b + 1 > h {
+    // The rows of a rectified pair are cut alike in both views: the descriptor margin widens
+    // the left and right borders only.
+    let (b, by) = (SUPPORT_BORDER.max(c.margin + SUPPORT_STEP), SUPPORT_BORDER);
+    if x < b || y < by || x + b + 1 > w || y + by + 1 > h {
         return None;
     }
     // As libelas: "we require at least some texture".
@@ -300,6 +327,7 @@ pub fn support_points(
         right,
         scale: 1.0,
         texture,
+        margin: cfg.descriptor_margin,
     };
     let (w, h) = (left.width(), left.height());
     let step = cfg.candidate_stepsize.max(1);
@@ -898,6 +926,7 @@ pub fn elas_stereo_textured(
         right,
         scale: cost_scale(left, right),
         texture,
+        margin: cfg.descriptor_margin,
     };
     let mut support = support_points(left, right, texture, &cfg);
     let mut fallback = None;
@@ -1076,6 +1105,58 @@ mod tests {
         assert_ne!(bits(&faded), bits(&off));
         let (e, density) = epe(&faded, &gt, 6);
         assert!(e < 1.0 && density > 0.8, "EPE {e}, density {density}");
+    }
+
+    #[test]
+    fn the_descriptor_margin_keeps_support_points_and_matches_off_the_side_borders() {
+        let (l, r, gt) = planar_scene(160, 120);
+        let c = Census::default();
+        let (fl, fr) = (c.describe(&l).expect("l"), c.describe(&r).expect("r"));
+        let m = 20;
+        let cfg = |margin: usize| ElasConfig {
+            disp_max: 32,
+            descriptor_margin: margin,
+            ..ElasConfig::robotics()
+        };
+        let support = support_points(&fl, &fr, None, &cfg(m));
+        assert!(!support.is_empty());
+        for p in &support {
+            // The pixel and its match (x - d) keep the margin plus the step of the corners.
+            assert!(p.x >= (m + SUPPORT_STEP) as f32, "{p:?}");
+            assert!(p.x - p.d >= (m + SUPPORT_STEP) as f32, "{p:?}");
+            assert!(p.x < (160 - m - SUPPORT_STEP) as f32, "{p:?}");
+        }
+        // Rows are not narrowed: the topmost and lowest support points are those found
+        // without the margin.
+        let rows = |s: &[SupportPoint]| {
+            s.iter().fold((f32::INFINITY, 0f32), |(lo, hi), p| {
+                (lo.min(p.y), hi.max(p.y))
+            })
+        };
+        assert_eq!(
+            rows(&support),
+            rows(&support_points(&fl, &fr, None, &cfg(0)))
+        );
+        // ROBOTICS neither extrapolates to the borders nor fills wide gaps: within the margin of
+        // the side borders nothing is matched, while without it the left columns are.
+        let valid_left = |d: &Image<f32>| {
+            (0..d.height())
+                .flat_map(|y| (0..m).map(move |x| (x, y)))
+                .filter(|&(x, y)| d.get(x, y, 0).is_finite())
+                .count()
+        };
+        let off = elas_stereo(&fl, &fr, &cfg(0)).expect("elas").disparity;
+        let on = elas_stereo(&fl, &fr, &cfg(m)).expect("elas").disparity;
+        assert!(valid_left(&off) > 0);
+        assert_eq!(valid_left(&on), 0);
+        let right_cols = (0..on.height())
+            .flat_map(|y| (160 - m..160).map(move |x| (x, y)))
+            .filter(|&(x, y)| on.get(x, y, 0).is_finite())
+            .count();
+        assert_eq!(right_cols, 0);
+        // Inside, the plane is still found.
+        let (e, density) = epe(&on, &gt, m);
+        assert!(e < 1.0 && density > 0.5, "EPE {e}, density {density}");
     }
 
     #[test]
