@@ -299,6 +299,14 @@ pub fn parse_pixel(s: &str) -> Result<(usize, usize), String> {
     }
 }
 
+/// A crop size `WxH` in pixels, each side 1 to 4096 (`--stereo-crop`, `--flow-crop`).
+pub fn parse_size_wxh(s: &str) -> Result<(usize, usize), String> {
+    s.split_once(['x', 'X'])
+        .and_then(|(w, h)| Some((w.trim().parse::<usize>().ok()?, h.trim().parse().ok()?)))
+        .filter(|&(w, h)| (1..=4096).contains(&w) && (1..=4096).contains(&h))
+        .ok_or_else(|| format!("`{s}` is not WxH in pixels, each side 1 to 4096, e.g. 256x32"))
+}
+
 /// `--size WxH` of the headless window, each side 200 to 8192 points.
 pub fn parse_window_size(s: &str) -> Result<(f32, f32)> {
     s.split_once('x')
@@ -363,6 +371,10 @@ mod tests {
         assert_eq!(parse_pixel("3,4"), Ok((3, 4)));
         assert!(parse_pixel("3;4").is_err());
         assert_eq!(parse_window_size("1400x1000").ok(), Some((1400.0, 1000.0)));
+        assert_eq!(parse_size_wxh("256x32"), Ok((256, 32)));
+        for bad in ["256", "0x32", "x", "256x-1", "5000x10"] {
+            assert!(parse_size_wxh(bad).is_err(), "{bad}");
+        }
         for bad in ["1400", "100x1000", "1400x9000", "axb", "1400x"] {
             assert!(parse_window_size(bad).is_err(), "{bad}");
         }

@@ -155,7 +155,8 @@ pub fn roc(positive: &[f32], negative: &[f32], max_points: usize) -> Roc {
         // All pairs at the same distance switch at the same threshold.
         let d = all[i].0;
         let (mut dtp, mut dfp) = (0, 0);
-        while i < all.len() && all[i].0 == d {
+        // Equal in the total order (a NaN equals itself here, so the loop always advances).
+        while i < all.len() && all[i].0.total_cmp(&d).is_eq() {
             if all[i].1 {
                 dtp += 1;
             } else {
@@ -310,6 +311,14 @@ pub fn robustness(
 mod tests {
     use super::*;
     use crate::image::Image;
+
+    #[test]
+    fn roc_ends_on_non_finite_distances() {
+        // NaN never equals itself: a tie loop on `==` never advanced (a hang).
+        let r = roc(&[0.1, f32::NAN, 0.3], &[f32::NAN, 0.6, f32::INFINITY], 100);
+        assert_eq!(r.points.last(), Some(&(1.0, 1.0)));
+        assert!(r.auc.is_finite());
+    }
 
     #[test]
     fn roc_of_separable_and_identical_sets() {
@@ -678,6 +687,24 @@ pub fn evaluate_sources_binned(
             Source::Descriptor(d) => d.name(),
             Source::Maps { name, .. } | Source::Load { name, .. } => name,
         };
+        // A NaN or infinite distance has no place in a ROC: it would be a silent wrong number.
+        let all = acc.dist.positive.len() + acc.dist.negative.len();
+        let bad = acc
+            .dist
+            .positive
+            .iter()
+            .chain(&acc.dist.negative)
+            .filter(|d| !d.is_finite())
+            .count();
+        if bad > 0 {
+            return Err(failed(
+                name,
+                format!(
+                    "{bad} of {all} triplet distances are not finite (NaN or infinite features: \
+                     check the weights or the feature values)"
+                ),
+            ));
+        }
         out.push((name.to_string(), acc.finish()));
     }
     Ok(out)

@@ -277,6 +277,8 @@ fn every_stereo_scene_of_shared_data() {
         "eval",
         "--data",
         &data.display().to_string(),
+        "--matchers",
+        "wta,sgm",
         "--json",
     ]));
     let runs = v.as_array().expect("array of reports");
@@ -287,18 +289,30 @@ fn every_stereo_scene_of_shared_data() {
         "middlebury2003/cones",
         "middlebury2003/teddy",
         "eth3d/playground",
+        "eth3d/terrains_2s",
+        "middlebury2014/Adirondack",
+        "middlebury2006/Baby1",
         "kitti2012/000000",
     ] {
         assert!(names.contains(&expected), "{expected} in {names:?}");
     }
+    assert!(
+        runs.iter().all(|r| r.get("error").is_none()),
+        "failed scenes: {:?}",
+        runs.iter()
+            .filter(|r| r.get("error").is_some())
+            .collect::<Vec<_>>()
+    );
+    let (mut wta_runs, mut wta_far_below) = (0usize, Vec::new());
     for r in runs {
         let name = r["scene"].as_str().expect("scene name");
+        let matcher = r["matcher"].as_str().expect("matcher");
         let bad3 = num(r, "bad3");
         let density = num(r, "density");
-        // Census + WTA is a weak baseline (hard KITTI scenes reach ~60 % bad3), but on every real
-        // scene it must be far better than a guess that knows nothing of the images: the
-        // all-zero disparity map, or a uniform random disparity in the searched range. Both are
-        // computed here from the scene's own GT, independently of the pipeline under test.
+        // Every real scene must be matched far better than a guess that knows nothing of the
+        // images: the all-zero disparity map, or a uniform random disparity in the searched
+        // range. Both are computed here from the scene's own GT, independently of the pipeline
+        // under test.
         let scene = sdc_engine::scene::Scene::from_dir(
             &data.join(name),
             &sdc_engine::io::Limits::default(),
@@ -307,16 +321,39 @@ fn every_stereo_scene_of_shared_data() {
         let max_disp = r["max_disp"].as_u64().expect("max_disp") as usize;
         let (zero, random) = chance_bad3(&scene, max_disp, num(r, "threshold"));
         let chance = zero.min(random);
-        assert!(
-            bad3 < 0.7 * chance,
-            "{name}: bad3 {bad3:.1} % is not far below chance (zero guess {zero:.1} %, random {random:.1} %)"
-        );
+        match matcher {
+            // SGM (census costs) on every scene: far below chance.
+            "sgm" => assert!(
+                bad3 < 0.5 * chance,
+                "{name}: SGM bad3 {bad3:.1} % is not far below chance (zero guess {zero:.1} %, random {random:.1} %)"
+            ),
+            // Census + WTA is a weak baseline: it must beat chance on every scene, and be far
+            // below it on nearly all. On weakly textured scenes (ETH3D terrains_2s: 75 % bad3
+            // against SGM's 3 %) a per-pixel winner is often wrong; that is what SGM's
+            // smoothness term is for.
+            "wta" => {
+                assert!(
+                    bad3 < chance,
+                    "{name}: WTA bad3 {bad3:.1} % is not below chance (zero guess {zero:.1} %, random {random:.1} %)"
+                );
+                wta_runs += 1;
+                if bad3 < 0.7 * chance {
+                    wta_far_below.push(name);
+                }
+            }
+            other => panic!("unexpected matcher {other}"),
+        }
         assert!(
             density > 30.0 && density <= 100.0,
-            "{}: density {density}",
-            r["scene"]
+            "{name} {matcher}: density {density}"
         );
     }
+    assert!(wta_runs > 0, "no WTA run");
+    assert!(
+        wta_far_below.len() as f64 >= 0.9 * wta_runs as f64,
+        "WTA far below chance on only {} of {wta_runs} scenes",
+        wta_far_below.len()
+    );
 }
 
 #[test]

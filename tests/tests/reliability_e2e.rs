@@ -367,3 +367,210 @@ fn sgm_over_the_budget_says_what_would_fit_and_that_range_works() {
     let v = json(&eval(&below));
     assert_eq!(v["max_disp"].as_u64(), below.parse().ok());
 }
+
+/// Runs `sdc` with a deadline (a hang is a failure, not a stuck test run).
+fn sdc_within(args: &[String], secs: u64) -> (bool, String, String) {
+    let mut child = std::process::Command::new(sdc_bin())
+        .args(args)
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .expect("spawn sdc");
+    let start = Instant::now();
+    let status = loop {
+        if let Some(st) = child.try_wait().expect("wait") {
+            break st;
+        }
+        if start.elapsed() > Duration::from_secs(secs) {
+            let _ = child.kill();
+            panic!("sdc {args:?} did not stop within {secs} s");
+        }
+        std::thread::sleep(Duration::from_millis(100));
+    };
+    let out = child.wait_with_output().expect("output");
+    (
+        status.success(),
+        String::from_utf8_lossy(&out.stdout).into_owned(),
+        String::from_utf8_lossy(&out.stderr).into_owned(),
+    )
+}
+
+/// Tiny's shipped-architecture weights as `.safetensors` with one value replaced by `value`.
+fn tiny_weights_with(dir: &Path, value: f32) -> PathBuf {
+    let config = sdc_engine::nn::SdcNetConfig::tiny();
+    let device = sdc_engine::nn::default_device();
+    let net = sdc_engine::nn::random_weights(&config, 3, &device).expect("init");
+    let mut bytes = sdc_engine::nn::weights::safetensors_bytes(&net, &config).expect("bytes");
+    let mut n = [0u8; 8];
+    n.copy_from_slice(&bytes[..8]);
+    let data = 8 + u64::from_le_bytes(n) as usize;
+    // A value in the middle of the data: inside some tensor.
+    let at = data + (bytes.len() - data) / 8 * 4;
+    bytes[at..at + 4].copy_from_slice(&value.to_le_bytes());
+    let path = dir.join("bad.safetensors");
+    std::fs::write(&path, bytes).expect("write");
+    path
+}
+
+#[test]
+fn non_finite_weights_are_refused_at_load_naming_the_tensor_and_nothing_hangs() {
+    // A NaN or infinite weight made every distance NaN: `sdc triplets` then spun forever in
+    // the ROC's tie loop, and `eval` exited 0 with density 0 %.
+    let dir = tempfile::tempdir().expect("temp dir");
+    let (l, r, gt) = pair(dir.path(), 4.0);
+    for value in [f32::NAN, f32::INFINITY] {
+        let w = tiny_weights_with(dir.path(), value);
+        for cmd in ["triplets", "eval"] {
+            let mut a: Vec<String> = [cmd, "--left", &s(&l), "--right", &s(&r), "--gt", &s(&gt)]
+                .map(String::from)
+                .to_vec();
+            let flag = if cmd == "triplets" {
+                "--descriptors"
+            } else {
+                "--descriptor"
+            };
+            a.extend([flag, "tiny", "--weights", &s(&w)].map(String::from));
+            let (ok, _, stderr) = sdc_within(&a, 120);
+            assert!(!ok, "{cmd} with a {value} weight succeeded");
+            assert!(
+                stderr.contains("bad.safetensors")
+                    && stderr.contains("tensor blocks.")
+                    && stderr.contains("finite"),
+                "{cmd}: {stderr}"
+            );
+        }
+    }
+}
+
+/// A training folder with one textured stereo scene (GT 4 px everywhere).
+fn train_data(dir: &Path) -> PathBuf {
+    let data = dir.join("data");
+    let scene = data.join("shift4");
+    std::fs::create_dir_all(&scene).expect("mkdir");
+    pair(&scene, 4.0);
+    std::fs::write(
+        scene.join("scene.toml"),
+        "task = \"stereo\"\nfirst = \"l.png\"\nsecond = \"r.png\"\ngt = \"gt.pfm\"\n",
+    )
+    .expect("toml");
+    data
+}
+
+#[test]
+fn a_diverging_run_stops_with_an_error_and_keeps_the_last_finite_checkpoint() {
+    let dir = tempfile::tempdir().expect("temp dir");
+    let data = train_data(dir.path());
+    let out = dir.path().join("out");
+    let a: Vec<String> = [
+        "train",
+        "--preset",
+        "tiny",
+        "--data",
+        &s(&data),
+        "--steps",
+        "6",
+        "--val-every",
+        "1",
+        "--batch",
+        "8",
+        "--lr",
+        "1e30",
+        "--out",
+        &s(&out),
+    ]
+    .map(String::from)
+    .to_vec();
+    let (ok, _, stderr) = sdc_within(&a, 300);
+    assert!(!ok, "a run at lr 1e30 succeeded: {stderr}");
+    assert!(stderr.contains("diverged at step"), "{stderr}");
+    // Whatever checkpoint is on disk loads (its weights are finite).
+    let ckpt = out.join("checkpoint");
+    if ckpt.join("model.bpk").is_file() {
+        let config = sdc_engine::nn::SdcNetConfig::tiny();
+        sdc_engine::nn::load_weights(&ckpt, Some(&config), &sdc_engine::nn::default_device())
+            .expect("the last checkpoint is finite");
+    }
+    // No final weights were written for the diverged run.
+    assert!(
+        !out.join("model.bpk").is_file(),
+        "weights of a diverged run"
+    );
+}
+
+#[test]
+fn dense_sampler_trains_and_resumes_only_with_its_own_crops() {
+    let dir = tempfile::tempdir().expect("temp dir");
+    let data = train_data(dir.path());
+    let out = dir.path().join("out");
+    let run = |steps: &str, crop: &str, resume: bool| {
+        let mut a: Vec<String> = [
+            "train",
+            "--preset",
+            "tiny",
+            "--data",
+            &s(&data),
+            "--steps",
+            steps,
+            "--val-every",
+            "2",
+            "--sampler",
+            "dense",
+            "--stereo-crop",
+            crop,
+            "--pairs-per-step",
+            "1",
+            "--out",
+            &s(&out),
+        ]
+        .map(String::from)
+        .to_vec();
+        if resume {
+            a.push("--resume".into());
+        }
+        sdc_within(&a, 300)
+    };
+    let (ok, _, stderr) = run("2", "48x16", false);
+    assert!(ok, "{stderr}");
+    assert!(out.join("model.bpk").is_file());
+    // Each step's triplets are counted: one per usable reference pixel, far above a batch.
+    let triplets: usize = stderr
+        .lines()
+        .filter_map(|l| l.split(", ").find(|p| p.ends_with(" triplets")))
+        .filter_map(|p| p.trim_end_matches(" triplets").parse::<usize>().ok())
+        .sum();
+    assert!(
+        triplets > 2 * 200,
+        "{triplets} triplets in 2 steps: {stderr}"
+    );
+    // Another crop on resume is refused, naming the setting; the same one goes on.
+    let (ok, _, stderr) = run("4", "40x16", true);
+    assert!(!ok && stderr.contains("stereo_crop"), "{stderr}");
+    let (ok, _, stderr) = run("4", "48x16", true);
+    assert!(ok, "{stderr}");
+    assert!(stderr.contains("resumed at step 2"), "{stderr}");
+}
+
+#[test]
+fn folder_options_on_one_pair_and_empty_folders_are_errors() {
+    let dir = tempfile::tempdir().expect("temp dir");
+    let (l, r, gt) = pair(dir.path(), 4.0);
+    // Options only a folder run reads were silently dropped (census + WTA ran instead).
+    for extra in [
+        &["--matchers", "sgm"][..],
+        &["--descriptors", "sift"][..],
+        &["--features-dir", "somewhere"][..],
+    ] {
+        let run = eval_pair(&l, &r, &gt, extra);
+        assert!(!run.ok, "{extra:?} on one pair succeeded: {}", run.stdout);
+        assert!(
+            run.stderr.contains(extra[0]) && run.stderr.contains("--data"),
+            "{extra:?}: {}",
+            run.stderr
+        );
+    }
+    // A stereo-only folder asked for flow: nothing to evaluate is an error, not `[]`.
+    let data = train_data(dir.path());
+    let run = sdc(["eval", "--data", &s(&data), "--task", "flow", "--json"]);
+    assert!(!run.ok, "{}", run.stdout);
+    assert!(run.stderr.contains("nothing to evaluate"), "{}", run.stderr);
+}

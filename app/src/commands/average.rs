@@ -35,6 +35,17 @@ pub fn run(args: &AverageArgs) -> Result<()> {
     let mut nets = Vec::with_capacity(args.weights.len());
     let mut config: Option<SdcNetConfig> = None;
     for path in &args.weights {
+        let config_path = if path.is_dir() {
+            path.join("config.json")
+        } else {
+            path.with_file_name("config.json")
+        };
+        if preset.is_none() && path.exists() && !config_path.is_file() {
+            bail!(
+                "{}: no config.json beside the weights: name their architecture with --preset sdc|tiny",
+                path.display()
+            );
+        }
         let (net, c) = nn::load_weights(path, preset.as_ref(), &device)?;
         match &config {
             None => config = Some(c),

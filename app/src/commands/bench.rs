@@ -74,6 +74,16 @@ pub struct BenchTrainArgs {
     /// unit).
     #[arg(long)]
     pub precision: Option<Precision>,
+    /// patch (--batch patch triplets) or dense (--pairs crops of --crop outputs on the sample
+    /// pair, every usable reference pixel a triplet), as `sdc train --sampler`.
+    #[arg(long, default_value = "patch")]
+    pub sampler: sdc_engine::train::Sampler,
+    /// Dense: crop pairs per step.
+    #[arg(long, default_value_t = 2)]
+    pub pairs: usize,
+    /// Dense: output size of each crop, WxH (the default is `sdc train`'s stereo crop).
+    #[arg(long, default_value = "256x32", value_parser = crate::args::parse_size_wxh)]
+    pub crop: (usize, usize),
     /// Print one JSON object.
     #[arg(long)]
     pub json: bool,
@@ -351,75 +361,150 @@ pub fn descriptor(args: &BenchDescriptorArgs) -> Result<()> {
 }
 
 pub fn train_step(args: &BenchTrainArgs) -> Result<()> {
-    use sdc_engine::train::{scene_patches, TrainConfig, Trainer};
+    use sdc_engine::train::{
+        dense, scene_patches, DenseBatch, DenseConfig, Sampler, TrainConfig, Trainer,
+    };
     use sdc_engine::triplets::{sample_triplets, TripletConfig};
     let Some(net) = sdc_engine::nn::SdcNetConfig::preset(&args.preset) else {
         bail!("unknown preset `{}` (sdc, tiny)", args.preset);
     };
-    if args.batch == 0 || args.repeat == 0 {
-        bail!("--batch and --repeat must be positive");
+    if args.batch == 0 || args.repeat == 0 || args.pairs == 0 {
+        bail!("--batch, --pairs and --repeat must be positive");
     }
     let scene = crate::sample::sample_scene()?;
-    let triplets = sample_triplets(
-        &scene,
-        &TripletConfig {
-            count: args.batch,
-            ..TripletConfig::default()
-        },
-    );
-    let patches = scene_patches(&scene, &net, &triplets);
     let mut config = TrainConfig::for_steps(net.clone(), 1000);
     config.batch = args.batch;
-    let (backend, precision, kernel, mut step): (&str, &str, &str, Box<dyn FnMut() -> f32>) =
+    // The step's input: patch triplets, or dense crops of the sample pair.
+    let (patches, groups) = match args.sampler {
+        Sampler::Patch => {
+            let triplets = sample_triplets(
+                &scene,
+                &TripletConfig {
+                    count: args.batch,
+                    ..TripletConfig::default()
+                },
+            );
+            (scene_patches(&scene, &net, &triplets), Vec::new())
+        }
+        Sampler::Dense => {
+            let (w, h) = args.crop;
+            sdc_engine::budget::check(
+                &format!(
+                    "a dense step of {} crop pairs of {w} x {h} outputs",
+                    args.pairs
+                ),
+                DenseBatch::peak_bytes(&net, w, h, 2 * args.pairs),
+                None,
+                "use a smaller --crop or fewer --pairs",
+            )?;
+            let dc = DenseConfig {
+                pairs_per_step: args.pairs,
+                stereo_crop: args.crop,
+                flow_crop: args.crop,
+                triplets_per_crop: 0,
+            };
+            let rf = net.receptive_field();
+            let pad = rf / 2 + 1;
+            let a = sdc_engine::nn::dense::prepare_input(&scene.first, &net, pad);
+            let b = sdc_engine::nn::dense::prepare_input(&scene.second, &net, pad);
+            let mut rng = sdc_engine::imgproc::Rng::new(7);
+            let mut magnitude = None;
+            let mut crops = Vec::new();
+            for _ in 0..16 * args.pairs {
+                if crops.len() == args.pairs {
+                    break;
+                }
+                let c = dense::sample_crop(&scene, &dc, &mut rng, &mut magnitude);
+                if !c.triplets.is_empty() {
+                    let first = dense::crop_input(&a, pad, rf, c.first, c.size);
+                    let second = dense::crop_input(&b, pad, rf, c.second, c.size);
+                    crops.push((c, first, second));
+                }
+            }
+            if crops.len() < args.pairs {
+                bail!("the sample pair has no usable triplet in crops of {w}x{h}");
+            }
+            (Vec::new(), dense::group_crops(crops))
+        }
+    };
+    let triplets = match args.sampler {
+        Sampler::Patch => patches.len(),
+        Sampler::Dense => groups.iter().map(|g| g.triplets.len()).sum(),
+    };
+    let sampler = args.sampler;
+    type Step = Box<dyn FnMut() -> Result<f32>>;
+    let (backend, precision, kernel, mut step): (&str, &str, &str, Step) =
         match args.backend.as_str() {
             "burn" => {
                 if args.precision == Some(Precision::Bf16) {
                     bail!("--precision bf16 needs --backend fast (burn trains in fp32)");
                 }
                 let mut trainer = Trainer::new(config, &sdc_engine::nn::default_device())?;
-                let patches = patches.clone();
                 (
                     "burn-flex-autodiff",
                     "fp32",
                     "fp32",
-                    Box::new(move || trainer.train_step(&patches)),
+                    Box::new(move || match sampler {
+                        Sampler::Patch => Ok(trainer.train_step(&patches)),
+                        Sampler::Dense => Ok(trainer.train_step_dense(&groups)?),
+                    }),
                 )
             }
             "fast" => {
                 let precision = args.precision.unwrap_or_else(Precision::default_for_cpu);
                 let mut trainer = sdc_engine::nn::fast_train::FastTrainer::new(config, precision)?;
                 let kernel = trainer.tier().name();
-                let patches = patches.clone();
                 (
                     "fast",
                     precision.name(),
                     kernel,
-                    Box::new(move || trainer.train_step(&patches)),
+                    Box::new(move || match sampler {
+                        Sampler::Patch => Ok(trainer.train_step(&patches)),
+                        Sampler::Dense => Ok(trainer.train_step_dense(&groups)?),
+                    }),
                 )
             }
             other => bail!("unknown --backend `{other}` (fast, burn)"),
         };
-    step();
+    step()?;
     let times = time_runs(args.repeat, || {
-        std::hint::black_box(step());
+        std::hint::black_box(step()?);
         Ok(())
     })?;
     let median = median(&times);
+    let crop = match args.sampler {
+        Sampler::Patch => serde_json::Value::Null,
+        Sampler::Dense => serde_json::json!([args.crop.0, args.crop.1]),
+    };
     let report = serde_json::json!({
-        "preset": args.preset, "batch": args.batch, "backend": backend, "precision": precision,
-        "kernel": kernel, "threads": std::thread::available_parallelism().map_or(1, |n| n.get()),
+        "preset": args.preset, "sampler": args.sampler.to_string(), "batch": args.batch,
+        "pairs": args.pairs, "crop": crop, "triplets": triplets, "backend": backend,
+        "precision": precision, "kernel": kernel,
+        "threads": std::thread::available_parallelism().map_or(1, |n| n.get()),
         "patch": net.receptive_field(), "seconds": median, "all_seconds": times,
+        "triplets_per_second": triplets as f64 / median, "peak_rss_mb": peak_rss_mb(),
     });
     if args.json {
         println!("{report}");
     } else {
+        let what = match args.sampler {
+            Sampler::Patch => format!(
+                "batch {} ({}x{} patches)",
+                args.batch,
+                net.receptive_field(),
+                net.receptive_field()
+            ),
+            Sampler::Dense => format!(
+                "{} crop pairs of {}x{} outputs, {triplets} triplets",
+                args.pairs, args.crop.0, args.crop.1
+            ),
+        };
         println!(
-            "{} training step ({backend}, {kernel}), batch {} ({}x{} patches): {median:.3} s median of {}",
+            "{} training step ({backend}, {kernel}), {what}: {median:.3} s median of {}, {:.0} triplets/s, peak RSS {} MB",
             args.preset,
-            args.batch,
-            net.receptive_field(),
-            net.receptive_field(),
-            args.repeat
+            args.repeat,
+            triplets as f64 / median,
+            peak_rss_mb().map_or("?".to_owned(), |m| m.to_string()),
         );
     }
     Ok(())

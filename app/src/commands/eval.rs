@@ -140,6 +140,16 @@ pub fn run(args: &EvalArgs) -> Result<()> {
     if let Some(dir) = &args.source.data {
         return eval_data(args, dir);
     }
+    // The folder-only options, refused on one pair rather than silently dropped.
+    for (given, name) in [
+        (!args.matchers.is_empty(), "--matchers"),
+        (!args.descriptors.is_empty(), "--descriptors"),
+        (args.features_dir.is_some(), "--features-dir"),
+    ] {
+        if given {
+            bail!("{name} needs --data (a folder of scenes); for one pair use --matcher / --descriptor");
+        }
+    }
     let limits = Limits::default();
     let scene = load_scene(&args.source, args.max_disp, &limits)?;
     let matcher = match &args.matcher {
@@ -558,6 +568,19 @@ fn eval_data(args: &EvalArgs, dir: &Path) -> Result<()> {
             failures.len(),
             dir.display(),
             names.join(", ")
+        );
+    }
+    if stereo_reports.is_empty() && flow_reports.is_empty() {
+        let tasks: Vec<String> = matchers.iter().map(|m| m.task().to_string()).collect();
+        bail!(
+            "{}: nothing to evaluate: no {} scene with ground truth for {}",
+            dir.display(),
+            tasks.join(" or "),
+            matchers
+                .iter()
+                .map(|m| m.name())
+                .collect::<Vec<_>>()
+                .join(", ")
         );
     }
     Ok(())

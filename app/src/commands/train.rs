@@ -10,8 +10,10 @@ use sdc_engine::scene::{self, Scene};
 use sdc_engine::train::{RunConfig, TrainConfig, TrainingRun};
 
 /// Scenes held out for validation when present (never trained on): at least one of each
-/// family of `../shared/data` (all tasks of a held-out folder are held out). ETH3D and
-/// FlyingThings3D have one scene there, so those families are validation only.
+/// family of `../shared/data` (all tasks of a held-out folder are held out). FlyingThings3D
+/// has one scene there, so that family is validation only. ETH3D's `playground_1s/2s/3s` are
+/// other camera pairs of the held-out `playground` site, so they are held out with it (the
+/// other 13 ETH3D scenes, added 2026-12-22, train).
 pub const DEFAULT_VALIDATION: &[&str] = &[
     "middlebury2003/teddy",
     "kitti2012/000100",
@@ -19,6 +21,9 @@ pub const DEFAULT_VALIDATION: &[&str] = &[
     "sintel/cave_2",
     "middlebury_flow/RubberWhale",
     "eth3d/playground",
+    "eth3d/playground_1s",
+    "eth3d/playground_2s",
+    "eth3d/playground_3s",
     "flyingchairs/0000004",
     "flyingthings3d/A-0032-0006",
 ];
@@ -128,6 +133,25 @@ pub struct TrainArgs {
     /// fp32. Default: bf16 where the CPU has a bf16 unit, else fp32.
     #[arg(long)]
     pub precision: Option<sdc_engine::nn::Precision>,
+    /// How triplets reach the network: patch (the paper's: --batch patch triplets per step,
+    /// each patch its own forward) or dense (crops of the first view and the windows of the
+    /// second that hold their GT matches run densely through the network, one triplet per
+    /// usable reference pixel: hundreds of times the triplets per second; --batch is unused).
+    #[arg(long, default_value = "patch")]
+    pub sampler: sdc_engine::train::Sampler,
+    /// Dense sampler: image pairs (one crop each) per step.
+    #[arg(long, default_value_t = 2, value_name = "N")]
+    pub pairs_per_step: usize,
+    /// Dense sampler: output size of a stereo crop, WxH (wide: negatives lie along the line).
+    #[arg(long, default_value = "256x32", value_parser = crate::args::parse_size_wxh)]
+    pub stereo_crop: (usize, usize),
+    /// Dense sampler: output size of a flow crop, WxH.
+    #[arg(long, default_value = "128x128", value_parser = crate::args::parse_size_wxh)]
+    pub flow_crop: (usize, usize),
+    /// Dense sampler: at most this many triplets per crop (a random subset; 0 = every usable
+    /// reference pixel).
+    #[arg(long, default_value_t = 0, value_name = "N")]
+    pub triplets_per_crop: usize,
     /// Stream the loss and validation accuracy to Rerun.
     #[command(flatten)]
     pub rerun: crate::rerun_out::RerunArgs,
@@ -388,6 +412,13 @@ pub fn run(args: &TrainArgs) -> Result<()> {
         scene_datasets,
         dataset_weights,
         warp: args.warp,
+        sampler: args.sampler,
+        dense: sdc_engine::train::DenseConfig {
+            pairs_per_step: args.pairs_per_step,
+            stereo_crop: args.stereo_crop,
+            flow_crop: args.flow_crop,
+            triplets_per_crop: args.triplets_per_crop,
+        },
     };
     let names = |v: &[Scene]| v.iter().map(|s| s.name.clone()).collect::<Vec<_>>();
     let (train_names, val_names) = (names(&train), names(&val));
@@ -468,8 +499,11 @@ pub fn run(args: &TrainArgs) -> Result<()> {
     bar.set_position(run.state.step as u64);
     bar.reset_eta();
     let mut last_val = String::from("no validation yet");
+    let mut triplets = 0usize;
+    let mut skipped_seen = 0usize;
     while run.state.step < args.steps {
-        let loss = run.step();
+        let loss = run.step()?;
+        triplets += run.last_triplets;
         recent.push(loss);
         let step = run.state.step;
         bar.set_position(step as u64);
@@ -501,13 +535,28 @@ pub fn run(args: &TrainArgs) -> Result<()> {
                 t0.elapsed().as_secs_f64()
             )?;
             last_val = format!("validation {va:.2} %");
+            let skipped: usize = run.skipped_crops.values().sum();
             bar.suspend(|| {
                 eprintln!(
-                    "step {step}/{}: loss {mean:.4}, validation loss {vl:.4}, accuracy {va:.2} %, {:.0} s",
+                    "step {step}/{}: loss {mean:.4}, validation loss {vl:.4}, accuracy {va:.2} %, {triplets} triplets, {:.0} s",
                     args.steps,
                     t0.elapsed().as_secs_f64()
                 );
+                if skipped > skipped_seen {
+                    let names: Vec<String> = run
+                        .skipped_crops
+                        .iter()
+                        .map(|(n, c)| format!("{n} ({c})"))
+                        .collect();
+                    eprintln!(
+                        "warning: {skipped} image pairs skipped so far, no usable triplet in {} crops: {}",
+                        sdc_engine::train::CROP_TRIES,
+                        names.join(", ")
+                    );
+                }
             });
+            skipped_seen = skipped;
+            triplets = 0;
             run.checkpoint(&ckpt)?;
         }
         if out_of_time {

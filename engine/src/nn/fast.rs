@@ -106,7 +106,7 @@ pub struct FastSdc {
     blocks: Vec<FastBlock>,
 }
 
-pub(super) fn to_vec(t: burn::tensor::Tensor<1>) -> Vec<f32> {
+pub(crate) fn to_vec(t: burn::tensor::Tensor<1>) -> Vec<f32> {
     t.into_data()
         .convert::<f32>()
         .try_to_vec::<f32>()

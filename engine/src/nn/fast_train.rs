@@ -37,6 +37,119 @@ use crate::train::{PatchTriplet, TrainConfig};
 use super::bf16::round_up;
 use super::pool::{Pool, Pooled};
 
+/// A point of a [`DenseBatch`]'s feature maps: map `image` at output pixel `(x, y)`; between
+/// pixels, the feature is the bilinear mix of its four neighbours (taken before the L2
+/// normalisation, so a gathered feature is normalised like any other).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct MapPoint {
+    pub image: usize,
+    pub x: f32,
+    pub y: f32,
+}
+
+/// A triplet of points on the maps of a [`DenseBatch`].
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct DenseTriplet {
+    pub reference: MapPoint,
+    pub positive: MapPoint,
+    pub negative: MapPoint,
+}
+
+/// Crops of one size run densely through the network, and the triplets gathered from their
+/// maps: every output pixel of a crop is exactly the descriptor of the receptive-field patch
+/// around it (the convolutions are valid), so one pass serves every triplet of the crop.
+#[derive(Debug, Clone)]
+pub struct DenseBatch {
+    /// Output width of every map.
+    pub width: usize,
+    /// Output height of every map.
+    pub height: usize,
+    /// Each `3 x (height + rf - 1) x (width + rf - 1)`, channel-major, normalised like a
+    /// patch (see [`crate::nn::dense::prepare_input`]).
+    pub images: Vec<Vec<f32>>,
+    pub triplets: Vec<DenseTriplet>,
+}
+
+impl DenseBatch {
+    /// Checks the batch for `net`: image sizes, and every triplet's points inside its maps.
+    pub fn check(&self, net: &SdcNetConfig) -> Result<(), NnError> {
+        let b = self;
+        let rf = net.receptive_field();
+        let bad = |m: String| Err(NnError::InvalidConfig(m));
+        if b.width == 0 || b.height == 0 {
+            return bad(format!("dense batch of {} x {} outputs", b.width, b.height));
+        }
+        let want = 3 * (b.width + rf - 1) * (b.height + rf - 1);
+        if let Some(i) = b.images.iter().position(|im| im.len() != want) {
+            return bad(format!(
+                "dense batch image {i} has {} values, expected {want} (3 x {} x {})",
+                b.images[i].len(),
+                b.height + rf - 1,
+                b.width + rf - 1
+            ));
+        }
+        let ok = |p: &MapPoint| {
+            p.image < b.images.len()
+                && p.x.is_finite()
+                && p.y.is_finite()
+                && p.x >= 0.0
+                && p.y >= 0.0
+                && p.x <= (b.width - 1) as f32
+                && p.y <= (b.height - 1) as f32
+        };
+        if let Some(t) = b
+            .triplets
+            .iter()
+            .find(|t| !(ok(&t.reference) && ok(&t.positive) && ok(&t.negative)))
+        {
+            return bad(format!(
+                "dense triplet {t:?} lies outside the {} maps of {} x {}",
+                b.images.len(),
+                b.width,
+                b.height
+            ));
+        }
+        Ok(())
+    }
+
+    /// Bytes of activations a step over these crops holds at its peak (inputs and outputs of
+    /// every block, the backward's gradients and scratch), for the memory budget.
+    pub fn peak_bytes(net: &SdcNetConfig, width: usize, height: usize, images: usize) -> u64 {
+        let rf = net.receptive_field();
+        let geo = geometry(net, width + rf - 1, height + rf - 1);
+        let acts: u64 = geo
+            .iter()
+            .map(|g| (g.w_in * g.h_in * g.cin_s + g.w_out * g.h_out * g.out_s) as u64)
+            .sum();
+        // Activations kept for the backward, plus about three of the largest block's buffers
+        // at once during it (gradient in and out, transposed input or placed gradient).
+        let largest = geo
+            .iter()
+            .map(|g| (g.w_in * g.h_in * g.cin_s).max(g.w_out * g.h_out * g.out_s) as u64)
+            .max()
+            .unwrap_or(0);
+        4 * images as u64 * (acts + 3 * largest)
+    }
+}
+
+/// The bilinear neighbours of `p` on a `w x h` map with their weights, those of weight 0 left
+/// out (an integer point is its one pixel, exactly).
+pub fn bilinear_taps(p: &MapPoint, w: usize, h: usize) -> Vec<(usize, usize, f32)> {
+    let (x0, y0) = (p.x.floor(), p.y.floor());
+    let (fx, fy) = (p.x - x0, p.y - y0);
+    let (x0, y0) = (x0 as usize, y0 as usize);
+    let (x1, y1) = ((x0 + 1).min(w - 1), (y0 + 1).min(h - 1));
+    [
+        (x0, y0, (1.0 - fx) * (1.0 - fy)),
+        (x1, y0, fx * (1.0 - fy)),
+        (x0, y1, (1.0 - fx) * fy),
+        (x1, y1, fx * fy),
+    ]
+    .into_iter()
+    .filter(|t| t.2 != 0.0)
+    .collect()
+}
+
 /// Weights of one implicit GEMM in the tier's format.
 #[derive(Debug)]
 enum Wts {
@@ -176,14 +289,17 @@ impl Buf {
     }
 }
 
-/// Static geometry of one block for patches of side `s_in`.
+/// Static geometry of one block for inputs of `w_in x h_in` pixels (a patch, or a dense crop).
 #[derive(Debug, Clone)]
 struct Geo {
     k: usize,
     dil: Vec<usize>,
     m: usize,
-    s_in: usize,
-    s_out: usize,
+    /// Input width and height (pixels per line, lines) and the output's (`- 2m` each).
+    w_in: usize,
+    h_in: usize,
+    w_out: usize,
+    h_out: usize,
     cb: usize,
     cbp: usize,
     nb: usize,
@@ -286,6 +402,12 @@ pub struct FastTrainer {
 
 const OPTIM_MAGIC: &[u8; 8] = b"SDCADAM1";
 
+fn all_finite(g: &Grads) -> bool {
+    g.iter()
+        .flatten()
+        .all(|c| c.weight.iter().chain(&c.bias).all(|v| v.is_finite()))
+}
+
 fn zeros_like(p: &Grads) -> Grads {
     p.iter()
         .map(|b| {
@@ -309,7 +431,8 @@ impl FastTrainer {
         config.net.validate().map_err(NnError::InvalidConfig)?;
         let tier = precision.tier().map_err(NnError::InvalidConfig)?;
         let adam = config.adam_parameters().map_err(NnError::InvalidConfig)?;
-        let geo = geometry(&config.net);
+        let rf = config.net.receptive_field();
+        let geo = geometry(&config.net, rf, rf);
         let params: Grads = net
             .blocks
             .iter()
@@ -449,8 +572,18 @@ impl FastTrainer {
     }
 
     /// One Adam step on `batch`; returns the batch's mean loss before the update.
+    /// A non-finite gradient skips the update and returns a NaN loss (the caller stops).
     pub fn train_step(&mut self, batch: &[PatchTriplet]) -> f32 {
         let (loss, grads) = self.gradients(batch);
+        if !all_finite(&grads) {
+            return f32::NAN;
+        }
+        self.apply(&grads);
+        loss
+    }
+
+    /// One Adam update with `grads` at the current step's learning rate.
+    fn apply(&mut self, grads: &Grads) {
         let lr = self.config.learning_rate_at(self.step) as f32;
         self.step += 1;
         let t = self.step as i32;
@@ -467,7 +600,7 @@ impl FastTrainer {
         for (((pb, gb), m1b), m2b) in self
             .params
             .iter_mut()
-            .zip(&grads)
+            .zip(grads)
             .zip(&mut self.moment1)
             .zip(&mut self.moment2)
         {
@@ -481,123 +614,249 @@ impl FastTrainer {
                 update(&mut pc.bias, &gc.bias, &mut m1c.bias, &mut m2c.bias);
             }
         }
-        loss
     }
 
-    /// Forward (and, with `backward`, the gradients): loss, accuracy, gradients.
+    /// Forward (and, with `backward`, the gradients) of patch triplets: loss, accuracy,
+    /// gradients. Each patch is a map of one output pixel.
     fn run(&self, batch: &[PatchTriplet], backward: bool) -> (f32, f64, Option<Grads>) {
         let n = batch.len();
-        let pc = 3 * n;
+        let images: Vec<&[f32]> = (0..3 * n)
+            .map(|i| {
+                let t = &batch[i % n];
+                match i / n {
+                    0 => t.reference.as_slice(),
+                    1 => t.positive.as_slice(),
+                    _ => t.negative.as_slice(),
+                }
+            })
+            .collect();
+        let at = |image: usize| MapPoint {
+            image,
+            x: 0.0,
+            y: 0.0,
+        };
+        let triplets: Vec<DenseTriplet> = (0..n)
+            .map(|i| DenseTriplet {
+                reference: at(i),
+                positive: at(n + i),
+                negative: at(2 * n + i),
+            })
+            .collect();
+        let mut grads = backward.then(|| zeros_like(&self.params));
+        let (loss, correct) = self.run_maps(1, 1, &images, &triplets, n, grads.as_mut());
+        let loss = (loss / n as f64) as f32;
+        let acc = 100.0 * correct as f64 / n.max(1) as f64;
+        (loss, acc, grads)
+    }
+
+    /// Mean loss, triplet accuracy (%) and, with `backward`, the gradients over every triplet
+    /// of `groups` (each group its own crop size).
+    fn run_dense(
+        &self,
+        groups: &[DenseBatch],
+        backward: bool,
+    ) -> Result<(f32, f64, Option<Grads>), NnError> {
+        for b in groups {
+            b.check(&self.config.net)?;
+        }
+        let n: usize = groups.iter().map(|b| b.triplets.len()).sum();
+        if n == 0 {
+            return Err(NnError::InvalidConfig(
+                "a dense batch without any triplet".into(),
+            ));
+        }
+        let mut grads = backward.then(|| zeros_like(&self.params));
+        let (mut loss, mut correct) = (0f64, 0usize);
+        for b in groups.iter().filter(|b| !b.triplets.is_empty()) {
+            let images: Vec<&[f32]> = b.images.iter().map(Vec::as_slice).collect();
+            let (l, c) = self.run_maps(b.width, b.height, &images, &b.triplets, n, grads.as_mut());
+            loss += l;
+            correct += c;
+        }
+        Ok((
+            (loss / n as f64) as f32,
+            100.0 * correct as f64 / n as f64,
+            grads,
+        ))
+    }
+
+    /// Mean loss and the gradient of every parameter over the triplets of dense crops.
+    pub fn dense_gradients(&self, groups: &[DenseBatch]) -> Result<(f32, Grads), NnError> {
+        let (loss, _, grads) = self.run_dense(groups, true)?;
+        Ok((loss, grads.unwrap_or_default()))
+    }
+
+    /// Mean loss and triplet accuracy (%) over the triplets of dense crops, no update.
+    pub fn dense_evaluate(&self, groups: &[DenseBatch]) -> Result<(f32, f64), NnError> {
+        let (loss, acc, _) = self.run_dense(groups, false)?;
+        Ok((loss, acc))
+    }
+
+    /// One Adam step on the triplets of dense crops; returns their mean loss before the update.
+    pub fn train_step_dense(&mut self, groups: &[DenseBatch]) -> Result<f32, NnError> {
+        let (loss, grads) = self.dense_gradients(groups)?;
+        if !all_finite(&grads) {
+            return Ok(f32::NAN);
+        }
+        self.apply(&grads);
+        Ok(loss)
+    }
+
+    /// The network over `images` (each `3 x (h + rf - 1) x (w + rf - 1)`, channel-major) as
+    /// dense maps of `w x h` outputs, the hinge loss of `triplets` gathered from them
+    /// (bilinearly at sub-pixel points, before the L2 normalisation), and with `grads` the
+    /// gradients of `sum loss / n_total` added to it. Returns the summed loss and the number
+    /// of triplets with `d_pos < d_neg`.
+    fn run_maps(
+        &self,
+        w: usize,
+        h: usize,
+        images: &[&[f32]],
+        triplets: &[DenseTriplet],
+        n_total: usize,
+        grads: Option<&mut Grads>,
+    ) -> (f64, usize) {
+        let pc = images.len();
         let rf = self.config.net.receptive_field();
-        let npx = rf * rf;
-        // Patch-interleaved stack (reference, positive, negative): row `pixel * pc + patch`, the 3
-        // channels of `span` horizontal neighbours at a stride of 32 (one K block), so the first
-        // block runs on shifted views like the others with a few kernel columns per tap.
-        let (cs0, span) = (self.geo[0].cin_s, self.geo[0].span);
+        let (w_in, h_in) = (w + rf - 1, h + rf - 1);
+        let geo = geometry(&self.config.net, w_in, h_in);
+        let npx = w_in * h_in;
+        // Map-interleaved stack: row `pixel * pc + map`, the 3 channels of `span` horizontal
+        // neighbours at a stride of 32 (one K block), so the first block runs on shifted views
+        // like the others with a few kernel columns per tap.
+        let (cs0, span) = (geo[0].cin_s, geo[0].span);
         let pool = &self.pool;
         let mut x0 = pool.take_stale::<f32>((npx * pc + TAIL) * cs0);
         x0[npx * pc * cs0..].fill(0.0);
         x0[..npx * pc * cs0]
-            .par_chunks_mut(rf * pc * cs0)
+            .par_chunks_mut(w_in * pc * cs0)
             .enumerate()
             .for_each(|(yy, line)| {
                 for (r, d) in line.chunks_exact_mut(cs0).enumerate() {
-                    let (px, i) = (yy * rf + r / pc, r % pc);
-                    let t = &batch[i % n];
-                    let src = match i / n {
-                        0 => &t.reference,
-                        1 => &t.positive,
-                        _ => &t.negative,
-                    };
-                    let x = r / pc;
+                    let (x, i) = (r / pc, r % pc);
+                    let (src, px) = (images[i], yy * w_in + x);
                     d.fill(0.0);
-                    for (i, d) in d[..3 * span].chunks_exact_mut(3).enumerate() {
-                        if x + i < rf {
+                    for (k, d) in d[..3 * span].chunks_exact_mut(3).enumerate() {
+                        if x + k < w_in {
                             for (c, v) in d.iter_mut().enumerate() {
-                                *v = src[c * npx + px + i];
+                                *v = src[c * npx + px + k];
                             }
                         }
                     }
                 }
             });
-        // Inputs of every block (fp32, patch-interleaved); the last entry is the network output.
+        // Inputs of every block (fp32, map-interleaved); the last entry is the network output.
         let mut acts: Vec<Vec<f32>> = vec![x0];
-        for (bi, g) in self.geo.iter().enumerate() {
+        for (bi, g) in geo.iter().enumerate() {
             let y = self.block_forward(bi, g, &acts[bi], pc);
             acts.push(y);
         }
-        let last = self.geo.last().expect("validated: at least one block");
+        let last = geo.last().expect("validated: at least one block");
         let out = acts.last().expect("output");
         let dim = self.config.net.dim();
-        // Real channels of the 1x1 outputs (row = patch).
-        let feat: Vec<Vec<f32>> = (0..pc)
-            .map(|i| {
-                let px = &out[i * last.out_s..(i + 1) * last.out_s];
-                (0..last.nb)
-                    .flat_map(|j| px[j * last.cbp..j * last.cbp + last.cb].iter().copied())
-                    .collect()
+        let (wo, ho) = (last.w_out, last.h_out);
+        // Bilinear taps of a point: (row start in the output, weight); a weight of 0 is left
+        // out, so an integer point reads its one pixel exactly.
+        let taps = |p: &MapPoint| -> Vec<(usize, f32)> {
+            bilinear_taps(p, wo, ho)
+                .into_iter()
+                .map(|(x, y, wt)| (((y * wo + x) * pc + p.image) * last.out_s, wt))
+                .collect()
+        };
+        let gather = |p: &MapPoint| -> (Vec<(usize, f32)>, Vec<f32>) {
+            let t = taps(p);
+            let mut f = vec![0f32; dim];
+            for &(row, wt) in &t {
+                for j in 0..last.nb {
+                    let src = &out[row + j * last.cbp..row + j * last.cbp + last.cb];
+                    for (d, &v) in f[j * last.cb..(j + 1) * last.cb].iter_mut().zip(src) {
+                        *d += wt * v;
+                    }
+                }
+            }
+            (t, f)
+        };
+        let (tau, margin) = (self.config.tau, self.config.margin);
+        let scale = 1.0 / n_total as f32;
+        let backward = grads.is_some();
+        // Per triplet: loss, correct, and (with backward) each point's taps and the gradient
+        // of its raw (unnormalised) gathered feature.
+        type PointGrad = (Vec<(usize, f32)>, Vec<f32>);
+        let per: Vec<(f32, bool, Vec<PointGrad>)> = triplets
+            .par_iter()
+            .map(|t| {
+                let pts = [&t.reference, &t.positive, &t.negative].map(&gather);
+                let norms = pts
+                    .each_ref()
+                    .map(|(_, f)| (f.iter().map(|v| v * v).sum::<f32>() + NORM_EPS).sqrt());
+                let unit: Vec<Vec<f32>> = pts
+                    .iter()
+                    .zip(&norms)
+                    .map(|((_, f), &nm)| f.iter().map(|v| v / nm).collect())
+                    .collect();
+                let (r, p, q) = (&unit[0], &unit[1], &unit[2]);
+                let dp: f32 = r.iter().zip(p).map(|(a, b)| (a - b) * (a - b)).sum();
+                let dn: f32 = r.iter().zip(q).map(|(a, b)| (a - b) * (a - b)).sum();
+                let loss = (dp - tau).max(0.0) + (margin + tau - dn).max(0.0);
+                if !backward {
+                    return (loss, dp < dn, Vec::new());
+                }
+                let gp = if dp - tau > 0.0 { scale } else { 0.0 };
+                let gn = if margin + tau - dn > 0.0 { -scale } else { 0.0 };
+                let mut du = vec![vec![0f32; dim]; 3];
+                for c in 0..dim {
+                    let (a, b, e) = (r[c], p[c], q[c]);
+                    du[0][c] += 2.0 * gp * (a - b) + 2.0 * gn * (a - e);
+                    du[1][c] -= 2.0 * gp * (a - b);
+                    du[2][c] -= 2.0 * gn * (a - e);
+                }
+                // Through the normalisation: df = (du - u (u . du)) / |f|.
+                let grads = pts
+                    .into_iter()
+                    .zip(du)
+                    .zip(unit.iter().zip(&norms))
+                    .map(|(((t, _), du), (u, &nm))| {
+                        let dot: f32 = u.iter().zip(&du).map(|(a, b)| a * b).sum();
+                        let df: Vec<f32> =
+                            du.iter().zip(u).map(|(d, u)| (d - u * dot) / nm).collect();
+                        (t, df)
+                    })
+                    .collect();
+                (loss, dp < dn, grads)
             })
             .collect();
-        let norms: Vec<f32> = feat
-            .iter()
-            .map(|f| (f.iter().map(|v| v * v).sum::<f32>() + NORM_EPS).sqrt())
-            .collect();
-        let unit: Vec<Vec<f32>> = feat
-            .iter()
-            .zip(&norms)
-            .map(|(f, &nm)| f.iter().map(|v| v / nm).collect())
-            .collect();
-        let (tau, margin) = (self.config.tau, self.config.margin);
-        let mut loss = 0f64;
-        let mut correct = 0usize;
-        let mut dunit = vec![vec![0f32; dim]; pc];
-        for i in 0..n {
-            let (r, p, q) = (&unit[i], &unit[n + i], &unit[2 * n + i]);
-            let dp: f32 = r.iter().zip(p).map(|(a, b)| (a - b) * (a - b)).sum();
-            let dn: f32 = r.iter().zip(q).map(|(a, b)| (a - b) * (a - b)).sum();
-            loss += f64::from((dp - tau).max(0.0) + (margin + tau - dn).max(0.0));
-            correct += usize::from(dp < dn);
-            let gp = if dp - tau > 0.0 { 1.0 / n as f32 } else { 0.0 };
-            let gn = if margin + tau - dn > 0.0 {
-                -1.0 / n as f32
-            } else {
-                0.0
-            };
-            for c in 0..dim {
-                let (a, b, e) = (r[c], p[c], q[c]);
-                dunit[i][c] += 2.0 * gp * (a - b) + 2.0 * gn * (a - e);
-                dunit[n + i][c] -= 2.0 * gp * (a - b);
-                dunit[2 * n + i][c] -= 2.0 * gn * (a - e);
-            }
-        }
-        let loss = (loss / n as f64) as f32;
-        let acc = 100.0 * correct as f64 / n.max(1) as f64;
-        if !backward {
+        let loss: f64 = per.iter().map(|(l, _, _)| f64::from(*l)).sum();
+        let correct = per.iter().filter(|(_, c, _)| *c).count();
+        let Some(grads) = grads else {
             for a in acts {
                 pool.give(a);
             }
-            return (loss, acc, None);
-        }
-        // Through the normalisation: dy = (df - f (f . df)) / |y|.
-        let mut grad = pool.take::<f32>((pc + TAIL) * last.out_s);
-        for i in 0..pc {
-            let dot: f32 = unit[i].iter().zip(&dunit[i]).map(|(a, b)| a * b).sum();
-            for c in 0..dim {
-                let (j, cc) = (c / last.cb, c % last.cb);
-                grad[i * last.out_s + j * last.cbp + cc] =
-                    (dunit[i][c] - unit[i][c] * dot) / norms[i];
+            return (loss, correct);
+        };
+        // Scattered into the output map in triplet order (the same sums for any thread count).
+        let mut grad = pool.take::<f32>((ho * wo * pc + TAIL) * last.out_s);
+        for (_, _, points) in &per {
+            for (t, df) in points {
+                for &(row, wt) in t {
+                    for j in 0..last.nb {
+                        let dst = &mut grad[row + j * last.cbp..row + j * last.cbp + last.cb];
+                        for (d, &v) in dst.iter_mut().zip(&df[j * last.cb..(j + 1) * last.cb]) {
+                            *d += wt * v;
+                        }
+                    }
+                }
             }
         }
-        let mut grads: Grads = zeros_like(&self.params);
-        for bi in (0..self.geo.len()).rev() {
-            let g = &self.geo[bi];
+        drop(per);
+        for bi in (0..geo.len()).rev() {
+            let g = &geo[bi];
             grad = self.block_backward(bi, g, &acts[bi], &acts[bi + 1], grad, pc, &mut grads[bi]);
         }
         pool.give(grad);
         for a in acts {
             pool.give(a);
         }
-        (loss, acc, Some(grads))
+        (loss, correct)
     }
 
     /// Forward weights of block `bi`, branch `j`: one `cin_s x cbp` tap per
@@ -629,7 +888,7 @@ impl FastTrainer {
     /// `so * pc` rows of that line (every row a real output: no discarded columns).
     fn block_forward(&self, bi: usize, g: &Geo, x: &[f32], pc: usize) -> Vec<f32> {
         let tier = self.tier;
-        let (s, so, k) = (g.s_in, g.s_out, g.k);
+        let (wi, wo, ho, k) = (g.w_in, g.w_out, g.h_out, g.k);
         let weights: Vec<Wts> = (0..g.nb).map(|j| self.fwd_weights(bi, j, tier)).collect();
         let taps: Vec<Vec<(usize, usize, usize)>> = (0..g.nb).map(|j| g.fwd_taps(j)).collect();
         let mut bias = vec![0f32; g.out_s];
@@ -641,10 +900,10 @@ impl FastTrainer {
         }
         let pool = &self.pool;
         let xb = Buf::from_f32(pool, tier, x);
-        let line = so * pc;
-        let mut y = pool.take_stale::<f32>((so * line + TAIL) * g.out_s);
-        y[so * line * g.out_s..].fill(0.0);
-        line_parts(&mut y[..so * line * g.out_s], line, g.out_s)
+        let line = wo * pc;
+        let mut y = pool.take_stale::<f32>((ho * line + TAIL) * g.out_s);
+        y[ho * line * g.out_s..].fill(0.0);
+        line_parts(&mut y[..ho * line * g.out_s], line, g.out_s)
             .into_par_iter()
             .for_each(|(yy, r0, dst)| {
                 let rows = dst.len() / g.out_s;
@@ -659,7 +918,7 @@ impl FastTrainer {
                         .iter()
                         .map(|&(ky, kx0, _)| {
                             let (oy, ox) = g.shift(j, ky * k + kx0);
-                            (((yy + oy) * s + ox) * pc + r0) * g.cin_s
+                            (((yy + oy) * wi + ox) * pc + r0) * g.cin_s
                         })
                         .collect();
                     igemm(
@@ -696,11 +955,11 @@ impl FastTrainer {
         pc: usize,
         grads: &mut [ConvParams],
     ) -> Vec<f32> {
-        let (s, so, k, m) = (g.s_in, g.s_out, g.k, g.m);
+        let (wi, hi, wo, ho, k, m) = (g.w_in, g.h_in, g.w_out, g.h_out, g.k, g.m);
         let tier = self.tier;
         let pool = &self.pool;
-        let line = so * pc;
-        let valid = so * line * g.out_s;
+        let line = wo * pc;
+        let valid = ho * line * g.out_s;
         // Through ELU: dz = dy * (y > 0 ? 1 : y + alpha).
         if g.activation {
             dz[..valid]
@@ -709,7 +968,7 @@ impl FastTrainer {
                 .for_each(|(d, y)| elu_backward(d, y));
         }
         // Bias gradients: every channel summed over all rows, in fixed parts.
-        let rows_out = so * line;
+        let rows_out = ho * line;
         let sums = sum_in_parts(rows_out.div_ceil(BIAS_ROWS), g.out_s, |acc, part| {
             let r1 = ((part + 1) * BIAS_ROWS).min(rows_out);
             add_rows(acc, &dz[part * BIAS_ROWS * g.out_s..r1 * g.out_s]);
@@ -745,17 +1004,17 @@ impl FastTrainer {
                     }
                 });
             let parts: Vec<(usize, usize)> = (0..g.nb)
-                .flat_map(|j| (0..so.div_ceil(DW_LINES)).map(move |p| (j, p)))
+                .flat_map(|j| (0..ho.div_ceil(DW_LINES)).map(move |p| (j, p)))
                 .collect();
             let partial: Vec<Vec<f32>> = parts
                 .par_iter()
                 .map(|&(j, p)| {
                     let mut acc = vec![0f32; taps * cell];
-                    for yy in p * DW_LINES..((p + 1) * DW_LINES).min(so) {
+                    for yy in p * DW_LINES..((p + 1) * DW_LINES).min(ho) {
                         let starts: Vec<usize> = (0..taps)
                             .map(|t| {
                                 let (oy, ox) = g.shift(j, t);
-                                ((yy + oy) * s + ox) * pc * cs
+                                ((yy + oy) * wi + ox) * pc * cs
                             })
                             .collect();
                         dw_direct(
@@ -789,8 +1048,8 @@ impl FastTrainer {
             } else {
                 g.cin_s
             };
-            let lr = round_up(s * pc, matmul::K_ALIGN) + matmul::K_ALIGN;
-            let shape = [g.cin_s, s * pc, s, rows, lr];
+            let lr = round_up(wi * pc, matmul::K_ALIGN) + matmul::K_ALIGN;
+            let shape = [g.cin_s, wi * pc, hi, rows, lr];
             let xt = if tier.is_bf16() {
                 Buf::Bf16(transpose_lines(pool, x, shape, transpose_line_bf16))
             } else {
@@ -800,20 +1059,20 @@ impl FastTrainer {
                 .map(|j| {
                     let at = |yy: usize, r: usize| (yy * line + r) * g.out_s + j * g.cbp;
                     if tier.is_bf16() {
-                        let need = so * round_up(line, matmul::K_ALIGN) * g.cbp;
+                        let need = ho * round_up(line, matmul::K_ALIGN) * g.cbp;
                         let buf = pool.take_any(need);
-                        Wts::Bf16(PackedWeights::from_rows_in(buf, so, line, g.cbp, &dz, at))
+                        Wts::Bf16(PackedWeights::from_rows_in(buf, ho, line, g.cbp, &dz, at))
                     } else {
-                        Wts::new(pool, tier, so, line, g.cbp, |yy, r, jj| dz[at(yy, r) + jj])
+                        Wts::new(pool, tier, ho, line, g.cbp, |yy, r, jj| dz[at(yy, r) + jj])
                     }
                 })
                 .collect();
             let cell = rows * g.cbp;
-            let partial: Vec<Vec<f32>> = (0..so.div_ceil(DW_LINES))
+            let partial: Vec<Vec<f32>> = (0..ho.div_ceil(DW_LINES))
                 .into_par_iter()
                 .map(|p| {
                     let mut acc = vec![0f32; g.nb * taps * cell];
-                    for yy in p * DW_LINES..((p + 1) * DW_LINES).min(so) {
+                    for yy in p * DW_LINES..((p + 1) * DW_LINES).min(ho) {
                         for (j, pack) in packs.iter().enumerate() {
                             for t in 0..taps {
                                 let (oy, ox) = g.shift(j, t);
@@ -867,10 +1126,10 @@ impl FastTrainer {
         // kernel row `ky + 1` reads where `ky` reads the first.
         let gst = round_up(g.cbp, matmul::K_ALIGN);
         let group = (gst / g.cbp).clamp(1, k);
-        let gw_px = s + 2 * m;
+        let gw_px = wi + 2 * m;
         let kq = k.div_ceil(group);
         let placed = |j: usize| -> Buf {
-            let dims = [so, pc, g.out_s, gw_px, 2 * m, gst, j * g.cbp, g.cb];
+            let dims = [wo, ho, pc, g.out_s, gw_px, 2 * m, gst, j * g.cbp, g.cb];
             let rows_up = [group, g.dil[j], g.cbp];
             if tier.is_bf16() {
                 Buf::Bf16(place_gradient(pool, &dz, dims, rows_up, place_line_bf16))
@@ -895,10 +1154,10 @@ impl FastTrainer {
                 })
             })
             .collect();
-        let in_line = s * pc;
-        let mut dx = pool.take_stale::<f32>((s * in_line + TAIL) * g.cin_s);
-        dx[s * in_line * g.cin_s..].fill(0.0);
-        line_parts(&mut dx[..s * in_line * g.cin_s], in_line, g.cin_s)
+        let in_line = wi * pc;
+        let mut dx = pool.take_stale::<f32>((hi * in_line + TAIL) * g.cin_s);
+        dx[hi * in_line * g.cin_s..].fill(0.0);
+        line_parts(&mut dx[..hi * in_line * g.cin_s], in_line, g.cin_s)
             .into_par_iter()
             .for_each(|(yl, r0, dst)| {
                 let rows = dst.len() / g.cin_s;
@@ -907,15 +1166,15 @@ impl FastTrainer {
                 // The task's pixels (its rows are pixel x patches + patch).
                 let (x0, x1) = (r0 / pc, (r0 + rows - 1) / pc);
                 for j in 0..g.nb {
-                    let lines = so + (group - 1) * g.dil[j];
+                    let lines = ho + (group - 1) * g.dil[j];
                     // Taps (kernel row group q, column kx) that reach a real output gradient:
                     // the placed line yl - oy(q group) exists and some pixel of the task's
-                    // pixels x0..=x1 has its output column x - ox inside 0..so (the others
+                    // pixels x0..=x1 has its output column x - ox inside 0..wo (the others
                     // read only zero padding). Consecutive taps run as one GEMM.
                     let live = |t: usize| {
                         let (q, kx) = (t / k, t % k);
                         let (oy, ox) = g.shift(j, q * group * k + kx);
-                        yl >= oy && yl - oy < lines && x1 >= ox && x0 < so + ox
+                        yl >= oy && yl - oy < lines && x1 >= ox && x0 < wo + ox
                     };
                     let mut t = 0;
                     while t < kq * k {
@@ -993,22 +1252,22 @@ fn line_parts(buf: &mut [f32], line: usize, stride: usize) -> Vec<(usize, usize,
 }
 
 /// Places one line of [`place_gradient`]: `(dz, out line, line index, dims, rows_up)`.
-type PlaceLine<T> = fn(&[f32], &mut [T], usize, [usize; 8], [usize; 3]);
+type PlaceLine<T> = fn(&[f32], &mut [T], usize, [usize; 9], [usize; 3]);
 
-/// `out[((l gw + xx + lead) pc + p) gst + h cbp + c] = conv(dz[(((l - h d) so + xx) pc + p)
-/// stride + c0 + c])` for `c < cb` and `h < group` where `0 <= l - h d < so`, zero elsewhere,
-/// over `so + (group - 1) d` lines; `dims` = `[so, pc, stride, gw, lead, gst, c0, cb]`,
+/// `out[((l gw + xx + lead) pc + p) gst + h cbp + c] = conv(dz[(((l - h d) wo + xx) pc + p)
+/// stride + c0 + c])` for `c < cb` and `h < group` where `0 <= l - h d < ho`, zero elsewhere,
+/// over `ho + (group - 1) d` lines; `dims` = `[wo, ho, pc, stride, gw, lead, gst, c0, cb]`,
 /// `rows_up` = `[group, d, cbp]`.
 fn place_gradient<T: Pooled>(
     pool: &Pool,
     dz: &[f32],
-    dims: [usize; 8],
+    dims: [usize; 9],
     rows_up: [usize; 3],
     line: PlaceLine<T>,
 ) -> Vec<T> {
-    let [so, pc, _, gw, _, gst, _, _] = dims;
+    let [_, ho, pc, _, gw, _, gst, _, _] = dims;
     let [group, d, _] = rows_up;
-    let lines = so + (group - 1) * d;
+    let lines = ho + (group - 1) * d;
     let mut v = pool.take_stale::<T>((lines * gw * pc + TAIL) * gst);
     v[lines * gw * pc * gst..].fill(T::default());
     v[..lines * gw * pc * gst]
@@ -1024,29 +1283,29 @@ fn place_line<T: Copy + Default>(
     dz: &[f32],
     out: &mut [T],
     l: usize,
-    [so, pc, stride, _, lead, gst, c0, cb]: [usize; 8],
+    [wo, ho, pc, stride, _, lead, gst, c0, cb]: [usize; 9],
     [group, d, cbp]: [usize; 3],
     conv: impl Fn(f32) -> T,
 ) {
     // Zeros where no gradient lands: the lead and trail pixels, and the channels of each
     // placed pixel past `cb` or past the lines that exist.
     out[..lead * pc * gst].fill(T::default());
-    out[(lead + so) * pc * gst..].fill(T::default());
-    for px in out[lead * pc * gst..(lead + so) * pc * gst].chunks_exact_mut(gst) {
+    out[(lead + wo) * pc * gst..].fill(T::default());
+    for px in out[lead * pc * gst..(lead + wo) * pc * gst].chunks_exact_mut(gst) {
         for h in 0..gst.div_ceil(cbp) {
-            let live = h < group && l >= h * d && l - h * d < so;
+            let live = h < group && l >= h * d && l - h * d < ho;
             let first = if live { h * cbp + cb } else { h * cbp };
             px[first.min(gst)..((h + 1) * cbp).min(gst)].fill(T::default());
         }
     }
     for h in 0..group {
-        if l < h * d || l - h * d >= so {
+        if l < h * d || l - h * d >= ho {
             continue;
         }
         let yy = l - h * d;
-        for xx in 0..so {
+        for xx in 0..wo {
             for p in 0..pc {
-                let src = ((yy * so + xx) * pc + p) * stride + c0;
+                let src = ((yy * wo + xx) * pc + p) * stride + c0;
                 let dst = ((xx + lead) * pc + p) * gst + h * cbp;
                 for (o, &s) in out[dst..dst + cb].iter_mut().zip(&dz[src..src + cb]) {
                     *o = conv(s);
@@ -1058,12 +1317,12 @@ fn place_line<T: Copy + Default>(
 
 crate::simd::multiversion! {
     /// [`place_line`] to bf16, compiled for the widest SIMD the CPU has.
-    fn place_line_bf16, place_line_bf16_at(dz: &[f32], out: &mut [u16], l: usize, dims: [usize; 8], rows_up: [usize; 3]) {
+    fn place_line_bf16, place_line_bf16_at(dz: &[f32], out: &mut [u16], l: usize, dims: [usize; 9], rows_up: [usize; 3]) {
         place_line(dz, out, l, dims, rows_up, to_bf16);
     }
 }
 
-fn place_line_f32(dz: &[f32], out: &mut [f32], l: usize, dims: [usize; 8], rows_up: [usize; 3]) {
+fn place_line_f32(dz: &[f32], out: &mut [f32], l: usize, dims: [usize; 9], rows_up: [usize; 3]) {
     place_line(dz, out, l, dims, rows_up, |v| v);
 }
 
@@ -1216,8 +1475,10 @@ fn dw_direct_body<const C: usize>(
     }
 }
 
-fn geometry(net: &SdcNetConfig) -> Vec<Geo> {
-    let mut s = net.receptive_field();
+/// The blocks' geometry for inputs of `w x h` pixels (the network's receptive field for one
+/// patch; larger for a dense crop, whose output is `w - rf + 1` by `h - rf + 1`).
+fn geometry(net: &SdcNetConfig, w: usize, h: usize) -> Vec<Geo> {
+    let (mut w, mut h) = (w, h);
     let mut prev: Option<(usize, usize, usize)> = None;
     let mut cin_s = matmul::K_ALIGN;
     net.blocks
@@ -1234,8 +1495,10 @@ fn geometry(net: &SdcNetConfig) -> Vec<Geo> {
                 k,
                 dil: c.dilations.clone(),
                 m,
-                s_in: s,
-                s_out: s - 2 * m,
+                w_in: w,
+                h_in: h,
+                w_out: w - 2 * m,
+                h_out: h - 2 * m,
                 cb,
                 cbp,
                 nb,
@@ -1247,7 +1510,8 @@ fn geometry(net: &SdcNetConfig) -> Vec<Geo> {
                 shared: c.share_weights,
                 activation: c.activation,
             };
-            s -= 2 * m;
+            w -= 2 * m;
+            h -= 2 * m;
             prev = Some((nb, cb, cbp));
             cin_s = out_s;
             g
@@ -1256,7 +1520,7 @@ fn geometry(net: &SdcNetConfig) -> Vec<Geo> {
 }
 
 #[cfg(test)]
-mod tests {
+pub(crate) mod tests {
     use super::*;
     use crate::nn::SdcBlockConfig;
     use crate::train::Trainer;
@@ -1359,10 +1623,143 @@ mod tests {
         }
     }
 
+    /// Two random crops of `w x h` outputs with `n` integer-point triplets on them, and the
+    /// same triplets as patches cut out of the crops (`salt` varies the draw).
+    pub(crate) fn dense_and_patches(
+        config: &SdcNetConfig,
+        (w, h): (usize, usize),
+        n: usize,
+        salt: usize,
+    ) -> (DenseBatch, Vec<PatchTriplet>) {
+        let rf = config.receptive_field();
+        let (wi, hi) = (w + rf - 1, h + rf - 1);
+        let images: Vec<Vec<f32>> = (0..2)
+            .map(|k| {
+                (0..3 * wi * hi)
+                    .map(|i| rnd((salt * 2 + k) * 10_000_019 + i))
+                    .collect()
+            })
+            .collect();
+        let patch = |img: usize, x: usize, y: usize| -> Vec<f32> {
+            let mut p = Vec::with_capacity(3 * rf * rf);
+            for c in 0..3 {
+                for yy in 0..rf {
+                    let row = (c * hi + y + yy) * wi + x;
+                    p.extend_from_slice(&images[img][row..row + rf]);
+                }
+            }
+            p
+        };
+        let (mut triplets, mut patches) = (Vec::new(), Vec::new());
+        for i in 0..n {
+            let draw = |k: usize, m: usize| {
+                ((rnd(salt * 7919 + 13 * i + k) + 1.0) * 0.5 * m as f32) as usize % m
+            };
+            let pt = |image: usize, x: usize, y: usize| MapPoint {
+                image,
+                x: x as f32,
+                y: y as f32,
+            };
+            let (rx, ry, px, py, qx, qy) = (
+                draw(1, w),
+                draw(2, h),
+                draw(3, w),
+                draw(4, h),
+                draw(5, w),
+                draw(6, h),
+            );
+            // Negatives in the second crop, every third one in the reference's own.
+            let qi = if i % 3 == 2 { 0 } else { 1 };
+            triplets.push(DenseTriplet {
+                reference: pt(0, rx, ry),
+                positive: pt(1, px, py),
+                negative: pt(qi, qx, qy),
+            });
+            patches.push(PatchTriplet {
+                reference: patch(0, rx, ry),
+                positive: patch(1, px, py),
+                negative: patch(qi, qx, qy),
+            });
+        }
+        let batch = DenseBatch {
+            width: w,
+            height: h,
+            images,
+            triplets,
+        };
+        (batch, patches)
+    }
+
+    pub(crate) fn max_relative_error(g: &[f32], w: &[f32]) -> f32 {
+        let scale = w.iter().map(|v| v.abs()).fold(0.0, f32::max).max(1e-12);
+        g.iter()
+            .zip(w)
+            .map(|(a, b)| (a - b).abs())
+            .fold(0.0, f32::max)
+            / scale
+    }
+
+    #[test]
+    fn dense_crops_give_the_patch_paths_loss_and_gradients() -> Result<(), NnError> {
+        // The same triplets through the patch path (one 1x1 map per patch) and the dense path
+        // (two crops of each of two sizes, every triplet gathered from their maps): equal loss
+        // and weight gradients in fp32.
+        for (config, n) in [
+            (net(), 24),
+            (SdcNetConfig::tiny(), 16),
+            (SdcNetConfig::sdc(), 6),
+        ] {
+            let mut tc = TrainConfig::for_steps(config.clone(), 100);
+            tc.batch = n;
+            let (a, mut pa) = dense_and_patches(&config, (11, 5), n / 2, 1);
+            let (b, pb) = dense_and_patches(&config, (4, 9), n - n / 2, 2);
+            pa.extend(pb);
+            let burn_net = config.init_seeded(&crate::nn::default_device(), 3);
+            let t = FastTrainer::from_net(&burn_net, tc, Precision::Fp32)?;
+            let (want_loss, want) = t.gradients(&pa);
+            let (loss, got) = t.dense_gradients(&[a.clone(), b.clone()])?;
+            assert!(
+                (loss - want_loss).abs() <= 1e-5 * want_loss.abs().max(1e-3),
+                "{}: loss {loss} vs {want_loss}",
+                config.name
+            );
+            compare(&got, &want, |name, g, w| {
+                let err = max_relative_error(g, w);
+                assert!(err <= 1e-4, "{} {name}: relative error {err}", config.name);
+            });
+            let (_, acc) = t.dense_evaluate(&[a, b])?;
+            let (_, want_acc) = t.evaluate(&pa);
+            assert_eq!(acc, want_acc, "{}", config.name);
+        }
+        Ok(())
+    }
+
+    #[test]
+    fn dense_batches_outside_their_maps_are_refused() -> Result<(), NnError> {
+        let config = net();
+        let t = FastTrainer::new(TrainConfig::for_steps(config.clone(), 10), Precision::Fp32)?;
+        let (mut b, _) = dense_and_patches(&config, (6, 4), 3, 1);
+        b.triplets[1].positive.x = 5.5;
+        let e = t.dense_gradients(&[b.clone()]).expect_err("x past the map");
+        assert!(e.to_string().contains("outside"), "{e}");
+        b.triplets[1].positive.x = f32::NAN;
+        assert!(t.dense_gradients(&[b.clone()]).is_err());
+        b.triplets[1].positive.x = 1.0;
+        b.images[0].pop();
+        let e = t.dense_gradients(&[b.clone()]).expect_err("short image");
+        assert!(e.to_string().contains("values"), "{e}");
+        b.images[0].push(0.0);
+        b.triplets.clear();
+        let e = t.dense_gradients(&[b]).expect_err("no triplet");
+        assert!(e.to_string().contains("without any triplet"), "{e}");
+        Ok(())
+    }
+
     #[test]
     fn forward_taps_cover_every_kernel_tap_once_within_the_span() {
         for config in [SdcNetConfig::sdc(), SdcNetConfig::tiny(), net()] {
-            for (bi, g) in geometry(&config).iter().enumerate() {
+            let rf = config.receptive_field();
+            for (bi, g) in geometry(&config, rf, rf).iter().enumerate() {
                 assert_eq!(
                     g.span,
                     if bi == 0 { 10 } else { 1 },

@@ -320,10 +320,7 @@ impl SdcNet {
     /// - input: `[batch, 3, h, w]`, already normalised with the config's mean / std
     /// - output: `[batch, dim, h - rf + 1, w - rf + 1]`, each pixel's vector of unit L2 norm
     pub fn forward(&self, x: Tensor<4>) -> Tensor<4> {
-        let mut y = x;
-        for b in &self.blocks {
-            y = b.forward(y);
-        }
+        let y = self.features(x);
         let norm = y
             .clone()
             .powi_scalar(2)
@@ -331,6 +328,16 @@ impl SdcNet {
             .add_scalar(NORM_EPS)
             .sqrt();
         y.div(norm)
+    }
+
+    /// The last block's output before the L2 normalisation: `[batch, dim, h - rf + 1, w - rf +
+    /// 1]` (what a dense training step gathers from between pixels).
+    pub fn features(&self, x: Tensor<4>) -> Tensor<4> {
+        let mut y = x;
+        for b in &self.blocks {
+            y = b.forward(y);
+        }
+        y
     }
 
     /// Every parameter as one list: block by block, convolution by convolution, the weight

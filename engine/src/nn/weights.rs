@@ -28,6 +28,14 @@ pub enum NnError {
     InvalidConfig(String),
     #[error(transparent)]
     Io(#[from] io::IoError),
+    #[error(transparent)]
+    OverBudget(#[from] crate::budget::OverBudget),
+    /// A training run that cannot go on (no triplet to train on, say).
+    #[error("{0}")]
+    Training(String),
+    /// A non-finite loss or gradient: the step was not applied.
+    #[error("training diverged at step {step}: {what} (the last checkpoint holds the last finite weights; lower --lr or check the --init weights)")]
+    Diverged { step: usize, what: String },
 }
 
 fn weights_err(path: &Path, message: impl Into<String>) -> NnError {
@@ -290,6 +298,7 @@ pub fn load_weights(
         }
     };
     check_applied(&result, &file)?;
+    check_finite(&net, &file)?;
     Ok((net, config))
 }
 
@@ -357,5 +366,36 @@ where
         .load_from(&mut store)
         .map_err(|e| weights_err(label, e.to_string()))?;
     check_applied(&result, label)?;
+    check_finite(&net, label)?;
     Ok(net)
+}
+
+/// Refuses a network with a NaN or infinite parameter, naming the tensor (`blocks.B.convs.C.
+/// weight` or `.bias`, burn's module path) and the first bad index: such weights make every
+/// descriptor NaN, and every result silently empty.
+pub fn check_finite(net: &SdcNet, label: &Path) -> Result<(), NnError> {
+    for (bi, b) in net.blocks.iter().enumerate() {
+        for (ci, c) in b.convs.iter().enumerate() {
+            let tensors = [
+                (
+                    "weight",
+                    Some(super::fast::to_vec(c.weight.val().flatten(0, 3))),
+                ),
+                (
+                    "bias",
+                    c.bias.as_ref().map(|b| super::fast::to_vec(b.val())),
+                ),
+            ];
+            for (what, values) in tensors {
+                let Some(values) = values else { continue };
+                if let Some((i, v)) = values.iter().enumerate().find(|(_, v)| !v.is_finite()) {
+                    return Err(weights_err(
+                        label,
+                        format!("tensor blocks.{bi}.convs.{ci}.{what} holds {v} at index {i} (weights must be finite)"),
+                    ));
+                }
+            }
+        }
+    }
+    Ok(())
 }

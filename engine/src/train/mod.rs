@@ -16,16 +16,19 @@
 //! This is the training *step* and its data path; the `sdc train` command (data mixing,
 //! validation, checkpoints, resume) builds on it.
 mod data;
+pub mod dense;
 mod run;
 mod step;
 #[cfg(test)]
 mod test_util;
 
+pub use crate::nn::fast_train::{DenseBatch, DenseTriplet, MapPoint};
 pub use data::{
     cut_patch, cut_patch_warped, random_warp, scene_patches, PatchTriplet, Warp, IDENTITY,
     MAX_WARP_GRADIENT,
 };
-pub use run::{RunConfig, RunState, RunTrainer, TrainingRun, FAST_OPTIMIZER};
+pub use dense::{DenseConfig, Sampler};
+pub use run::{RunConfig, RunState, RunTrainer, TrainingRun, CROP_TRIES, FAST_OPTIMIZER};
 pub use step::Trainer;
 
 use burn::optim::AdamConfig;

@@ -4,12 +4,14 @@
 use burn::module::Module;
 use burn::tensor::Device;
 
+use super::dense::{crop_input, group_crops, sample_crop, DenseConfig, Sampler};
 use super::{
     cut_patch, cut_patch_warped, random_warp, scene_patches, PatchTriplet, TrainConfig, Trainer,
     IDENTITY,
 };
 use crate::nn::dense::prepare_input;
 use crate::nn::fast::Activation;
+use crate::nn::fast_train::DenseBatch;
 use crate::nn::fast_train::FastTrainer;
 use crate::nn::{NnError, SdcNet};
 use crate::scene::Scene;
@@ -51,6 +53,13 @@ pub struct RunConfig {
     /// place in the batch, so a resumed run draws the same warps.
     #[serde(default)]
     pub warp: f32,
+    /// How triplets reach the network: the paper's patch triplets (`batch` per step, the
+    /// default) or dense crops ([`super::dense`]).
+    #[serde(default)]
+    pub sampler: Sampler,
+    /// The dense sampler's crops (used with `sampler: dense`).
+    #[serde(default)]
+    pub dense: DenseConfig,
 }
 
 /// Serializable progress, saved with every checkpoint so a resumed run continues exactly.
@@ -111,6 +120,9 @@ fn pairs_of(config: &RunConfig, scenes: &[Scene]) -> Result<Vec<(String, Vec<usi
     Ok(pairs)
 }
 
+/// Crops drawn per image pair of a dense step before the pair is skipped.
+pub const CROP_TRIES: usize = 4;
+
 /// Adam state of the fast trainer in a checkpoint folder.
 pub const FAST_OPTIMIZER: &str = "fast_optimizer.bin";
 
@@ -136,6 +148,14 @@ impl RunTrainer {
         match self {
             RunTrainer::Burn(t) => t.train_step(batch),
             RunTrainer::Fast(t) => t.train_step(batch),
+        }
+    }
+
+    /// One step on the triplets of dense crops.
+    pub fn train_step_dense(&mut self, groups: &[DenseBatch]) -> Result<f32, NnError> {
+        match self {
+            RunTrainer::Burn(t) => t.train_step_dense(groups),
+            RunTrainer::Fast(t) => t.train_step_dense(groups),
         }
     }
 
@@ -173,6 +193,11 @@ pub struct TrainingRun {
     pairs: Vec<(String, Vec<usize>)>,
     validation: Vec<PatchTriplet>,
     pub state: RunState,
+    /// Dense sampler: crops drawn without a usable triplet, per scene (skipped; a warning
+    /// for the caller to print).
+    pub skipped_crops: std::collections::BTreeMap<String, usize>,
+    /// Triplets of the last step.
+    pub last_triplets: usize,
 }
 
 impl TrainingRun {
@@ -194,6 +219,46 @@ impl TrainingRun {
                 config.warp,
                 super::MAX_WARP_GRADIENT
             )));
+        }
+        if config.sampler == Sampler::Dense {
+            config.dense.validate().map_err(NnError::InvalidConfig)?;
+            if config.warp > 0.0 {
+                return Err(NnError::InvalidConfig(
+                    "the warp augmentation deforms patches: it needs the patch sampler".into(),
+                ));
+            }
+            // The largest step the crops allow: every pair with the larger crop.
+            let d = &config.dense;
+            let (w, h) = if d.stereo_crop.0 * d.stereo_crop.1 >= d.flow_crop.0 * d.flow_crop.1 {
+                d.stereo_crop
+            } else {
+                d.flow_crop
+            };
+            let need = DenseBatch::peak_bytes(&config.train.net, w, h, 2 * d.pairs_per_step);
+            let fits = (1..d.pairs_per_step)
+                .rev()
+                .find(|&p| {
+                    crate::budget::check(
+                        "",
+                        DenseBatch::peak_bytes(&config.train.net, w, h, 2 * p),
+                        None,
+                        "",
+                    )
+                    .is_ok()
+                })
+                .map_or_else(
+                    || "a smaller crop would fit".to_string(),
+                    |p| format!("{p} pairs per step would fit"),
+                );
+            crate::budget::check(
+                &format!(
+                    "a dense step of {} crop pairs of {w} x {h} outputs",
+                    d.pairs_per_step
+                ),
+                need,
+                None,
+                &fits,
+            )?;
         }
         // Some scene that can be drawn must yield triplets, or sampling could never fill a batch.
         let pairs = pairs_of(&config, &train_scenes)?;
@@ -275,6 +340,8 @@ impl TrainingRun {
             pairs,
             validation,
             state,
+            skipped_crops: Default::default(),
+            last_triplets: 0,
         })
     }
 
@@ -426,8 +493,69 @@ impl TrainingRun {
         self.state.chunk = chunk;
     }
 
-    /// One step; returns the batch loss.
-    pub fn step(&mut self) -> f32 {
+    /// One step; returns the mean loss of its triplets. A non-finite loss or gradient stops
+    /// the run ([`NnError::Diverged`]); the dense sampler errs when no crop of the drawn
+    /// scenes holds a usable triplet.
+    pub fn step(&mut self) -> Result<f32, NnError> {
+        let loss = match self.config.sampler {
+            Sampler::Patch => self.patch_step(),
+            Sampler::Dense => self.dense_step()?,
+        };
+        if !loss.is_finite() {
+            return Err(NnError::Diverged {
+                step: self.state.step + 1,
+                what: format!("loss {loss} (or a non-finite gradient)"),
+            });
+        }
+        self.state.step += 1;
+        Ok(loss)
+    }
+
+    /// One step of the dense sampler: `pairs_per_step` image pairs drawn like the patch
+    /// sampler's, one crop each (up to [`CROP_TRIES`] per pair until one holds a usable
+    /// triplet), every crop's triplets in one step.
+    fn dense_step(&mut self) -> Result<f32, NnError> {
+        let mut rng = crate::imgproc::Rng::new(self.state.rng);
+        let rf = self.config.train.net.receptive_field();
+        let pad = rf / 2 + 1;
+        let want = self.config.dense.pairs_per_step;
+        let mut crops = Vec::with_capacity(want);
+        let mut magnitude = None;
+        let mut draws = 0usize;
+        while crops.len() < want {
+            draws += 1;
+            if draws > 64 * want {
+                let names: Vec<&str> = self.skipped_crops.keys().map(String::as_str).collect();
+                return Err(NnError::Training(format!(
+                    "the dense sampler found no usable triplet in {CROP_TRIES} crops of each of \
+                     {} drawn image pairs ({}): no reference pixel with a visible GT match \
+                     inside a crop's window",
+                    draws - 1,
+                    names.join(", ")
+                )));
+            }
+            let i = self.pick_scene(&mut rng);
+            let (scene, a, b) = &self.train_scenes[i];
+            let found = (0..CROP_TRIES)
+                .map(|_| sample_crop(scene, &self.config.dense, &mut rng, &mut magnitude))
+                .find(|c| !c.triplets.is_empty());
+            match found {
+                Some(c) => {
+                    let first = crop_input(a, pad, rf, c.first, c.size);
+                    let second = crop_input(b, pad, rf, c.second, c.size);
+                    crops.push((c, first, second));
+                }
+                None => *self.skipped_crops.entry(scene.name.clone()).or_default() += 1,
+            }
+        }
+        self.state.rng = rng.next_u64();
+        let groups = group_crops(crops);
+        self.last_triplets = groups.iter().map(|g| g.triplets.len()).sum();
+        self.trainer.train_step_dense(&groups)
+    }
+
+    /// One step of the patch sampler; returns the batch loss.
+    fn patch_step(&mut self) -> f32 {
         if self.state.chunk.len() < self.config.train.batch {
             self.refill();
         }
@@ -455,9 +583,8 @@ impl TrainingRun {
                 }
             })
             .collect();
-        let loss = self.trainer.train_step(&batch);
-        self.state.step += 1;
-        loss
+        self.last_triplets = batch.len();
+        self.trainer.train_step(&batch)
     }
 
     /// Validation loss and accuracy (`None` without validation scenes).
@@ -598,19 +725,19 @@ mod tests {
         // Straight through: 4 steps (two chunks).
         let mut a = TrainingRun::new(run_config(), vec![scene()], &[scene()], &device)?;
         for _ in 0..4 {
-            a.step();
+            a.step()?;
         }
         // Three steps (mid-chunk), checkpoint, resume in a new run, one more.
         let dir = tempfile::tempdir()?;
         let mut b = TrainingRun::new(run_config(), vec![scene()], &[scene()], &device)?;
-        b.step();
-        b.step();
-        b.step();
+        b.step()?;
+        b.step()?;
+        b.step()?;
         b.checkpoint(dir.path())?;
         let mut c = TrainingRun::new(run_config(), vec![scene()], &[scene()], &device)?;
         c.resume(dir.path())?;
         assert_eq!(c.state.step, 3);
-        c.step();
+        c.step()?;
         let (da, dc) = (describe(&a), describe(&c));
         let diff = da
             .as_slice()
@@ -639,21 +766,21 @@ mod tests {
             Ok(r)
         };
         let mut a = new_run()?;
-        let first = a.step();
+        let first = a.step()?;
         for _ in 0..3 {
-            a.step();
+            a.step()?;
         }
         let dir = tempfile::tempdir()?;
         let mut b = new_run()?;
         for _ in 0..3 {
-            b.step();
+            b.step()?;
         }
         b.checkpoint(dir.path())?;
         assert!(dir.path().join(FAST_OPTIMIZER).is_file());
         let mut c = new_run()?;
         c.resume(dir.path())?;
         assert_eq!(c.state.step, 3);
-        c.step();
+        c.step()?;
         let (da, dc) = (describe(&a), describe(&c));
         assert_eq!(da.as_slice(), dc.as_slice(), "resumed fast run differs");
         assert!(first.is_finite());

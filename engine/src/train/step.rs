@@ -6,6 +6,7 @@ use burn::optim::{GradientsParams, ModuleOptimizer};
 use burn::tensor::{Device, Tensor, TensorData};
 
 use super::{PatchTriplet, TrainConfig};
+use crate::nn::fast_train::{bilinear_taps, DenseBatch, MapPoint};
 use crate::nn::{NnError, SdcNet};
 
 /// Network + optimizer state.
@@ -76,10 +77,106 @@ impl Trainer {
         (loss.mean(), dp, dn)
     }
 
+    /// The loss over the triplets of dense crops (the fast trainer's dense step, with burn's
+    /// autodiff): each group's crops through the network at once, features gathered
+    /// bilinearly before the normalisation.
+    pub(crate) fn dense_loss(
+        &self,
+        groups: &[DenseBatch],
+    ) -> Result<(Tensor<1>, Tensor<1>, Tensor<1>), NnError> {
+        let rf = self.config.net.receptive_field();
+        let mut parts: [Vec<Tensor<2>>; 3] = Default::default();
+        for b in groups.iter().filter(|b| !b.triplets.is_empty()) {
+            b.check(&self.config.net)?;
+            let (w, h, n) = (b.width, b.height, b.images.len());
+            let data: Vec<f32> = b.images.iter().flatten().copied().collect();
+            let shape = [n, 3, h + rf - 1, w + rf - 1];
+            let x = Tensor::<4>::from_data(TensorData::new(data, shape), &self.device);
+            let f = self.net.features(x); // [n, dim, h, w]
+            let dim = f.dims()[1];
+            let f = f.permute([0, 2, 3, 1]).reshape([n * h * w, dim]);
+            let gather = |pick: fn(&crate::nn::fast_train::DenseTriplet) -> MapPoint| {
+                // Four taps per point (weight 0 where a point has fewer).
+                let mut idx = vec![vec![0i64; b.triplets.len()]; 4];
+                let mut wts = vec![vec![0f32; b.triplets.len()]; 4];
+                for (i, t) in b.triplets.iter().enumerate() {
+                    let p = pick(t);
+                    for (k, (x, y, wt)) in bilinear_taps(&p, w, h).into_iter().enumerate() {
+                        idx[k][i] = ((p.image * h + y) * w + x) as i64;
+                        wts[k][i] = wt;
+                    }
+                }
+                let m = b.triplets.len();
+                let mut acc: Option<Tensor<2>> = None;
+                for (idx, wts) in idx.into_iter().zip(wts) {
+                    let ix = Tensor::<1, burn::tensor::Int>::from_data(
+                        TensorData::new(idx, [m]),
+                        &self.device,
+                    );
+                    let wt = Tensor::<2>::from_data(TensorData::new(wts, [m, 1]), &self.device);
+                    let v = f.clone().select(0, ix) * wt;
+                    acc = Some(match acc {
+                        Some(a) => a + v,
+                        None => v,
+                    });
+                }
+                let g = acc.expect("four taps");
+                let norm = g
+                    .clone()
+                    .powi_scalar(2)
+                    .sum_dim(1)
+                    .add_scalar(crate::nn::model::NORM_EPS)
+                    .sqrt();
+                g.div(norm)
+            };
+            parts[0].push(gather(|t| t.reference));
+            parts[1].push(gather(|t| t.positive));
+            parts[2].push(gather(|t| t.negative));
+        }
+        if parts[0].is_empty() {
+            return Err(NnError::InvalidConfig(
+                "a dense batch without any triplet".into(),
+            ));
+        }
+        let [r, p, q] = parts.map(|v| Tensor::cat(v, 0));
+        let dp = (r.clone() - p).powi_scalar(2).sum_dim(1).flatten::<1>(0, 1);
+        let dn = (r - q).powi_scalar(2).sum_dim(1).flatten::<1>(0, 1);
+        let tau = self.config.tau;
+        let loss = burn::tensor::activation::relu(dp.clone().sub_scalar(tau))
+            + burn::tensor::activation::relu(dn.clone().neg().add_scalar(self.config.margin + tau));
+        Ok((loss.mean(), dp, dn))
+    }
+
+    /// One optimisation step on the triplets of dense crops; returns their mean loss before
+    /// the update.
+    pub fn train_step_dense(&mut self, groups: &[DenseBatch]) -> Result<f32, NnError> {
+        let (loss, _, _) = self.dense_loss(groups)?;
+        let value = scalar(&loss);
+        if !value.is_finite() {
+            return Ok(value);
+        }
+        let grads = GradientsParams::from_grads(loss.backward(), &self.net);
+        let lr = self.config.learning_rate_at(self.step);
+        self.net = self.optim.step(lr, self.net.clone(), grads);
+        self.step += 1;
+        Ok(value)
+    }
+
+    /// Mean loss and triplet accuracy (%) over the triplets of dense crops, no update.
+    pub fn evaluate_dense(&self, groups: &[DenseBatch]) -> Result<(f32, f64), NnError> {
+        let (loss, dp, dn) = self.dense_loss(groups)?;
+        let (dp, dn) = (values(dp), values(dn));
+        let ok = dp.iter().zip(&dn).filter(|(a, b)| a < b).count();
+        Ok((scalar(&loss), 100.0 * ok as f64 / dp.len().max(1) as f64))
+    }
+
     /// One optimisation step on `batch`; returns the batch's mean loss before the update.
     pub fn train_step(&mut self, batch: &[PatchTriplet]) -> f32 {
         let (loss, _, _) = self.loss(batch);
         let value = scalar(&loss);
+        if !value.is_finite() {
+            return value;
+        }
         let grads = GradientsParams::from_grads(loss.backward(), &self.net);
         let lr = self.config.learning_rate_at(self.step);
         self.net = self.optim.step(lr, self.net.clone(), grads);
@@ -110,6 +207,13 @@ impl Trainer {
     }
 }
 
+fn values(t: Tensor<1>) -> Vec<f32> {
+    t.into_data()
+        .convert::<f32>()
+        .try_to_vec::<f32>()
+        .unwrap_or_default()
+}
+
 fn scalar(t: &Tensor<1>) -> f32 {
     t.clone()
         .into_data()
@@ -127,6 +231,64 @@ mod tests {
     use crate::train::scene_patches;
     use crate::train::test_util::{scene, serial};
     use crate::triplets::{sample_triplets, TripletConfig};
+
+    #[test]
+    fn dense_step_matches_burn_autodiff_at_sub_pixel_points() -> Result<(), NnError> {
+        // The fast trainer's dense gradients (bilinear gather and scatter between pixels)
+        // against burn's autodiff through the same gather, from the same seeded weights.
+        use crate::nn::fast_train::FastTrainer;
+        use crate::nn::Precision;
+        let _serial = serial();
+        let net = SdcNetConfig::new(
+            "test".into(),
+            vec![
+                SdcBlockConfig::new(3, 8, 5, vec![1, 2]),
+                SdcBlockConfig::new(16, 6, 3, vec![1, 3]),
+            ],
+        );
+        let mut cfg = TrainConfig::for_steps(net.clone(), 10);
+        cfg.seed = 21;
+        let mut groups = Vec::new();
+        for (salt, size) in [(1, (9, 6)), (2, (5, 7))] {
+            let (mut b, _) = crate::nn::fast_train::tests::dense_and_patches(&net, size, 12, salt);
+            for (i, t) in b.triplets.iter_mut().enumerate() {
+                let f = 0.37 * (i % 3) as f32;
+                for p in [&mut t.reference, &mut t.positive, &mut t.negative] {
+                    p.x = (p.x + f).min((size.0 - 1) as f32);
+                    p.y = (p.y + 0.5 * f).min((size.1 - 1) as f32);
+                }
+            }
+            groups.push(b);
+        }
+        let fast = FastTrainer::new(cfg.clone(), Precision::Fp32)?;
+        let (loss, got) = fast.dense_gradients(&groups)?;
+        let trainer = Trainer::new(cfg, &crate::nn::default_device())?;
+        let (want_loss, _, _) = trainer.dense_loss(&groups)?;
+        let value = scalar(&want_loss);
+        assert!(
+            (loss - value).abs() <= 1e-5 * value.abs().max(1e-3),
+            "loss {loss} vs burn {value}"
+        );
+        let g = want_loss.backward();
+        for (bi, (block, gb)) in trainer.net.blocks.iter().zip(&got).enumerate() {
+            for (ci, (c, gc)) in block.convs.iter().zip(gb).enumerate() {
+                let w = crate::nn::fast::to_vec(
+                    c.weight.val().grad(&g).expect("weight grad").flatten(0, 3),
+                );
+                let err = crate::nn::fast_train::tests::max_relative_error(&gc.weight, &w);
+                assert!(err <= 1e-4, "block {bi} conv {ci}: relative error {err}");
+            }
+        }
+        // And burn's own dense step runs and learns on them.
+        let mut trainer = trainer;
+        let first = trainer.train_step_dense(&groups)?;
+        for _ in 0..20 {
+            trainer.train_step_dense(&groups)?;
+        }
+        let (after, _) = trainer.evaluate_dense(&groups)?;
+        assert!(after < first, "burn dense: {first} -> {after}");
+        Ok(())
+    }
 
     #[test]
     fn training_reduces_the_loss_on_a_synthetic_pair() -> Result<(), NnError> {

@@ -58,5 +58,7 @@ pub fn run_config() -> RunConfig {
         scene_datasets: Vec::new(),
         dataset_weights: Default::default(),
         warp: 0.0,
+        sampler: Default::default(),
+        dense: Default::default(),
     }
 }
