@@ -59,6 +59,19 @@ pub fn feature_map_from_npy(
                     i % c
                 )));
             }
+            // Distances sum `c` squared differences of up to twice the largest magnitude in
+            // float32: past this bound they overflow to infinity and every match ties.
+            let bound = (f64::from(f32::MAX) / (4.0 * c as f64)).sqrt() as f32;
+            if let Some(i) = img.as_slice().iter().position(|v| v.abs() > bound) {
+                let p = i / c;
+                return Err(FormatError::InvalidValue(format!(
+                    "feature {:e} at pixel ({}, {}), channel {} is too large: distances of {c}-channel features overflow float32 beyond |x| = {bound:e}; scale the features down (e.g. normalise them)",
+                    img.as_slice()[i],
+                    p % img.width(),
+                    p / img.width(),
+                    i % c
+                )));
+            }
             Features::Float(img)
         }
         (NpyImage::U8(img), None | Some(Distance::Hamming)) => {
@@ -122,6 +135,19 @@ pub fn write_feature_map(
 mod tests {
     use super::*;
     use crate::descriptor::{Census, DenseSift, Descriptor};
+
+    #[test]
+    fn features_whose_distances_would_overflow_are_refused() {
+        // x 1e20: finite values whose squared differences overflow float32, so every SGM cost
+        // and every triplet distance was infinite (100 % outliers, AUC 0.5, exit 0).
+        let img = Image::from_fn(4, 3, 8, |x, y, c| (x + y + c) as f32 * 1e20).expect("size");
+        let e = feature_map_from_npy(NpyImage::F32(img), None)
+            .expect_err("too large")
+            .to_string();
+        assert!(e.contains("too large") && e.contains("overflow"), "{e}");
+        let ok = Image::from_fn(4, 3, 8, |x, y, c| (x + y + c) as f32 * 1e10).expect("size");
+        assert!(feature_map_from_npy(NpyImage::F32(ok), None).is_ok());
+    }
 
     fn image() -> Image<f32> {
         Image::from_fn(23, 17, 1, |x, y, _| {

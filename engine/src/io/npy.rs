@@ -48,7 +48,12 @@ enum Dtype {
 
 impl Dtype {
     fn parse(descr: &str) -> Result<Self, FormatError> {
-        let (order, kind) = descr.split_at(descr.len().min(1));
+        // A descr without a byte-order character (`'f4'`, as some writers put it) is native
+        // order, as NumPy reads it.
+        let (order, kind) = match descr.chars().next() {
+            Some('<' | '>' | '|' | '=') => descr.split_at(1),
+            _ => ("=", descr),
+        };
         let little = match order {
             "<" | "|" | "=" => true,
             ">" => false,
@@ -259,10 +264,25 @@ pub fn decode_npy(bytes: &[u8], limits: &Limits) -> Result<NpyImage, FormatError
             .chunks_exact(4)
             .map(|b| f32::from_le_bytes(value(b, little)))
             .collect(),
-        Dtype::F8 { little } => data
-            .chunks_exact(8)
-            .map(|b| f64::from_le_bytes(value(b, little)) as f32)
-            .collect(),
+        Dtype::F8 { little } => {
+            let v: Vec<f64> = data
+                .chunks_exact(8)
+                .map(|b| f64::from_le_bytes(value(b, little)))
+                .collect();
+            // A finite float64 beyond float32's range would become infinite: say so (not
+            // "non-finite", which it is not).
+            if let Some(i) = v
+                .iter()
+                .position(|x| x.is_finite() && x.abs() > f64::from(f32::MAX))
+            {
+                return Err(FormatError::InvalidValue(format!(
+                    "float64 value {:e} at index {i} is outside the float32 range (|x| <= {:e})",
+                    v[i],
+                    f32::MAX
+                )));
+            }
+            v.into_iter().map(|x| x as f32).collect()
+        }
     };
     Ok(NpyImage::F32(
         Image::from_vec(w, h, c, values).map_err(to_err)?,
@@ -337,6 +357,17 @@ fn write_u8(w: &mut dyn std::io::Write, i: &Image<u8>) -> std::io::Result<()> {
 
 /// Reads a `.npy` file (see [`decode_npy`]).
 pub fn read_npy(path: &Path, limits: &Limits) -> Result<NpyImage, IoError> {
+    // The file and its decoded values (at most twice its size) must fit the memory budget
+    // before the file is read.
+    if let Ok(m) = std::fs::metadata(path) {
+        crate::budget::check(
+            &format!("reading {}", path.display()),
+            m.len().saturating_mul(2),
+            None,
+            "",
+        )
+        .map_err(|e| IoError::format(path, FormatError::Unsupported(e.to_string())))?;
+    }
     let bytes = read_bytes(path, limits)?;
     decode_npy(&bytes, limits).map_err(|e| IoError::format(path, e))
 }
@@ -445,6 +476,37 @@ mod tests {
             panic!("float");
         };
         assert_eq!(img.as_slice(), &[0.25, 3.0]);
+        // No byte-order character: native order, as NumPy reads it.
+        let le4: Vec<u8> = [1.5f32, -2.0]
+            .iter()
+            .flat_map(|v| v.to_le_bytes())
+            .collect();
+        let c = make(
+            1,
+            "{'descr': 'f4', 'fortran_order': False, 'shape': (1, 2), }\n",
+            &le4,
+        );
+        let NpyImage::F32(img) = decode_npy(&c, &lim()).expect("'f4' decodes") else {
+            panic!("float");
+        };
+        assert_eq!(img.as_slice(), &[1.5, -2.0]);
+        // A finite float64 past float32's range is refused as such, not as "non-finite".
+        let big: Vec<u8> = [1e300f64, 1.0]
+            .iter()
+            .flat_map(|v| v.to_le_bytes())
+            .collect();
+        let d = make(
+            1,
+            "{'descr': '<f8', 'fortran_order': False, 'shape': (1, 2), }\n",
+            &big,
+        );
+        let e = decode_npy(&d, &lim())
+            .expect_err("out of range")
+            .to_string();
+        assert!(
+            e.contains("outside the float32 range") && e.contains("index 0"),
+            "{e}"
+        );
     }
 
     #[test]
