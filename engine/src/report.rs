@@ -48,7 +48,46 @@ pub fn write_stereo_outputs(
     }
     write_json(&st.path("report.json"), &run.report, true)?;
     written.push("report.json");
-    st.commit(&written, &STEREO_OUTPUTS)
+    st.commit(&written, &run_output_names())
+}
+
+/// Every file a stereo, flow or scene-flow run may write: with `overwrite`, a run removes the
+/// ones it does not write, whichever task wrote them (a flow run over a stereo run's folder
+/// leaves no `disparity.*` behind).
+pub fn run_output_names() -> Vec<String> {
+    let mut names: Vec<String> = STEREO_OUTPUTS.iter().map(|s| s.to_string()).collect();
+    for n in flow_output_names()
+        .into_iter()
+        .chain(scene_flow_output_names())
+    {
+        if !names.contains(&n) {
+            names.push(n);
+        }
+    }
+    names
+}
+
+/// Removes the `.sdc-partial-PID` folders in `dir` whose process is gone: what a run killed
+/// part-way (kill -9, power loss) left. Folders of live processes, and every folder where
+/// liveness cannot be told (not Linux), are kept.
+fn remove_stale_partials(dir: &Path) {
+    let Ok(entries) = std::fs::read_dir(dir) else {
+        return;
+    };
+    for e in entries.flatten() {
+        let name = e.file_name();
+        let Some(pid) = name
+            .to_str()
+            .and_then(|n| n.strip_prefix(".sdc-partial-"))
+            .and_then(|p| p.parse::<u32>().ok())
+        else {
+            continue;
+        };
+        let gone = cfg!(target_os = "linux") && !Path::new(&format!("/proc/{pid}")).exists();
+        if pid != std::process::id() && gone {
+            let _ = std::fs::remove_dir_all(e.path());
+        }
+    }
 }
 
 /// One run's outputs, written into a hidden folder inside the target (`.sdc-partial-PID`)
@@ -72,6 +111,7 @@ impl Staging {
             move |source| IoError::Write { path, source }
         };
         std::fs::create_dir_all(dir).map_err(write_err(dir))?;
+        remove_stale_partials(dir);
         let tmp = dir.join(format!(".sdc-partial-{}", std::process::id()));
         if tmp.exists() {
             std::fs::remove_dir_all(&tmp).map_err(write_err(&tmp))?;
@@ -96,7 +136,10 @@ impl Staging {
         written: &[impl AsRef<str>],
         all: &[impl AsRef<str>],
     ) -> Result<Vec<PathBuf>, IoError> {
-        let written: Vec<&str> = written.iter().map(|n| n.as_ref()).collect();
+        // Each name once (a view asked for twice is one file).
+        let mut written: Vec<&str> = written.iter().map(|n| n.as_ref()).collect();
+        let mut seen = std::collections::HashSet::new();
+        written.retain(|n| seen.insert(*n));
         for stale in all.iter().map(|n| n.as_ref()) {
             let p = self.dir.join(stale);
             if !written.contains(&stale) && p.is_file() {
@@ -235,7 +278,7 @@ pub fn write_flow_outputs(
     written.push(name);
     write_json(&st.path("report.json"), &run.report, true)?;
     written.push("report.json".into());
-    st.commit(&written, &all)
+    st.commit(&written, &run_output_names())
 }
 
 /// The stages [`write_scene_flow_outputs`] writes.
@@ -338,7 +381,7 @@ pub fn write_scene_flow_outputs(
     }
     write_json(&st.path("report.json"), &run.report, true)?;
     written.push("report.json".into());
-    st.commit(&written, &all)
+    st.commit(&written, &run_output_names())
 }
 
 #[cfg(test)]
@@ -386,6 +429,52 @@ mod tests {
             names.iter().all(|n| !n.starts_with(".sdc-partial")),
             "{names:?}"
         );
+        // A name written twice is one file, and the commit is whole.
+        let st = Staging::new(d, &all, true)?;
+        std::fs::write(st.path("a.txt"), "newer a")?;
+        std::fs::write(st.path("report.json"), "newer")?;
+        st.commit(&["a.txt", "a.txt", "report.json"], &all)?;
+        assert_eq!(std::fs::read_to_string(d.join("report.json"))?, "newer");
         Ok(())
+    }
+
+    #[cfg(unix)]
+    #[test]
+    fn partial_folders_of_dead_processes_are_removed_live_ones_kept(
+    ) -> Result<(), Box<dyn std::error::Error>> {
+        let dir = tempfile::tempdir()?;
+        let d = dir.path();
+        // A pid no process has (above the kernel's pid_max), and this process's parent.
+        let dead = d.join(".sdc-partial-4294967290");
+        let live = d.join(format!(
+            ".sdc-partial-{}",
+            std::os::unix::process::parent_id()
+        ));
+        for p in [&dead, &live] {
+            std::fs::create_dir(p)?;
+            std::fs::write(p.join("x.png"), "half")?;
+        }
+        let st = Staging::new(d, &["r.json"], false)?;
+        drop(st);
+        assert_eq!(dead.exists(), !cfg!(target_os = "linux"), "stale folder");
+        assert!(live.exists(), "a live process's folder");
+        Ok(())
+    }
+
+    #[test]
+    fn an_overwrite_removes_every_task_s_stale_outputs() {
+        let names = run_output_names();
+        for n in [
+            "disparity.pfm",
+            "flow_matching.flo",
+            "matches.txt",
+            "d1_matching.pfm",
+        ] {
+            assert!(names.iter().any(|x| x == n), "{n}");
+        }
+        let mut unique = names.clone();
+        unique.sort();
+        unique.dedup();
+        assert_eq!(unique.len(), names.len());
     }
 }

@@ -574,3 +574,89 @@ fn folder_options_on_one_pair_and_empty_folders_are_errors() {
     assert!(!run.ok, "{}", run.stdout);
     assert!(run.stderr.contains("nothing to evaluate"), "{}", run.stderr);
 }
+
+#[test]
+fn messages_name_the_real_problem() {
+    let dir = tempfile::tempdir().expect("temp dir");
+    let data = train_data(dir.path());
+    // --out an existing file: not "pass --overwrite" (which then failed with "File exists").
+    let file = dir.path().join("empty");
+    std::fs::write(&file, "").expect("write");
+    let run = sdc([
+        "train",
+        "--preset",
+        "tiny",
+        "--data",
+        &s(&data),
+        "--steps",
+        "1",
+        "--out",
+        &s(&file),
+        "--overwrite",
+    ]);
+    assert!(!run.ok);
+    assert!(
+        run.stderr.contains("is a file, not a folder"),
+        "{}",
+        run.stderr
+    );
+    // Scene flow on a stereo scene.toml: not "not a KITTI scene folder".
+    let run = sdc([
+        "eval",
+        "--data",
+        &s(&data.join("shift4")),
+        "--task",
+        "sceneflow",
+    ]);
+    assert!(!run.ok);
+    assert!(
+        run.stderr.contains("no scene-flow quadruplet") && !run.stderr.contains("not a KITTI"),
+        "{}",
+        run.stderr
+    );
+    // sdc average of files without config.json: its own flag, --preset.
+    let config = sdc_engine::nn::SdcNetConfig::tiny();
+    let net = sdc_engine::nn::random_weights(&config, 1, &sdc_engine::nn::default_device())
+        .expect("init");
+    let w = dir.path().join("w.safetensors");
+    sdc_engine::nn::weights::save_safetensors(&w, &net, &config, false).expect("save");
+    let run = sdc([
+        "average",
+        &s(&w),
+        &s(&w),
+        "--out",
+        &s(&dir.path().join("avg")),
+    ]);
+    assert!(!run.ok);
+    assert!(
+        run.stderr.contains("--preset") && !run.stderr.contains("--descriptor"),
+        "{}",
+        run.stderr
+    );
+}
+
+#[test]
+fn an_overwrite_leaves_no_file_of_another_task_and_stale_partials_go() {
+    let dir = tempfile::tempdir().expect("temp dir");
+    let (l, r, gt) = pair(dir.path(), 4.0);
+    let out = dir.path().join("out");
+    // A run killed part-way left its staging folder (a pid no process has).
+    let stale = out.join(".sdc-partial-4294967290");
+    std::fs::create_dir_all(&stale).expect("mkdir");
+    std::fs::write(stale.join("disparity.png"), "half").expect("write");
+    let run = eval_pair(&l, &r, &gt, &["--out", &s(&out)]);
+    assert!(run.ok, "{}", run.stderr);
+    assert!(out.join("disparity.pfm").is_file());
+    assert!(!stale.exists(), "the dead run's staging folder stayed");
+    // The same folder overwritten by a flow run: no disparity file of the stereo run stays.
+    let flow =
+        Image::from_fn(96, 64, 2, |_, _, c| if c == 0 { -4.0f32 } else { 0.0 }).expect("size");
+    let gt_flo = dir.path().join("gt.flo");
+    sdc_engine::io::write_flo(&gt_flo, &flow, false).expect("flo");
+    let run = eval_pair(&l, &r, &gt_flo, &["--out", &s(&out), "--overwrite"]);
+    assert!(run.ok, "{}", run.stderr);
+    assert!(out.join("flow_interpolated.flo").is_file());
+    for old in ["disparity.pfm", "disparity.png"] {
+        assert!(!out.join(old).exists(), "{old} of the stereo run stayed");
+    }
+}

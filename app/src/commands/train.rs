@@ -300,6 +300,12 @@ pub fn run(args: &TrainArgs) -> Result<()> {
             sdc_engine::train::MAX_WARP_GRADIENT
         );
     }
+    if args.out.exists() && !args.out.is_dir() {
+        bail!(
+            "{}: is a file, not a folder (--out names the run's folder)",
+            args.out.display()
+        );
+    }
     let non_empty = || {
         std::fs::read_dir(&args.out)
             .map(|mut d| d.next().is_some())
@@ -473,14 +479,18 @@ pub fn run(args: &TrainArgs) -> Result<()> {
             &serde_json::to_vec_pretty(&info)?,
             true,
         )?;
+        let path = args.out.join("log.csv");
         std::fs::write(
-            args.out.join("log.csv"),
+            &path,
             "step,learning_rate,loss,val_loss,val_accuracy,seconds\n",
-        )?;
+        )
+        .with_context(|| format!("{}: cannot write", path.display()))?;
     }
+    let log_path = args.out.join("log.csv");
     let mut log = std::fs::OpenOptions::new()
         .append(true)
-        .open(args.out.join("log.csv"))?;
+        .open(&log_path)
+        .with_context(|| format!("{}: cannot append to the run's log", log_path.display()))?;
     let rerun_target = args.rerun.target(args.overwrite)?;
     let rerun = rerun_target
         .as_ref()

@@ -248,8 +248,23 @@ pub fn load_weights(
                     ),
                 });
             }
+            // The architecture decides the label too: Tiny's blocks under the name `sdc` are
+            // Tiny.
+            let mut c = c;
+            c.name.clone_from(&p.name);
+            c
+        } else {
+            // Without a requested architecture, a preset's blocks carry the preset's name.
+            let mut c = c;
+            if let Some(p) = ["sdc", "tiny"]
+                .iter()
+                .filter_map(|n| SdcNetConfig::preset(n))
+                .find(|p| p.blocks == c.blocks)
+            {
+                c.name = p.name;
+            }
+            c
         }
-        c
     } else {
         preset.cloned().ok_or_else(|| {
             weights_err(

@@ -495,6 +495,14 @@ impl Quadruplet {
     pub fn from_dir(dir: &Path, limits: &Limits) -> Result<Quadruplet, SceneError> {
         if Self::is_scene_flow_toml(dir) {
             Self::from_toml(&dir.join("scene.toml"), limits)
+        } else if dir.join("scene.toml").is_file()
+            && !dir.join("image_2").is_dir()
+            && !dir.join("image_0").is_dir()
+        {
+            Err(SceneError::Layout {
+                dir: dir.to_path_buf(),
+                message: "its scene.toml describes no scene-flow quadruplet (task = \"sceneflow\", with left / right at t and t+1): scene flow needs one, or a KITTI scene folder".into(),
+            })
         } else {
             Self::from_kitti_dir(dir, limits)
         }
