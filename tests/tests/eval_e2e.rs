@@ -601,3 +601,43 @@ fn batch_table_ends_with_means_and_the_change_against_each_matchers_original() {
         }
     }
 }
+
+#[test]
+fn middlebury_2005_2006_scale_follows_the_data_without_a_scene_toml() {
+    let Some(data) =
+        shared_data("middlebury_2005_2006_scale_follows_the_data_without_a_scene_toml")
+    else {
+        return;
+    };
+    let limits = sdc_engine::io::Limits::default();
+    // Third-size copies storing full-size disparities (their scene.toml says gt_scale = 3),
+    // and the older Art copy whose values are at its own size (no scene.toml, scale 1).
+    for (scene, want) in [
+        ("middlebury2006/Baby1", 3.0f32),
+        ("middlebury2005/Books", 3.0),
+        ("middlebury2005/art", 1.0),
+    ] {
+        let src = data.join(scene);
+        let dir = tempfile::tempdir().expect("temp dir");
+        for f in ["view1.png", "view5.png", "disp1.png", "disp5.png"] {
+            std::fs::copy(src.join(f), dir.path().join(f)).expect("copy");
+        }
+        let s = sdc_engine::scene::Scene::from_dir(dir.path(), &limits).expect("loads");
+        let raw = sdc_engine::io::read_scaled_disparity(&src.join("disp1.png"), 1.0, &limits)
+            .expect("gt");
+        let gt = s.gt.as_ref().expect("gt");
+        let (mut n, mut off) = (0usize, 0usize);
+        for (g, r) in gt.as_slice().iter().zip(raw.as_slice()) {
+            if g.is_finite() && r.is_finite() {
+                n += 1;
+                off += usize::from((g * want - r).abs() > 1e-3);
+            }
+        }
+        assert!(n > 10_000, "{scene}: {n} GT pixels");
+        assert_eq!(off, 0, "{scene}: not read at scale {want}");
+        if src.join("scene.toml").is_file() {
+            let t = sdc_engine::scene::Scene::from_dir(&src, &limits).expect("toml");
+            assert_eq!(t.gt.as_ref().map(|g| g.size()), Some(gt.size()));
+        }
+    }
+}

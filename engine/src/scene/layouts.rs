@@ -303,21 +303,76 @@ fn tsukuba(dir: &Path, limits: &Limits) -> Result<Scene, SceneError> {
     Ok(s)
 }
 
-/// Middlebury 2005/2006 (`view1.png`/`view5.png`, `disp1.png`/`disp5.png`). The disparity
-/// scale depends on the size the package was cut to (full size 1, half 2, third 3 in the
-/// original value units); the files here store `d = value` at their own size, so scale 1.
+/// Middlebury 2005/2006 (`view1.png`/`view5.png`, `disp1.png`/`disp5.png`). The packages
+/// store the disparities of the full-size images (so `d = value / 3` at third size, `/ 2` at
+/// half size), but copies exist whose values were rescaled to their own size (`d = value`):
+/// the scale is the one of 1, 2 and 3 at which the right view, warped by the GT, best matches
+/// the left ([`warp_scale`]). A `scene.toml` with `gt_scale` decides instead where present.
 fn middlebury_2005(dir: &Path, limits: &Limits) -> Result<Scene, SceneError> {
-    let mut s = stereo_with_right_gt(
-        dir,
-        "view1.png",
-        "view5.png",
-        "disp1.png",
-        "disp5.png",
-        1.0,
-        limits,
-    )?;
+    let load = |scale: f32| {
+        stereo_with_right_gt(
+            dir,
+            "view1.png",
+            "view5.png",
+            "disp1.png",
+            "disp5.png",
+            scale,
+            limits,
+        )
+    };
+    let mut s = load(1.0)?;
+    let scale = warp_scale(&s, &[1.0, 2.0, 3.0]);
+    if scale != 1.0 {
+        s = load(scale)?;
+    }
     s.layout = Layout::Middlebury2005;
     Ok(s)
+}
+
+/// Of `scales`, the one at which the stereo GT of `s` read at scale 1 (`d = value`), divided
+/// by it, warps the second view onto the first with the least mean absolute gray difference
+/// (every second pixel and row; a match outside the image counts as the image's whole gray
+/// range). 1 without GT.
+pub(super) fn warp_scale(s: &Scene, scales: &[f32]) -> f32 {
+    let Some(gt) = &s.gt else {
+        return 1.0;
+    };
+    let (l, r) = (s.first.to_gray(), s.second.to_gray());
+    let (w, h) = l.size();
+    let (lo, hi) = l
+        .as_slice()
+        .iter()
+        .fold((f32::INFINITY, f32::NEG_INFINITY), |(a, b), &v| {
+            (a.min(v), b.max(v))
+        });
+    let penalty = f64::from((hi - lo).max(0.0));
+    let mut best = (f64::INFINITY, 1.0);
+    for &scale in scales {
+        let (mut err, mut n) = (0f64, 0usize);
+        for y in (0..h).step_by(2) {
+            for x in (0..w).step_by(2) {
+                let d = gt.get(x, y, 0);
+                if !d.is_finite() {
+                    continue;
+                }
+                n += 1;
+                let xr = x as f32 - d / scale;
+                if xr < 0.0 || xr > (w - 1) as f32 {
+                    err += penalty;
+                    continue;
+                }
+                let x0 = xr.floor() as usize;
+                let (x1, f) = ((x0 + 1).min(w - 1), xr - x0 as f32);
+                let v = r.get(x0, y, 0) * (1.0 - f) + r.get(x1, y, 0) * f;
+                err += f64::from((l.get(x, y, 0) - v).abs());
+            }
+        }
+        let mean = err / n.max(1) as f64;
+        if mean < best.0 {
+            best = (mean, scale);
+        }
+    }
+    best.1
 }
 
 /// FlyingThings3D (Freiburg scene-flow datasets): `RGB_cleanpass|RGB_finalpass/{left,right}/`,
