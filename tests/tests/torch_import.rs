@@ -96,3 +96,35 @@ fn eval_with_tiny_pytorch_weights_from_the_cli() {
         .ends_with("tiny_state_dict.pt"));
     assert!(v["density"].as_f64().is_some());
 }
+
+#[test]
+fn pt_tensors_are_checked_against_the_architecture_before_they_are_materialised() {
+    // The shapes come from the pickle, before any tensor is read: a tensor larger than the
+    // whole network (an expanded zero-stride tensor is a few bytes on disk and gigabytes in
+    // memory) or of another shape than the network's is refused, naming it.
+    let device = nn::default_device();
+    let dir = tempfile::tempdir().expect("temp dir");
+    let small = SdcNetConfig::new(
+        "small".into(),
+        vec![sdc_engine::nn::SdcBlockConfig::new(3, 4, 3, vec![1])],
+    );
+    let net = nn::random_weights(&small, 1, &device).expect("init");
+    nn::save_weights(dir.path(), &net, &small, false).expect("config.json");
+    let pt = dir.path().join("tiny.pt");
+    std::fs::copy(root().join("tests/torch/tiny_state_dict.pt"), &pt).expect("copy");
+    let msg = nn::load_weights(&pt, None, &device)
+        .expect_err("tiny's tensors in a 1-block net")
+        .to_string();
+    assert!(
+        msg.contains("tiny.pt")
+            && msg.contains("tensor blocks.")
+            && msg.contains("values than the whole"),
+        "{msg}"
+    );
+    // Tiny's tensors for SDC: each fits in SDC, but not in its shapes.
+    let fixture = root().join("tests/torch/tiny_state_dict.pt");
+    let msg = nn::load_weights(&fixture, Some(&SdcNetConfig::sdc()), &device)
+        .expect_err("tiny for sdc")
+        .to_string();
+    assert!(msg.contains("has shape"), "{msg}");
+}

@@ -302,6 +302,7 @@ pub fn load_weights(
             return load_safetensors_bytes(bytes, &config, &file, device).map(|n| (n, config));
         }
         "pt" | "pth" => {
+            check_pt_shapes(&file, &net)?;
             let mut store = PytorchStore::from_file(&file);
             net.load_from(&mut store).map_err(|e| weights_err(&file, e.to_string()))?
         }
@@ -383,6 +384,61 @@ where
     check_applied(&result, label)?;
     check_finite(&net, label)?;
     Ok(net)
+}
+
+/// Checks a `.pt` file's tensors against `net`'s before anything is materialised (the reader
+/// only parses the pickle): a tensor named like one of the network's must have its shape, and
+/// no tensor may hold more values than the whole network (an expanded zero-stride tensor of a
+/// few bytes on disk would otherwise be materialised to gigabytes, past any memory budget).
+fn check_pt_shapes(file: &Path, net: &SdcNet) -> Result<(), NnError> {
+    let reader = pytorch_reader::PytorchReader::new(file)
+        .map_err(|e| weights_err(file, format!("not a readable PyTorch file: {e}")))?;
+    let mut expected = std::collections::HashMap::new();
+    let mut total = 0usize;
+    for (bi, b) in net.blocks.iter().enumerate() {
+        for (ci, c) in b.convs.iter().enumerate() {
+            let w = c.weight.val().dims().to_vec();
+            total += w.iter().product::<usize>();
+            expected.insert(format!("blocks.{bi}.convs.{ci}.weight"), w);
+            if let Some(bias) = &c.bias {
+                let d = bias.val().dims().to_vec();
+                total += d.iter().product::<usize>();
+                expected.insert(format!("blocks.{bi}.convs.{ci}.bias"), d);
+            }
+        }
+    }
+    let mut names: Vec<&String> = reader.tensors().keys().collect();
+    names.sort();
+    let tensors: Vec<(&String, &pytorch_reader::Tensor)> = names
+        .into_iter()
+        .filter_map(|n| reader.get(n).map(|t| (n, t)))
+        .collect();
+    for (name, t) in &tensors {
+        let n = t.shape().iter().try_fold(1usize, |a, &d| a.checked_mul(d));
+        if n.is_none_or(|n| n > total) {
+            return Err(weights_err(
+                file,
+                format!(
+                    "tensor {name} of shape {:?} holds more values than the whole {total}-parameter network",
+                    t.shape()
+                ),
+            ));
+        }
+    }
+    for (name, t) in tensors {
+        if let Some(want) = expected.get(name.as_str()) {
+            if t.shape() != want.as_slice() {
+                return Err(weights_err(
+                    file,
+                    format!(
+                        "tensor {name} has shape {:?}, the architecture's is {want:?}",
+                        t.shape()
+                    ),
+                ));
+            }
+        }
+    }
+    Ok(())
 }
 
 /// Refuses a network with a NaN or infinite parameter, naming the tensor (`blocks.B.convs.C.

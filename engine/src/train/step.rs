@@ -151,15 +151,21 @@ impl Trainer {
     /// the update.
     pub fn train_step_dense(&mut self, groups: &[DenseBatch]) -> Result<f32, NnError> {
         let (loss, _, _) = self.dense_loss(groups)?;
+        Ok(self.descend(loss))
+    }
+
+    /// One optimisation step down `loss`; returns its value before the update (a non-finite
+    /// one is returned without an update).
+    fn descend(&mut self, loss: Tensor<1>) -> f32 {
         let value = scalar(&loss);
         if !value.is_finite() {
-            return Ok(value);
+            return value;
         }
         let grads = GradientsParams::from_grads(loss.backward(), &self.net);
         let lr = self.config.learning_rate_at(self.step);
         self.net = self.optim.step(lr, self.net.clone(), grads);
         self.step += 1;
-        Ok(value)
+        value
     }
 
     /// Mean loss and triplet accuracy (%) over the triplets of dense crops, no update.
@@ -173,30 +179,13 @@ impl Trainer {
     /// One optimisation step on `batch`; returns the batch's mean loss before the update.
     pub fn train_step(&mut self, batch: &[PatchTriplet]) -> f32 {
         let (loss, _, _) = self.loss(batch);
-        let value = scalar(&loss);
-        if !value.is_finite() {
-            return value;
-        }
-        let grads = GradientsParams::from_grads(loss.backward(), &self.net);
-        let lr = self.config.learning_rate_at(self.step);
-        self.net = self.optim.step(lr, self.net.clone(), grads);
-        self.step += 1;
-        value
+        self.descend(loss)
     }
 
     /// Mean loss and triplet accuracy (% with `d_pos < d_neg`) of `batch`, no update.
     pub fn evaluate(&self, batch: &[PatchTriplet]) -> (f32, f64) {
         let (loss, dp, dn) = self.loss(batch);
-        let dp: Vec<f32> = dp
-            .into_data()
-            .convert::<f32>()
-            .try_to_vec::<f32>()
-            .unwrap_or_default();
-        let dn: Vec<f32> = dn
-            .into_data()
-            .convert::<f32>()
-            .try_to_vec::<f32>()
-            .unwrap_or_default();
+        let (dp, dn) = (values(dp), values(dn));
         let ok = dp.iter().zip(&dn).filter(|(a, b)| a < b).count();
         (scalar(&loss), 100.0 * ok as f64 / batch.len().max(1) as f64)
     }
