@@ -660,3 +660,54 @@ fn an_overwrite_leaves_no_file_of_another_task_and_stale_partials_go() {
         assert!(!out.join(old).exists(), "{old} of the stereo run stayed");
     }
 }
+
+#[test]
+fn a_feature_file_over_the_memory_budget_is_refused_before_it_is_read() {
+    // It used to load whole under the budget, and the error then blamed --max-disp.
+    let dir = tempfile::tempdir().expect("temp dir");
+    let (l, r, gt) = pair(dir.path(), 4.0);
+    // 96 x 64 pixels of 2048 channels: 48 MB each.
+    let map = Image::filled(96, 64, 2048, 0.5f32).expect("size");
+    let (a, b) = (dir.path().join("a.npy"), dir.path().join("b.npy"));
+    for p in [&a, &b] {
+        sdc_engine::io::write_npy_f32(p, &map, false, false).expect("npy");
+    }
+    let run = eval_pair(
+        &l,
+        &r,
+        &gt,
+        &[
+            "--features-left",
+            &s(&a),
+            "--features-right",
+            &s(&b),
+            "--memory-budget",
+            "80M",
+        ],
+    );
+    assert!(!run.ok, "{}", run.stdout);
+    assert!(
+        run.stderr.contains("a.npy") && run.stderr.contains("memory budget"),
+        "{}",
+        run.stderr
+    );
+    assert!(!run.stderr.contains("max_disp"), "{}", run.stderr);
+}
+
+#[test]
+fn a_config_named_sdc_with_tiny_blocks_is_labelled_tiny() {
+    let dir = tempfile::tempdir().expect("temp dir");
+    let (l, r, gt) = pair(dir.path(), 4.0);
+    let mut config = sdc_engine::nn::SdcNetConfig::tiny();
+    config.name = "sdc".into();
+    let net = sdc_engine::nn::random_weights(&config, 2, &sdc_engine::nn::default_device())
+        .expect("init");
+    let w = dir.path().join("w");
+    sdc_engine::nn::save_weights(&w, &net, &config, false).expect("save");
+    let run = eval_pair(&l, &r, &gt, &["--descriptor", "tiny", "--weights", &s(&w)]);
+    assert!(run.ok, "{}", run.stderr);
+    assert_eq!(json(&run)["descriptor"], "tiny");
+    let (_, loaded) =
+        sdc_engine::nn::load_weights(&w, None, &sdc_engine::nn::default_device()).expect("loads");
+    assert_eq!(loaded.name, "tiny");
+}
