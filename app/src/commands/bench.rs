@@ -361,9 +361,7 @@ pub fn descriptor(args: &BenchDescriptorArgs) -> Result<()> {
 }
 
 pub fn train_step(args: &BenchTrainArgs) -> Result<()> {
-    use sdc_engine::train::{
-        dense, scene_patches, DenseBatch, DenseConfig, Sampler, TrainConfig, Trainer,
-    };
+    use sdc_engine::train::{dense, scene_patches, DenseConfig, Sampler, TrainConfig, Trainer};
     use sdc_engine::triplets::{sample_triplets, TripletConfig};
     let Some(net) = sdc_engine::nn::SdcNetConfig::preset(&args.preset) else {
         bail!("unknown preset `{}` (sdc, tiny)", args.preset);
@@ -388,42 +386,28 @@ pub fn train_step(args: &BenchTrainArgs) -> Result<()> {
         }
         Sampler::Dense => {
             let (w, h) = args.crop;
-            sdc_engine::budget::check(
-                &format!(
-                    "a dense step of {} crop pairs of {w} x {h} outputs",
-                    args.pairs
-                ),
-                DenseBatch::peak_bytes(&net, w, h, 2 * args.pairs),
-                None,
-                "use a smaller --crop or fewer --pairs",
-            )?;
             let dc = DenseConfig {
                 pairs_per_step: args.pairs,
                 stereo_crop: args.crop,
                 flow_crop: args.crop,
                 triplets_per_crop: 0,
             };
+            dc.check_memory(&net)?;
             let rf = net.receptive_field();
             let pad = rf / 2 + 1;
             let a = sdc_engine::nn::dense::prepare_input(&scene.first, &net, pad);
             let b = sdc_engine::nn::dense::prepare_input(&scene.second, &net, pad);
             let mut rng = sdc_engine::imgproc::Rng::new(7);
             let mut magnitude = None;
-            let mut crops = Vec::new();
-            for _ in 0..16 * args.pairs {
-                if crops.len() == args.pairs {
-                    break;
-                }
-                let c = dense::sample_crop(&scene, &dc, &mut rng, &mut magnitude);
-                if !c.triplets.is_empty() {
-                    let first = dense::crop_input(&a, pad, rf, c.first, c.size);
-                    let second = dense::crop_input(&b, pad, rf, c.second, c.size);
-                    crops.push((c, first, second));
-                }
-            }
-            if crops.len() < args.pairs {
-                bail!("the sample pair has no usable triplet in crops of {w}x{h}");
-            }
+            let views = (&a, &b);
+            let crops = (0..args.pairs)
+                .map(|_| {
+                    dense::draw_crop(&scene, views, pad, rf, &dc, 16, &mut rng, &mut magnitude)
+                })
+                .collect::<Option<Vec<_>>>()
+                .with_context(|| {
+                    format!("the sample pair has no usable triplet in crops of {w}x{h}")
+                })?;
             (Vec::new(), dense::group_crops(crops))
         }
     };

@@ -75,7 +75,7 @@ impl DenseBatch {
     pub fn check(&self, net: &SdcNetConfig) -> Result<(), NnError> {
         let b = self;
         let rf = net.receptive_field();
-        let bad = |m: String| Err(NnError::InvalidConfig(m));
+        let bad = |m: String| Err(NnError::Training(m));
         if b.width == 0 || b.height == 0 {
             return bad(format!("dense batch of {} x {} outputs", b.width, b.height));
         }
@@ -661,7 +661,7 @@ impl FastTrainer {
         }
         let n: usize = groups.iter().map(|b| b.triplets.len()).sum();
         if n == 0 {
-            return Err(NnError::InvalidConfig(
+            return Err(NnError::Training(
                 "a dense batch without any triplet".into(),
             ));
         }

@@ -28,6 +28,7 @@
 use crate::imgproc::Rng;
 use crate::nn::fast::Activation;
 use crate::nn::fast_train::{DenseBatch, DenseTriplet, MapPoint};
+use crate::nn::SdcNetConfig;
 use crate::scene::{Scene, Task};
 use crate::triplets::{negative_magnitude, TripletConfig};
 
@@ -102,6 +103,34 @@ impl DenseConfig {
             }
         }
         Ok(())
+    }
+
+    /// Checks the largest step these crops allow (every pair with the larger crop) against
+    /// the memory budget; the error says how many pairs per step would fit.
+    pub fn check_memory(&self, net: &SdcNetConfig) -> Result<(), crate::budget::OverBudget> {
+        let (w, h) =
+            if self.stereo_crop.0 * self.stereo_crop.1 >= self.flow_crop.0 * self.flow_crop.1 {
+                self.stereo_crop
+            } else {
+                self.flow_crop
+            };
+        let need = |pairs: usize| DenseBatch::peak_bytes(net, w, h, 2 * pairs);
+        let fits = (1..self.pairs_per_step)
+            .rev()
+            .find(|&p| crate::budget::check("", need(p), None, "").is_ok())
+            .map_or_else(
+                || "a smaller crop would fit".to_string(),
+                |p| format!("{p} pairs per step would fit"),
+            );
+        crate::budget::check(
+            &format!(
+                "a dense step of {} crop pairs of {w} x {h} outputs",
+                self.pairs_per_step
+            ),
+            need(self.pairs_per_step),
+            None,
+            &fits,
+        )
     }
 
     /// The crop size for `task`, at most the image's.
@@ -266,6 +295,27 @@ pub fn sample_crop(
         second,
         triplets,
     }
+}
+
+/// Up to `tries` crops of `scene` (its views padded by `pad` in `first` / `second`) until one
+/// holds a usable triplet: that crop with the network inputs of its two windows.
+#[allow(clippy::too_many_arguments)]
+pub fn draw_crop(
+    scene: &Scene,
+    (first, second): (&Activation, &Activation),
+    pad: usize,
+    rf: usize,
+    config: &DenseConfig,
+    tries: usize,
+    rng: &mut Rng,
+    magnitude: &mut Option<f32>,
+) -> Option<(CropTriplets, Vec<f32>, Vec<f32>)> {
+    let c = (0..tries)
+        .map(|_| sample_crop(scene, config, rng, magnitude))
+        .find(|c| !c.triplets.is_empty())?;
+    let a = crop_input(first, pad, rf, c.first, c.size);
+    let b = crop_input(second, pad, rf, c.second, c.size);
+    Some((c, a, b))
 }
 
 /// The network input of an output window at `(x0, y0)` of `w x h` outputs: `3 x (h + rf - 1) x

@@ -4,15 +4,14 @@
 use burn::module::Module;
 use burn::tensor::Device;
 
-use super::dense::{crop_input, group_crops, sample_crop, DenseConfig, Sampler};
+use super::dense::{draw_crop, group_crops, DenseConfig, Sampler};
 use super::{
     cut_patch, cut_patch_warped, random_warp, scene_patches, PatchTriplet, TrainConfig, Trainer,
     IDENTITY,
 };
 use crate::nn::dense::prepare_input;
 use crate::nn::fast::Activation;
-use crate::nn::fast_train::DenseBatch;
-use crate::nn::fast_train::FastTrainer;
+use crate::nn::fast_train::{DenseBatch, FastTrainer};
 use crate::nn::{NnError, SdcNet};
 use crate::scene::Scene;
 use crate::triplets::Triplet;
@@ -227,38 +226,7 @@ impl TrainingRun {
                     "the warp augmentation deforms patches: it needs the patch sampler".into(),
                 ));
             }
-            // The largest step the crops allow: every pair with the larger crop.
-            let d = &config.dense;
-            let (w, h) = if d.stereo_crop.0 * d.stereo_crop.1 >= d.flow_crop.0 * d.flow_crop.1 {
-                d.stereo_crop
-            } else {
-                d.flow_crop
-            };
-            let need = DenseBatch::peak_bytes(&config.train.net, w, h, 2 * d.pairs_per_step);
-            let fits = (1..d.pairs_per_step)
-                .rev()
-                .find(|&p| {
-                    crate::budget::check(
-                        "",
-                        DenseBatch::peak_bytes(&config.train.net, w, h, 2 * p),
-                        None,
-                        "",
-                    )
-                    .is_ok()
-                })
-                .map_or_else(
-                    || "a smaller crop would fit".to_string(),
-                    |p| format!("{p} pairs per step would fit"),
-                );
-            crate::budget::check(
-                &format!(
-                    "a dense step of {} crop pairs of {w} x {h} outputs",
-                    d.pairs_per_step
-                ),
-                need,
-                None,
-                &fits,
-            )?;
+            config.dense.check_memory(&config.train.net)?;
         }
         // Some scene that can be drawn must yield triplets, or sampling could never fill a batch.
         let pairs = pairs_of(&config, &train_scenes)?;
@@ -536,15 +504,18 @@ impl TrainingRun {
             }
             let i = self.pick_scene(&mut rng);
             let (scene, a, b) = &self.train_scenes[i];
-            let found = (0..CROP_TRIES)
-                .map(|_| sample_crop(scene, &self.config.dense, &mut rng, &mut magnitude))
-                .find(|c| !c.triplets.is_empty());
-            match found {
-                Some(c) => {
-                    let first = crop_input(a, pad, rf, c.first, c.size);
-                    let second = crop_input(b, pad, rf, c.second, c.size);
-                    crops.push((c, first, second));
-                }
+            let dc = &self.config.dense;
+            match draw_crop(
+                scene,
+                (a, b),
+                pad,
+                rf,
+                dc,
+                CROP_TRIES,
+                &mut rng,
+                &mut magnitude,
+            ) {
+                Some(crop) => crops.push(crop),
                 None => *self.skipped_crops.entry(scene.name.clone()).or_default() += 1,
             }
         }

@@ -134,7 +134,7 @@ impl Trainer {
             parts[2].push(gather(|t| t.negative));
         }
         if parts[0].is_empty() {
-            return Err(NnError::InvalidConfig(
+            return Err(NnError::Training(
                 "a dense batch without any triplet".into(),
             ));
         }
