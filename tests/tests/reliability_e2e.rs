@@ -82,37 +82,22 @@ fn train_without_a_valid_gt_pixel_stops_with_an_error() {
         "task = \"stereo\"\nfirst = \"l.png\"\nsecond = \"r.png\"\ngt = \"gt.pfm\"\n",
     )
     .expect("toml");
-    // Spawned with a deadline: this used to spin forever at 100 % CPU.
-    let mut child = std::process::Command::new(sdc_bin())
-        .args([
-            "train",
-            "--preset",
-            "tiny",
-            "--data",
-            &s(&data),
-            "--steps",
-            "2",
-            "--out",
-            &s(&dir.path().join("out")),
-        ])
-        .stdout(std::process::Stdio::piped())
-        .stderr(std::process::Stdio::piped())
-        .spawn()
-        .expect("spawn sdc");
-    let start = Instant::now();
-    let status = loop {
-        if let Some(st) = child.try_wait().expect("wait") {
-            break st;
-        }
-        if start.elapsed() > Duration::from_secs(120) {
-            let _ = child.kill();
-            panic!("sdc train did not stop within 120 s");
-        }
-        std::thread::sleep(Duration::from_millis(100));
-    };
-    let out = child.wait_with_output().expect("output");
-    let stderr = String::from_utf8_lossy(&out.stderr);
-    assert!(!status.success());
+    // Run with a deadline: this used to spin forever at 100 % CPU.
+    let args: Vec<String> = [
+        "train",
+        "--preset",
+        "tiny",
+        "--data",
+        &s(&data),
+        "--steps",
+        "2",
+        "--out",
+        &s(&dir.path().join("out")),
+    ]
+    .map(String::from)
+    .to_vec();
+    let (ok, _, stderr) = sdc_within(&args, 120);
+    assert!(!ok);
     assert!(
         stderr.contains("no training triplet") && stderr.contains("allinf"),
         "{stderr}"
