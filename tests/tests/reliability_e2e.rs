@@ -696,3 +696,67 @@ fn a_config_named_sdc_with_tiny_blocks_is_labelled_tiny() {
         sdc_engine::nn::load_weights(&w, None, &sdc_engine::nn::default_device()).expect("loads");
     assert_eq!(loaded.name, "tiny");
 }
+
+#[test]
+fn a_resumed_run_that_cannot_write_names_the_path() {
+    // Root ignores permission bits, so the unwritable places are made of directories where
+    // the run writes files: the log it appends to, and the final weights.
+    let dir = tempfile::tempdir().expect("temp dir");
+    let data = train_data(dir.path());
+    let out = dir.path().join("out");
+    let run = |steps: &str, resume: bool| {
+        let mut a: Vec<String> = [
+            "train",
+            "--preset",
+            "tiny",
+            "--data",
+            &s(&data),
+            "--steps",
+            steps,
+            "--val-every",
+            "1",
+            "--batch",
+            "8",
+            "--out",
+            &s(&out),
+        ]
+        .map(String::from)
+        .to_vec();
+        if resume {
+            a.push("--resume".into());
+        }
+        sdc_within(&a, 300)
+    };
+    let (ok, _, stderr) = run("1", false);
+    assert!(ok, "{stderr}");
+    let log = out.join("log.csv");
+    std::fs::remove_file(&log).expect("rm log");
+    std::fs::create_dir(&log).expect("log as a folder");
+    let (ok, _, stderr) = run("2", true);
+    assert!(!ok, "{stderr}");
+    assert!(stderr.contains(&s(&log)), "the log is not named: {stderr}");
+    std::fs::remove_dir(&log).expect("rm dir");
+    std::fs::write(
+        &log,
+        "step,learning_rate,loss,val_loss,val_accuracy,seconds\n",
+    )
+    .expect("log");
+    let model = out.join("model.bpk");
+    std::fs::remove_file(&model).expect("rm weights");
+    std::fs::create_dir(&model).expect("weights as a folder");
+    let (ok, _, stderr) = run("2", true);
+    assert!(!ok, "{stderr}");
+    assert!(
+        stderr.contains(&s(&model)),
+        "the weights are not named: {stderr}"
+    );
+    assert_eq!(
+        stderr
+            .trim()
+            .lines()
+            .filter(|l| l.starts_with("error"))
+            .count(),
+        1,
+        "{stderr}"
+    );
+}
