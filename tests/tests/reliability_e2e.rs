@@ -760,3 +760,131 @@ fn a_resumed_run_that_cannot_write_names_the_path() {
         "{stderr}"
     );
 }
+
+/// Tiny's weights as `.safetensors`, every value multiplied by `factor` (finite).
+fn tiny_weights_scaled(dir: &Path, factor: f32) -> PathBuf {
+    let config = sdc_engine::nn::SdcNetConfig::tiny();
+    let device = sdc_engine::nn::default_device();
+    let net = sdc_engine::nn::random_weights(&config, 3, &device).expect("init");
+    let mut bytes = sdc_engine::nn::weights::safetensors_bytes(&net, &config).expect("bytes");
+    let mut n = [0u8; 8];
+    n.copy_from_slice(&bytes[..8]);
+    let data = 8 + u64::from_le_bytes(n) as usize;
+    for v in bytes[data..].chunks_exact_mut(4) {
+        let x = f32::from_le_bytes([v[0], v[1], v[2], v[3]]) * factor;
+        v.copy_from_slice(&x.to_le_bytes());
+    }
+    let path = dir.join("scaled.safetensors");
+    std::fs::write(&path, bytes).expect("write");
+    path
+}
+
+#[test]
+fn finite_weights_whose_features_overflow_are_an_error_in_every_command() {
+    // Weights ×1e18 are finite (so they load) but overflow float32 inside the net: every
+    // command that computes a map must refuse it rather than match NaN features.
+    let dir = tempfile::tempdir().expect("temp dir");
+    let (l, r, gt) = pair(dir.path(), 4.0);
+    let w = tiny_weights_scaled(dir.path(), 1e18);
+    for matcher in ["wta", "sgm", "elas"] {
+        let run = eval_pair(
+            &l,
+            &r,
+            &gt,
+            &[
+                "--descriptor",
+                "tiny",
+                "--weights",
+                &s(&w),
+                "--matcher",
+                matcher,
+            ],
+        );
+        assert!(!run.ok, "{matcher}: {}", run.stdout);
+        assert!(
+            run.stderr.contains("not finite"),
+            "{matcher}: {}",
+            run.stderr
+        );
+    }
+    let run = sdc([
+        "describe",
+        "--descriptor",
+        "tiny",
+        "--weights",
+        &s(&w),
+        "--out",
+        &s(&dir.path().join("d")),
+        &s(&l),
+    ]);
+    assert!(
+        !run.ok && run.stderr.contains("not finite"),
+        "{}",
+        run.stderr
+    );
+    assert!(
+        !dir.path().join("d/l.tiny.npy").exists(),
+        "a NaN map was written"
+    );
+}
+
+#[test]
+fn a_step_whose_weights_overflow_stops_at_validation_and_validation_names_are_checked() {
+    let dir = tempfile::tempdir().expect("temp dir");
+    let data = train_data(dir.path());
+    // A second scene, so that one can be held out.
+    let other = data.join("shift4b");
+    std::fs::create_dir_all(&other).expect("mkdir");
+    pair(&other, 4.0);
+    std::fs::copy(data.join("shift4/scene.toml"), other.join("scene.toml")).expect("toml");
+    let train = |out: &str, extra: &[&str]| {
+        let mut a: Vec<String> = [
+            "train",
+            "--preset",
+            "tiny",
+            "--data",
+            &s(&data),
+            "--steps",
+            "3",
+            "--val-every",
+            "1",
+            "--batch",
+            "8",
+            "--out",
+            &s(&dir.path().join(out)),
+        ]
+        .map(String::from)
+        .to_vec();
+        a.extend(extra.iter().map(|x| x.to_string()));
+        sdc_within(&a, 300)
+    };
+    // lr 1e20: step 1's loss is finite, its update is not usable.
+    let (ok, _, stderr) = train("a", &["--lr", "1e20", "--validation", "shift4b"]);
+    assert!(!ok, "{stderr}");
+    assert!(stderr.contains("diverged at step 1"), "{stderr}");
+    assert!(stderr.contains("validation loss NaN"), "{stderr}");
+    // No progress line reports the overflowed validation as a number.
+    assert!(!stderr.contains("step 1/3"), "{stderr}");
+    // A validation name that is no scene is an error naming it.
+    let (ok, _, stderr) = train("b", &["--validation", "shift5"]);
+    assert!(!ok && stderr.contains("--validation shift5"), "{stderr}");
+    // Every scene held out: said as such.
+    let (ok, _, stderr) = train("c", &["--validation", "shift4,shift4b"]);
+    assert!(
+        !ok && stderr.contains("held out for validation"),
+        "{stderr}"
+    );
+}
+
+#[test]
+fn nothing_to_evaluate_prints_no_json_list() {
+    let dir = tempfile::tempdir().expect("temp dir");
+    let data = train_data(dir.path());
+    let run = sdc(["eval", "--data", &s(&data), "--task", "flow", "--json"]);
+    assert!(
+        !run.ok && run.stderr.contains("nothing to evaluate"),
+        "{}",
+        run.stderr
+    );
+    assert!(run.stdout.trim().is_empty(), "stdout: {}", run.stdout);
+}

@@ -536,6 +536,20 @@ fn eval_data(args: &EvalArgs, dir: &Path) -> Result<()> {
             failures.push((rel.to_string(), text));
         }
     }
+    if stereo_reports.is_empty() && flow_reports.is_empty() && failures.is_empty() {
+        // Checked before any output: an empty JSON list would read as a success.
+        let tasks: Vec<String> = matchers.iter().map(|m| m.task().to_string()).collect();
+        bail!(
+            "{}: nothing to evaluate: no {} scene with ground truth for {}",
+            dir.display(),
+            tasks.join(" or "),
+            matchers
+                .iter()
+                .map(|m| m.name())
+                .collect::<Vec<_>>()
+                .join(", ")
+        );
+    }
     if args.json {
         let mut all: Vec<serde_json::Value> = Vec::new();
         for r in &stereo_reports {
@@ -568,19 +582,6 @@ fn eval_data(args: &EvalArgs, dir: &Path) -> Result<()> {
             failures.len(),
             dir.display(),
             names.join(", ")
-        );
-    }
-    if stereo_reports.is_empty() && flow_reports.is_empty() {
-        let tasks: Vec<String> = matchers.iter().map(|m| m.task().to_string()).collect();
-        bail!(
-            "{}: nothing to evaluate: no {} scene with ground truth for {}",
-            dir.display(),
-            tasks.join(" or "),
-            matchers
-                .iter()
-                .map(|m| m.name())
-                .collect::<Vec<_>>()
-                .join(", ")
         );
     }
     Ok(())

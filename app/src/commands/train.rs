@@ -323,13 +323,35 @@ pub fn run(args: &TrainArgs) -> Result<()> {
     } else {
         args.validation.clone()
     };
+    // A name given with --validation must be a scene (a typo would silently validate on
+    // nothing); the default list names scenes that may be absent.
+    if let Some(missing) = args
+        .validation
+        .iter()
+        .find(|v| !all.iter().any(|s| &s.name == *v))
+    {
+        let names: Vec<&str> = all.iter().map(|s| s.name.as_str()).take(12).collect();
+        bail!(
+            "--validation {missing}: no scene with ground truth of that name under {:?} (scenes: {}{})",
+            args.data,
+            names.join(", "),
+            if all.len() > names.len() { ", …" } else { "" }
+        );
+    }
     let (mut val, mut train): (Vec<Scene>, Vec<Scene>) =
         all.into_iter().partition(|s| wanted.contains(&s.name));
     if val.is_empty() && train.len() >= 2 {
         val.push(train.pop().expect("two scenes"));
     }
     if train.is_empty() {
-        bail!("no training scene with ground truth under {:?}", args.data);
+        if val.is_empty() {
+            bail!("no training scene with ground truth under {:?}", args.data);
+        }
+        bail!(
+            "no training scene left under {:?}: all {} are held out for validation",
+            args.data,
+            val.len()
+        );
     }
     if args.synthetic > 0 {
         let mut sources: Vec<&sdc_engine::Image<f32>> = train.iter().map(|s| &s.first).collect();
@@ -527,7 +549,20 @@ pub fn run(args: &TrainArgs) -> Result<()> {
         if step % args.val_every == 0 || step == args.steps || out_of_time {
             let mean = recent.iter().sum::<f32>() / recent.len().max(1) as f32;
             recent.clear();
-            let (vl, va) = run.validate().map_or((f32::NAN, f64::NAN), |(l, a)| (l, a));
+            let validation = run.validate();
+            if let Some((vl, _)) = validation.filter(|(l, _)| !l.is_finite()) {
+                // Finite weights whose features overflow (a huge step): the checkpoint on disk
+                // stays the previous one.
+                bar.finish_and_clear();
+                return Err(sdc_engine::nn::NnError::Diverged {
+                    step,
+                    what: format!(
+                        "validation loss {vl} (the weights after this step overflow float32)"
+                    ),
+                }
+                .into());
+            }
+            let (vl, va) = validation.map_or((f32::NAN, f64::NAN), |(l, a)| (l, a));
             let lr = config.train.learning_rate_at(step);
             if let Some(r) = &rerun {
                 r.train_step(
@@ -547,8 +582,13 @@ pub fn run(args: &TrainArgs) -> Result<()> {
             last_val = format!("validation {va:.2} %");
             let skipped: usize = run.skipped_crops.values().sum();
             bar.suspend(|| {
+                let val = if validation.is_some() {
+                    format!("validation loss {vl:.4}, accuracy {va:.2} %")
+                } else {
+                    "no validation scenes".to_owned()
+                };
                 eprintln!(
-                    "step {step}/{}: loss {mean:.4}, validation loss {vl:.4}, accuracy {va:.2} %, {triplets} triplets, {:.0} s",
+                    "step {step}/{}: loss {mean:.4}, {val}, {triplets} triplets, {:.0} s",
                     args.steps,
                     t0.elapsed().as_secs_f64()
                 );

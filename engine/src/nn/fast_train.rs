@@ -797,7 +797,13 @@ impl FastTrainer {
                 let (r, p, q) = (&unit[0], &unit[1], &unit[2]);
                 let dp: f32 = r.iter().zip(p).map(|(a, b)| (a - b) * (a - b)).sum();
                 let dn: f32 = r.iter().zip(q).map(|(a, b)| (a - b) * (a - b)).sum();
-                let loss = (dp - tau).max(0.0) + (margin + tau - dn).max(0.0);
+                // `max` would turn a NaN distance into a zero loss: overflowing features must
+                // reach the caller as a non-finite loss (the run stops as diverged).
+                let loss = if dp.is_finite() && dn.is_finite() {
+                    (dp - tau).max(0.0) + (margin + tau - dn).max(0.0)
+                } else {
+                    f32::NAN
+                };
                 if !backward {
                     return (loss, dp < dn, Vec::new());
                 }
