@@ -826,6 +826,37 @@ fn finite_weights_whose_features_overflow_are_an_error_in_every_command() {
         !dir.path().join("d/l.tiny.npy").exists(),
         "a NaN map was written"
     );
+    // The explorer reports it and finishes: curves of no described descriptor are not
+    // pending (they were, and `--headless` waited for them until its timeout).
+    let a: Vec<String> = [
+        "--left",
+        &s(&l),
+        "--right",
+        &s(&r),
+        "--gt",
+        &s(&gt),
+        "--descriptors",
+        "tiny",
+        "--matchers",
+        "wta",
+        "--weights",
+        &format!("tiny={}", s(&w)),
+        "--headless",
+        "--out",
+        &s(&dir.path().join("h")),
+        "--views",
+        "features,matchers",
+        "--timeout",
+        "200",
+    ]
+    .map(String::from)
+    .to_vec();
+    let (_, _, stderr) = sdc_within(&a, 300);
+    assert!(!stderr.contains("did not finish"), "{stderr}");
+    assert!(
+        stderr.contains("not finite") && !stderr.contains("tiny: tiny:"),
+        "{stderr}"
+    );
 }
 
 #[test]

@@ -338,7 +338,15 @@ impl State {
                 && !self.matched.contains_key(k)
                 && !self.failed.contains(&Failure::Describe(k.0.clone()))
                 && !self.failed.contains(&Failure::Match(k.clone()))
-        }) || (self.want_curves && self.curves.is_none() && !self.failed.contains(&Failure::Curves))
+        }) || (self.want_curves
+            && self.curves.is_none()
+            && !self.failed.contains(&Failure::Curves)
+            // Curves of nothing never start: with every selected descriptor failed (or none
+            // selected) they are not pending, or `--headless` would wait for them forever.
+            && self
+                .selected_descriptors
+                .iter()
+                .any(|d| !self.failed.contains(&Failure::Describe(d.clone()))))
             || (self.want_scene_flow
                 && self.quadruplet.is_some()
                 && self.selected_descriptors.iter().any(|d| {

@@ -54,7 +54,12 @@ impl State {
                     self.described.insert(k, Arc::new(d));
                 }
                 Err(e) => {
-                    self.errors.push(format!("{k}: {e}"));
+                    // Engine errors often name the descriptor already.
+                    if e.starts_with(&format!("{k}: ")) {
+                        self.errors.push(e);
+                    } else {
+                        self.errors.push(format!("{k}: {e}"));
+                    }
                     self.failed.insert(Failure::Describe(k));
                 }
             }
