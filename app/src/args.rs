@@ -179,11 +179,11 @@ impl FeatureFileArgs {
 /// Options that build a descriptor.
 #[derive(Debug, Clone, clap::Args)]
 pub struct DescriptorArgs {
-    /// Descriptor: census, brief, sift, daisy, sobel (hand-made), sdc, tiny (learned).
+    /// Descriptor: census, brief, sift, daisy, sobel (hand-made), sdc, tiny, dilnet, largenet (learned; dilnet and largenet, Table 1's baselines, ship no weights: give --weights or --untrained).
     /// Default: census.
     #[arg(long)]
     pub descriptor: Option<String>,
-    /// Weights of sdc / tiny: a folder (model.bpk + config.json), a .bpk, or a PyTorch
+    /// Weights of a learned descriptor (sdc, tiny, dilnet, largenet): a folder (model.bpk + config.json), a .bpk, or a PyTorch
     /// .pt/.pth / .safetensors state_dict. Without it: the shipped trained weights
     /// (`assets/weights/sdc`, `assets/weights/tiny`, embedded in the binary).
     #[arg(long)]
@@ -200,7 +200,7 @@ pub struct DescriptorArgs {
     /// burn device for --backend burn: flex (CPU) or wgpu (needs the `wgpu` cargo feature).
     #[arg(long, default_value = "flex")]
     pub device: String,
-    /// Arithmetic of sdc / tiny on the fast backend: bf16 (AMX or AVX512-BF16 matrix units,
+    /// Arithmetic of the learned descriptors on the fast backend: bf16 (AMX or AVX512-BF16 matrix units,
     /// fp32 accumulation) or fp32. Default: bf16 where the CPU has a bf16 unit, else fp32.
     #[arg(long)]
     pub precision: Option<Precision>,
@@ -222,7 +222,7 @@ impl DescriptorArgs {
         if let Some(w) = &self.weights {
             if !sdc_engine::registry::DescriptorKind::is_learned_name(self.name()) {
                 bail!(
-                    "--weights {}: `{}` takes no weights (only sdc and tiny do)",
+                    "--weights {}: `{}` takes no weights (only the learned ones do: sdc, tiny, dilnet, largenet)",
                     w.display(),
                     self.name()
                 );
@@ -349,13 +349,13 @@ pub fn parse_named_weights(
                 out.insert(name.to_string(), PathBuf::from(path));
             }
             Some((name, _)) if DescriptorKind::from_name(name).is_some() => {
-                bail!("--weights {w}: only sdc and tiny take weights")
+                bail!("--weights {w}: only the learned descriptors (sdc, tiny, dilnet, largenet) take weights")
             }
             _ if learned.len() == 1 => {
                 out.insert(learned[0].clone(), PathBuf::from(w));
             }
             _ => bail!(
-                "--weights {w}: say which network it is for (sdc=PATH or tiny=PATH) when not exactly one of sdc/tiny is listed"
+                "--weights {w}: say which network it is for (NAME=PATH, e.g. sdc=PATH) when not exactly one learned descriptor is listed"
             ),
         }
     }

@@ -98,8 +98,9 @@ pub fn make_descriptor(
         "sift" => Ok((Box::new(DenseSift::default()), None)),
         "daisy" => Ok((Box::new(Daisy::default()), None)),
         "sobel" => Ok((Box::new(SobelElas), None)),
-        "sdc" | "tiny" => {
-            let preset = SdcNetConfig::preset(name).expect("known preset");
+        _ if crate::registry::DescriptorKind::is_learned_name(name) => {
+            let preset = SdcNetConfig::preset(name)
+                .ok_or_else(|| EvalError::UnknownDescriptor(name.to_string()))?;
             let device = nn::device_by_name(&options.device)?;
             if options.device != "flex" && options.backend == InferenceBackend::Fast {
                 return Err(EvalError::Unsupported(format!(
@@ -114,6 +115,13 @@ pub fn make_descriptor(
                 }
                 None => match nn::shipped_weights(name, &device).filter(|_| !options.untrained) {
                     Some(shipped) => shipped?,
+                    // Random weights stand in for trained ones only when asked for.
+                    None if !options.untrained => {
+                        return Err(EvalError::Unsupported(format!(
+                            "{name}: no trained weights ship with SDC Explorer: pass --weights \
+                             (a run of `sdc train --preset {name}`), or --untrained for random ones"
+                        )))
+                    }
                     None => (
                         nn::random_weights(&preset, options.seed, &device)?,
                         preset,

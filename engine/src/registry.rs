@@ -85,6 +85,10 @@ impl Matcher {
 pub enum DescriptorKind {
     Sdc,
     Tiny,
+    /// Table 1's DilNet ([`crate::nn::SdcNetConfig::dilnet`]).
+    DilNet,
+    /// Table 1's LargeNet ([`crate::nn::SdcNetConfig::largenet`]).
+    LargeNet,
     Census,
     Brief,
     Sift,
@@ -94,9 +98,11 @@ pub enum DescriptorKind {
 
 impl DescriptorKind {
     /// Every descriptor, the learned ones first, in the order menus show them.
-    pub const ALL: [DescriptorKind; 7] = [
+    pub const ALL: [DescriptorKind; 9] = [
         Self::Sdc,
         Self::Tiny,
+        Self::DilNet,
+        Self::LargeNet,
         Self::Census,
         Self::Brief,
         Self::Sift,
@@ -108,6 +114,8 @@ impl DescriptorKind {
         match self {
             Self::Sdc => "sdc",
             Self::Tiny => "tiny",
+            Self::DilNet => "dilnet",
+            Self::LargeNet => "largenet",
             Self::Census => "census",
             Self::Brief => "brief",
             Self::Sift => "sift",
@@ -122,6 +130,12 @@ impl DescriptorKind {
 
     /// Networks with weights (`--weights`, `--precision` apply to these only).
     pub fn is_learned(self) -> bool {
+        matches!(self, Self::Sdc | Self::Tiny | Self::DilNet | Self::LargeNet)
+    }
+
+    /// Whether trained weights ship in the binary (`assets/weights/<name>`); the other
+    /// learned ones need `--weights` (or `--untrained`).
+    pub fn has_shipped_weights(self) -> bool {
         matches!(self, Self::Sdc | Self::Tiny)
     }
 

@@ -42,7 +42,7 @@ pub fn run(args: &AverageArgs) -> Result<()> {
         };
         if preset.is_none() && path.exists() && !config_path.is_file() {
             bail!(
-                "{}: no config.json beside the weights: name their architecture with --preset sdc|tiny",
+                "{}: no config.json beside the weights: name their architecture with --preset sdc|tiny|dilnet|largenet",
                 path.display()
             );
         }

@@ -364,7 +364,11 @@ pub fn train_step(args: &BenchTrainArgs) -> Result<()> {
     use sdc_engine::train::{dense, scene_patches, DenseConfig, Sampler, TrainConfig, Trainer};
     use sdc_engine::triplets::{sample_triplets, TripletConfig};
     let Some(net) = sdc_engine::nn::SdcNetConfig::preset(&args.preset) else {
-        bail!("unknown preset `{}` (sdc, tiny)", args.preset);
+        bail!(
+            "unknown preset `{}` ({})",
+            args.preset,
+            sdc_engine::nn::SdcNetConfig::PRESETS.join(", ")
+        );
     };
     if args.batch == 0 || args.repeat == 0 || args.pairs == 0 {
         bail!("--batch, --pairs and --repeat must be positive");

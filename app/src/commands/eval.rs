@@ -385,7 +385,7 @@ fn eval_data(args: &EvalArgs, dir: &Path) -> Result<()> {
     if let Some(w) = &args.descriptor.weights {
         if !names.iter().any(|n| learned(n)) {
             bail!(
-                "--weights {}: none of {} takes weights (only sdc and tiny do)",
+                "--weights {}: none of {} takes weights (only the learned ones do: sdc, tiny, dilnet, largenet)",
                 w.display(),
                 names.join(", ")
             );

@@ -33,13 +33,13 @@ pub struct GuiArgs {
     /// Comma-separated matchers ticked at start.
     #[arg(long, value_delimiter = ',', default_value = "wta,sgm,elas,cpm")]
     pub matchers: Vec<String>,
-    /// Weights of a learned descriptor, `sdc=PATH` or `tiny=PATH`; repeatable.
+    /// Weights of a learned descriptor, `NAME=PATH` (sdc, tiny, dilnet, largenet); repeatable.
     #[arg(long)]
     pub weights: Vec<String>,
     /// A descriptor computed elsewhere, shown and matched beside the others (ticked).
     #[command(flatten)]
     pub features: crate::args::FeatureFileArgs,
-    /// Arithmetic of sdc / tiny: bf16 (CPU matrix units) or fp32. Default: bf16 where the CPU
+    /// Arithmetic of the learned descriptors: bf16 (CPU matrix units) or fp32. Default: bf16 where the CPU
     /// has a bf16 unit, else fp32.
     #[arg(long)]
     pub precision: Option<Precision>,

@@ -27,7 +27,7 @@ pub struct ExportArgs {
 pub fn run(args: &ExportArgs) -> Result<()> {
     let preset = SdcNetConfig::preset(&args.descriptor).with_context(|| {
         format!(
-            "--descriptor {}: only the learned networks (sdc, tiny) have weights",
+            "--descriptor {}: only the learned networks (sdc, tiny, dilnet, largenet) have weights",
             args.descriptor
         )
     })?;

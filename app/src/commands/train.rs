@@ -285,7 +285,11 @@ fn photometric(scene: &mut Scene, seed: u64) {
 
 pub fn run(args: &TrainArgs) -> Result<()> {
     let Some(net) = SdcNetConfig::preset(&args.preset) else {
-        bail!("unknown preset `{}` (sdc, tiny)", args.preset);
+        bail!(
+            "unknown preset `{}` ({})",
+            args.preset,
+            SdcNetConfig::PRESETS.join(", ")
+        );
     };
     if let Some(m) = args.max_minutes.filter(|m| !(m.is_finite() && *m > 0.0)) {
         bail!("--max-minutes {m} must be a positive number of minutes");

@@ -39,13 +39,13 @@ pub struct TripletsArgs {
     /// `sdc=PATH` / `tiny=PATH`; repeatable. Without: the shipped trained weights.
     #[arg(long)]
     pub weights: Vec<String>,
-    /// Seeded random weights for sdc / tiny even where trained weights ship.
+    /// Seeded random weights for the learned descriptors even where trained weights ship.
     #[arg(long)]
     pub untrained: bool,
-    /// Inference implementation of sdc / tiny.
+    /// Inference implementation of the learned descriptors.
     #[arg(long, default_value = "fast", value_parser = parse_backend)]
     pub backend: InferenceBackend,
-    /// Arithmetic of sdc / tiny on the fast backend (bf16 or fp32; default: bf16 where the
+    /// Arithmetic of the learned descriptors on the fast backend (bf16 or fp32; default: bf16 where the
     /// CPU has a bf16 unit).
     #[arg(long)]
     pub precision: Option<Precision>,

@@ -7,6 +7,8 @@ pub fn descriptor_colour(name: &str) -> Color32 {
     match name {
         "sdc" => Color32::from_rgb(230, 60, 60),
         "tiny" => Color32::from_rgb(240, 150, 40),
+        "dilnet" => Color32::from_rgb(200, 120, 100),
+        "largenet" => Color32::from_rgb(170, 60, 110),
         "census" => Color32::from_rgb(70, 130, 240),
         "brief" => Color32::from_rgb(150, 90, 230),
         "sift" => Color32::from_rgb(40, 190, 90),

@@ -201,11 +201,61 @@ impl SdcNetConfig {
         Self::new("tiny".into(), blocks)
     }
 
+    /// DilNet, the paper's first learned baseline of Table 1 (supplement): one 7x7 convolution
+    /// per layer, stride 1, dilations rising and falling again, ELU after every layer and
+    /// L2-normalised, as SDC (the paper states the layers, not the activations):
+    ///
+    /// `Conv(7,64,1,1) - Conv(7,64,1,2) - Conv(7,128,1,3) - Conv(7,128,1,4) - Conv(7,128,1,3)
+    /// - Conv(7,256,1,2) - Conv(7,128,1,1)`, `Conv(k, n, s, d)` = kernel, channels, stride,
+    /// dilation.
+    ///
+    /// 5,429,312 parameters (Table 1: 5.43 M); receptive field `1 + 6 (1+2+3+4+3+2+1)` = 97
+    /// px (Table 1 says 96: it counts `6 x 16` without the centre pixel); factor 1, so its map
+    /// is dense and exact like SDC's.
+    pub fn dilnet() -> Self {
+        let layers = [
+            (64, 1),
+            (64, 2),
+            (128, 3),
+            (128, 4),
+            (128, 3),
+            (256, 2),
+            (128, 1),
+        ];
+        Self::single_branch("dilnet", 7, &layers)
+    }
+
+    /// LargeNet, Table 1's largest learned baseline: SDC's widths and receptive field without
+    /// dilation, i.e. five plain 17x17 convolutions `Conv(17,64,1,1) - Conv(17,64,1,1) -
+    /// Conv(17,128,1,1) - Conv(17,256,1,1) - Conv(17,128,1,1)`, ELU, L2-normalised.
+    /// 22,547,008 parameters (Table 1: 22.5 M), receptive field 81, factor 1.
+    pub fn largenet() -> Self {
+        let layers = [(64, 1), (64, 1), (128, 1), (256, 1), (128, 1)];
+        Self::single_branch("largenet", 17, &layers)
+    }
+
+    /// A chain of single convolutions `k x k` with `(channels, dilation)` per layer, as blocks
+    /// of one branch each (so every path that runs SDC runs it).
+    fn single_branch(name: &str, k: usize, layers: &[(usize, usize)]) -> Self {
+        let mut blocks = Vec::new();
+        let mut cin = 3;
+        for &(c, d) in layers {
+            blocks.push(SdcBlockConfig::new(cin, c, k, vec![d]));
+            cin = c;
+        }
+        Self::new(name.into(), blocks)
+    }
+
+    /// The names of the built-in architectures, in the order menus list them.
+    pub const PRESETS: [&'static str; 4] = ["sdc", "tiny", "dilnet", "largenet"];
+
     /// A preset by name.
     pub fn preset(name: &str) -> Option<Self> {
         match name {
             "sdc" => Some(Self::sdc()),
             "tiny" => Some(Self::tiny()),
+            "dilnet" => Some(Self::dilnet()),
+            "largenet" => Some(Self::largenet()),
             _ => None,
         }
     }

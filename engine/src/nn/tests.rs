@@ -31,8 +31,24 @@ fn presets_have_the_papers_sizes() {
     assert_eq!(tiny.receptive_field(), 25);
     assert_eq!(tiny.num_params(), 123_264);
     assert_eq!(tiny.dim(), 120);
+    // Table 1's learned baselines of factor 1 (its RF 96 for DilNet counts 6 x 16 without
+    // the centre pixel).
+    let dilnet = SdcNetConfig::dilnet();
+    assert_eq!(dilnet.receptive_field(), 97);
+    assert_eq!(dilnet.num_params(), 5_429_312);
+    assert_eq!(dilnet.dim(), 128);
+    let largenet = SdcNetConfig::largenet();
+    assert_eq!(largenet.receptive_field(), 81);
+    assert_eq!(largenet.num_params(), 22_547_008);
+    assert_eq!(largenet.dim(), 128);
+    for name in SdcNetConfig::PRESETS {
+        let p = SdcNetConfig::preset(name).expect("preset");
+        assert_eq!(p.name, name);
+        p.validate().expect("valid");
+    }
     // The modules agree with the configuration's count.
     let device = default_device();
+    assert_eq!(dilnet.init(&device).num_params(), 5_429_312);
     assert_eq!(sdc.init(&device).num_params(), 1_951_040);
     assert_eq!(tiny.init(&device).num_params(), 123_264);
 }

@@ -256,7 +256,7 @@ pub fn load_weights(
         } else {
             // Without a requested architecture, a preset's blocks carry the preset's name.
             let mut c = c;
-            if let Some(p) = ["sdc", "tiny"]
+            if let Some(p) = SdcNetConfig::PRESETS
                 .iter()
                 .filter_map(|n| SdcNetConfig::preset(n))
                 .find(|p| p.blocks == c.blocks)
@@ -269,7 +269,7 @@ pub fn load_weights(
         preset.cloned().ok_or_else(|| {
             weights_err(
                 &file,
-                "no config.json beside the weights: name the architecture (--descriptor sdc|tiny)",
+                "no config.json beside the weights: name the architecture (--descriptor sdc|tiny|dilnet|largenet)",
             )
         })?
     };

@@ -21,32 +21,36 @@ impl Controls {
     pub(crate) fn controls_ui(&mut self, ui: &mut Ui, state: &State, commands: &mut Vec<Command>) {
         ui.strong("Descriptors");
         for d in DescriptorKind::ALL.map(DescriptorKind::name) {
-            let mut on = state.is_descriptor_selected(d);
-            let label = RichText::new(d).color(descriptor_colour(d));
-            if ui.checkbox(&mut on, label).changed() {
-                commands.push(Command::SetDescriptor(d.to_string(), on));
-            }
-            if DescriptorKind::is_learned_name(d) && on {
-                ui.horizontal(|ui| {
-                    ui.label("weights");
+            // One row per descriptor, the weights field of a ticked learned one beside its
+            // name: ticking never moves the rows below under the pointer.
+            ui.horizontal(|ui| {
+                let mut on = state.is_descriptor_selected(d);
+                let label = RichText::new(d).color(descriptor_colour(d));
+                if ui.checkbox(&mut on, label).changed() {
+                    commands.push(Command::SetDescriptor(d.to_string(), on));
+                }
+                if DescriptorKind::is_learned_name(d) && on {
                     let text = self
                         .weights_edit
                         .entry(d.to_string())
                         .or_insert_with(|| state.weights_text(d).to_string());
-                    let r = ui.add(
-                        egui::TextEdit::singleline(text)
-                            .hint_text(if sdc_engine::nn::shipped::shipped_files(d).is_some() {
-                                "shipped"
-                            } else {
-                                "untrained"
-                            })
-                            .desired_width(120.0),
-                    );
+                    let shipped = sdc_engine::nn::shipped::shipped_files(d).is_some();
+                    let r = ui
+                        .add(
+                            egui::TextEdit::singleline(text)
+                                .hint_text(if shipped { "shipped" } else { "weights path" })
+                                .desired_width(110.0),
+                        )
+                        .on_hover_text(
+                            "Weights: a folder (model.bpk + config.json), .bpk, .pt or \
+                             .safetensors; empty for the shipped ones; `untrained` for seeded \
+                             random weights",
+                        );
                     if r.lost_focus() {
                         commands.push(Command::SetWeights(d.to_string(), text.clone()));
                     }
-                });
-            }
+                }
+            });
         }
         for (name, files) in state.feature_files() {
             let mut on = state.is_descriptor_selected(name);

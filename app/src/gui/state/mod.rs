@@ -549,12 +549,17 @@ impl State {
         self.selected_descriptors = names.iter().map(|s| s.to_string()).collect();
     }
 
+    /// A learned descriptor's weights field: empty = the shipped weights, `untrained` = seeded
+    /// random ones, anything else a path.
     fn options_for(&self, name: &str) -> DescriptorOptions {
-        let weights = Some(self.weights_text(name).trim())
-            .filter(|s| !s.is_empty())
+        let text = self.weights_text(name).trim();
+        let untrained = text == "untrained";
+        let weights = Some(text)
+            .filter(|s| !s.is_empty() && !untrained)
             .map(PathBuf::from);
         DescriptorOptions {
             weights,
+            untrained,
             ..DescriptorOptions::default()
         }
     }
