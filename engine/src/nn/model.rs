@@ -205,8 +205,8 @@ impl SdcNetConfig {
     /// per layer, stride 1, dilations rising and falling again, ELU after every layer and
     /// L2-normalised, as SDC (the paper states the layers, not the activations):
     ///
-    /// `Conv(7,64,1,1) - Conv(7,64,1,2) - Conv(7,128,1,3) - Conv(7,128,1,4) - Conv(7,128,1,3)
-    /// - Conv(7,256,1,2) - Conv(7,128,1,1)`, `Conv(k, n, s, d)` = kernel, channels, stride,
+    /// `Conv(7,64,1,1) - Conv(7,64,1,2) - Conv(7,128,1,3) - Conv(7,128,1,4) - Conv(7,128,1,3) -
+    /// Conv(7,256,1,2) - Conv(7,128,1,1)`, `Conv(k, n, s, d)` = kernel, channels, stride,
     /// dilation.
     ///
     /// 5,429,312 parameters (Table 1: 5.43 M); receptive field `1 + 6 (1+2+3+4+3+2+1)` = 97
