@@ -188,7 +188,7 @@ pub struct DescriptorArgs {
     /// (`assets/weights/sdc`, `assets/weights/tiny`, embedded in the binary).
     #[arg(long)]
     pub weights: Option<PathBuf>,
-    /// Seed of the random weights (with --untrained, or for a preset without shipped weights).
+    /// Seed of the random weights (with --untrained).
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
     /// Use seeded random weights instead of the shipped trained ones (ablations).

@@ -80,6 +80,14 @@ impl Matcher {
     }
 }
 
+/// The size of a learned descriptor (Table 1's RF, Size and Factor columns).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Architecture {
+    pub receptive_field: usize,
+    pub parameters: usize,
+    pub factor: usize,
+}
+
 /// The descriptors by name.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord)]
 pub enum DescriptorKind {
@@ -139,6 +147,18 @@ impl DescriptorKind {
         matches!(self, Self::Sdc | Self::Tiny)
     }
 
+    /// Table 1's architecture columns of a learned descriptor: receptive field (px), parameter
+    /// count and sub-sampling factor (1: a dense map, exact at every pixel). `None` for the
+    /// hand-made ones.
+    pub fn architecture(self) -> Option<Architecture> {
+        let config = crate::nn::SdcNetConfig::preset(self.name())?;
+        Some(Architecture {
+            receptive_field: config.receptive_field(),
+            parameters: config.num_params(),
+            factor: 1,
+        })
+    }
+
     /// Whether `name` is a learned descriptor.
     pub fn is_learned_name(name: &str) -> bool {
         Self::from_name(name).is_some_and(Self::is_learned)
@@ -176,6 +196,14 @@ mod tests {
             assert_eq!(DescriptorKind::from_name(d.name()), Some(d));
         }
         assert!(DescriptorKind::is_learned_name("tiny"));
+        for d in DescriptorKind::ALL {
+            assert_eq!(d.architecture().is_some(), d.is_learned(), "{}", d.name());
+        }
+        let sdc = DescriptorKind::Sdc.architecture().expect("learned");
+        assert_eq!(
+            (sdc.receptive_field, sdc.parameters, sdc.factor),
+            (81, 1_951_040, 1)
+        );
         assert!(!DescriptorKind::is_learned_name("census"));
         assert!(!DescriptorKind::is_learned_name("nope"));
         // Every name the engine can build is listed.

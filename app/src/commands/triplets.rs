@@ -222,15 +222,34 @@ pub fn run(args: &TripletsArgs) -> Result<()> {
             .unwrap_or(0)
             .max(10);
         println!(
-            "{:<nw$} {:>10} {:>8} {:>8} {:>10} {:>10} {:>10}",
-            "descriptor", "accuracy%", "AUC", "FPR95", "within10%", "at10%", "at50%"
+            "{:<nw$} {:>10} {:>8} {:>8} {:>10} {:>10} {:>10} {:>4} {:>7} {:>6}",
+            "descriptor",
+            "accuracy%",
+            "AUC",
+            "FPR95",
+            "within10%",
+            "at10%",
+            "at50%",
+            "RF",
+            "size",
+            "factor"
         );
         for (name, r) in &results {
             let get = |v: &[(usize, f64)], k: usize| {
                 v.get(k.min(args.max_radius) - 1).map_or(f64::NAN, |p| p.1)
             };
+            // Table 1's architecture columns, for the learned descriptors.
+            let arch = sdc_engine::registry::DescriptorKind::from_name(name)
+                .and_then(sdc_engine::registry::DescriptorKind::architecture);
+            let (rf, size, factor) = arch.map_or(("-".into(), "-".into(), "-".into()), |a| {
+                (
+                    a.receptive_field.to_string(),
+                    format!("{:.2}M", a.parameters as f64 / 1e6),
+                    a.factor.to_string(),
+                )
+            });
             println!(
-                "{name:<nw$} {:>10.2} {:>8.4} {:>8.4} {:>10.2} {:>10.2} {:>10.2}",
+                "{name:<nw$} {:>10.2} {:>8.4} {:>8.4} {:>10.2} {:>10.2} {:>10.2} {rf:>4} {size:>7} {factor:>6}",
                 r.accuracy,
                 r.auc,
                 r.fpr95,
