@@ -351,8 +351,15 @@ pub fn run_matcher(
     p.set(0.1, "matching");
     let t0 = Instant::now();
     let texture = eval::stereo_texture(m, &scene.first, &scene.second);
-    let out = eval::match_stereo_full(&d.first, &d.second, texture.as_ref(), m, max_disp)
-        .map_err(|e| e.to_string())?;
+    let out = eval::match_stereo_full(
+        &d.first,
+        &d.second,
+        texture.as_ref(),
+        m,
+        max_disp,
+        &eval::MatcherSettings::default(),
+    )
+    .map_err(|e| e.to_string())?;
     let seconds = t0.elapsed().as_secs_f64();
     let support = (m == StereoMatcher::Elas).then(|| {
         support_overlay(

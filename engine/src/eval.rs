@@ -221,6 +221,8 @@ pub struct StereoEvalConfig {
     pub max_disp: Option<usize>,
     /// Outlier threshold in pixels (default 3).
     pub threshold: f32,
+    /// SGM's penalties and ELAS's preset (default: the reference implementations').
+    pub matchers: MatcherSettings,
 }
 
 impl Default for StereoEvalConfig {
@@ -228,6 +230,7 @@ impl Default for StereoEvalConfig {
         Self {
             max_disp: None,
             threshold: DEFAULT_THRESHOLD_PX,
+            matchers: MatcherSettings::default(),
         }
     }
 }
@@ -306,6 +309,85 @@ pub fn stereo_texture(
     })
 }
 
+/// ELAS parameter sets of libelas.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum ElasPreset {
+    /// libelas' MIDDLEBURY setting (the paper's; the default).
+    #[default]
+    Middlebury,
+    /// libelas' ROBOTICS setting (KITTI-like driving scenes).
+    Robotics,
+}
+
+impl ElasPreset {
+    pub const NAMES: &'static str = "middlebury, robotics";
+
+    pub fn from_name(name: &str) -> Result<Self, EvalError> {
+        match name {
+            "middlebury" => Ok(Self::Middlebury),
+            "robotics" => Ok(Self::Robotics),
+            other => Err(EvalError::Unsupported(format!(
+                "unknown ELAS preset `{other}` ({})",
+                Self::NAMES
+            ))),
+        }
+    }
+
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Middlebury => "middlebury",
+            Self::Robotics => "robotics",
+        }
+    }
+
+    /// The libelas parameters of this preset.
+    pub fn config(self) -> crate::matching::ElasConfig {
+        match self {
+            Self::Middlebury => crate::matching::ElasConfig::middlebury(),
+            Self::Robotics => crate::matching::ElasConfig::robotics(),
+        }
+    }
+}
+
+/// The stereo matchers' settings a front end may change; the defaults are the reference
+/// implementations' (SGM's P1 10 / P2 120 of [`SgmConfig`], ELAS's MIDDLEBURY).
+#[derive(Debug, Clone, Copy, Default, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct MatcherSettings {
+    /// SGM's penalty for disparity steps of 1 (`None`: [`SgmConfig`]'s default).
+    pub sgm_p1: Option<u16>,
+    /// SGM's penalty for larger steps (`None`: [`SgmConfig`]'s default).
+    pub sgm_p2: Option<u16>,
+    pub elas_preset: ElasPreset,
+}
+
+impl MatcherSettings {
+    /// SGM's configuration at `max_disp` with these penalties.
+    pub fn sgm(&self, max_disp: usize) -> SgmConfig {
+        let d = SgmConfig::default();
+        SgmConfig {
+            max_disp,
+            p1: self.sgm_p1.unwrap_or(d.p1),
+            p2: self.sgm_p2.unwrap_or(d.p2),
+            ..d
+        }
+    }
+
+    /// Refuses penalties SGM cannot use: P1 must not exceed P2 (a step of 1 costing more
+    /// than a jump would prefer jumps), and P2 must be positive.
+    pub fn validate(&self) -> Result<(), EvalError> {
+        let c = self.sgm(1);
+        if c.p2 == 0 || c.p1 > c.p2 {
+            return Err(MatchError::InvalidParameter {
+                name: "sgm_p1/sgm_p2",
+                message: format!("P1 {} and P2 {}: need 0 <= P1 <= P2 and P2 > 0", c.p1, c.p2),
+            }
+            .into());
+        }
+        Ok(())
+    }
+}
+
 /// Runs `matcher` on two feature maps of the same descriptor (disparities `0 ..= max_disp`).
 /// `texture`: [`stereo_texture`] of the two images (without it, ELAS skips its texture tests
 /// unless the maps are its own Sobel descriptor).
@@ -315,8 +397,9 @@ pub fn match_stereo(
     texture: Option<&[Image<f32>; 2]>,
     matcher: StereoMatcher,
     max_disp: usize,
+    settings: &MatcherSettings,
 ) -> Result<Image<f32>, EvalError> {
-    Ok(match_stereo_full(left, right, texture, matcher, max_disp)?.disparity)
+    Ok(match_stereo_full(left, right, texture, matcher, max_disp, settings)?.disparity)
 }
 
 /// A stereo matcher's result with what it found on the way.
@@ -335,7 +418,9 @@ pub fn match_stereo_full(
     texture: Option<&[Image<f32>; 2]>,
     matcher: StereoMatcher,
     max_disp: usize,
+    settings: &MatcherSettings,
 ) -> Result<StereoMatch, EvalError> {
+    settings.validate()?;
     // One range rule for every matcher, checked before any of them allocates.
     let w = left.width();
     if max_disp >= w {
@@ -381,14 +466,7 @@ pub fn match_stereo_full(
             right,
             &WtaConfig::default().with_max_disp(max_disp),
         )?),
-        StereoMatcher::Sgm => only(sgm_stereo(
-            left,
-            right,
-            &SgmConfig {
-                max_disp,
-                ..SgmConfig::default()
-            },
-        )?),
+        StereoMatcher::Sgm => only(sgm_stereo(left, right, &settings.sgm(max_disp))?),
         StereoMatcher::Elas => {
             let out = crate::matching::elas_stereo_textured(
                 left,
@@ -396,7 +474,7 @@ pub fn match_stereo_full(
                 texture.map(|[l, r]| [l, r]),
                 &crate::matching::ElasConfig {
                     disp_max: max_disp,
-                    ..crate::matching::ElasConfig::middlebury()
+                    ..settings.elas_preset.config()
                 },
             )?;
             StereoMatch {
@@ -485,7 +563,14 @@ pub fn evaluate_stereo_features(
     let max_disp = config.max_disp.unwrap_or_else(|| default_max_disp(scene));
     let t1 = Instant::now();
     let texture = stereo_texture(matcher, &scene.first, &scene.second);
-    let disparity = match_stereo(fl, fr, texture.as_ref(), matcher, max_disp)?;
+    let disparity = match_stereo(
+        fl,
+        fr,
+        texture.as_ref(),
+        matcher,
+        max_disp,
+        &config.matchers,
+    )?;
     let matching = t1.elapsed().as_secs_f64();
     let regions = gt_regions(scene, &disparity, config.threshold)?;
     let all = regions.all;

@@ -641,3 +641,42 @@ fn middlebury_2005_2006_scale_follows_the_data_without_a_scene_toml() {
         }
     }
 }
+
+#[test]
+fn matcher_settings_reach_sgm_and_elas_and_bad_ones_are_refused() {
+    let run = |extra: &[&str]| {
+        let mut a = vec!["eval", "--json"];
+        a.extend_from_slice(extra);
+        json(&sdc(a))
+    };
+    // SGM's penalties change its result; the defaults are the reference implementation's.
+    let sgm = run(&["--matcher", "sgm"]);
+    let same = run(&["--matcher", "sgm", "--sgm-p1", "10", "--sgm-p2", "120"]);
+    let other = run(&["--matcher", "sgm", "--sgm-p1", "20", "--sgm-p2", "300"]);
+    assert_eq!(num(&sgm, "bad3_all"), num(&same, "bad3_all"));
+    assert_ne!(num(&sgm, "bad3_all"), num(&other, "bad3_all"));
+    // ELAS's ROBOTICS preset does not fill gaps as MIDDLEBURY does.
+    let mid = run(&["--matcher", "elas"]);
+    let rob = run(&["--matcher", "elas", "--elas-preset", "robotics"]);
+    assert!(
+        num(&rob, "density") < num(&mid, "density"),
+        "{rob} vs {mid}"
+    );
+    // Bad settings are one-line errors naming the option.
+    let r = sdc([
+        "eval",
+        "--matcher",
+        "sgm",
+        "--sgm-p1",
+        "50",
+        "--sgm-p2",
+        "20",
+    ]);
+    assert!(
+        !r.ok && r.stderr.contains("--sgm-p1 / --sgm-p2"),
+        "{}",
+        r.stderr
+    );
+    let r = sdc(["eval", "--matcher", "elas", "--elas-preset", "kitti"]);
+    assert!(!r.ok && r.stderr.contains("robotics"), "{}", r.stderr);
+}

@@ -227,6 +227,7 @@ pub fn matcher(args: &BenchMatcherArgs) -> Result<()> {
                 texture.as_ref(),
                 matcher,
                 args.max_disp,
+                &eval::MatcherSettings::default(),
             )?);
         }
         Ok(())
