@@ -30,6 +30,7 @@ fn main() {
                 texture.as_ref(),
                 StereoMatcher::Elas,
                 default_max_disp(s),
+                &sdc_engine::eval::MatcherSettings::default(),
             )
             .expect("elas");
             let (overlay, counts) = support_overlay(&s.first, &out.support, s.gt.as_ref(), 3.0);
