@@ -22,7 +22,10 @@ pub enum EvalError {
     Descriptor(#[from] DescriptorError),
     #[error(transparent)]
     Match(#[from] MatchError),
-    #[error("unknown descriptor `{0}` (available: census, brief, sift, daisy, sobel, sdc, tiny)")]
+    #[error(
+        "unknown descriptor `{0}` (available: {names})",
+        names = crate::registry::DescriptorKind::names()
+    )]
     UnknownDescriptor(String),
     #[error(transparent)]
     Nn(#[from] NnError),
@@ -82,9 +85,6 @@ impl DescriptorOptions {
         })
     }
 }
-
-/// Names accepted by [`make_descriptor`].
-pub const DESCRIPTOR_NAMES: &str = "census, brief, sift, daisy, sobel, sdc, tiny";
 
 /// Descriptors by command-line name. Returns the descriptor and a description of its weights
 /// (`None` for hand-made descriptors).

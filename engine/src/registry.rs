@@ -206,13 +206,19 @@ mod tests {
         );
         assert!(!DescriptorKind::is_learned_name("census"));
         assert!(!DescriptorKind::is_learned_name("nope"));
-        // Every name the engine can build is listed.
+        // The factory builds every listed descriptor (the learned ones as random weights) and
+        // nothing else: the registry is the one list of names.
+        let options = crate::eval::DescriptorOptions {
+            untrained: true,
+            ..Default::default()
+        };
         for d in DescriptorKind::ALL {
-            assert!(
-                crate::eval::DESCRIPTOR_NAMES.contains(d.name()),
-                "{}",
-                d.name()
-            );
+            let built = crate::eval::make_descriptor(d.name(), &options);
+            assert!(built.is_ok(), "{}: {:?}", d.name(), built.err());
         }
+        let err = crate::eval::make_descriptor("nope", &options)
+            .err()
+            .expect("unknown");
+        assert!(err.to_string().contains(&DescriptorKind::names()), "{err}");
     }
 }

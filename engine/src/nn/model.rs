@@ -228,7 +228,7 @@ impl SdcNetConfig {
     /// LargeNet, Table 1's largest learned baseline: SDC's widths and receptive field without
     /// dilation, i.e. five plain 17x17 convolutions `Conv(17,64,1,1) - Conv(17,64,1,1) -
     /// Conv(17,128,1,1) - Conv(17,256,1,1) - Conv(17,128,1,1)`, ELU, L2-normalised.
-    /// 22,547,008 parameters (Table 1: 22.5 M), receptive field 81, factor 1.
+    /// 22,547,264 parameters (Table 1: 22.5 M), receptive field 81, factor 1.
     pub fn largenet() -> Self {
         let layers = [(64, 1), (64, 1), (128, 1), (256, 1), (128, 1)];
         Self::single_branch("largenet", 17, &layers)

@@ -39,7 +39,7 @@ fn presets_have_the_papers_sizes() {
     assert_eq!(dilnet.dim(), 128);
     let largenet = SdcNetConfig::largenet();
     assert_eq!(largenet.receptive_field(), 81);
-    assert_eq!(largenet.num_params(), 22_547_008);
+    assert_eq!(largenet.num_params(), 22_547_264);
     assert_eq!(largenet.dim(), 128);
     for name in SdcNetConfig::PRESETS {
         let p = SdcNetConfig::preset(name).expect("preset");
