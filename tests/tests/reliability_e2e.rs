@@ -380,8 +380,9 @@ fn sdc_within(args: &[String], secs: u64) -> (bool, String, String) {
     )
 }
 
-/// Tiny's shipped-architecture weights as `.safetensors` with one value replaced by `value`.
-fn tiny_weights_with(dir: &Path, value: f32) -> PathBuf {
+/// Tiny's shipped-architecture weights as `.safetensors` in `dir/name`, its float values
+/// (the data after the header) handed to `edit` first.
+fn tiny_weights_edited(dir: &Path, name: &str, edit: impl FnOnce(&mut [u8])) -> PathBuf {
     let config = sdc_engine::nn::SdcNetConfig::tiny();
     let device = sdc_engine::nn::default_device();
     let net = sdc_engine::nn::random_weights(&config, 3, &device).expect("init");
@@ -389,12 +390,18 @@ fn tiny_weights_with(dir: &Path, value: f32) -> PathBuf {
     let mut n = [0u8; 8];
     n.copy_from_slice(&bytes[..8]);
     let data = 8 + u64::from_le_bytes(n) as usize;
-    // A value in the middle of the data: inside some tensor.
-    let at = data + (bytes.len() - data) / 8 * 4;
-    bytes[at..at + 4].copy_from_slice(&value.to_le_bytes());
-    let path = dir.join("bad.safetensors");
+    edit(&mut bytes[data..]);
+    let path = dir.join(name);
     std::fs::write(&path, bytes).expect("write");
     path
+}
+
+/// Tiny's weights with one value (in the middle of the data: inside some tensor) replaced.
+fn tiny_weights_with(dir: &Path, value: f32) -> PathBuf {
+    tiny_weights_edited(dir, "bad.safetensors", |data| {
+        let at = data.len() / 8 * 4;
+        data[at..at + 4].copy_from_slice(&value.to_le_bytes());
+    })
 }
 
 #[test]
@@ -763,20 +770,12 @@ fn a_resumed_run_that_cannot_write_names_the_path() {
 
 /// Tiny's weights as `.safetensors`, every value multiplied by `factor` (finite).
 fn tiny_weights_scaled(dir: &Path, factor: f32) -> PathBuf {
-    let config = sdc_engine::nn::SdcNetConfig::tiny();
-    let device = sdc_engine::nn::default_device();
-    let net = sdc_engine::nn::random_weights(&config, 3, &device).expect("init");
-    let mut bytes = sdc_engine::nn::weights::safetensors_bytes(&net, &config).expect("bytes");
-    let mut n = [0u8; 8];
-    n.copy_from_slice(&bytes[..8]);
-    let data = 8 + u64::from_le_bytes(n) as usize;
-    for v in bytes[data..].chunks_exact_mut(4) {
-        let x = f32::from_le_bytes([v[0], v[1], v[2], v[3]]) * factor;
-        v.copy_from_slice(&x.to_le_bytes());
-    }
-    let path = dir.join("scaled.safetensors");
-    std::fs::write(&path, bytes).expect("write");
-    path
+    tiny_weights_edited(dir, "scaled.safetensors", |data| {
+        for v in data.chunks_exact_mut(4) {
+            let x = f32::from_le_bytes([v[0], v[1], v[2], v[3]]) * factor;
+            v.copy_from_slice(&x.to_le_bytes());
+        }
+    })
 }
 
 #[test]
