@@ -448,6 +448,30 @@ fn train_data(dir: &Path) -> PathBuf {
     data
 }
 
+/// `sdc train` of Tiny on `data` into `out` for `steps` steps, validating every step, batch 8,
+/// plus `extra`.
+fn tiny_train_args(data: &Path, out: &Path, steps: &str, extra: &[&str]) -> Vec<String> {
+    let mut a: Vec<String> = [
+        "train",
+        "--preset",
+        "tiny",
+        "--data",
+        &s(data),
+        "--steps",
+        steps,
+        "--val-every",
+        "1",
+        "--batch",
+        "8",
+        "--out",
+        &s(out),
+    ]
+    .map(String::from)
+    .to_vec();
+    a.extend(extra.iter().map(|x| x.to_string()));
+    a
+}
+
 #[test]
 fn a_diverging_run_stops_with_an_error_and_keeps_the_last_finite_checkpoint() {
     let dir = tempfile::tempdir().expect("temp dir");
@@ -712,27 +736,8 @@ fn a_resumed_run_that_cannot_write_names_the_path() {
     let data = train_data(dir.path());
     let out = dir.path().join("out");
     let run = |steps: &str, resume: bool| {
-        let mut a: Vec<String> = [
-            "train",
-            "--preset",
-            "tiny",
-            "--data",
-            &s(&data),
-            "--steps",
-            steps,
-            "--val-every",
-            "1",
-            "--batch",
-            "8",
-            "--out",
-            &s(&out),
-        ]
-        .map(String::from)
-        .to_vec();
-        if resume {
-            a.push("--resume".into());
-        }
-        sdc_within(&a, 300)
+        let extra: &[&str] = if resume { &["--resume"] } else { &[] };
+        sdc_within(&tiny_train_args(&data, &out, steps, extra), 300)
     };
     let (ok, _, stderr) = run("1", false);
     assert!(ok, "{stderr}");
@@ -868,25 +873,10 @@ fn a_step_whose_weights_overflow_stops_at_validation_and_validation_names_are_ch
     pair(&other, 4.0);
     std::fs::copy(data.join("shift4/scene.toml"), other.join("scene.toml")).expect("toml");
     let train = |out: &str, extra: &[&str]| {
-        let mut a: Vec<String> = [
-            "train",
-            "--preset",
-            "tiny",
-            "--data",
-            &s(&data),
-            "--steps",
-            "3",
-            "--val-every",
-            "1",
-            "--batch",
-            "8",
-            "--out",
-            &s(&dir.path().join(out)),
-        ]
-        .map(String::from)
-        .to_vec();
-        a.extend(extra.iter().map(|x| x.to_string()));
-        sdc_within(&a, 300)
+        sdc_within(
+            &tiny_train_args(&data, &dir.path().join(out), "3", extra),
+            300,
+        )
     };
     // lr 1e20: step 1's loss is finite, its update is not usable.
     let (ok, _, stderr) = train("a", &["--lr", "1e20", "--validation", "shift4b"]);
