@@ -6,7 +6,7 @@ use clap::{Parser, Subcommand};
 use crate::commands::average::AverageArgs;
 use crate::commands::bench::{BenchDescriptorArgs, BenchMatcherArgs, BenchTrainArgs};
 use crate::commands::describe::DescribeArgs;
-use crate::commands::eval::EvalArgs;
+use crate::commands::eval_args::EvalArgs;
 use crate::commands::explore::GuiArgs;
 use crate::commands::export::ExportArgs;
 use crate::commands::train::TrainArgs;

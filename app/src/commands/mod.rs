@@ -6,6 +6,8 @@ pub mod average;
 pub mod bench;
 pub mod describe;
 pub mod eval;
+pub mod eval_args;
+pub mod eval_tables;
 pub mod explore;
 pub mod export;
 pub mod sceneflow;

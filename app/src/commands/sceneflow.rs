@@ -11,13 +11,13 @@ use sdc_engine::sceneflow_eval::{
     evaluate_scene_flow, ComponentMetrics, SceneFlowReport, SceneFlowStage, SFF_ORIGINAL_DESCRIPTOR,
 };
 
-use super::eval::EvalArgs;
+use super::eval_args::EvalArgs;
 use crate::args::DescriptorArgs;
 use crate::compute::{change, first_appearances, fmt_change, fmt_opt, mean, mean_label};
 
 /// The SFF parameters from the flow options of `eval` (interpolation, consistency).
 fn sff_config(args: &EvalArgs) -> Result<SffConfig> {
-    let flow = super::eval::flow_config(args)?;
+    let flow = super::eval_args::flow_config(args)?;
     Ok(SffConfig {
         fields: flow.ffpp,
         epic: flow.epic,
