@@ -141,12 +141,6 @@ impl DescriptorKind {
         matches!(self, Self::Sdc | Self::Tiny | Self::DilNet | Self::LargeNet)
     }
 
-    /// Whether trained weights ship in the binary (`assets/weights/<name>`); the other
-    /// learned ones need `--weights` (or `--untrained`).
-    pub fn has_shipped_weights(self) -> bool {
-        matches!(self, Self::Sdc | Self::Tiny)
-    }
-
     /// Table 1's architecture columns of a learned descriptor: receptive field (px), parameter
     /// count and sub-sampling factor (1: a dense map, exact at every pixel). `None` for the
     /// hand-made ones.

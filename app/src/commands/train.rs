@@ -553,19 +553,9 @@ pub fn run(args: &TrainArgs) -> Result<()> {
         if step % args.val_every == 0 || step == args.steps || out_of_time {
             let mean = recent.iter().sum::<f32>() / recent.len().max(1) as f32;
             recent.clear();
-            let validation = run.validate();
-            if let Some((vl, _)) = validation.filter(|(l, _)| !l.is_finite()) {
-                // Finite weights whose features overflow (a huge step): the checkpoint on disk
-                // stays the previous one.
-                bar.finish_and_clear();
-                return Err(sdc_engine::nn::NnError::Diverged {
-                    step,
-                    what: format!(
-                        "validation loss {vl} (the weights after this step overflow float32)"
-                    ),
-                }
-                .into());
-            }
+            // A non-finite validation loss stops the run here: the checkpoint on disk stays
+            // the previous one.
+            let validation = run.validate().inspect_err(|_| bar.finish_and_clear())?;
             let (vl, va) = validation.map_or((f32::NAN, f64::NAN), |(l, a)| (l, a));
             let lr = config.train.learning_rate_at(step);
             if let Some(r) = &rerun {

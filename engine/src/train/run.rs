@@ -558,10 +558,12 @@ impl TrainingRun {
         self.trainer.train_step(&batch)
     }
 
-    /// Validation loss and accuracy (`None` without validation scenes).
-    pub fn validate(&self) -> Option<(f32, f64)> {
+    /// Validation loss and accuracy (`None` without validation scenes). A non-finite loss
+    /// (finite weights whose features overflow after a huge step) is [`NnError::Diverged`]
+    /// at the current step, as a non-finite training loss is in [`Self::step`].
+    pub fn validate(&self) -> Result<Option<(f32, f64)>, NnError> {
         if self.validation.is_empty() {
-            return None;
+            return Ok(None);
         }
         let (mut loss, mut correct, mut n) = (0.0f64, 0.0f64, 0usize);
         for b in self.validation.chunks(64) {
@@ -570,7 +572,16 @@ impl TrainingRun {
             correct += acc * b.len() as f64 / 100.0;
             n += b.len();
         }
-        Some(((loss / n as f64) as f32, 100.0 * correct / n as f64))
+        let loss = (loss / n as f64) as f32;
+        if !loss.is_finite() {
+            return Err(NnError::Diverged {
+                step: self.state.step,
+                what: format!(
+                    "validation loss {loss} (the weights after this step overflow float32)"
+                ),
+            });
+        }
+        Ok(Some((loss, 100.0 * correct / n as f64)))
     }
 
     /// Saves weights (`model.bpk` + `config.json`, loadable with `--weights`), the training
@@ -718,7 +729,7 @@ mod tests {
             .fold(0.0f32, f32::max);
         assert!(diff < 1e-5, "resumed run differs by {diff}");
         assert!(a
-            .validate()
+            .validate()?
             .is_some_and(|(l, acc)| l.is_finite() && (0.0..=100.0).contains(&acc)));
         Ok(())
     }
