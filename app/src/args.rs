@@ -5,9 +5,9 @@ use std::path::{Path, PathBuf};
 
 use anyhow::{bail, Context, Result};
 use sdc_engine::descriptor::{Descriptor, Distance, FeatureMap};
-use sdc_engine::eval::{self, DescriptorOptions};
 use sdc_engine::io::{Limits, MaskEncoding};
 use sdc_engine::nn::{InferenceBackend, Precision};
+use sdc_engine::registry::{self, DescriptorOptions};
 use sdc_engine::scene::{Scene, ScenePaths, Task};
 
 /// Where the scene(s) come from; shared by `eval` and `triplets`.
@@ -228,7 +228,7 @@ impl DescriptorArgs {
                 );
             }
         }
-        let (d, weights) = eval::make_descriptor(
+        let (d, weights) = registry::make_descriptor(
             self.name(),
             &DescriptorOptions {
                 weights: self.weights.clone(),
@@ -250,7 +250,9 @@ impl DescriptorArgs {
 pub(crate) fn apply_precision(precision: Option<Precision>) -> Result<()> {
     match precision {
         None => {}
-        Some(Precision::Fp32) => sdc_engine::matmul::set_max_tier(sdc_engine::nn::Tier::Fp32),
+        Some(Precision::Fp32) => {
+            sdc_engine::kernels::matmul::set_max_tier(sdc_engine::nn::Tier::Fp32)
+        }
         Some(p @ Precision::Bf16) => {
             p.tier().map_err(anyhow::Error::msg)?;
         }
@@ -360,6 +362,38 @@ pub fn parse_named_weights(
         }
     }
     Ok(out)
+}
+
+/// SGM's penalties and ELAS' preset, for `sdc eval` and the explorer.
+#[derive(Debug, Clone, clap::Args)]
+pub struct MatcherSettingsArgs {
+    /// SGM's penalty P1 for disparity steps of 1 between neighbours (default: the reference
+    /// implementation's 10, in the matcher's cost units).
+    #[arg(long)]
+    pub sgm_p1: Option<u16>,
+    /// SGM's penalty P2 for larger steps (default 120); at least P1.
+    #[arg(long)]
+    pub sgm_p2: Option<u16>,
+    /// ELAS parameter set: middlebury (libelas' MIDDLEBURY, the paper's) or robotics
+    /// (libelas' ROBOTICS, for driving scenes such as KITTI).
+    #[arg(long, default_value = "middlebury")]
+    pub elas_preset: String,
+}
+
+impl MatcherSettingsArgs {
+    /// The settings, checked (P1 <= P2, P2 > 0, a known preset).
+    pub fn settings(&self) -> Result<sdc_engine::eval::stereo::MatcherSettings> {
+        let settings = sdc_engine::eval::stereo::MatcherSettings {
+            sgm_p1: self.sgm_p1,
+            sgm_p2: self.sgm_p2,
+            elas_preset: sdc_engine::eval::stereo::ElasPreset::from_name(&self.elas_preset)
+                .map_err(|e| anyhow::anyhow!("--elas-preset: {e}"))?,
+        };
+        settings
+            .validate()
+            .map_err(|e| anyhow::anyhow!("--sgm-p1 / --sgm-p2: {e}"))?;
+        Ok(settings)
+    }
 }
 
 #[cfg(test)]

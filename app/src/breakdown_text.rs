@@ -4,9 +4,9 @@
 //! view and `report.html` share.
 
 use anyhow::Result;
-use sdc_engine::breakdown::{self, Breakdown};
+use sdc_engine::eval::breakdown::{self, Breakdown};
 
-use crate::compute::{change, first_appearances, fmt_change, fmt_opt, original_of};
+use crate::table::{change, first_appearances, fmt_change, fmt_opt, original_of};
 
 /// One run's breakdown, indented under its metrics lines.
 pub fn print_run(b: &[Breakdown], threshold: f32) {

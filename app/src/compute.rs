@@ -6,18 +6,21 @@ use std::path::PathBuf;
 use std::sync::Arc;
 use std::time::Instant;
 
-use sdc_engine::analysis::{support_overlay, Pca, SupportCounts};
-use sdc_engine::breakdown::{self, Breakdown, BreakdownConfig};
 use sdc_engine::descriptor::{read_feature_map, Distance, FeatureMap};
-use sdc_engine::descriptor_eval::{evaluate_feature_maps, DescriptorEvalConfig, DescriptorReport};
-use sdc_engine::eval::{self, DescriptorOptions, StereoMatcher};
-use sdc_engine::flow_eval::{self, FlowEvalConfig, FlowMatcher};
+use sdc_engine::eval::analysis::{support_overlay, Pca, SupportCounts};
+use sdc_engine::eval::breakdown::{self, Breakdown, BreakdownConfig};
+use sdc_engine::eval::descriptors::{
+    evaluate_feature_maps, DescriptorEvalConfig, DescriptorReport,
+};
+use sdc_engine::eval::flow::{self, FlowEvalConfig};
+use sdc_engine::eval::metrics::{RegionMetrics, DEFAULT_THRESHOLD_PX};
+use sdc_engine::eval::sceneflow::{evaluate_scene_flow, SceneFlowReport};
+use sdc_engine::eval::stereo;
 use sdc_engine::image::Image;
 use sdc_engine::io::Limits;
 use sdc_engine::matching::sff::SffConfig;
-use sdc_engine::metrics::{RegionMetrics, DEFAULT_THRESHOLD_PX};
+use sdc_engine::registry::{self, DescriptorOptions, FlowMatcher, StereoMatcher};
 use sdc_engine::scene::{Quadruplet, Scene, ScenePaths, Task};
-use sdc_engine::sceneflow_eval::{evaluate_scene_flow, SceneFlowReport};
 use sdc_engine::viz;
 
 use crate::jobs::Progress;
@@ -249,7 +252,7 @@ pub fn describe(
     p: &Progress,
 ) -> Result<Described, String> {
     p.set(0.0, "building descriptor");
-    let (d, weights) = eval::make_descriptor(name, options).map_err(|e| e.to_string())?;
+    let (d, weights) = registry::make_descriptor(name, options).map_err(|e| e.to_string())?;
     p.check()?;
     let t0 = Instant::now();
     p.set(0.05, "describing first image");
@@ -342,6 +345,7 @@ pub fn run_matcher(
     matcher: &str,
     max_disp: usize,
     options: &DescriptorOptions,
+    settings: &stereo::MatcherSettings,
     p: &Progress,
 ) -> Result<Matched, String> {
     if scene.task == Task::Flow {
@@ -350,16 +354,10 @@ pub fn run_matcher(
     let m = StereoMatcher::from_name(matcher).map_err(|e| e.to_string())?;
     p.set(0.1, "matching");
     let t0 = Instant::now();
-    let texture = eval::stereo_texture(m, &scene.first, &scene.second);
-    let out = eval::match_stereo_full(
-        &d.first,
-        &d.second,
-        texture.as_ref(),
-        m,
-        max_disp,
-        &eval::MatcherSettings::default(),
-    )
-    .map_err(|e| e.to_string())?;
+    let texture = stereo::stereo_texture(m, &scene.first, &scene.second);
+    let out =
+        stereo::match_stereo_full(&d.first, &d.second, texture.as_ref(), m, max_disp, settings)
+            .map_err(|e| e.to_string())?;
     let seconds = t0.elapsed().as_secs_f64();
     let support = (m == StereoMatcher::Elas).then(|| {
         support_overlay(
@@ -371,7 +369,8 @@ pub fn run_matcher(
     });
     let map = out.disparity;
     p.check()?;
-    let regions = eval::gt_regions(scene, &map, DEFAULT_THRESHOLD_PX).map_err(|e| e.to_string())?;
+    let regions =
+        stereo::gt_regions(scene, &map, DEFAULT_THRESHOLD_PX).map_err(|e| e.to_string())?;
     let breakdown = breakdown_of(scene, &map)?;
     let colour = viz::colorize_disparity(
         &map,
@@ -424,21 +423,21 @@ fn run_flow_matcher(
     }
     let err = |e: sdc_engine::eval::EvalError| e.to_string();
     p.set(0.05, "describing the pyramid levels");
-    let (desc, _) = eval::make_descriptor(&d.name, options).map_err(err)?;
+    let (desc, _) = registry::make_descriptor(&d.name, options).map_err(|e| e.to_string())?;
     let t0 = Instant::now();
-    let p1 = flow_eval::describe_pyramid(desc.as_ref(), &scene.first, Some((*d.first).clone()))
+    let p1 = flow::describe_pyramid(desc.as_ref(), &scene.first, Some((*d.first).clone()))
         .map_err(err)?;
     p.check()?;
-    let p2 = flow_eval::describe_pyramid(desc.as_ref(), &scene.second, Some((*d.second).clone()))
+    let p2 = flow::describe_pyramid(desc.as_ref(), &scene.second, Some((*d.second).clone()))
         .map_err(err)?;
     p.check()?;
     p.set(0.3, "matching and interpolating");
-    let out = flow_eval::match_flow(&p1, &p2, &scene.first, m, &FlowEvalConfig::default())
-        .map_err(err)?;
+    let out =
+        flow::match_flow(&p1, &p2, &scene.first, m, &FlowEvalConfig::default()).map_err(err)?;
     let seconds = t0.elapsed().as_secs_f64();
     p.check()?;
     let regions = |f: &Image<f32>| {
-        eval::gt_regions(scene, f, DEFAULT_THRESHOLD_PX).map_err(|e| e.to_string())
+        stereo::gt_regions(scene, f, DEFAULT_THRESHOLD_PX).map_err(|e| e.to_string())
     };
     let mut stages = vec![("matching".to_string(), regions(&out.matching)?)];
     if let Some(f) = &out.filtered {
@@ -521,7 +520,7 @@ pub fn run_scene_flow(
     p: &Progress,
 ) -> Result<SceneFlowResult, String> {
     let err = |e: sdc_engine::eval::EvalError| e.to_string();
-    let (d, weights) = eval::make_descriptor(name, options).map_err(err)?;
+    let (d, weights) = registry::make_descriptor(name, options).map_err(|e| e.to_string())?;
     p.check()?;
     p.set(0.1, "describing four images, matching four fields");
     let mut run = evaluate_scene_flow(q, d.as_ref(), &SffConfig::default()).map_err(err)?;
@@ -529,7 +528,7 @@ pub fn run_scene_flow(
     p.check()?;
     p.set(0.9, "colouring");
     let pick = |f: &Image<f32>, c0: usize, n: usize| f.select_channels(c0, n);
-    let (max_d, radius) = sdc_engine::sceneflow_eval::colour_scales(q, &run.output.interpolated);
+    let (max_d, radius) = sdc_engine::eval::sceneflow::colour_scales(q, &run.output.interpolated);
     let o = &run.output;
     let mut fields: Vec<(&str, &Image<f32>)> = vec![
         ("matching", &o.matching),
@@ -621,86 +620,10 @@ pub fn colorize_ground_truth(scene: &Scene) -> Option<Image<u8>> {
             gt,
             viz::Range::Fixed {
                 min: 0.0,
-                max: sdc_engine::eval::default_max_disp(scene) as f32,
+                max: sdc_engine::eval::stereo::default_max_disp(scene) as f32,
             },
         ),
     })
-}
-
-/// A metric with `digits` decimals, `-` where there is none.
-pub fn fmt_opt(v: Option<f64>, digits: usize) -> String {
-    v.map_or_else(|| "-".into(), |x| format!("{x:.digits$}"))
-}
-
-/// The original descriptor of the matcher named `matcher`
-/// ([`sdc_engine::registry::Matcher::original_descriptor`]), the paper's baseline for it.
-pub fn original_of(matcher: &str) -> Option<&'static str> {
-    sdc_engine::registry::Matcher::from_name(matcher)
-        .ok()
-        .map(|m| m.original_descriptor().name())
-}
-
-/// Mean of `values` (`None` if any is missing or there are none).
-pub fn mean(values: impl Iterator<Item = Option<f64>>) -> Option<f64> {
-    let (mut sum, mut n) = (0.0, 0usize);
-    for v in values {
-        sum += v?;
-        n += 1;
-    }
-    (n > 0).then(|| sum / n as f64)
-}
-
-/// The distinct values of `items` in the order they first appear (a table's scenes, columns).
-pub fn first_appearances<'a, T: PartialEq + ?Sized>(
-    items: impl Iterator<Item = &'a T>,
-) -> Vec<&'a T> {
-    let mut out: Vec<&T> = Vec::new();
-    for x in items {
-        if !out.contains(&x) {
-            out.push(x);
-        }
-    }
-    out
-}
-
-/// The label of a summary row of means: `mean (1 scene)`, `mean (5 scenes)`, or with the
-/// number of scenes its noc means cover where that differs: `mean (5 scenes; noc 3)`.
-pub fn mean_label(scenes: usize, noc: Option<usize>) -> String {
-    let plural = if scenes == 1 { "" } else { "s" };
-    match noc.filter(|&n| n != scenes) {
-        Some(n) => format!("mean ({scenes} scene{plural}; noc {n})"),
-        None => format!("mean ({scenes} scene{plural})"),
-    }
-}
-
-/// Relative change in % of `x` against `base` (none against a base of 0).
-pub fn change(x: f64, base: f64) -> Option<f64> {
-    (base != 0.0).then(|| 100.0 * (x - base) / base)
-}
-
-/// A relative change with its sign and one decimal, `-` where there is none.
-pub fn fmt_change(v: Option<f64>) -> String {
-    v.map_or_else(|| "-".into(), |x| format!("{x:+.1}"))
-}
-
-/// The "vs original" cell of a metrics table for descriptor `d` in matcher `m`: the relative
-/// change (%) of its bad3_all against the same matcher with its original descriptor,
-/// `original` for that descriptor itself, `-` where either has no value (not run, no GT).
-/// `bad_all(descriptor, matcher)` reads the computed results.
-pub fn vs_original_cell(bad_all: impl Fn(&str, &str) -> Option<f64>, d: &str, m: &str) -> String {
-    let Some(orig) = original_of(m) else {
-        return "-".into();
-    };
-    if d == orig {
-        return "original".into();
-    }
-    match (bad_all(d, m), bad_all(orig, m)) {
-        (Some(x), Some(b)) => match change(x, b) {
-            Some(c) => format!("{c:+.1} % vs {orig}"),
-            None => "-".into(),
-        },
-        _ => "-".into(),
-    }
 }
 
 /// The warning for a learned descriptor running untrained weights (`weights` as the engine
@@ -708,33 +631,5 @@ pub fn vs_original_cell(bad_all: impl Fn(&str, &str) -> Option<f64>, d: &str, m:
 pub fn warn_if_untrained(name: &str, weights: Option<&str>) {
     if let Some(w) = weights.filter(|w| w.starts_with("untrained")) {
         eprintln!("warning: {name} has {w} weights; pass --weights for a trained network");
-    }
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn vs_original_cell_compares_with_each_matchers_own_descriptor() {
-        let bad = |d: &str, m: &str| match (d, m) {
-            ("census", "sgm") => Some(20.0),
-            ("sdc", "sgm") => Some(15.0),
-            ("sobel", "elas") => Some(10.0),
-            ("sdc", "elas") => Some(11.0),
-            ("sift", "cpm") => Some(0.0),
-            ("sdc", "cpm") => Some(3.0),
-            _ => None,
-        };
-        assert_eq!(vs_original_cell(bad, "sdc", "sgm"), "-25.0 % vs census");
-        assert_eq!(vs_original_cell(bad, "sdc", "elas"), "+10.0 % vs sobel");
-        assert_eq!(vs_original_cell(bad, "census", "sgm"), "original");
-        assert_eq!(vs_original_cell(bad, "sobel", "elas"), "original");
-        // The original not computed, a base of 0, an unknown matcher: no change.
-        assert_eq!(vs_original_cell(bad, "sdc", "wta"), "-");
-        assert_eq!(vs_original_cell(bad, "sdc", "cpm"), "-");
-        assert_eq!(vs_original_cell(bad, "sdc", "nope"), "-");
-        assert_eq!(original_of("ff++"), Some("sift"));
-        assert_eq!(fmt_change(change(12.0, 8.0)), "+50.0");
     }
 }

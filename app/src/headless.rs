@@ -219,7 +219,7 @@ pub fn run(config: &HeadlessConfig) -> Result<HeadlessOutput> {
     }
     let mut names: Vec<String> = files.iter().map(|(n, _)| n.clone()).collect();
     names.extend(["metrics.json".into(), "report.html".into()]);
-    let st = sdc_engine::report::Staging::new(&config.out, &names, config.overwrite)?;
+    let st = sdc_engine::eval::report::Staging::new(&config.out, &names, config.overwrite)?;
     let write = |name: &str, bytes: &[u8]| -> Result<()> {
         write_atomic(&st.path(name), bytes, true).map_err(|e| anyhow::anyhow!("{e}"))
     };
@@ -316,12 +316,7 @@ pub fn base64(bytes: &[u8]) -> String {
     s
 }
 
-fn esc(s: &str) -> String {
-    s.replace('&', "&amp;")
-        .replace('<', "&lt;")
-        .replace('>', "&gt;")
-        .replace('"', "&quot;")
-}
+use crate::table::esc;
 
 fn img_tag(dir: &Path, file: &str) -> Result<String> {
     let bytes = std::fs::read(dir.join(file)).with_context(|| format!("reading {file}"))?;
@@ -342,8 +337,8 @@ fn breakdown_html(
         std::sync::Arc<crate::compute::Matched>,
     >,
 ) {
-    use sdc_engine::breakdown::Criterion;
-    let results: Vec<(&str, &str, &[sdc_engine::breakdown::Breakdown])> = matched
+    use sdc_engine::eval::breakdown::Criterion;
+    let results: Vec<(&str, &str, &[sdc_engine::eval::breakdown::Breakdown])> = matched
         .iter()
         .filter_map(|((d, m), r)| Some((d.as_str(), m.as_str(), r.breakdown.as_deref()?)))
         .collect();
@@ -400,43 +395,13 @@ fn report_html(
             "no ground truth"
         }
     ));
-    h.push_str("<h2>Matchers (3 px threshold)</h2><table><tr><th>descriptor</th><th>matcher</th><th>EPE all</th><th>bad3 all %</th><th>bad3 noc %</th><th>density %</th><th>bad3 all vs original</th><th>seconds</th></tr>");
-    let f = |v: Option<f64>, d: usize| v.map_or("-".to_string(), |v| format!("{v:.d$}"));
     let matched = app.matched();
-    let bad_all = |d: &str, m: &str| {
-        matched
-            .get(&(d.to_string(), m.to_string()))
-            .and_then(|r| r.regions.all.as_ref().map(|a| a.bad_all))
-    };
-    for ((d, m), r) in matched {
-        let all = r.regions.all.as_ref();
-        h.push_str(&format!(
-            "<tr><td>{}</td><td>{}</td><td>{}</td><td>{}</td><td>{}</td><td>{}</td><td>{}</td><td>{:.2}</td></tr>",
-            esc(d),
-            esc(m),
-            f(all.and_then(|a| a.epe), 3),
-            f(all.map(|a| a.bad_all), 2),
-            f(r.regions.noc.as_ref().map(|a| a.bad_all), 2),
-            f(all.map(|a| a.density), 1),
-            esc(&crate::compute::vs_original_cell(bad_all, d, m)),
-            r.seconds
-        ));
-    }
-    h.push_str("</table>");
+    h.push_str("<h2>Matchers (3 px threshold)</h2>");
+    h.push_str(&crate::table::metrics_table(matched).to_html());
     breakdown_html(&mut h, matched);
     if let Some(c) = app.curves() {
-        h.push_str("<h2>Triplets on this scene</h2><table><tr><th>descriptor</th><th>accuracy %</th><th>AUC</th><th>FPR@95</th><th>triplets</th></tr>");
-        for (n, r) in c {
-            h.push_str(&format!(
-                "<tr><td>{}</td><td>{:.2}</td><td>{:.4}</td><td>{:.4}</td><td>{}</td></tr>",
-                esc(n),
-                r.accuracy,
-                r.auc,
-                r.fpr95,
-                r.triplets
-            ));
-        }
-        h.push_str("</table>");
+        h.push_str("<h2>Triplets on this scene</h2>");
+        h.push_str(&crate::table::triplets_table(c).to_html());
     }
     h.push_str("<h2>Views</h2>");
     for s in &out.screenshots {

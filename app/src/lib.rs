@@ -12,6 +12,7 @@ pub mod headless;
 pub mod jobs;
 pub mod rerun_out;
 pub mod sample;
+pub mod table;
 
 use std::ffi::OsString;
 use std::process::ExitCode;

@@ -11,8 +11,9 @@
 //!
 //! Learned descriptors use their shipped weights.
 use sdc_engine::descriptor::sobel::texture;
-use sdc_engine::eval::{default_max_disp, gt_regions, make_descriptor, DescriptorOptions};
+use sdc_engine::eval::stereo::{default_max_disp, gt_regions};
 use sdc_engine::matching::{elas_stereo_textured, ElasConfig};
+use sdc_engine::registry::{make_descriptor, DescriptorOptions};
 use sdc_engine::scene::Task;
 
 mod common;

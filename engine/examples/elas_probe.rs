@@ -5,11 +5,9 @@
 //!
 //! With `ELAS_PROBE_PNG=DIR` it also writes, per scene and descriptor, the support points over
 //! the grey first image (green: within 3 px of the GT, red: wrong, yellow: no GT).
-use sdc_engine::analysis::support_overlay;
-use sdc_engine::eval::{
-    default_max_disp, gt_regions, make_descriptor, match_stereo_full, stereo_texture,
-    DescriptorOptions, StereoMatcher,
-};
+use sdc_engine::eval::analysis::support_overlay;
+use sdc_engine::eval::stereo::{default_max_disp, gt_regions, match_stereo_full, stereo_texture};
+use sdc_engine::registry::{make_descriptor, DescriptorOptions, StereoMatcher};
 use sdc_engine::scene::Task;
 
 mod common;
@@ -30,7 +28,7 @@ fn main() {
                 texture.as_ref(),
                 StereoMatcher::Elas,
                 default_max_disp(s),
-                &sdc_engine::eval::MatcherSettings::default(),
+                &sdc_engine::eval::stereo::MatcherSettings::default(),
             )
             .expect("elas");
             let (overlay, counts) = support_overlay(&s.first, &out.support, s.gt.as_ref(), 3.0);

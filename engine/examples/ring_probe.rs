@@ -5,10 +5,10 @@
 //! contrast within 40 px and the local flow gradient (over 8 px) at the reference.
 //!
 //! `cargo run --release -p sdc-engine --example ring_probe -- DATA sdc,daisy flow|stereo`
-use sdc_engine::descriptor_eval::{distance, robustness, vector_at};
-use sdc_engine::eval::{make_descriptor, DescriptorOptions};
+use sdc_engine::eval::descriptors::{distance, robustness, vector_at};
+use sdc_engine::registry::{make_descriptor, DescriptorOptions};
+use sdc_engine::scene::triplets::{sample_triplets, TripletConfig};
 use sdc_engine::scene::Task;
-use sdc_engine::triplets::{sample_triplets, TripletConfig};
 
 mod common;
 

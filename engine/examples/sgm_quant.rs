@@ -11,8 +11,9 @@
 //! of the default mapping: 32 × 32 pixels, 8 disparities each).
 //!
 //! `cargo run -p sdc-engine --example sgm_quant -- DATA census,sdc k1,k4,f1.4,f2.5`
-use sdc_engine::eval::{default_max_disp, gt_regions, make_descriptor, DescriptorOptions};
+use sdc_engine::eval::stereo::{default_max_disp, gt_regions};
 use sdc_engine::matching::{auto_cost_scale, cost_sample, sgm_stereo, CostMapping, SgmConfig};
+use sdc_engine::registry::{make_descriptor, DescriptorOptions};
 use sdc_engine::scene::Task;
 
 mod common;

@@ -7,12 +7,13 @@
 //! "no value" in every disparity map and flow field.
 //!
 //! The data flow: image → [`descriptor`] (a dense map per image) → cost → [`matching`]
-//! (a matcher) → [`metrics`] / [`viz`] → [`report`] or the explorer. A library user's stereo
+//! (a matcher) → [`eval::metrics`] / [`viz`] → [`eval::report`] or the explorer. A library user's stereo
 //! run on the repository's cones sample (Middlebury 2003, GT as 8-bit disparity × 4), with the
 //! shipped SDC weights and SGM:
 //!
 //! ```
-//! use sdc_engine::eval::{evaluate_stereo, make_descriptor, DescriptorOptions, StereoEvalConfig, StereoMatcher};
+//! use sdc_engine::eval::stereo::{evaluate_stereo, StereoEvalConfig};
+//! use sdc_engine::registry::{make_descriptor, DescriptorOptions, StereoMatcher};
 //! use sdc_engine::io::Limits;
 //! use sdc_engine::scene::{Scene, ScenePaths};
 //!
@@ -36,29 +37,19 @@
 //! # Ok::<(), Box<dyn std::error::Error>>(())
 //! ```
 
-pub mod analysis;
-pub mod breakdown;
 pub mod budget;
 pub mod descriptor;
-pub mod descriptor_eval;
 pub mod eval;
-pub mod flow_eval;
 pub mod image;
 pub mod imgproc;
 pub mod io;
+pub mod kernels;
 pub mod matching;
-pub mod matmul;
-pub mod metrics;
 pub mod nn;
 pub mod plot;
 pub mod registry;
-pub mod report;
 pub mod scene;
-pub mod sceneflow_eval;
-pub mod simd;
-pub mod synthetic;
 pub mod train;
-pub mod triplets;
 pub mod viz;
 
 pub use image::{Image, ImageError, Mask};

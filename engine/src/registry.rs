@@ -1,10 +1,205 @@
-//! The one list of matchers and descriptor kinds by name: the CLI, the explorer, the headless
-//! report and Rerun use only these, so a name accepted in one place is accepted in all
+//! The one list of matchers and descriptor kinds by name, and the descriptor factory: the CLI,
+//! the explorer, the headless report, Rerun and the evaluation ([`crate::eval`], which sits
+//! above this module) use only these, so a name accepted in one place is accepted in all
 //! (aliases such as `flowfields` included).
 
-use crate::eval::{EvalError, StereoMatcher};
-use crate::flow_eval::FlowMatcher;
+use thiserror::Error;
+
+use crate::descriptor::{Brief, Census, Daisy, DenseSift, Descriptor, SdcDescriptor, SobelElas};
+use crate::nn::{self, DenseSdc, InferenceBackend, NnError, SdcNetConfig};
 use crate::scene::Task;
+
+/// A name that is not in the registry, or a descriptor that cannot be built as asked.
+#[derive(Debug, Error)]
+pub enum RegistryError {
+    #[error(
+        "unknown descriptor `{0}` (available: {names})",
+        names = DescriptorKind::names()
+    )]
+    UnknownDescriptor(String),
+    #[error("unknown matcher `{0}` for {1} (available: {2})")]
+    UnknownMatcher(String, Task, &'static str),
+    #[error("unknown matcher `{0}` (stereo: {1}; flow: {2})")]
+    UnknownMatcherAny(String, &'static str, &'static str),
+    #[error("{0}")]
+    Unsupported(String),
+    #[error(transparent)]
+    Nn(#[from] NnError),
+}
+
+/// Stereo matchers by command-line name.
+#[derive(
+    Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord, serde::Serialize, serde::Deserialize,
+)]
+#[serde(rename_all = "lowercase")]
+pub enum StereoMatcher {
+    /// Winner-takes-all with left-right check ([`crate::matching::wta_stereo`]).
+    Wta,
+    /// Semi-global matching with the reference implementation's defaults ([`crate::matching::sgm_stereo`]).
+    Sgm,
+    /// ELAS with libelas' MIDDLEBURY setting ([`crate::matching::elas_stereo`]).
+    Elas,
+}
+
+impl StereoMatcher {
+    pub const NAMES: &'static str = "wta, sgm, elas";
+
+    pub fn from_name(name: &str) -> Result<Self, RegistryError> {
+        match name {
+            "wta" => Ok(Self::Wta),
+            "sgm" => Ok(Self::Sgm),
+            "elas" => Ok(Self::Elas),
+            other => Err(RegistryError::UnknownMatcher(
+                other.to_string(),
+                Task::Stereo,
+                Self::NAMES,
+            )),
+        }
+    }
+
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Wta => "wta",
+            Self::Sgm => "sgm",
+            Self::Elas => "elas",
+        }
+    }
+}
+
+/// Optical-flow matchers by command-line name.
+#[derive(
+    Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord, serde::Serialize, serde::Deserialize,
+)]
+#[serde(rename_all = "lowercase")]
+pub enum FlowMatcher {
+    /// Coarse-to-fine PatchMatch: sparse matches, one per 3×3 block ([`crate::matching::cpm`]).
+    Cpm,
+    /// FlowFields++: dense field, consistency check, outlier filtering ([`crate::matching::flowfields`]).
+    Ffpp,
+}
+
+impl FlowMatcher {
+    pub const NAMES: &'static str = "cpm, ffpp";
+
+    pub fn from_name(name: &str) -> Result<Self, RegistryError> {
+        match name {
+            "cpm" => Ok(Self::Cpm),
+            "ffpp" | "flowfields" | "ff++" => Ok(Self::Ffpp),
+            other => Err(RegistryError::UnknownMatcher(
+                other.to_string(),
+                Task::Flow,
+                Self::NAMES,
+            )),
+        }
+    }
+
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Cpm => "cpm",
+            Self::Ffpp => "ffpp",
+        }
+    }
+}
+
+/// How to build a learned descriptor.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct DescriptorOptions {
+    /// Weights (folder, `.bpk`, `.pt`/`.pth`, `.safetensors`); `None`: the shipped weights of
+    /// the preset where they exist, else seeded random weights.
+    pub weights: Option<std::path::PathBuf>,
+    /// Use seeded random weights even where trained weights ship (ablations).
+    pub untrained: bool,
+    /// Seed of the random weights used without `weights`.
+    pub seed: u64,
+    pub backend: InferenceBackend,
+    /// Output pixels per tile of dense inference.
+    pub tile: usize,
+    /// burn device for the `burn` backend: `flex` (CPU) or `wgpu` (with that feature).
+    pub device: String,
+    /// Arithmetic of the fast backend; `None`: bf16 where the CPU has a bf16 unit (and the
+    /// backend is `fast`), fp32 elsewhere ([`nn::Precision::default_for_cpu`]).
+    pub precision: Option<nn::Precision>,
+}
+
+impl Default for DescriptorOptions {
+    fn default() -> Self {
+        Self {
+            weights: None,
+            untrained: false,
+            seed: 0,
+            backend: InferenceBackend::Fast,
+            tile: nn::dense::DEFAULT_TILE,
+            device: "flex".into(),
+            precision: None,
+        }
+    }
+}
+
+impl DescriptorOptions {
+    /// The precision a learned descriptor built with these options runs in: the one asked for,
+    /// else bf16 on the fast backend where the CPU has a bf16 unit, else fp32.
+    pub fn effective_precision(&self) -> nn::Precision {
+        self.precision.unwrap_or(match self.backend {
+            InferenceBackend::Fast => nn::Precision::default_for_cpu(),
+            InferenceBackend::Burn => nn::Precision::Fp32,
+        })
+    }
+}
+
+/// Descriptors by command-line name. Returns the descriptor and a description of its weights
+/// (`None` for hand-made descriptors).
+pub fn make_descriptor(
+    name: &str,
+    options: &DescriptorOptions,
+) -> Result<(Box<dyn Descriptor>, Option<String>), RegistryError> {
+    match name {
+        "census" => Ok((Box::new(Census::default()), None)),
+        "brief" => Ok((Box::new(Brief::default()), None)),
+        "sift" => Ok((Box::new(DenseSift::default()), None)),
+        "daisy" => Ok((Box::new(Daisy::default()), None)),
+        "sobel" => Ok((Box::new(SobelElas), None)),
+        _ if DescriptorKind::is_learned_name(name) => {
+            let preset = SdcNetConfig::preset(name)
+                .ok_or_else(|| RegistryError::UnknownDescriptor(name.to_string()))?;
+            let device = nn::device_by_name(&options.device)?;
+            if options.device != "flex" && options.backend == InferenceBackend::Fast {
+                return Err(RegistryError::Unsupported(format!(
+                    "the fast path runs on the CPU: use --backend burn with --device {}",
+                    options.device
+                )));
+            }
+            let (net, config, weights) = match &options.weights {
+                Some(path) => {
+                    let (net, config) = nn::load_weights(path, Some(&preset), &device)?;
+                    (net, config, path.display().to_string())
+                }
+                None => match nn::shipped_weights(name, &device).filter(|_| !options.untrained) {
+                    Some(shipped) => shipped?,
+                    // Random weights stand in for trained ones only when asked for.
+                    None if !options.untrained => {
+                        return Err(RegistryError::Unsupported(format!(
+                            "{name}: no trained weights ship with SDC Explorer: pass --weights \
+                             (a run of `sdc train --preset {name}`), or --untrained for random ones"
+                        )))
+                    }
+                    None => (
+                        nn::random_weights(&preset, options.seed, &device)?,
+                        preset,
+                        format!("untrained (random, seed {})", options.seed),
+                    ),
+                },
+            };
+            let precision = options.effective_precision();
+            let dense = DenseSdc::new(config, net, device)
+                .with_backend(options.backend)
+                .with_tile(options.tile)
+                .with_precision(precision)
+                .map_err(RegistryError::Unsupported)?;
+            Ok((Box::new(SdcDescriptor::new(dense)), Some(weights)))
+        }
+        other => Err(RegistryError::UnknownDescriptor(other.to_string())),
+    }
+}
 
 /// A matcher of either task.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord)]
@@ -36,12 +231,16 @@ impl Matcher {
     }
 
     /// By command-line name or alias (`ffpp`, `flowfields`, `ff++`).
-    pub fn from_name(name: &str) -> Result<Self, EvalError> {
+    pub fn from_name(name: &str) -> Result<Self, RegistryError> {
         if let Ok(m) = StereoMatcher::from_name(name) {
             return Ok(Self::Stereo(m));
         }
         FlowMatcher::from_name(name).map(Self::Flow).map_err(|_| {
-            EvalError::UnknownMatcherAny(name.to_string(), StereoMatcher::NAMES, FlowMatcher::NAMES)
+            RegistryError::UnknownMatcherAny(
+                name.to_string(),
+                StereoMatcher::NAMES,
+                FlowMatcher::NAMES,
+            )
         })
     }
 
@@ -202,15 +401,15 @@ mod tests {
         assert!(!DescriptorKind::is_learned_name("nope"));
         // The factory builds every listed descriptor (the learned ones as random weights) and
         // nothing else: the registry is the one list of names.
-        let options = crate::eval::DescriptorOptions {
+        let options = crate::registry::DescriptorOptions {
             untrained: true,
             ..Default::default()
         };
         for d in DescriptorKind::ALL {
-            let built = crate::eval::make_descriptor(d.name(), &options);
+            let built = crate::registry::make_descriptor(d.name(), &options);
             assert!(built.is_ok(), "{}: {:?}", d.name(), built.err());
         }
-        let err = crate::eval::make_descriptor("nope", &options)
+        let err = crate::registry::make_descriptor("nope", &options)
             .err()
             .expect("unknown");
         assert!(err.to_string().contains(&DescriptorKind::names()), "{err}");

@@ -2,12 +2,12 @@
 //! with the shipped sample images) and on the KITTI quadruplets of `../shared/data`.
 
 use sdc_engine::descriptor::{Census, DenseSift, Descriptor};
+use sdc_engine::eval::sceneflow::{evaluate_scene_flow, SceneFlowRun};
 use sdc_engine::io::{self, Limits};
 use sdc_engine::matching::ego_motion::RigidMotion;
 use sdc_engine::matching::sff::SffConfig;
 use sdc_engine::scene::Quadruplet;
-use sdc_engine::sceneflow_eval::{evaluate_scene_flow, SceneFlowRun};
-use sdc_engine::synthetic::{synthetic_quadruplet, QuadrupletConfig};
+use sdc_engine::train::synthetic::{synthetic_quadruplet, QuadrupletConfig};
 use sdc_tests::assets;
 
 fn textures() -> Vec<sdc_engine::Image<f32>> {
@@ -82,7 +82,7 @@ fn sff_recovers_synthetic_scene_flow_and_the_ego_motion() {
         let run = evaluate_scene_flow(&q, d, &SffConfig::default()).expect("runs");
         print(&run);
         let st = &run.report.stages;
-        let sf = |s: &sdc_engine::sceneflow_eval::SceneFlowStage| s.all.sf.expect("sf").outliers;
+        let sf = |s: &sdc_engine::eval::sceneflow::SceneFlowStage| s.all.sf.expect("sf").outliers;
         let name = d.name();
         // Filtering removes most outliers of the raw fields.
         assert!(
@@ -111,9 +111,9 @@ fn sff_recovers_synthetic_scene_flow_and_the_ego_motion() {
                 "ego-motion off by {angle} deg, {dist} m"
             );
             let refined = run.output.ego_refined.as_ref().expect("refined");
-            let m = |f| sdc_engine::sceneflow_eval::stage_metrics(f, &q.gt, Some(&still));
+            let m = |f| sdc_engine::eval::sceneflow::stage_metrics(f, &q.gt, Some(&still));
             let (before, after) = (m(&run.output.interpolated), m(refined));
-            let fl = |s: sdc_engine::sceneflow_eval::StageMetrics| s.fl.expect("fl");
+            let fl = |s: sdc_engine::eval::sceneflow::StageMetrics| s.fl.expect("fl");
             assert!(
                 fl(after).outliers < fl(before).outliers && fl(after).epe < fl(before).epe,
                 "static scene: Fl {:?} -> {:?}",

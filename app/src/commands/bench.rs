@@ -4,9 +4,10 @@
 use std::path::{Path, PathBuf};
 
 use anyhow::{bail, Context, Result};
-use sdc_engine::eval::{self, DescriptorOptions, StereoMatcher};
+use sdc_engine::eval::stereo;
 use sdc_engine::io::Limits;
 use sdc_engine::nn::Precision;
+use sdc_engine::registry::{self, DescriptorOptions, StereoMatcher};
 
 use crate::args::DescriptorArgs;
 
@@ -133,9 +134,9 @@ pub fn matcher(args: &BenchMatcherArgs) -> Result<()> {
     }
     let matcher = StereoMatcher::from_name(&args.matcher)?;
     if let Some(name) = &args.simd {
-        let level = sdc_engine::simd::Level::from_name(name)
+        let level = sdc_engine::kernels::simd::Level::from_name(name)
             .with_context(|| format!("--simd {name}: not baseline, avx2 or avx512"))?;
-        sdc_engine::simd::set_max_level(level);
+        sdc_engine::kernels::simd::set_max_level(level);
     }
     let forced_costs = match args.sgm_costs.as_deref() {
         None => None,
@@ -147,7 +148,8 @@ pub fn matcher(args: &BenchMatcherArgs) -> Result<()> {
     if (forced_costs.is_some() || args.sgm_band.is_some()) && matcher != StereoMatcher::Sgm {
         bail!("--sgm-costs and --sgm-band apply to --matcher sgm only");
     }
-    let (descriptor, _) = eval::make_descriptor(&args.descriptor, &DescriptorOptions::default())?;
+    let (descriptor, _) =
+        registry::make_descriptor(&args.descriptor, &DescriptorOptions::default())?;
     let (left, right, source) = match (&args.left, &args.right) {
         (Some(l), Some(r)) => {
             let limits = Limits::default();
@@ -200,7 +202,7 @@ pub fn matcher(args: &BenchMatcherArgs) -> Result<()> {
         );
     }
     let (fl, fr) = (descriptor.describe(&left)?, descriptor.describe(&right)?);
-    let texture = eval::stereo_texture(matcher, &left, &right);
+    let texture = stereo::stereo_texture(matcher, &left, &right);
     drop((left, right));
     let sgm_config = SgmConfig {
         max_disp: args.max_disp,
@@ -221,13 +223,13 @@ pub fn matcher(args: &BenchMatcherArgs) -> Result<()> {
             std::hint::black_box(d);
             *plan = Some(p);
         } else {
-            std::hint::black_box(eval::match_stereo(
+            std::hint::black_box(stereo::match_stereo(
                 &fl,
                 &fr,
                 texture.as_ref(),
                 matcher,
                 args.max_disp,
-                &eval::MatcherSettings::default(),
+                &stereo::MatcherSettings::default(),
             )?);
         }
         Ok(())
@@ -240,7 +242,7 @@ pub fn matcher(args: &BenchMatcherArgs) -> Result<()> {
         "matcher": matcher.name(), "descriptor": descriptor.name(), "source": source,
         "width": w, "height": h, "max_disp": args.max_disp, "disparities": args.max_disp + 1,
         "threads": std::thread::available_parallelism().map_or(1, |n| n.get()),
-        "simd": sdc_engine::simd::level().name(),
+        "simd": sdc_engine::kernels::simd::level().name(),
         "sgm_plan": plan, "sgm_plan_text": plan_text,
         "sgm_plan_mb": plan.map(|p| sdc_engine::budget::mb(p.bytes(w, h, args.max_disp + 1, true))),
         "peak_rss_mb": peak_rss_mb(),
@@ -254,7 +256,7 @@ pub fn matcher(args: &BenchMatcherArgs) -> Result<()> {
             matcher.name(),
             descriptor.name(),
             args.max_disp,
-            sdc_engine::simd::level().name(),
+            sdc_engine::kernels::simd::level().name(),
             plan_text.map(|t| format!(", {t}")).unwrap_or_default(),
             args.repeat,
             peak_rss_mb().map_or("?".to_owned(), |m| m.to_string()),
@@ -362,8 +364,8 @@ pub fn descriptor(args: &BenchDescriptorArgs) -> Result<()> {
 }
 
 pub fn train_step(args: &BenchTrainArgs) -> Result<()> {
+    use sdc_engine::scene::triplets::{sample_triplets, TripletConfig};
     use sdc_engine::train::{dense, scene_patches, DenseConfig, Sampler, TrainConfig, Trainer};
-    use sdc_engine::triplets::{sample_triplets, TripletConfig};
     let Some(net) = sdc_engine::nn::SdcNetConfig::preset(&args.preset) else {
         bail!(
             "unknown preset `{}` ({})",
@@ -441,7 +443,7 @@ pub fn train_step(args: &BenchTrainArgs) -> Result<()> {
             }
             "fast" => {
                 let precision = args.precision.unwrap_or_else(Precision::default_for_cpu);
-                let mut trainer = sdc_engine::nn::fast_train::FastTrainer::new(config, precision)?;
+                let mut trainer = sdc_engine::train::fast::FastTrainer::new(config, precision)?;
                 let kernel = trainer.tier().name();
                 (
                     "fast",

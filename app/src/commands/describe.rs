@@ -6,10 +6,11 @@ use std::collections::BTreeSet;
 use std::path::{Path, PathBuf};
 
 use anyhow::{bail, Context, Result};
-use sdc_engine::analysis::Pca;
 use sdc_engine::descriptor::{stored, Distance, FeatureMap, Features};
+use sdc_engine::eval::analysis::Pca;
+use sdc_engine::eval::report;
 use sdc_engine::io::{self, Limits};
-use sdc_engine::{budget, report, viz};
+use sdc_engine::{budget, viz};
 
 use crate::args::DescriptorArgs;
 use crate::compute::PAIR_FILES;

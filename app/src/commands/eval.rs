@@ -4,14 +4,14 @@
 use std::path::{Path, PathBuf};
 
 use anyhow::{bail, Context, Result};
-use sdc_engine::breakdown::{BreakdownConfig, PixelClasses};
-use sdc_engine::eval::{self, StereoMatcher, StereoReport};
-use sdc_engine::flow_eval::{self, FlowMatcher, FlowReport};
+use sdc_engine::eval::breakdown::{BreakdownConfig, PixelClasses};
+use sdc_engine::eval::flow::{self, FlowReport};
+use sdc_engine::eval::report;
+use sdc_engine::eval::stereo::{self, StereoReport};
 use sdc_engine::io::Limits;
-use sdc_engine::report;
 use sdc_engine::scene::{self, Task};
 
-use sdc_engine::registry::{DescriptorKind, Matcher};
+use sdc_engine::registry::{DescriptorKind, FlowMatcher, Matcher, StereoMatcher};
 
 use crate::args::{load_scene, DescriptorArgs};
 
@@ -102,7 +102,7 @@ pub fn run(args: &EvalArgs) -> Result<()> {
         if let Some((name, [fl, fr])) = args.features.load(&scene)? {
             let config = eval_config(args)?;
             let mut run =
-                eval::evaluate_stereo_features(&scene, &name, [&fl, &fr], 0.0, m, &config)?;
+                stereo::evaluate_stereo_features(&scene, &name, [&fl, &fr], 0.0, m, &config)?;
             if let (Some(l), Some(r)) =
                 (&args.features.features_left, &args.features.features_right)
             {
@@ -115,13 +115,13 @@ pub fn run(args: &EvalArgs) -> Result<()> {
     match matcher {
         Matcher::Stereo(m) => {
             let config = eval_config(args)?;
-            let mut run = eval::evaluate_stereo(&scene, descriptor.as_ref(), m, &config)?;
+            let mut run = stereo::evaluate_stereo(&scene, descriptor.as_ref(), m, &config)?;
             run.report.weights = weights;
             finish_stereo(args, &scene, run, classes.as_ref())?;
         }
         Matcher::Flow(m) => {
             let config = flow_config(args)?;
-            let mut run = flow_eval::evaluate_flow(&scene, descriptor.as_ref(), m, &config)?;
+            let mut run = flow::evaluate_flow(&scene, descriptor.as_ref(), m, &config)?;
             run.report.weights = weights;
             if let Some(c) = &classes {
                 run.add_breakdown(&scene, c)?;
@@ -147,7 +147,7 @@ pub fn run(args: &EvalArgs) -> Result<()> {
 fn finish_stereo(
     args: &EvalArgs,
     scene: &scene::Scene,
-    mut run: eval::StereoRun,
+    mut run: stereo::StereoRun,
     classes: Option<&PixelClasses>,
 ) -> Result<()> {
     if let Some(c) = classes {
@@ -202,7 +202,7 @@ fn print_flow_human(r: &FlowReport, out: Option<&Path>) {
     }
 }
 
-use crate::compute::fmt_opt;
+use crate::table::fmt_opt;
 
 fn print_human(r: &StereoReport, out: Option<&Path>) {
     println!(
@@ -358,7 +358,7 @@ fn eval_data(args: &EvalArgs, dir: &Path) -> Result<()> {
                 })
             };
             // Records a stereo run: the scene's relative name, its weights, --out, the line.
-            let mut record = |mut run: eval::StereoRun,
+            let mut record = |mut run: stereo::StereoRun,
                               weights: Option<String>,
                               sub: Option<PathBuf>|
              -> Result<()> {
@@ -381,7 +381,7 @@ fn eval_data(args: &EvalArgs, dir: &Path) -> Result<()> {
                     let sub = sub_dir(matcher, descriptor.name());
                     match matcher {
                         Matcher::Stereo(m) => {
-                            let run = eval::evaluate_stereo(
+                            let run = stereo::evaluate_stereo(
                                 &scene,
                                 descriptor.as_ref(),
                                 m,
@@ -390,12 +390,8 @@ fn eval_data(args: &EvalArgs, dir: &Path) -> Result<()> {
                             record(run, weights.clone(), sub)?;
                         }
                         Matcher::Flow(m) => {
-                            let mut run = flow_eval::evaluate_flow(
-                                &scene,
-                                descriptor.as_ref(),
-                                m,
-                                &flow_cfg,
-                            )?;
+                            let mut run =
+                                flow::evaluate_flow(&scene, descriptor.as_ref(), m, &flow_cfg)?;
                             run.report.scene = rel.to_string();
                             run.report.weights.clone_from(weights);
                             if let Some(c) = &classes {
@@ -412,7 +408,7 @@ fn eval_data(args: &EvalArgs, dir: &Path) -> Result<()> {
                     }
                 }
                 if let (Some((name, [fl, fr], weights)), Matcher::Stereo(m)) = (&files, matcher) {
-                    let run = eval::evaluate_stereo_features(
+                    let run = stereo::evaluate_stereo_features(
                         &scene,
                         name,
                         [fl, fr],

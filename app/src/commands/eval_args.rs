@@ -4,8 +4,8 @@
 use std::path::PathBuf;
 
 use anyhow::{bail, Result};
-use sdc_engine::eval::StereoEvalConfig;
-use sdc_engine::flow_eval::FlowEvalConfig;
+use sdc_engine::eval::flow::FlowEvalConfig;
+use sdc_engine::eval::stereo::StereoEvalConfig;
 
 use crate::args::{DescriptorArgs, FeatureFileArgs, SceneArgs};
 
@@ -39,17 +39,8 @@ pub struct EvalArgs {
     /// writes them), named after DIR; stereo matchers only.
     #[arg(long, requires = "data")]
     pub features_dir: Option<PathBuf>,
-    /// SGM's penalty P1 for disparity steps of 1 between neighbours (default: the reference
-    /// implementation's 10, in the matcher's cost units).
-    #[arg(long)]
-    pub sgm_p1: Option<u16>,
-    /// SGM's penalty P2 for larger steps (default 120); at least P1.
-    #[arg(long)]
-    pub sgm_p2: Option<u16>,
-    /// ELAS parameter set: middlebury (libelas' MIDDLEBURY, the paper's) or robotics
-    /// (libelas' ROBOTICS, for driving scenes such as KITTI).
-    #[arg(long, default_value = "middlebury")]
-    pub elas_preset: String,
+    #[command(flatten)]
+    pub matcher_settings: crate::args::MatcherSettingsArgs,
     /// Outlier threshold in pixels.
     #[arg(long, default_value_t = 3.0)]
     pub threshold: f32,
@@ -85,15 +76,7 @@ pub(crate) fn eval_config(args: &EvalArgs) -> Result<StereoEvalConfig> {
     if !(args.threshold.is_finite() && args.threshold > 0.0) {
         bail!("--threshold must be a positive number of pixels");
     }
-    let matchers = sdc_engine::eval::MatcherSettings {
-        sgm_p1: args.sgm_p1,
-        sgm_p2: args.sgm_p2,
-        elas_preset: sdc_engine::eval::ElasPreset::from_name(&args.elas_preset)
-            .map_err(|e| anyhow::anyhow!("--elas-preset: {e}"))?,
-    };
-    matchers
-        .validate()
-        .map_err(|e| anyhow::anyhow!("--sgm-p1 / --sgm-p2: {e}"))?;
+    let matchers = args.matcher_settings.settings()?;
     Ok(StereoEvalConfig {
         max_disp: args.max_disp,
         threshold: args.threshold,

@@ -3,11 +3,11 @@
 //! `--breakdown` tables.
 
 use anyhow::Result;
-use sdc_engine::eval::StereoReport;
-use sdc_engine::flow_eval::{self, FlowReport};
+use sdc_engine::eval::flow::{self, FlowReport};
+use sdc_engine::eval::stereo::StereoReport;
 
-use crate::compute::{
-    change, first_appearances, fmt_change, fmt_opt, mean, mean_label, original_of,
+use crate::table::{
+    change, first_appearances, fmt_change, fmt_opt, mean, mean_label, original_of, Table,
 };
 
 /// The `--breakdown` tables of a folder: the stereo runs' bins and the interpolated flow's,
@@ -18,7 +18,7 @@ pub(crate) fn print_pooled_breakdowns(stereo: &[StereoReport], flow: &[FlowRepor
         scene: &'a str,
         matcher: &'a str,
         descriptor: &'a str,
-        b: &'a Option<Vec<sdc_engine::breakdown::Breakdown>>,
+        b: &'a Option<Vec<sdc_engine::eval::breakdown::Breakdown>>,
     ) -> Option<Entry<'a>> {
         b.as_deref().map(|breakdown| Entry {
             scene,
@@ -46,38 +46,45 @@ pub(crate) fn print_pooled_breakdowns(stereo: &[StereoReport], flow: &[FlowRepor
 /// matching, after filtering (with the density of GT pixels covered) and after interpolation.
 /// CPM's matches are already checked, so its "filtered" column repeats them.
 pub(crate) fn print_flow_table(reports: &[FlowReport]) {
-    let summary = flow_summary(reports);
-    // Wide enough for every scene name and summary label.
-    let w = reports
-        .iter()
-        .map(|r| r.scene.len())
-        .chain(summary.iter().map(|(l, _)| l.len()))
-        .fold(22, usize::max);
-    println!(
-        "{:<w$} {:<14} {:>15} {:>22} {:>15}",
-        "scene", "matcher+desc", "match EPE/bad3", "filtered EPE/bad3/dens", "interp EPE/bad3"
+    print!("{}", flow_table(reports).to_text());
+}
+
+/// The [`Table`] [`print_flow_table`] prints: a row per report, then the summary rows.
+fn flow_table(reports: &[FlowReport]) -> Table {
+    let mut t = Table::new(
+        &[
+            "scene",
+            "matcher+desc",
+            "match EPE/bad3",
+            "filtered EPE/bad3/dens",
+            "interp EPE/bad3",
+        ],
+        2,
     );
-    let st = |s: &flow_eval::StageReport| format!("{}/{}", fmt_opt(s.epe, 2), fmt_opt(s.bad3, 1));
+    let st = |s: &flow::StageReport| format!("{}/{}", fmt_opt(s.epe, 2), fmt_opt(s.bad3, 1));
     for r in reports {
         let matching = &r.stages.matching;
         let filt = r.stages.filtered.as_ref().unwrap_or(matching);
-        println!(
-            "{:<w$} {:<14} {:>15} {:>22} {:>15}",
-            r.scene,
-            format!("{}+{}", r.matcher, r.descriptor),
-            st(matching),
-            format!("{}/{}", st(filt), fmt_opt(filt.density, 1)),
-            st(&r.stages.interpolated)
-        );
+        t.push(vec![
+            r.scene.as_str().into(),
+            format!("{}+{}", r.matcher, r.descriptor).into(),
+            st(matching).into(),
+            format!("{}/{}", st(filt), fmt_opt(filt.density, 1)).into(),
+            st(&r.stages.interpolated).into(),
+        ]);
     }
-    for (label, cells) in summary {
-        for (col, cell) in cells {
-            println!(
-                "{label:<w$} {col:<14} {:>15} {:>22} {:>15}",
-                cell[0], cell[1], cell[2]
-            );
+    for (label, cells) in flow_summary(reports) {
+        for (col, [a, b, c]) in cells {
+            t.push(vec![
+                label.as_str().into(),
+                col.into(),
+                a.into(),
+                b.into(),
+                c.into(),
+            ]);
         }
     }
+    t
 }
 
 /// The columns (matcher, descriptor) of a batch's reports, in the order they first appear.

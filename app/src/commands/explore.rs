@@ -28,11 +28,13 @@ pub struct GuiArgs {
     #[arg(long, requires = "gt")]
     pub gt_scale: Option<f32>,
     /// Comma-separated descriptors ticked at start.
-    #[arg(long, value_delimiter = ',', default_value = "census,tiny")]
+    #[arg(long, value_delimiter = ',', default_value = "census,sdc")]
     pub descriptors: Vec<String>,
     /// Comma-separated matchers ticked at start.
     #[arg(long, value_delimiter = ',', default_value = "wta,sgm,elas,cpm")]
     pub matchers: Vec<String>,
+    #[command(flatten)]
+    pub matcher_settings: crate::args::MatcherSettingsArgs,
     /// Weights of a learned descriptor, `NAME=PATH` (sdc, tiny, dilnet, largenet); repeatable.
     #[arg(long)]
     pub weights: Vec<String>,
@@ -111,6 +113,7 @@ pub fn run(args: &GuiArgs) -> Result<()> {
         source,
         descriptors: args.descriptors.clone(),
         matchers,
+        matcher_settings: args.matcher_settings.settings()?,
         weights,
         features: args.features.files().into_iter().collect(),
         compute_on_start: false,

@@ -2,18 +2,18 @@
 //! every stage against the KITTI scene-flow GT (the paper's Table 5 layout with `--data`).
 
 use anyhow::{bail, Result};
+use sdc_engine::eval::report;
+use sdc_engine::eval::sceneflow::{
+    evaluate_scene_flow, ComponentMetrics, SceneFlowReport, SceneFlowStage, SFF_ORIGINAL_DESCRIPTOR,
+};
 use sdc_engine::io::Limits;
 use sdc_engine::matching::sff::SffConfig;
 use sdc_engine::registry::DescriptorKind;
-use sdc_engine::report;
 use sdc_engine::scene::{self, Quadruplet};
-use sdc_engine::sceneflow_eval::{
-    evaluate_scene_flow, ComponentMetrics, SceneFlowReport, SceneFlowStage, SFF_ORIGINAL_DESCRIPTOR,
-};
 
 use super::eval_args::EvalArgs;
 use crate::args::DescriptorArgs;
-use crate::compute::{change, first_appearances, fmt_change, fmt_opt, mean, mean_label};
+use crate::table::{change, first_appearances, fmt_change, fmt_opt, mean, mean_label};
 
 /// The SFF parameters from the flow options of `eval` (interpolation, consistency).
 fn sff_config(args: &EvalArgs) -> Result<SffConfig> {

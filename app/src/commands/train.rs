@@ -7,45 +7,11 @@ use anyhow::{bail, Context, Result};
 use sdc_engine::io::Limits;
 use sdc_engine::nn::{self, SdcNetConfig};
 use sdc_engine::scene::{self, Scene};
+use sdc_engine::train::families::{
+    family_of, photometric, DEFAULT_VALIDATION, FAMILY_WEIGHTS, OTHER_FAMILY_WEIGHT,
+};
+use sdc_engine::train::synthetic::{synthetic_scene_flow, synthetic_scenes};
 use sdc_engine::train::{RunConfig, TrainConfig, TrainingRun};
-
-/// Scenes held out for validation when present (never trained on): at least one of each
-/// family of `../shared/data` (all tasks of a held-out folder are held out). FlyingThings3D
-/// has one scene there, so that family is validation only. ETH3D's `playground_1s/2s/3s` are
-/// other camera pairs of the held-out `playground` site, so they are held out with it (the
-/// other 13 ETH3D scenes, added 2026-12-22, train).
-pub const DEFAULT_VALIDATION: &[&str] = &[
-    "middlebury2003/teddy",
-    "kitti2012/000100",
-    "kitti2015/000007",
-    "sintel/cave_2",
-    "middlebury_flow/RubberWhale",
-    "eth3d/playground",
-    "eth3d/playground_1s",
-    "eth3d/playground_2s",
-    "eth3d/playground_3s",
-    "flyingchairs/0000004",
-    "flyingthings3d/A-0032-0006",
-];
-
-/// The paper's sampling probabilities per dataset family (supplement, "Training Data"): KITTI
-/// 0.5, Sintel 0.175, Middlebury flow 0.025, Middlebury stereo 0.05, HD1K 0.175, ETH3D 0.075.
-/// Families the paper did not use (FlyingChairs, FlyingThings3D, synthetic pairs) weigh 0.05,
-/// any other dataset 0.1. Normalised over the families present (HD1K is not in the data).
-pub const FAMILY_WEIGHTS: &[(&str, f64)] = &[
-    ("kitti", 0.5),
-    ("sintel", 0.175),
-    ("middlebury_flow", 0.025),
-    ("middlebury_stereo", 0.05),
-    ("hd1k", 0.175),
-    ("eth3d", 0.075),
-    ("flyingchairs", 0.05),
-    ("flyingthings3d", 0.05),
-    ("synthetic", 0.05),
-];
-
-/// Weight of a dataset family not in [`FAMILY_WEIGHTS`].
-const OTHER_FAMILY_WEIGHT: f64 = 0.1;
 
 #[derive(Debug, clap::Args)]
 pub struct TrainArgs {
@@ -191,96 +157,6 @@ fn load_scenes(dirs: &[PathBuf]) -> Result<(Vec<Scene>, Vec<Scene>)> {
         }
     }
     Ok((with, without))
-}
-
-/// The dataset family of a scene, by the first component of its name: `kitti2012/000000` →
-/// `kitti`, `middlebury2003/cones` → `middlebury_stereo`; other names keep that component
-/// (`synthetic/0001` → `synthetic`).
-pub fn family_of(name: &str) -> &str {
-    let first = name.split('/').next().unwrap_or(name);
-    match first {
-        f if f.starts_with("kitti") => "kitti",
-        "middlebury2001" | "middlebury2003" | "middlebury2005" | "middlebury2006"
-        | "middlebury2014" => "middlebury_stereo",
-        f => f,
-    }
-}
-
-/// `n` synthetic pairs (alternating stereo / flow) warped from `sources`' images.
-fn synthetic_scenes(sources: &[&sdc_engine::Image<f32>], n: usize, seed: u64) -> Vec<Scene> {
-    use sdc_engine::scene::Task;
-    use sdc_engine::synthetic::{synthetic_scene, SyntheticConfig};
-    if sources.is_empty() {
-        return Vec::new();
-    }
-    (0..n)
-        .map(|i| {
-            let img = sources[i % sources.len()];
-            let fg = sources[(i * 7 + 3) % sources.len()];
-            let task = if i % 2 == 0 { Task::Stereo } else { Task::Flow };
-            synthetic_scene(
-                &format!("synthetic/{i:04}"),
-                task,
-                img,
-                Some(fg),
-                &SyntheticConfig::default(),
-                seed.wrapping_mul(1_000_003).wrapping_add(i as u64),
-            )
-        })
-        .collect()
-}
-
-/// `n` synthetic scene-flow quadruplets (random ego-motion and object motion, textures from
-/// `sources`), each giving its stereo, flow and scene-flow pairs under one name
-/// (`synthetic/sf_0001`): one image pair with three tasks for the sampler.
-fn synthetic_scene_flow(
-    sources: &[&sdc_engine::Image<f32>],
-    n: usize,
-    seed: u64,
-) -> Result<Vec<Scene>> {
-    use sdc_engine::matching::ego_motion::RigidMotion;
-    use sdc_engine::synthetic::{synthetic_quadruplet, QuadrupletConfig};
-    if sources.is_empty() {
-        return Ok(Vec::new());
-    }
-    let mut out = Vec::new();
-    for i in 0..n {
-        let mut rng =
-            sdc_engine::imgproc::Rng::new(seed ^ 0x5F_0000 ^ (i as u64).wrapping_mul(0x9E37));
-        let sym = |rng: &mut sdc_engine::imgproc::Rng, a: f64| (rng.uniform() * 2.0 - 1.0) * a;
-        let gray: Vec<sdc_engine::Image<f32>> = (0..3)
-            .map(|k| sources[(i * 3 + k * 5 + 1) % sources.len()].to_gray())
-            .collect();
-        let refs: Vec<&sdc_engine::Image<f32>> = gray.iter().collect();
-        let config = QuadrupletConfig {
-            width: 480,
-            height: 240,
-            ego: RigidMotion::from_axis_angle(
-                [0.0, 1.0, 0.0],
-                sym(&mut rng, 2.0),
-                [
-                    sym(&mut rng, 0.2),
-                    sym(&mut rng, 0.05),
-                    -0.3 - rng.uniform() * 1.0,
-                ],
-            ),
-            object_motion: [sym(&mut rng, 1.0), sym(&mut rng, 0.1), sym(&mut rng, 1.0)],
-        };
-        let q = synthetic_quadruplet(&format!("synthetic/sf_{i:04}"), &refs, &config)?;
-        out.extend(q.pairs());
-    }
-    Ok(out)
-}
-
-/// Random gain, bias and gamma on the second image of a pair (seeded), once at load time.
-fn photometric(scene: &mut Scene, seed: u64) {
-    let mut rng = sdc_engine::imgproc::Rng::new(seed ^ 0xF0_70);
-    let gain = 0.8 + 0.4 * rng.uniform() as f32;
-    let bias = (rng.uniform() as f32 - 0.5) * 0.1;
-    let gamma = 0.8 + 0.4 * rng.uniform() as f32;
-    scene.second = scene
-        .second
-        .map(|v| ((v * gain + bias).clamp(0.0, 1.0)).powf(gamma));
 }
 
 pub fn run(args: &TrainArgs) -> Result<()> {
@@ -760,47 +636,4 @@ fn write_done(out: &Path, val: &[String]) -> Result<()> {
         }
     );
     Ok(())
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn families_group_datasets_and_every_paper_family_has_a_weight() {
-        assert_eq!(family_of("kitti2012/000000"), "kitti");
-        assert_eq!(family_of("kitti2015_stereo/000046"), "kitti");
-        assert_eq!(family_of("middlebury2005/art"), "middlebury_stereo");
-        assert_eq!(family_of("middlebury_flow/Venus"), "middlebury_flow");
-        assert_eq!(family_of("synthetic/0003"), "synthetic");
-        assert_eq!(family_of("mine"), "mine");
-        let paper: f64 = [
-            "kitti",
-            "sintel",
-            "middlebury_flow",
-            "middlebury_stereo",
-            "hd1k",
-            "eth3d",
-        ]
-        .iter()
-        .map(|f| {
-            FAMILY_WEIGHTS
-                .iter()
-                .find(|(n, _)| n == f)
-                .expect("listed")
-                .1
-        })
-        .sum();
-        assert!(
-            (paper - 1.0).abs() < 1e-12,
-            "the paper's weights sum to {paper}"
-        );
-        // Every default validation scene's family is a known one.
-        for v in DEFAULT_VALIDATION {
-            assert!(
-                FAMILY_WEIGHTS.iter().any(|(n, _)| *n == family_of(v)),
-                "{v}"
-            );
-        }
-    }
 }

@@ -4,16 +4,16 @@ use std::collections::BTreeMap;
 use std::path::PathBuf;
 
 use anyhow::{bail, Context, Result};
-use sdc_engine::breakdown::{BreakdownConfig, Criterion};
 use sdc_engine::descriptor::{Descriptor, FeatureMap};
-use sdc_engine::descriptor_eval::{
+use sdc_engine::eval::breakdown::{BreakdownConfig, Criterion};
+use sdc_engine::eval::descriptors::{
     evaluate_sources_binned, DescriptorEvalConfig, DescriptorReport, Source,
 };
-use sdc_engine::eval::{self, DescriptorOptions};
 use sdc_engine::io::{self, Limits};
 use sdc_engine::plot::{LinePlot, Series};
+use sdc_engine::registry::{self, DescriptorOptions};
+use sdc_engine::scene::triplets::TripletConfig;
 use sdc_engine::scene::{self, Scene};
-use sdc_engine::triplets::TripletConfig;
 use sdc_engine::viz;
 
 use crate::args::{load_scene, parse_backend, FeatureFileArgs, SceneArgs};
@@ -131,7 +131,7 @@ pub fn run(args: &TripletsArgs) -> Result<()> {
     let mut built: Vec<Box<dyn Descriptor>> = Vec::new();
     let mut weight_notes = BTreeMap::new();
     for name in &args.descriptors {
-        let (d, w) = eval::make_descriptor(
+        let (d, w) = registry::make_descriptor(
             name,
             &DescriptorOptions {
                 weights: weights.get(name).cloned(),

@@ -87,6 +87,8 @@ pub struct AppConfig {
     pub descriptors: Vec<String>,
     /// Matchers ticked at start.
     pub matchers: Vec<String>,
+    /// SGM's penalties and ELAS' preset at start (default: the reference implementations').
+    pub matcher_settings: sdc_engine::eval::stereo::MatcherSettings,
     /// Weights per learned descriptor (`sdc`, `tiny`).
     pub weights: BTreeMap<String, PathBuf>,
     /// Descriptors computed elsewhere for the scene loaded at start (ticked at start).
@@ -105,8 +107,9 @@ impl Default for AppConfig {
     fn default() -> Self {
         Self {
             source: SceneSource::Sample,
-            descriptors: vec!["census".into(), "tiny".into()],
+            descriptors: vec!["census".into(), "sdc".into()],
             matchers: vec!["wta".into(), "sgm".into(), "elas".into(), "cpm".into()],
+            matcher_settings: Default::default(),
             weights: BTreeMap::new(),
             features: Vec::new(),
             compute_on_start: false,

@@ -169,6 +169,27 @@ pub fn image_view_ui(
     }
 }
 
+/// A [`crate::table::Table`] as a striped egui grid: the header in bold, cells that name a
+/// descriptor in its colour.
+pub fn table_ui(ui: &mut Ui, id: &str, table: &crate::table::Table) {
+    egui::Grid::new(id).striped(true).show(ui, |ui| {
+        for h in &table.header {
+            ui.strong(h.as_str());
+        }
+        ui.end_row();
+        for row in &table.rows {
+            for cell in row {
+                match &cell.descriptor {
+                    Some(d) => ui
+                        .colored_label(crate::gui::theme::descriptor_colour(d), cell.text.as_str()),
+                    None => ui.label(cell.text.as_str()),
+                };
+            }
+            ui.end_row();
+        }
+    });
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

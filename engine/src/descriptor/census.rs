@@ -105,7 +105,7 @@ impl Census {
     }
 }
 
-crate::simd::multiversion! {
+crate::kernels::simd::multiversion! {
     /// Row `y` of [`Census::one_word`] (`codes`: one word per pixel), compiled for the widest
     /// SIMD the CPU has.
     fn census_row, census_row_at(

@@ -126,7 +126,7 @@ pub(crate) fn median3(img: &crate::image::Image<f32>) -> crate::image::Image<f32
 /// Pixels per block of [`median_row`]'s vectorised path.
 const MEDIAN_LANES: usize = 16;
 
-crate::simd::multiversion! {
+crate::kernels::simd::multiversion! {
     /// Row `y` of [`median3`], compiled for the widest SIMD the CPU has.
     fn median_row, median_row_at(src: &[f32], w: usize, h: usize, y: usize, row: &mut [f32]) {
         let mut x = 0;
@@ -364,7 +364,7 @@ mod tests {
             }
         })?;
         let src = img.as_slice();
-        for level in crate::simd::Level::ALL {
+        for level in crate::kernels::simd::Level::ALL {
             for y in 0..h {
                 let mut row = vec![0f32; w];
                 super::median_row_at(level, src, w, h, y, &mut row);
@@ -388,7 +388,14 @@ mod tests {
         }
         let whole = super::median3(&img);
         let mut row = vec![0f32; w];
-        super::median_row_at(crate::simd::Level::Baseline, src, w, h, 4, &mut row);
+        super::median_row_at(
+            crate::kernels::simd::Level::Baseline,
+            src,
+            w,
+            h,
+            4,
+            &mut row,
+        );
         let bits = |v: &[f32]| v.iter().map(|f| f.to_bits()).collect::<Vec<_>>();
         assert_eq!(bits(&whole.as_slice()[4 * w..5 * w]), bits(&row));
         Ok(())

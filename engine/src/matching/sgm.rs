@@ -21,7 +21,7 @@
 //!
 //! Speed: the hot loops are plain Rust written so the compiler vectorises them (straight loops
 //! along d over padded, guarded rows; saturating `u16` arithmetic; packed minima) and are
-//! compiled for AVX2 and AVX-512 besides the baseline, chosen at run time ([`crate::simd`]).
+//! compiled for AVX2 and AVX-512 besides the baseline, chosen at run time ([`crate::kernels::simd`]).
 
 use rayon::prelude::*;
 
@@ -196,7 +196,7 @@ fn cost_volume(left: &FeatureMap, right: &FeatureMap, nd: usize, scale: f32) -> 
     c
 }
 
-crate::simd::multiversion! {
+crate::kernels::simd::multiversion! {
     /// Row `y` of [`cost_volume`], compiled for the widest SIMD the CPU has.
     fn cost_row, cost_row_at(
         left: &FeatureMap,
@@ -561,7 +561,7 @@ fn encode_u8(row: &[u16], out: &mut [u8]) {
     }
 }
 
-crate::simd::multiversion! {
+crate::kernels::simd::multiversion! {
     /// The inverse of [`encode_u8`], compiled for the widest SIMD the CPU has.
     fn decode_u8, decode_u8_at(row: &[u8], out: &mut [u16]) {
         for (o, &b) in out.iter_mut().zip(row) {
@@ -588,7 +588,7 @@ struct Scan {
     p1: u16,
     p2: u16,
     /// Widest SIMD the hot loops use (the tests run every level).
-    level: crate::simd::Level,
+    level: crate::kernels::simd::Level,
 }
 
 /// Path costs of one row for one direction (`slot` values per pixel: the disparities between
@@ -681,7 +681,7 @@ fn pass_rows(
     }
 }
 
-crate::simd::multiversion! {
+crate::kernels::simd::multiversion! {
     /// One row of a pass (see [`pass_rows`]), compiled for the widest SIMD the CPU has.
     #[allow(dead_code)] // called through `_at` with the pass's level
     fn sweep_row, sweep_row_at(
@@ -771,7 +771,7 @@ fn aggregate_bands(
     eight: bool,
     (p1, p2): (u16, u16),
     band_rows: usize,
-    level: crate::simd::Level,
+    level: crate::kernels::simd::Level,
     mut sink: impl FnMut(usize, &[u16]),
 ) {
     let row_len = w * stride;
@@ -889,7 +889,7 @@ pub fn sgm_stereo_planned(
         eight,
         (config.p1, config.p2),
         plan.band_rows,
-        crate::simd::level(),
+        crate::kernels::simd::level(),
         |y0, sums| {
             // Winner-takes-all with uniqueness, left and right; rows in parallel.
             let rows = sums.len() / row;
@@ -910,7 +910,7 @@ pub fn sgm_stereo_planned(
     Ok((out, plan))
 }
 
-crate::simd::multiversion! {
+crate::kernels::simd::multiversion! {
     /// Winner-takes-all with uniqueness and the left-right check on one row of the summed
     /// path costs (`w * padded(nd)`) into `drow` (NaN stays where no disparity passes).
     /// Compiled for the widest SIMD the CPU has.

@@ -1,5 +1,5 @@
 //! Dense inference in bf16 on the CPU's matrix units (AMX or AVX512-BF16, see
-//! [`crate::matmul`]): the same shifted-view convolutions as [`super::fast`], with bf16
+//! [`crate::kernels::matmul`]): the same shifted-view convolutions as [`super::fast`], with bf16
 //! activations and weights and fp32 accumulation; bias, ELU and the final L2 normalisation in
 //! fp32. The output is fp32.
 //!
@@ -17,10 +17,11 @@
 
 use rayon::prelude::*;
 
-use super::fast::{exp_m1_neg, normalize, to_vec, Activation};
+use super::fast::{exp_m1_neg, normalize, Activation};
+use super::model::to_vec;
 use super::model::{SdcNet, SdcNetConfig, ELU_ALPHA};
 use super::pool::Pool;
-use crate::matmul::{conv_gemm_bf16, to_bf16, PackedWeights, Tier, K_ALIGN, N_ALIGN};
+use crate::kernels::matmul::{conv_gemm_bf16, to_bf16, PackedWeights, Tier, K_ALIGN, N_ALIGN};
 
 /// Output pixels per GEMM: a column strip (a multiple of the kernels' 64-row blocks).
 const STRIP: usize = 256;
@@ -64,14 +65,14 @@ pub struct Bf16Sdc {
     pool: Pool,
 }
 
-pub(super) fn round_up(x: usize, a: usize) -> usize {
+pub(crate) fn round_up(x: usize, a: usize) -> usize {
     x.div_ceil(a) * a
 }
 
 /// The real input channel of each of a block's `stride` padded input indices (`None`:
 /// padding), given the previous block's `(branches, channels per branch, padded per branch)`
 /// (`None`: the network input, 3 channels).
-pub(super) fn padded_channel_map(
+pub(crate) fn padded_channel_map(
     prev: Option<(usize, usize, usize)>,
     stride: usize,
 ) -> Vec<Option<usize>> {
@@ -280,10 +281,10 @@ impl Bf16Sdc {
     }
 }
 
-crate::simd::multiversion! {
+crate::kernels::simd::multiversion! {
     /// `x + bias` per pixel, then ELU when `activation` (fp32; pixels of `bias.len()` values),
     /// compiled for the widest SIMD the CPU has.
-    pub(super) fn bias_elu, bias_elu_at(acc: &mut [f32], bias: &[f32], activation: bool) {
+    pub(crate) fn bias_elu, bias_elu_at(acc: &mut [f32], bias: &[f32], activation: bool) {
         let alpha = ELU_ALPHA as f32;
         for px in acc.chunks_exact_mut(bias.len()) {
             if activation {
@@ -301,9 +302,9 @@ crate::simd::multiversion! {
     }
 }
 
-crate::simd::multiversion! {
+crate::kernels::simd::multiversion! {
     /// `dst[i] = bf16(src[i])` (round to nearest even), compiled for the widest SIMD the CPU has.
-    pub(super) fn to_bf16_slice, to_bf16_slice_at(src: &[f32], dst: &mut [u16]) {
+    pub(crate) fn to_bf16_slice, to_bf16_slice_at(src: &[f32], dst: &mut [u16]) {
         for (d, &v) in dst.iter_mut().zip(src) {
             *d = to_bf16(v);
         }

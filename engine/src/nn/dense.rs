@@ -17,7 +17,7 @@ use super::bf16::Bf16Sdc;
 use super::fast::{Activation, FastSdc};
 use super::model::{SdcNet, SdcNetConfig};
 use crate::image::Image;
-use crate::matmul::{Precision, Tier};
+use crate::kernels::matmul::{Precision, Tier};
 
 /// Which implementation runs the network.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
@@ -150,7 +150,7 @@ impl DenseSdc {
     }
 
     /// Arithmetic of the fast backend: fp32 (the default of [`Self::new`]: exact against burn)
-    /// or bf16 on the best bf16 tier of this CPU ([`crate::matmul::best_tier`]). Errors name the
+    /// or bf16 on the best bf16 tier of this CPU ([`crate::kernels::matmul::best_tier`]). Errors name the
     /// missing CPU feature, or the burn backend, which computes in fp32 only.
     pub fn with_precision(mut self, precision: Precision) -> Result<Self, String> {
         self.bf16 = match precision {

@@ -14,8 +14,8 @@
 
 use rayon::prelude::*;
 
-use super::model::{SdcNet, SdcNetConfig, ELU_ALPHA, NORM_EPS};
-use crate::matmul::gemm_f32;
+use super::model::{to_vec, SdcNet, SdcNetConfig, ELU_ALPHA, NORM_EPS};
+use crate::kernels::matmul::gemm_f32;
 
 /// Extra zeroed pixels after every activation buffer, covering the wrap-around reads of the
 /// last row (at most `2 * margin` pixels).
@@ -104,13 +104,6 @@ impl Activation {
 #[derive(Debug, Clone)]
 pub struct FastSdc {
     blocks: Vec<FastBlock>,
-}
-
-pub(crate) fn to_vec(t: burn::tensor::Tensor<1>) -> Vec<f32> {
-    t.into_data()
-        .convert::<f32>()
-        .try_to_vec::<f32>()
-        .expect("f32 tensor data")
 }
 
 impl FastSdc {

@@ -4,13 +4,12 @@
 pub mod bf16;
 pub mod dense;
 pub mod fast;
-pub mod fast_train;
 pub mod model;
-mod pool;
+pub(crate) mod pool;
 pub mod shipped;
 pub mod weights;
 
-pub use crate::matmul::{Precision, Tier};
+pub use crate::kernels::matmul::{Precision, Tier};
 pub use dense::{DenseSdc, InferenceBackend};
 pub use model::{SdcBlock, SdcBlockConfig, SdcNet, SdcNetConfig};
 pub use shipped::shipped_weights;

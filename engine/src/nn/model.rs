@@ -394,7 +394,7 @@ impl SdcNet {
     /// (`[cout][cin][ky][kx]`) then the bias. Two networks of one architecture list theirs in
     /// the same order.
     pub fn parameters(&self) -> Vec<f32> {
-        let flat = super::fast::to_vec;
+        let flat = to_vec;
         self.blocks
             .iter()
             .flat_map(|b| &b.convs)
@@ -405,4 +405,12 @@ impl SdcNet {
             })
             .collect()
     }
+}
+
+/// A 1-D float tensor's values.
+pub(crate) fn to_vec(t: burn::tensor::Tensor<1>) -> Vec<f32> {
+    t.into_data()
+        .convert::<f32>()
+        .try_to_vec::<f32>()
+        .expect("f32 tensor data")
 }

@@ -241,7 +241,7 @@ fn cosine_stats(a: &Image<f32>, b: &Image<f32>) -> (f64, f64) {
 
 #[test]
 fn bf16_dense_matches_fp32_on_the_cones_sample_with_the_shipped_tiny() -> Result<(), NnError> {
-    let Ok(tier) = crate::matmul::Precision::Bf16.tier() else {
+    let Ok(tier) = crate::kernels::matmul::Precision::Bf16.tier() else {
         eprintln!("SKIP bf16 dense test: this CPU has no bf16 unit (AVX512-BF16 / AMX-BF16)");
         return Ok(());
     };
@@ -254,7 +254,7 @@ fn bf16_dense_matches_fp32_on_the_cones_sample_with_the_shipped_tiny() -> Result
     let fp32 = DenseSdc::new(config.clone(), net.clone(), device.clone());
     let bf16 = fp32
         .clone()
-        .with_precision(crate::matmul::Precision::Bf16)
+        .with_precision(crate::kernels::matmul::Precision::Bf16)
         .expect("bf16 tier");
     assert_eq!(bf16.kernel(), tier);
     let (a, b) = (fp32.describe(&img), bf16.describe(&img));
@@ -282,7 +282,7 @@ fn bf16_dense_matches_fp32_on_the_cones_sample_with_the_shipped_tiny() -> Result
 
 #[test]
 fn bf16_dense_sdc_matches_fp32_and_is_tile_independent() -> Result<(), NnError> {
-    let Ok(tier) = crate::matmul::Precision::Bf16.tier() else {
+    let Ok(tier) = crate::kernels::matmul::Precision::Bf16.tier() else {
         eprintln!("SKIP bf16 dense test: this CPU has no bf16 unit (AVX512-BF16 / AMX-BF16)");
         return Ok(());
     };
@@ -293,7 +293,7 @@ fn bf16_dense_sdc_matches_fp32_and_is_tile_independent() -> Result<(), NnError> 
     let fp32 = DenseSdc::new(config.clone(), net.clone(), device.clone());
     let bf16 = fp32
         .clone()
-        .with_precision(crate::matmul::Precision::Bf16)
+        .with_precision(crate::kernels::matmul::Precision::Bf16)
         .expect("bf16 tier");
     let a = fp32.describe(&img);
     let b = bf16.describe(&img);
@@ -304,8 +304,9 @@ fn bf16_dense_sdc_matches_fp32_and_is_tile_independent() -> Result<(), NnError> 
     let tiled = bf16.clone().with_tile(97).describe(&img);
     assert_eq!(tiled.as_slice(), b.as_slice());
     // Every tier below the detected one gives (nearly) the same answer.
-    if tier == crate::matmul::Tier::Amx {
-        let avx = super::bf16::Bf16Sdc::from_net(&net, &config, crate::matmul::Tier::Avx512Bf16);
+    if tier == crate::kernels::matmul::Tier::Amx {
+        let avx =
+            super::bf16::Bf16Sdc::from_net(&net, &config, crate::kernels::matmul::Tier::Avx512Bf16);
         let m = avx.margin();
         let padded = prepare_input(&img, &config, m);
         let out = avx.forward(&padded);
@@ -316,7 +317,7 @@ fn bf16_dense_sdc_matches_fp32_and_is_tile_independent() -> Result<(), NnError> 
     // The burn backend refuses bf16 with a message.
     let err = fp32
         .with_backend(InferenceBackend::Burn)
-        .with_precision(crate::matmul::Precision::Bf16)
+        .with_precision(crate::kernels::matmul::Precision::Bf16)
         .expect_err("burn is fp32");
     assert!(err.contains("fast backend"), "{err}");
     Ok(())

@@ -450,11 +450,11 @@ pub fn check_finite(net: &SdcNet, label: &Path) -> Result<(), NnError> {
             let tensors = [
                 (
                     "weight",
-                    Some(super::fast::to_vec(c.weight.val().flatten(0, 3))),
+                    Some(super::model::to_vec(c.weight.val().flatten(0, 3))),
                 ),
                 (
                     "bias",
-                    c.bias.as_ref().map(|b| super::fast::to_vec(b.val())),
+                    c.bias.as_ref().map(|b| super::model::to_vec(b.val())),
                 ),
             ];
             for (what, values) in tensors {

@@ -3,8 +3,8 @@
 use std::path::{Path, PathBuf};
 
 use super::{
-    check_size, noc_from_left_right, read_ground_truth, GtFormat, Layout, Scene, SceneError,
-    ScenePaths, Task,
+    check_size, noc_from_left_right, read_ground_truth, single_file, GtFormat, Layout, Scene,
+    SceneError, ScenePaths, Task,
 };
 use crate::io::{self, IoError, Limits, MaskEncoding};
 
@@ -110,32 +110,6 @@ fn middlebury_2014(dir: &Path, limits: &Limits) -> Result<Scene, SceneError> {
     Ok(s)
 }
 
-/// The only file in `dir` whose name ends with `suffix`.
-pub(super) fn single_file(dir: &Path, suffix: &str) -> Result<PathBuf, SceneError> {
-    let mut found: Vec<PathBuf> = std::fs::read_dir(dir)
-        .map_err(|source| IoError::Read {
-            path: dir.to_path_buf(),
-            source,
-        })?
-        .filter_map(|e| e.ok().map(|e| e.path()))
-        .filter(|p| p.is_file() && p.to_string_lossy().ends_with(suffix))
-        .collect();
-    found.sort();
-    match found.len() {
-        1 => Ok(found.remove(0)),
-        0 => Err(SceneError::Layout {
-            dir: dir.to_path_buf(),
-            message: format!("no `*{suffix}` file"),
-        }),
-        n => Err(SceneError::Layout {
-            dir: dir.to_path_buf(),
-            message: format!(
-                "{n} `*{suffix}` files: point at a folder holding one scene or use a scene.toml"
-            ),
-        }),
-    }
-}
-
 fn kitti(dir: &Path, task: Task, limits: &Limits) -> Result<Scene, SceneError> {
     let left_dir = ["image_0", "image_2"]
         .iter()
@@ -196,7 +170,7 @@ fn kitti(dir: &Path, task: Task, limits: &Limits) -> Result<Scene, SceneError> {
     if let Some((p, fmt)) = noc_gt {
         let (g, _) = read_ground_truth(&p, Some(fmt), None, limits)?;
         check_size(&p, &g, s.width(), s.height())?;
-        s.noc = Some(super::quadruplet::valid_mask(&g));
+        s.noc = Some(super::valid_mask(&g));
     }
     Ok(s)
 }

@@ -8,6 +8,7 @@ mod ground_truth;
 mod layouts;
 mod quadruplet;
 mod toml;
+pub mod triplets;
 
 pub use discover::{
     discover, discover_quadruplets, discover_scenes, folder_tasks, load_all, FoundScene,
@@ -427,6 +428,43 @@ impl Scene {
         scene.noc = noc;
         Ok(scene)
     }
+}
+
+/// The only file in `dir` whose name ends with `suffix`.
+fn single_file(dir: &Path, suffix: &str) -> Result<PathBuf, SceneError> {
+    let mut found: Vec<PathBuf> = std::fs::read_dir(dir)
+        .map_err(|source| IoError::Read {
+            path: dir.to_path_buf(),
+            source,
+        })?
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .filter(|p| p.is_file() && p.to_string_lossy().ends_with(suffix))
+        .collect();
+    found.sort();
+    match found.len() {
+        1 => Ok(found.remove(0)),
+        0 => Err(SceneError::Layout {
+            dir: dir.to_path_buf(),
+            message: format!("no `*{suffix}` file"),
+        }),
+        n => Err(SceneError::Layout {
+            dir: dir.to_path_buf(),
+            message: format!(
+                "{n} `*{suffix}` files: point at a folder holding one scene or use a scene.toml"
+            ),
+        }),
+    }
+}
+
+/// Where a GT image has a value in every channel.
+fn valid_mask(g: &Image<f32>) -> Mask {
+    let c = g.channels();
+    let data = g
+        .as_slice()
+        .chunks_exact(c)
+        .map(|px| px.iter().all(|v| v.is_finite()))
+        .collect();
+    Image::from_vec(g.width(), g.height(), 1, data).expect("size of the source image")
 }
 
 #[cfg(test)]

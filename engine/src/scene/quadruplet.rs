@@ -7,9 +7,9 @@
 
 use std::path::{Path, PathBuf};
 
-use super::layouts::single_file;
 use super::{
-    check_size, load_pair, read_ground_truth, GtFormat, Layout, Scene, SceneError, Task, MIN_SIDE,
+    check_size, load_pair, read_ground_truth, single_file, valid_mask, GtFormat, Layout, Scene,
+    SceneError, Task, MIN_SIDE,
 };
 use crate::image::{Image, Mask};
 use crate::io::{self, Limits};
@@ -507,17 +507,6 @@ impl Quadruplet {
             Self::from_kitti_dir(dir, limits)
         }
     }
-}
-
-/// Where a GT image has a value in every channel.
-pub(super) fn valid_mask(g: &Image<f32>) -> Mask {
-    let c = g.channels();
-    let data = g
-        .as_slice()
-        .chunks_exact(c)
-        .map(|px| px.iter().all(|v| v.is_finite()))
-        .collect();
-    Image::from_vec(g.width(), g.height(), 1, data).expect("size of the source image")
 }
 
 /// Reads a KITTI calibration file: `calib_cam_to_cam` (`P_rect_02:` … 12 numbers) or the

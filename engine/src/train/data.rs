@@ -5,8 +5,8 @@ use crate::imgproc::Rng;
 use crate::nn::dense::prepare_input;
 use crate::nn::fast::Activation;
 use crate::nn::SdcNetConfig;
+use crate::scene::triplets::Triplet;
 use crate::scene::{Scene, Task};
-use crate::triplets::Triplet;
 
 /// The three patches of a triplet, each `3 x rf x rf` (channel-major), normalised.
 #[derive(Debug, Clone)]

@@ -21,16 +21,16 @@
 //!   must lie inside the window: the direction is redrawn (the sign flipped, or up to 16
 //!   directions), never the magnitude; a reference with no room for it is skipped and the
 //!   magnitude passes to the next reference, so the near / far shares stay the paper's (as
-//!   in [`crate::triplets::sample_triplets`]).
+//!   in [`crate::scene::triplets::sample_triplets`]).
 //!
 //! Occluded references and matches outside the image are excluded, as for patch triplets.
 
 use crate::imgproc::Rng;
 use crate::nn::fast::Activation;
-use crate::nn::fast_train::{DenseBatch, DenseTriplet, MapPoint};
 use crate::nn::SdcNetConfig;
+use crate::scene::triplets::{negative_magnitude, TripletConfig};
 use crate::scene::{Scene, Task};
-use crate::triplets::{negative_magnitude, TripletConfig};
+use crate::train::fast::{DenseBatch, DenseTriplet, MapPoint};
 
 /// How training triplets reach the network.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]

@@ -17,17 +17,20 @@
 //! validation, checkpoints, resume) builds on it.
 mod data;
 pub mod dense;
+pub mod families;
+pub mod fast;
 mod run;
 mod step;
+pub mod synthetic;
 #[cfg(test)]
 mod test_util;
 
-pub use crate::nn::fast_train::{DenseBatch, DenseTriplet, MapPoint};
 pub use data::{
     cut_patch, cut_patch_warped, random_warp, scene_patches, PatchTriplet, Warp, IDENTITY,
     MAX_WARP_GRADIENT,
 };
 pub use dense::{DenseConfig, Sampler};
+pub use fast::{DenseBatch, DenseTriplet, FastTrainer, MapPoint};
 pub use run::{RunConfig, RunState, RunTrainer, TrainingRun, CROP_TRIES, FAST_OPTIMIZER};
 pub use step::Trainer;
 

@@ -11,10 +11,10 @@ use super::{
 };
 use crate::nn::dense::prepare_input;
 use crate::nn::fast::Activation;
-use crate::nn::fast_train::{DenseBatch, FastTrainer};
 use crate::nn::{NnError, SdcNet};
+use crate::scene::triplets::Triplet;
 use crate::scene::Scene;
-use crate::triplets::Triplet;
+use crate::train::fast::{DenseBatch, FastTrainer};
 
 /// Where training pairs come from and how the run is scheduled.
 #[derive(Debug, Clone, serde::Serialize, serde::Deserialize)]
@@ -246,9 +246,9 @@ impl TrainingRun {
         };
         let productive = train_scenes.iter().enumerate().any(|(i, s)| {
             drawable(i)
-                && !crate::triplets::sample_triplets(
+                && !crate::scene::triplets::sample_triplets(
                     s,
-                    &crate::triplets::TripletConfig {
+                    &crate::scene::triplets::TripletConfig {
                         count: 1,
                         ..Default::default()
                     },
@@ -284,9 +284,9 @@ impl TrainingRun {
         let mut validation = Vec::new();
         let per = config.val_triplets.div_ceil(validation_scenes.len().max(1));
         for (i, s) in validation_scenes.iter().enumerate() {
-            let t = crate::triplets::sample_triplets(
+            let t = crate::scene::triplets::sample_triplets(
                 s,
-                &crate::triplets::TripletConfig {
+                &crate::scene::triplets::TripletConfig {
                     count: per,
                     seed: 0x5EED + i as u64,
                     ..Default::default()
@@ -442,9 +442,9 @@ impl TrainingRun {
         while chunk.len() < need && draws < need.saturating_mul(1000) {
             draws += 1;
             let i = self.pick_scene(&mut rng);
-            let t = crate::triplets::sample_triplets(
+            let t = crate::scene::triplets::sample_triplets(
                 &self.train_scenes[i].0,
-                &crate::triplets::TripletConfig {
+                &crate::scene::triplets::TripletConfig {
                     count: self.config.triplets_per_image,
                     seed: rng.next_u64(),
                     ..Default::default()

@@ -1,13 +1,13 @@
 //! One optimisation step with burn's autodiff (the reference trainer; the dedicated one is
-//! [`crate::nn::fast_train::FastTrainer`]).
+//! [`crate::train::fast::FastTrainer`]).
 
 use burn::module::Module;
 use burn::optim::{GradientsParams, ModuleOptimizer};
 use burn::tensor::{Device, Tensor, TensorData};
 
 use super::{PatchTriplet, TrainConfig};
-use crate::nn::fast_train::{bilinear_taps, DenseBatch, MapPoint};
 use crate::nn::{NnError, SdcNet};
+use crate::train::fast::{bilinear_taps, DenseBatch, MapPoint};
 
 /// Network + optimizer state.
 pub struct Trainer {
@@ -95,7 +95,7 @@ impl Trainer {
             let f = self.net.features(x); // [n, dim, h, w]
             let dim = f.dims()[1];
             let f = f.permute([0, 2, 3, 1]).reshape([n * h * w, dim]);
-            let gather = |pick: fn(&crate::nn::fast_train::DenseTriplet) -> MapPoint| {
+            let gather = |pick: fn(&crate::train::fast::DenseTriplet) -> MapPoint| {
                 // Four taps per point (weight 0 where a point has fewer).
                 let mut idx = vec![vec![0i64; b.triplets.len()]; 4];
                 let mut wts = vec![vec![0f32; b.triplets.len()]; 4];
@@ -217,16 +217,16 @@ fn scalar(t: &Tensor<1>) -> f32 {
 mod tests {
     use super::*;
     use crate::nn::{SdcBlockConfig, SdcNetConfig};
+    use crate::scene::triplets::{sample_triplets, TripletConfig};
     use crate::train::scene_patches;
     use crate::train::test_util::{scene, serial};
-    use crate::triplets::{sample_triplets, TripletConfig};
 
     #[test]
     fn dense_step_matches_burn_autodiff_at_sub_pixel_points() -> Result<(), NnError> {
         // The fast trainer's dense gradients (bilinear gather and scatter between pixels)
         // against burn's autodiff through the same gather, from the same seeded weights.
-        use crate::nn::fast_train::FastTrainer;
         use crate::nn::Precision;
+        use crate::train::fast::FastTrainer;
         let _serial = serial();
         let net = SdcNetConfig::new(
             "test".into(),
@@ -239,7 +239,7 @@ mod tests {
         cfg.seed = 21;
         let mut groups = Vec::new();
         for (salt, size) in [(1, (9, 6)), (2, (5, 7))] {
-            let (mut b, _) = crate::nn::fast_train::tests::dense_and_patches(&net, size, 12, salt);
+            let (mut b, _) = crate::train::fast::tests::dense_and_patches(&net, size, 12, salt);
             for (i, t) in b.triplets.iter_mut().enumerate() {
                 let f = 0.37 * (i % 3) as f32;
                 for p in [&mut t.reference, &mut t.positive, &mut t.negative] {
@@ -261,10 +261,10 @@ mod tests {
         let g = want_loss.backward();
         for (bi, (block, gb)) in trainer.net.blocks.iter().zip(&got).enumerate() {
             for (ci, (c, gc)) in block.convs.iter().zip(gb).enumerate() {
-                let w = crate::nn::fast::to_vec(
+                let w = crate::nn::model::to_vec(
                     c.weight.val().grad(&g).expect("weight grad").flatten(0, 3),
                 );
-                let err = crate::nn::fast_train::tests::max_relative_error(&gc.weight, &w);
+                let err = crate::train::fast::tests::max_relative_error(&gc.weight, &w);
                 assert!(err <= 1e-4, "block {bi} conv {ci}: relative error {err}");
             }
         }

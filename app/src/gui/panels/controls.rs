@@ -88,6 +88,8 @@ impl Controls {
         }
         if task == Task::Flow {
             ui.label(RichText::new("each followed by edge-preserving interpolation").weak());
+        } else {
+            matcher_settings_ui(ui, state, commands);
         }
         ui.separator();
         ui.horizontal(|ui| {
@@ -158,4 +160,36 @@ fn job_row_ui(ui: &mut Ui, label: &str, p: &Progress, started: std::time::Instan
         cancel = ui.small_button("Cancel").clicked();
     });
     cancel
+}
+
+/// SGM's penalties and ELAS' preset (collapsed; `sdc eval --sgm-p1/--sgm-p2/--elas-preset`
+/// and the explorer's own options set the same); a change drops the SGM / ELAS results.
+fn matcher_settings_ui(ui: &mut Ui, state: &State, commands: &mut Vec<Command>) {
+    use sdc_engine::eval::stereo::{ElasPreset, MatcherSettings};
+    let current = state.matcher_settings();
+    let mut s = current;
+    let d = sdc_engine::matching::SgmConfig::default();
+    egui::CollapsingHeader::new("Matcher settings").show(ui, |ui| {
+        let (mut p1, mut p2) = (s.sgm_p1.unwrap_or(d.p1), s.sgm_p2.unwrap_or(d.p2));
+        ui.horizontal(|ui| {
+            ui.label("SGM P1");
+            ui.add(egui::DragValue::new(&mut p1).range(0..=p2));
+            ui.label("P2");
+            ui.add(egui::DragValue::new(&mut p2).range(p1.max(1)..=u16::MAX));
+        });
+        s.sgm_p1 = (p1 != d.p1).then_some(p1);
+        s.sgm_p2 = (p2 != d.p2).then_some(p2);
+        ui.horizontal(|ui| {
+            ui.label("ELAS");
+            for preset in [ElasPreset::Middlebury, ElasPreset::Robotics] {
+                ui.radio_value(&mut s.elas_preset, preset, preset.name());
+            }
+        });
+        if ui.small_button("Defaults").clicked() {
+            s = MatcherSettings::default();
+        }
+    });
+    if s != current {
+        commands.push(Command::SetMatcherSettings(s));
+    }
 }

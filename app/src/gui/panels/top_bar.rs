@@ -2,7 +2,7 @@
 //! scene is.
 
 use egui::{RichText, Ui};
-use sdc_engine::eval;
+use sdc_engine::eval::stereo;
 use sdc_engine::scene::Task;
 
 use crate::compute::SceneSource;
@@ -58,7 +58,7 @@ pub(crate) fn top_bar_ui(ui: &mut Ui, state: &State, view: View, commands: &mut 
                 }
             ));
             if s.task == Task::Stereo {
-                ui.label(format!("max disparity {}", eval::default_max_disp(s)));
+                ui.label(format!("max disparity {}", stereo::default_max_disp(s)));
             }
             // A folder with pairs of several tasks (KITTI disparity + flow): switch between them.
             if let (true, Some(dir)) = (state.folder_tasks().len() > 1, state.source().folder()) {

@@ -7,9 +7,9 @@ use std::collections::{BTreeMap, BTreeSet};
 use std::path::PathBuf;
 use std::sync::Arc;
 
-use sdc_engine::descriptor_eval::DescriptorReport;
-use sdc_engine::eval::DescriptorOptions;
-use sdc_engine::registry::Matcher;
+use sdc_engine::eval::descriptors::DescriptorReport;
+use sdc_engine::eval::stereo::MatcherSettings;
+use sdc_engine::registry::{DescriptorOptions, Matcher};
 use sdc_engine::scene::{Scene, Task};
 
 use super::{AppConfig, View};
@@ -56,6 +56,8 @@ pub enum Command {
     ComputeSceneFlow,
     SetDescriptor(String, bool),
     SetMatcher(String, bool),
+    /// SGM's penalties and ELAS' preset; drops the SGM / ELAS results computed with others.
+    SetMatcherSettings(MatcherSettings),
     /// Weights of a learned descriptor (a path; empty = the default); drops its results.
     SetWeights(String, String),
     /// Adds feature files of the current pair as a descriptor (ticked).
@@ -92,6 +94,7 @@ pub struct State {
     picking: Option<Job<Option<SceneSource>>>,
     selected_descriptors: BTreeSet<String>,
     selected_matchers: BTreeSet<String>,
+    matcher_settings: MatcherSettings,
     weights_text: BTreeMap<String, String>,
     /// Descriptors computed elsewhere, by name: feature files of the current pair (dropped
     /// with it when another scene loads).
@@ -146,6 +149,7 @@ impl State {
             picking: None,
             selected_descriptors: config.descriptors.iter().cloned().collect(),
             selected_matchers: config.matchers.iter().cloned().collect(),
+            matcher_settings: config.matcher_settings,
             weights_text: config
                 .weights
                 .iter()
@@ -210,6 +214,11 @@ impl State {
 
     pub fn described(&self) -> &BTreeMap<String, Arc<Described>> {
         &self.described
+    }
+
+    /// SGM's penalties and ELAS' preset the matchers run with.
+    pub fn matcher_settings(&self) -> MatcherSettings {
+        self.matcher_settings
     }
 
     pub fn matched(&self) -> &BTreeMap<MatchKey, Arc<Matched>> {
@@ -386,6 +395,17 @@ impl State {
                 if self.weights_text(&name) != text {
                     self.weights_text.insert(name.clone(), text);
                     self.forget_descriptor(&name);
+                }
+            }
+            Command::SetMatcherSettings(m) => {
+                if m != self.matcher_settings {
+                    match m.validate() {
+                        Ok(()) => {
+                            self.matcher_settings = m;
+                            self.forget_matchers(&["sgm", "elas"]);
+                        }
+                        Err(e) => self.errors.push(format!("matcher settings: {e}")),
+                    }
                 }
             }
             Command::AddFeatures(f) => self.add_features(f),
@@ -598,6 +618,23 @@ impl State {
         self.revision += 1;
     }
 
+    /// Drops the results of `matchers` (their settings changed) and cancels their jobs; the next
+    /// Compute runs them again.
+    fn forget_matchers(&mut self, matchers: &[&str]) {
+        let hit = |k: &MatchKey| matchers.contains(&k.1.as_str());
+        self.matched.retain(|k, _| !hit(k));
+        for (k, j) in &self.matching {
+            if hit(k) {
+                j.progress.cancel();
+            }
+        }
+        self.matching.retain(|k, _| !hit(k));
+        self.want_matched.retain(|k| !hit(k));
+        self.failed
+            .retain(|f| !matches!(f, Failure::Match(k) if hit(k)));
+        self.revision += 1;
+    }
+
     /// Writes out what was streamed to Rerun (headless runs end with this).
     pub fn flush_rerun(&self) {
         if let Some(r) = &self.rerun {
@@ -607,135 +644,4 @@ impl State {
 }
 
 #[cfg(test)]
-mod tests {
-    use super::*;
-
-    /// Polls until no job runs (the state alone: no frame is drawn).
-    fn settle(s: &mut State) {
-        let t0 = std::time::Instant::now();
-        loop {
-            s.poll();
-            if !s.busy() {
-                break;
-            }
-            assert!(
-                t0.elapsed() < std::time::Duration::from_secs(120),
-                "jobs did not finish"
-            );
-            std::thread::sleep(std::time::Duration::from_millis(10));
-        }
-    }
-
-    #[test]
-    fn requests_flow_through_jobs_into_results_without_a_frame() {
-        let config = AppConfig {
-            descriptors: vec!["census".into()],
-            matchers: vec!["wta".into(), "cpm".into()],
-            ..AppConfig::default()
-        };
-        let mut s = State::new(config, Arc::new(|| {}));
-        settle(&mut s);
-        assert!(s.scene().is_some(), "the sample loads: {:?}", s.errors());
-        assert!(s.described().is_empty(), "nothing before it is asked");
-        s.apply(Command::Compute);
-        settle(&mut s);
-        assert!(s.errors().is_empty(), "{:?}", s.errors());
-        assert!(s.described().contains_key("census"));
-        let keys: Vec<&MatchKey> = s.matched().keys().collect();
-        // The flow matcher ticked at start is not run on the stereo sample.
-        assert_eq!(keys, vec![&("census".to_string(), "wta".to_string())]);
-        // Asking again computes nothing new (results are cached).
-        s.apply(Command::Compute);
-        assert!(!s.busy(), "cached results start no job");
-        // New weights for a descriptor drop its results (and bump the revision the views'
-        // caches key on); the same text again changes nothing.
-        let r = s.revision();
-        s.apply(Command::SetWeights("census".into(), "x".into()));
-        assert!(s.described().is_empty() && s.matched().is_empty());
-        assert!(s.revision() > r);
-        let r = s.revision();
-        s.apply(Command::SetWeights("census".into(), "x".into()));
-        assert_eq!(s.revision(), r);
-        // A ticked descriptor cancelled while computing is no longer wanted.
-        s.apply(Command::SetWeights("census".into(), String::new()));
-        s.apply(Command::Compute);
-        s.poll();
-        assert!(!s.jobs().is_empty(), "census is being computed");
-        s.apply(Command::CancelDescribe("census".into()));
-        settle(&mut s);
-        assert!(s.described().is_empty(), "cancelled");
-        // A scene that does not load is an error naming the file, and no scene.
-        s.apply(Command::Load(SceneSource::Files {
-            first: "nothere_left.png".into(),
-            second: "nothere_right.png".into(),
-            gt: None,
-            gt_scale: None,
-        }));
-        settle(&mut s);
-        assert!(s.scene().is_none());
-        assert!(
-            s.errors().iter().any(|e| e.contains("nothere_left.png")),
-            "{:?}",
-            s.errors()
-        );
-        s.apply(Command::DismissErrors);
-        assert!(s.errors().is_empty());
-    }
-
-    /// Feature files of the pair are one more descriptor: read, matched, in the curves; a
-    /// built-in name is refused; loading another scene drops them.
-    #[test]
-    fn feature_files_are_a_descriptor_of_their_pair_only() {
-        let tmp = tempfile::tempdir().expect("tempdir");
-        let sample = crate::sample::sample_scene().expect("sample");
-        let census = sdc_engine::descriptor::Census::default();
-        let paths = ["left", "right"].map(|n| tmp.path().join(format!("{n}.mine.npy")));
-        for (img, p) in [&sample.first, &sample.second].into_iter().zip(&paths) {
-            let map = sdc_engine::descriptor::Descriptor::describe(&census, img).expect("census");
-            sdc_engine::descriptor::write_feature_map(p, &map, false, false).expect("write");
-        }
-        let files = FeatureFiles::new(paths[0].clone(), paths[1].clone(), None);
-        assert_eq!(files.name, "left.mine");
-        let config = AppConfig {
-            descriptors: vec!["census".into()],
-            matchers: vec!["wta".into()],
-            features: vec![files.clone()],
-            ..AppConfig::default()
-        };
-        let mut s = State::new(config, Arc::new(|| {}));
-        settle(&mut s);
-        assert!(s.is_descriptor_selected("left.mine"));
-        s.apply(Command::Compute);
-        s.apply(Command::ComputeCurves);
-        settle(&mut s);
-        assert!(s.errors().is_empty(), "{:?}", s.errors());
-        assert!(s.described()["left.mine"].from_files);
-        let bad = |d: &str| {
-            s.matched()[&(d.to_string(), "wta".to_string())]
-                .regions
-                .all
-                .map(|m| m.bad_all)
-        };
-        assert!(bad("census").is_some());
-        assert_eq!(bad("census"), bad("left.mine"));
-        let curves = s.curves().expect("curves");
-        assert_eq!(curves.len(), 2);
-        assert_eq!(curves[0].1.auc, curves[1].1.auc);
-        // A built-in name would mix results up.
-        let clash = FeatureFiles {
-            name: "sift".into(),
-            ..files.clone()
-        };
-        s.apply(Command::AddFeatures(clash));
-        assert!(
-            s.errors().iter().any(|e| e.contains("built-in")),
-            "{:?}",
-            s.errors()
-        );
-        assert!(!s.feature_files().contains_key("sift"));
-        s.apply(Command::Load(SceneSource::Sample));
-        settle(&mut s);
-        assert!(s.feature_files().is_empty());
-        assert!(!s.is_descriptor_selected("left.mine"));
-    }
-}
+mod tests;

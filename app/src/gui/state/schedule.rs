@@ -4,8 +4,8 @@
 use std::collections::{BTreeMap, BTreeSet};
 use std::sync::Arc;
 
-use sdc_engine::analysis;
-use sdc_engine::eval;
+use sdc_engine::eval::analysis;
+use sdc_engine::eval::stereo;
 use sdc_engine::scene::{Scene, Task};
 
 use super::{matchers_for, Failure, State};
@@ -150,7 +150,7 @@ impl State {
         {
             return;
         }
-        let max_disp = eval::default_max_disp(scene);
+        let max_disp = stereo::default_max_disp(scene);
         for (name, d) in &self.described {
             r.cost_curve(
                 name,
@@ -198,7 +198,7 @@ impl State {
             };
             self.describing.insert(d.clone(), job);
         }
-        let max_disp = eval::default_max_disp(&scene);
+        let max_disp = stereo::default_max_disp(&scene);
         for k in self.want_matched.clone() {
             if self.matched.contains_key(&k)
                 || self.matching.contains_key(&k)
@@ -214,12 +214,13 @@ impl State {
             }
             let (s, m, wake) = (scene.clone(), k.1.clone(), self.wake.clone());
             let opts = self.options_for(&k.0);
+            let settings = self.matcher_settings;
             self.matching.insert(
                 k.clone(),
                 Job::spawn(
                     format!("{} + {}", k.0, k.1),
                     move || wake(),
-                    move |p| compute::run_matcher(&s, &d, &m, max_disp, &opts, p),
+                    move |p| compute::run_matcher(&s, &d, &m, max_disp, &opts, &settings, p),
                 ),
             );
         }

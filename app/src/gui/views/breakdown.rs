@@ -1,5 +1,5 @@
 //! Where each result's outliers are: bad3 % per bin of image texture, distance to a GT
-//! discontinuity, GT magnitude and distance to the image border ([`sdc_engine::breakdown`]),
+//! discontinuity, GT magnitude and distance to the image border ([`sdc_engine::eval::breakdown`]),
 //! one bar chart per criterion and
 //! matcher (bars coloured by descriptor) and a table with the change against the matcher's
 //! original descriptor.
@@ -7,8 +7,8 @@
 use std::collections::BTreeSet;
 
 use egui::{RichText, Ui};
-use sdc_engine::breakdown::{Breakdown, Criterion};
-use sdc_engine::metrics::ErrorMetrics;
+use sdc_engine::eval::breakdown::{Breakdown, Criterion};
+use sdc_engine::eval::metrics::ErrorMetrics;
 
 use super::{ViewCx, ViewUi};
 use crate::breakdown_text::{bin_cell, Results};
@@ -125,7 +125,13 @@ fn bar_plot_ui(
 /// metrics.
 fn drawn(
     b: &Breakdown,
-) -> impl Iterator<Item = (usize, &sdc_engine::breakdown::BinMetrics, ErrorMetrics)> {
+) -> impl Iterator<
+    Item = (
+        usize,
+        &sdc_engine::eval::breakdown::BinMetrics,
+        ErrorMetrics,
+    ),
+> {
     b.bins
         .iter()
         .enumerate()

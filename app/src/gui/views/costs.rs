@@ -4,8 +4,8 @@ use std::collections::BTreeMap;
 use std::sync::Arc;
 
 use egui::{Color32, RichText, TextureHandle, Ui};
-use sdc_engine::analysis;
-use sdc_engine::eval;
+use sdc_engine::eval::analysis;
+use sdc_engine::eval::stereo;
 use sdc_engine::image::Image;
 use sdc_engine::scene::Task;
 use sdc_engine::viz;
@@ -53,7 +53,7 @@ impl ViewUi for CostsView {
         );
         let pixel = self.hover.or(cx.state.pixel());
         let gt = pixel.and_then(|(x, y)| compute::gt_at(&scene, x, y));
-        let max_disp = eval::default_max_disp(&scene);
+        let max_disp = stereo::default_max_disp(&scene);
         // Best match per descriptor.
         let mut curves: Vec<(String, Vec<f32>)> = Vec::new();
         let mut maps: Vec<(String, Image<f32>, TextureHandle)> = Vec::new();

@@ -4,6 +4,7 @@ use egui::Ui;
 
 use super::{ViewCx, ViewUi};
 use crate::gui::theme::descriptor_colour;
+use crate::gui::widgets::table_ui;
 
 #[derive(Debug, Default)]
 pub(crate) struct CurvesView;
@@ -21,20 +22,7 @@ impl ViewUi for CurvesView {
             }
             return;
         };
-        egui::Grid::new("curve-table").striped(true).show(ui, |ui| {
-            for h in ["descriptor", "accuracy %", "AUC", "FPR@95", "triplets"] {
-                ui.strong(h);
-            }
-            ui.end_row();
-            for (name, r) in curves {
-                ui.colored_label(descriptor_colour(name), name.as_str());
-                ui.label(format!("{:.2}", r.accuracy));
-                ui.label(format!("{:.4}", r.auc));
-                ui.label(format!("{:.4}", r.fpr95));
-                ui.label(r.triplets.to_string());
-                ui.end_row();
-            }
-        });
+        table_ui(ui, "curve-table", &crate::table::triplets_table(curves));
         let w = (ui.available_width() / 2.0 - 8.0).max(200.0);
         let roc: Vec<(String, Vec<[f64; 2]>)> = curves
             .iter()

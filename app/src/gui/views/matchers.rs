@@ -3,16 +3,16 @@
 use std::collections::BTreeSet;
 
 use egui::{RichText, Ui};
-use sdc_engine::analysis;
+use sdc_engine::eval::analysis;
+use sdc_engine::eval::metrics::ErrorMetrics;
 use sdc_engine::image::Image;
-use sdc_engine::metrics::ErrorMetrics;
 use sdc_engine::scene::{Scene, Task};
 
 use super::{ViewCx, ViewUi};
-use crate::compute::{fmt_opt, vs_original_cell};
 use crate::gui::theme::descriptor_colour;
-use crate::gui::widgets::image_view_ui;
+use crate::gui::widgets::{image_view_ui, table_ui};
 use crate::gui::MatchKey;
+use crate::table::fmt_opt;
 
 /// The matcher view's own state: the two results compared, and their difference map.
 #[derive(Debug, Default)]
@@ -164,40 +164,7 @@ impl ViewUi for MatchersView {
             });
         ui.separator();
         ui.strong("Metrics (3 px threshold)");
-        egui::Grid::new("metrics-table")
-            .striped(true)
-            .show(ui, |ui| {
-                for h in [
-                    "descriptor",
-                    "matcher",
-                    "EPE all",
-                    "bad3 all %",
-                    "bad3 noc %",
-                    "density %",
-                    "bad3 all vs original",
-                    "match s",
-                ] {
-                    ui.strong(h);
-                }
-                ui.end_row();
-                let bad_all = |d: &str, m: &str| {
-                    matched
-                        .get(&(d.to_string(), m.to_string()))
-                        .and_then(|r| r.regions.all.as_ref().map(|a| a.bad_all))
-                };
-                for ((d, m), r) in matched {
-                    let all = r.regions.all.as_ref();
-                    ui.colored_label(descriptor_colour(d), d.as_str());
-                    ui.label(m.as_str());
-                    ui.label(fmt_opt(all.and_then(|a| a.epe), 3));
-                    ui.label(fmt_opt(all.map(|a| a.bad_all), 2));
-                    ui.label(fmt_opt(r.regions.noc.as_ref().map(|a| a.bad_all), 2));
-                    ui.label(fmt_opt(all.map(|a| a.density), 1));
-                    ui.label(vs_original_cell(bad_all, d, m));
-                    ui.label(format!("{:.2}", r.seconds));
-                    ui.end_row();
-                }
-            });
+        table_ui(ui, "metrics-table", &crate::table::metrics_table(matched));
         if scene.gt.is_some() && matched.len() >= 2 {
             self.difference_ui(ui, cx, &scene);
         }
@@ -282,7 +249,7 @@ fn metrics_line(m: Option<&ErrorMetrics>) -> String {
     }
 }
 
-fn support_line(c: &sdc_engine::analysis::SupportCounts) -> String {
+fn support_line(c: &sdc_engine::eval::analysis::SupportCounts) -> String {
     match c.wrong_percent() {
         Some(p) => format!(
             "{} support points · {p:.1} % of {} with GT > 3 px off",

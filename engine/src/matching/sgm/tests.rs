@@ -49,7 +49,7 @@ fn every_plan_sums_the_paths_like_one_pass_per_direction() {
             }
             let want = pad(&reference, nd, u16::MAX);
             let costs = Costs::U16(padded_c.clone());
-            for level in crate::simd::Level::ALL {
+            for level in crate::kernels::simd::Level::ALL {
                 for band in [h, 100, 1, 4, 5, 16] {
                     let mut got = vec![0u16; want.len()];
                     let mut seen = Vec::new();
@@ -87,7 +87,7 @@ fn u8_costs_round_trip() {
     let row: Vec<u16> = vec![0, 1, 200, U8_MAX_COST, MAX_COST, u16::MAX, 17];
     let mut bytes = vec![0u8; row.len()];
     encode_u8(&row, &mut bytes);
-    for level in crate::simd::Level::ALL {
+    for level in crate::kernels::simd::Level::ALL {
         let mut back = vec![0u16; row.len()];
         decode_u8_at(level, &bytes, &mut back);
         assert_eq!(back, row, "{level:?}");
@@ -188,7 +188,7 @@ fn winner_takes_all_row_matches_the_definition_at_every_simd_level() {
     ] {
         let want = wta_reference(&total, nd, &cfg, w);
         let mut kept = 0;
-        for level in crate::simd::Level::ALL {
+        for level in crate::kernels::simd::Level::ALL {
             let mut got = vec![f32::NAN; w];
             wta_row_at(level, &padded_total, nd, &cfg, &mut got);
             for (x, (g, e)) in got.iter().zip(&want).enumerate() {
@@ -255,7 +255,7 @@ fn cost_rows_agree_at_every_simd_level() -> Result<(), Box<dyn std::error::Error
     let (fl, fr) = (c.describe(&left)?, c.describe(&right)?);
     for scale in [1.0, 0.7] {
         let mut rows = Vec::new();
-        for level in crate::simd::Level::ALL {
+        for level in crate::kernels::simd::Level::ALL {
             let mut row = vec![0u16; w * padded(nd)];
             cost_row_at(level, &fl, &fr, 2, nd, scale, &mut row);
             rows.push(row);
@@ -282,7 +282,7 @@ fn cost_rows_agree_at_every_simd_level() -> Result<(), Box<dyn std::error::Error
                     let bits = (words.get(x, 2, 0) ^ rwords.get(x - d, 2, 0)).count_ones();
                     ((bits as f32 * scale + 0.5) as u16).min(MAX_COST)
                 };
-                for (row, level) in rows.iter().zip(crate::simd::Level::ALL) {
+                for (row, level) in rows.iter().zip(crate::kernels::simd::Level::ALL) {
                     let got = row[x * padded(nd) + d];
                     assert_eq!(got, want, "x {x} d {d} {level:?} scale {scale}");
                 }

@@ -16,8 +16,8 @@
 //! candidates at integer offsets from it.
 
 use crate::descriptor::{float_distance, hamming, Distance, FeatureMap, Features};
+use crate::scene::triplets::Triplet;
 use crate::scene::Task;
-use crate::triplets::Triplet;
 
 /// A descriptor vector read from a feature map.
 #[derive(Debug, Clone, PartialEq)]
@@ -307,9 +307,6 @@ pub fn robustness(
     counts
 }
 
-#[cfg(test)]
-mod tests;
-
 /// Results of one descriptor over a set of scenes (what `sdc triplets --json` prints for it).
 #[derive(Debug, Clone, PartialEq, serde::Serialize)]
 pub struct DescriptorReport {
@@ -332,10 +329,10 @@ pub struct DescriptorReport {
     pub breakdown: Option<Vec<TripletBreakdown>>,
 }
 
-/// The triplets of one bin of a [`crate::breakdown::Criterion`] (by their reference pixel).
+/// The triplets of one bin of a [`crate::eval::breakdown::Criterion`] (by their reference pixel).
 #[derive(Debug, Clone, PartialEq, serde::Serialize)]
 pub struct TripletBin {
-    /// As [`crate::breakdown::BinMetrics::label`].
+    /// As [`crate::eval::breakdown::BinMetrics::label`].
     pub label: String,
     pub triplets: usize,
     /// `None` without triplets.
@@ -346,7 +343,7 @@ pub struct TripletBin {
 /// One criterion's triplet bins.
 #[derive(Debug, Clone, PartialEq, serde::Serialize)]
 pub struct TripletBreakdown {
-    pub criterion: crate::breakdown::Criterion,
+    pub criterion: crate::eval::breakdown::Criterion,
     pub bins: Vec<TripletBin>,
 }
 
@@ -354,7 +351,7 @@ pub struct TripletBreakdown {
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct DescriptorEvalConfig {
     /// Triplets over all scenes (split evenly, at least one scene's share each).
-    pub triplets: crate::triplets::TripletConfig,
+    pub triplets: crate::scene::triplets::TripletConfig,
     /// Largest robustness radius. Default 100.
     pub max_radius: usize,
     /// Triplets per scene used for robustness (the most expensive part). Default 500.
@@ -364,7 +361,7 @@ pub struct DescriptorEvalConfig {
 impl Default for DescriptorEvalConfig {
     fn default() -> Self {
         Self {
-            triplets: crate::triplets::TripletConfig::default(),
+            triplets: crate::scene::triplets::TripletConfig::default(),
             max_radius: 100,
             robustness_triplets: 500,
         }
@@ -422,14 +419,14 @@ pub fn evaluate_sources(
 }
 
 /// [`evaluate_sources`] with, given `bins`, each report's accuracy and AUC per bin of the
-/// reference pixels ([`crate::breakdown`]: texture, distance to a GT discontinuity, GT
+/// reference pixels ([`crate::eval::breakdown`]: texture, distance to a GT discontinuity, GT
 /// magnitude): is a descriptor itself weaker in flat regions or near discontinuities, or only
 /// inside a matcher?
 pub fn evaluate_sources_binned(
     scenes: &[crate::scene::Scene],
     sources: &[Source<'_>],
     config: &DescriptorEvalConfig,
-    bins: Option<&crate::breakdown::BreakdownConfig>,
+    bins: Option<&crate::eval::breakdown::BreakdownConfig>,
 ) -> Result<Vec<(String, DescriptorReport)>, crate::descriptor::DescriptorError> {
     let failed = |name: &str, message: String| crate::descriptor::DescriptorError::Failed {
         descriptor: name.to_string(),
@@ -477,12 +474,12 @@ pub fn evaluate_sources_binned(
         .iter()
         .enumerate()
         .map(|(i, &s)| {
-            let c = crate::triplets::TripletConfig {
+            let c = crate::scene::triplets::TripletConfig {
                 count: per_scene,
                 seed: config.triplets.seed.wrapping_add(i as u64),
                 ..config.triplets
             };
-            crate::triplets::sample_triplets(&scenes[s], &c)
+            crate::scene::triplets::sample_triplets(&scenes[s], &c)
         })
         .collect();
     if sampled.iter().all(Vec::is_empty) {
@@ -496,10 +493,10 @@ pub fn evaluate_sources_binned(
         });
     }
     // Each usable scene's pixel classes, made once for every source.
-    let classes: Vec<Option<crate::breakdown::PixelClasses>> = match bins {
+    let classes: Vec<Option<crate::eval::breakdown::PixelClasses>> = match bins {
         Some(b) => usable
             .iter()
-            .map(|&i| crate::breakdown::PixelClasses::of_scene(&scenes[i], b))
+            .map(|&i| crate::eval::breakdown::PixelClasses::of_scene(&scenes[i], b))
             .collect::<Result<_, _>>()
             .map_err(|e| failed("breakdown", e.to_string()))?,
         None => usable.iter().map(|_| None).collect(),
@@ -568,12 +565,16 @@ struct Accumulator {
 }
 
 /// One criterion of a triplet breakdown: its bin edges and each bin's distances.
-type BinDistances = (crate::breakdown::Criterion, Vec<f32>, Vec<PairDistances>);
+type BinDistances = (
+    crate::eval::breakdown::Criterion,
+    Vec<f32>,
+    Vec<PairDistances>,
+);
 
 impl Accumulator {
     fn new(
         config: &DescriptorEvalConfig,
-        bins: Option<&crate::breakdown::BreakdownConfig>,
+        bins: Option<&crate::eval::breakdown::BreakdownConfig>,
     ) -> Self {
         Self {
             dist: PairDistances::default(),
@@ -582,7 +583,7 @@ impl Accumulator {
             robustness_triplets: config.robustness_triplets,
             max_radius: config.max_radius,
             bins: bins.map(|b| {
-                crate::breakdown::Criterion::ALL
+                crate::eval::breakdown::Criterion::ALL
                     .iter()
                     .map(|&c| {
                         let e = b.edges(c).to_vec();
@@ -601,7 +602,7 @@ impl Accumulator {
         f2: &FeatureMap,
         t: &[Triplet],
         task: crate::scene::Task,
-        classes: Option<&crate::breakdown::PixelClasses>,
+        classes: Option<&crate::eval::breakdown::PixelClasses>,
     ) {
         let d = PairDistances::from_triplets(f1, f2, t);
         if let (Some(bins), Some(classes)) = (self.bins.as_mut(), classes) {
@@ -654,7 +655,7 @@ impl Accumulator {
                             .map(|(i, d)| {
                                 let some = !d.positive.is_empty();
                                 TripletBin {
-                                    label: crate::breakdown::bin_label(&edges, i),
+                                    label: crate::eval::breakdown::bin_label(&edges, i),
                                     triplets: d.positive.len(),
                                     accuracy: some.then(|| d.accuracy()),
                                     auc: some.then(|| roc(&d.positive, &d.negative, 200).auc),
@@ -675,7 +676,7 @@ pub fn evaluate_feature_maps(
     maps: &[(&str, &FeatureMap, &FeatureMap)],
     config: &DescriptorEvalConfig,
 ) -> Vec<(String, DescriptorReport)> {
-    let triplets = crate::triplets::sample_triplets(scene, &config.triplets);
+    let triplets = crate::scene::triplets::sample_triplets(scene, &config.triplets);
     maps.iter()
         .map(|(name, f1, f2)| {
             let mut acc = Accumulator::new(config, None);
@@ -686,3 +687,6 @@ pub fn evaluate_feature_maps(
         })
         .collect()
 }
+
+#[cfg(test)]
+mod tests;

@@ -24,8 +24,8 @@
 
 use thiserror::Error;
 
+use crate::eval::metrics::{self, ErrorMetrics};
 use crate::image::{Image, ImageError, Mask};
-use crate::metrics::{self, ErrorMetrics};
 use crate::scene::Scene;
 
 /// Errors of a breakdown.

@@ -92,11 +92,11 @@ macro_rules! multiversion {
         $(#[$meta])*
         #[allow(clippy::too_many_arguments)]
         $vis fn $name($($arg: $ty),*) $(-> $ret)? {
-            $at($crate::simd::level(), $($arg),*)
+            $at($crate::kernels::simd::level(), $($arg),*)
         }
 
         #[allow(clippy::too_many_arguments)]
-        fn $at(level: $crate::simd::Level, $($arg: $ty),*) $(-> $ret)? {
+        fn $at(level: $crate::kernels::simd::Level, $($arg: $ty),*) $(-> $ret)? {
             #[inline(always)]
             #[allow(clippy::too_many_arguments)]
             fn body($($arg: $ty),*) $(-> $ret)? $body
@@ -112,14 +112,14 @@ macro_rules! multiversion {
                 fn with_avx2($($arg: $ty),*) $(-> $ret)? {
                     body($($arg),*)
                 }
-                match level.min($crate::simd::detected()) {
+                match level.min($crate::kernels::simd::detected()) {
                     // SAFETY: the CPU supports every feature `wide` is compiled with.
                     #[allow(unsafe_code)]
-                    $crate::simd::Level::Avx512 => return unsafe { wide($($arg),*) },
+                    $crate::kernels::simd::Level::Avx512 => return unsafe { wide($($arg),*) },
                     // SAFETY: the CPU supports every feature `with_avx2` is compiled with.
                     #[allow(unsafe_code)]
-                    $crate::simd::Level::Avx2 => return unsafe { with_avx2($($arg),*) },
-                    $crate::simd::Level::Baseline => {}
+                    $crate::kernels::simd::Level::Avx2 => return unsafe { with_avx2($($arg),*) },
+                    $crate::kernels::simd::Level::Baseline => {}
                 }
             }
             #[cfg(not(target_arch = "x86_64"))]

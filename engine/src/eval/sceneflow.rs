@@ -8,8 +8,8 @@
 use std::time::Instant;
 
 use crate::descriptor::Descriptor;
+use crate::eval::flow::describe_pyramid;
 use crate::eval::EvalError;
-use crate::flow_eval::describe_pyramid;
 use crate::image::{Image, Mask};
 use crate::matching::ego_motion::RigidMotion;
 use crate::matching::sff::{scene_flow_fields, QuadPyramids, SffConfig, SffOutput};

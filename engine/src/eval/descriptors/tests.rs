@@ -1,4 +1,4 @@
-//! Unit tests of `descriptor_eval` (a sibling file, so the module reads as its code).
+//! Unit tests of `eval::descriptors` (a sibling file, so the module reads as its code).
 
 use super::*;
 use crate::image::Image;
@@ -32,10 +32,10 @@ fn roc_of_separable_and_identical_sets() {
 fn feature_maps_are_measured_on_the_descriptors_triplets() {
     use crate::descriptor::{Census, Descriptor};
     let image = crate::imgproc::octave_texture(96, 64, 3);
-    let config = crate::synthetic::SyntheticConfig::default();
+    let config = crate::train::synthetic::SyntheticConfig::default();
     let scenes: Vec<_> = [crate::scene::Task::Stereo, crate::scene::Task::Flow]
         .into_iter()
-        .map(|t| crate::synthetic::synthetic_scene("s", t, &image, None, &config, 3))
+        .map(|t| crate::train::synthetic::synthetic_scene("s", t, &image, None, &config, 3))
         .collect();
     let census = Census::default();
     let maps: Vec<[FeatureMap; 2]> = scenes
@@ -44,7 +44,7 @@ fn feature_maps_are_measured_on_the_descriptors_triplets() {
         .collect();
     let refs: Vec<[&FeatureMap; 2]> = maps.iter().map(|[a, b]| [a, b]).collect();
     let config = DescriptorEvalConfig {
-        triplets: crate::triplets::TripletConfig {
+        triplets: crate::scene::triplets::TripletConfig {
             count: 300,
             ..Default::default()
         },

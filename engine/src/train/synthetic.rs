@@ -585,6 +585,67 @@ pub fn synthetic_quadruplet(
     )
 }
 
+/// `n` synthetic pairs (alternating stereo / flow) warped from `sources`' images.
+pub fn synthetic_scenes(sources: &[&Image<f32>], n: usize, seed: u64) -> Vec<Scene> {
+    if sources.is_empty() {
+        return Vec::new();
+    }
+    (0..n)
+        .map(|i| {
+            let img = sources[i % sources.len()];
+            let fg = sources[(i * 7 + 3) % sources.len()];
+            let task = if i % 2 == 0 { Task::Stereo } else { Task::Flow };
+            synthetic_scene(
+                &format!("synthetic/{i:04}"),
+                task,
+                img,
+                Some(fg),
+                &SyntheticConfig::default(),
+                seed.wrapping_mul(1_000_003).wrapping_add(i as u64),
+            )
+        })
+        .collect()
+}
+
+/// `n` synthetic scene-flow quadruplets (random ego-motion and object motion, textures from
+/// `sources`), each giving its stereo, flow and scene-flow pairs under one name
+/// (`synthetic/sf_0001`): one image pair with three tasks for the sampler.
+pub fn synthetic_scene_flow(
+    sources: &[&Image<f32>],
+    n: usize,
+    seed: u64,
+) -> Result<Vec<Scene>, crate::scene::SceneError> {
+    if sources.is_empty() {
+        return Ok(Vec::new());
+    }
+    let mut out = Vec::new();
+    for i in 0..n {
+        let mut rng = crate::imgproc::Rng::new(seed ^ 0x5F_0000 ^ (i as u64).wrapping_mul(0x9E37));
+        let sym = |rng: &mut crate::imgproc::Rng, a: f64| (rng.uniform() * 2.0 - 1.0) * a;
+        let gray: Vec<Image<f32>> = (0..3)
+            .map(|k| sources[(i * 3 + k * 5 + 1) % sources.len()].to_gray())
+            .collect();
+        let refs: Vec<&Image<f32>> = gray.iter().collect();
+        let config = QuadrupletConfig {
+            width: 480,
+            height: 240,
+            ego: RigidMotion::from_axis_angle(
+                [0.0, 1.0, 0.0],
+                sym(&mut rng, 2.0),
+                [
+                    sym(&mut rng, 0.2),
+                    sym(&mut rng, 0.05),
+                    -0.3 - rng.uniform() * 1.0,
+                ],
+            ),
+            object_motion: [sym(&mut rng, 1.0), sym(&mut rng, 0.1), sym(&mut rng, 1.0)],
+        };
+        let q = synthetic_quadruplet(&format!("synthetic/sf_{i:04}"), &refs, &config)?;
+        out.extend(q.pairs());
+    }
+    Ok(out)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

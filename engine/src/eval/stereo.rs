@@ -3,182 +3,13 @@
 
 use std::time::Instant;
 
-use thiserror::Error;
-
-use crate::descriptor::{
-    Brief, Census, Daisy, DenseSift, Descriptor, DescriptorError, FeatureMap, SdcDescriptor,
-    SobelElas,
-};
+use crate::descriptor::{Descriptor, FeatureMap};
+use crate::eval::metrics::{self, RegionMetrics, DEFAULT_THRESHOLD_PX};
+use crate::eval::EvalError;
 use crate::image::Image;
 use crate::matching::{sgm_stereo, wta_stereo, MatchError, SgmConfig, WtaConfig};
-use crate::metrics::{self, RegionMetrics, DEFAULT_THRESHOLD_PX};
-use crate::nn::{self, DenseSdc, InferenceBackend, NnError, SdcNetConfig};
+use crate::registry::StereoMatcher;
 use crate::scene::{Scene, Task};
-
-/// Errors from an evaluation run.
-#[derive(Debug, Error)]
-pub enum EvalError {
-    #[error(transparent)]
-    Descriptor(#[from] DescriptorError),
-    #[error(transparent)]
-    Match(#[from] MatchError),
-    #[error(
-        "unknown descriptor `{0}` (available: {names})",
-        names = crate::registry::DescriptorKind::names()
-    )]
-    UnknownDescriptor(String),
-    #[error(transparent)]
-    Nn(#[from] NnError),
-    #[error("unknown matcher `{0}` for {1} (available: {2})")]
-    UnknownMatcher(String, Task, &'static str),
-    #[error("unknown matcher `{0}` (stereo: {1}; flow: {2})")]
-    UnknownMatcherAny(String, &'static str, &'static str),
-    #[error("{0}")]
-    Unsupported(String),
-    #[error("metrics: {0}")]
-    Metrics(#[from] crate::image::ImageError),
-    #[error(transparent)]
-    Breakdown(#[from] crate::breakdown::BreakdownError),
-}
-
-/// How to build a learned descriptor.
-#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
-pub struct DescriptorOptions {
-    /// Weights (folder, `.bpk`, `.pt`/`.pth`, `.safetensors`); `None`: the shipped weights of
-    /// the preset where they exist, else seeded random weights.
-    pub weights: Option<std::path::PathBuf>,
-    /// Use seeded random weights even where trained weights ship (ablations).
-    pub untrained: bool,
-    /// Seed of the random weights used without `weights`.
-    pub seed: u64,
-    pub backend: InferenceBackend,
-    /// Output pixels per tile of dense inference.
-    pub tile: usize,
-    /// burn device for the `burn` backend: `flex` (CPU) or `wgpu` (with that feature).
-    pub device: String,
-    /// Arithmetic of the fast backend; `None`: bf16 where the CPU has a bf16 unit (and the
-    /// backend is `fast`), fp32 elsewhere ([`nn::Precision::default_for_cpu`]).
-    pub precision: Option<nn::Precision>,
-}
-
-impl Default for DescriptorOptions {
-    fn default() -> Self {
-        Self {
-            weights: None,
-            untrained: false,
-            seed: 0,
-            backend: InferenceBackend::Fast,
-            tile: nn::dense::DEFAULT_TILE,
-            device: "flex".into(),
-            precision: None,
-        }
-    }
-}
-
-impl DescriptorOptions {
-    /// The precision a learned descriptor built with these options runs in: the one asked for,
-    /// else bf16 on the fast backend where the CPU has a bf16 unit, else fp32.
-    pub fn effective_precision(&self) -> nn::Precision {
-        self.precision.unwrap_or(match self.backend {
-            InferenceBackend::Fast => nn::Precision::default_for_cpu(),
-            InferenceBackend::Burn => nn::Precision::Fp32,
-        })
-    }
-}
-
-/// Descriptors by command-line name. Returns the descriptor and a description of its weights
-/// (`None` for hand-made descriptors).
-pub fn make_descriptor(
-    name: &str,
-    options: &DescriptorOptions,
-) -> Result<(Box<dyn Descriptor>, Option<String>), EvalError> {
-    match name {
-        "census" => Ok((Box::new(Census::default()), None)),
-        "brief" => Ok((Box::new(Brief::default()), None)),
-        "sift" => Ok((Box::new(DenseSift::default()), None)),
-        "daisy" => Ok((Box::new(Daisy::default()), None)),
-        "sobel" => Ok((Box::new(SobelElas), None)),
-        _ if crate::registry::DescriptorKind::is_learned_name(name) => {
-            let preset = SdcNetConfig::preset(name)
-                .ok_or_else(|| EvalError::UnknownDescriptor(name.to_string()))?;
-            let device = nn::device_by_name(&options.device)?;
-            if options.device != "flex" && options.backend == InferenceBackend::Fast {
-                return Err(EvalError::Unsupported(format!(
-                    "the fast path runs on the CPU: use --backend burn with --device {}",
-                    options.device
-                )));
-            }
-            let (net, config, weights) = match &options.weights {
-                Some(path) => {
-                    let (net, config) = nn::load_weights(path, Some(&preset), &device)?;
-                    (net, config, path.display().to_string())
-                }
-                None => match nn::shipped_weights(name, &device).filter(|_| !options.untrained) {
-                    Some(shipped) => shipped?,
-                    // Random weights stand in for trained ones only when asked for.
-                    None if !options.untrained => {
-                        return Err(EvalError::Unsupported(format!(
-                            "{name}: no trained weights ship with SDC Explorer: pass --weights \
-                             (a run of `sdc train --preset {name}`), or --untrained for random ones"
-                        )))
-                    }
-                    None => (
-                        nn::random_weights(&preset, options.seed, &device)?,
-                        preset,
-                        format!("untrained (random, seed {})", options.seed),
-                    ),
-                },
-            };
-            let precision = options.effective_precision();
-            let dense = DenseSdc::new(config, net, device)
-                .with_backend(options.backend)
-                .with_tile(options.tile)
-                .with_precision(precision)
-                .map_err(EvalError::Unsupported)?;
-            Ok((Box::new(SdcDescriptor::new(dense)), Some(weights)))
-        }
-        other => Err(EvalError::UnknownDescriptor(other.to_string())),
-    }
-}
-
-/// Stereo matchers by command-line name.
-#[derive(
-    Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord, serde::Serialize, serde::Deserialize,
-)]
-#[serde(rename_all = "lowercase")]
-pub enum StereoMatcher {
-    /// Winner-takes-all with left-right check ([`wta_stereo`]).
-    Wta,
-    /// Semi-global matching with the reference implementation's defaults ([`sgm_stereo`]).
-    Sgm,
-    /// ELAS with libelas' MIDDLEBURY setting ([`crate::matching::elas_stereo`]).
-    Elas,
-}
-
-impl StereoMatcher {
-    pub const NAMES: &'static str = "wta, sgm, elas";
-
-    pub fn from_name(name: &str) -> Result<Self, EvalError> {
-        match name {
-            "wta" => Ok(Self::Wta),
-            "sgm" => Ok(Self::Sgm),
-            "elas" => Ok(Self::Elas),
-            other => Err(EvalError::UnknownMatcher(
-                other.to_string(),
-                Task::Stereo,
-                Self::NAMES,
-            )),
-        }
-    }
-
-    pub fn name(self) -> &'static str {
-        match self {
-            Self::Wta => "wta",
-            Self::Sgm => "sgm",
-            Self::Elas => "elas",
-        }
-    }
-}
 
 /// Disparity search range used when none is given: the scene's own `max_disp` (scene TOML);
 /// else, with GT, the largest GT disparity rounded up so that `0 ..= max_disp` holds a multiple
@@ -267,9 +98,9 @@ pub struct StereoReport {
     pub regions: RegionMetrics,
     pub seconds: StageSeconds,
     /// The metrics per bin of texture, distance to a GT discontinuity and GT magnitude
-    /// ([`crate::breakdown`]; `sdc eval --breakdown`).
+    /// ([`crate::eval::breakdown`]; `sdc eval --breakdown`).
     #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub breakdown: Option<Vec<crate::breakdown::Breakdown>>,
+    pub breakdown: Option<Vec<crate::eval::breakdown::Breakdown>>,
 }
 
 /// A stereo run: the report and the disparity map (NaN = no estimate).
@@ -281,11 +112,11 @@ pub struct StereoRun {
 
 impl StereoRun {
     /// Adds the breakdown of the disparity by `classes` (the scene's:
-    /// [`crate::breakdown::PixelClasses::of_scene`]).
+    /// [`crate::eval::breakdown::PixelClasses::of_scene`]).
     pub fn add_breakdown(
         &mut self,
         scene: &Scene,
-        classes: &crate::breakdown::PixelClasses,
+        classes: &crate::eval::breakdown::PixelClasses,
     ) -> Result<(), EvalError> {
         self.report.breakdown =
             classes.of_estimate(scene, &self.disparity, self.report.threshold)?;

@@ -4,7 +4,7 @@
 
 use std::path::{Path, PathBuf};
 
-use crate::eval::StereoRun;
+use crate::eval::stereo::StereoRun;
 use crate::io::{self, IoError};
 use crate::scene::Scene;
 use crate::viz;
@@ -225,7 +225,7 @@ pub fn flow_output_names() -> Vec<String> {
 pub fn write_flow_outputs(
     dir: &Path,
     scene: &Scene,
-    run: &crate::flow_eval::FlowRun,
+    run: &crate::eval::flow::FlowRun,
     overwrite: bool,
 ) -> Result<Vec<PathBuf>, IoError> {
     let o = &run.outputs;
@@ -307,7 +307,7 @@ pub fn scene_flow_output_names() -> Vec<String> {
 pub fn write_scene_flow_outputs(
     dir: &Path,
     q: &crate::scene::Quadruplet,
-    run: &crate::sceneflow_eval::SceneFlowRun,
+    run: &crate::eval::sceneflow::SceneFlowRun,
     overwrite: bool,
 ) -> Result<Vec<PathBuf>, IoError> {
     use crate::image::Image;
@@ -324,7 +324,7 @@ pub fn write_scene_flow_outputs(
     let st = Staging::new(dir, &all, overwrite)?;
     let channels = |f: &Image<f32>, c0: usize, n: usize| f.select_channels(c0, n);
     // One colour scale for every stage: the GT's range, else the estimate's.
-    let (max_d, radius) = crate::sceneflow_eval::colour_scales(q, &o.interpolated);
+    let (max_d, radius) = crate::eval::sceneflow::colour_scales(q, &o.interpolated);
     let mut written: Vec<String> = Vec::new();
     for (s, f) in &stages {
         for (k, c, gt, noc) in [

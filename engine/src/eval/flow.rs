@@ -5,8 +5,9 @@
 
 use std::time::Instant;
 
-use crate::breakdown::PixelClasses;
 use crate::descriptor::{Descriptor, FeatureMap};
+use crate::eval::breakdown::PixelClasses;
+use crate::eval::metrics::{RegionMetrics, DEFAULT_THRESHOLD_PX};
 use crate::eval::EvalError;
 use crate::image::Image;
 use crate::matching::cpm::{CPM_PYRAMID_MIN, CPM_PYRAMID_RATIO};
@@ -15,43 +16,8 @@ use crate::matching::{
     cpm, epic_interpolate, flowfields, gradient_edges, CpmConfig, EpicConfig, FeaturePyramid,
     FlowFieldsConfig, FlowMatch,
 };
-use crate::metrics::{RegionMetrics, DEFAULT_THRESHOLD_PX};
+use crate::registry::FlowMatcher;
 use crate::scene::{Scene, Task};
-
-/// Optical-flow matchers by command-line name.
-#[derive(
-    Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord, serde::Serialize, serde::Deserialize,
-)]
-#[serde(rename_all = "lowercase")]
-pub enum FlowMatcher {
-    /// Coarse-to-fine PatchMatch: sparse matches, one per 3×3 block ([`cpm`]).
-    Cpm,
-    /// FlowFields++: dense field, consistency check, outlier filtering ([`flowfields`]).
-    Ffpp,
-}
-
-impl FlowMatcher {
-    pub const NAMES: &'static str = "cpm, ffpp";
-
-    pub fn from_name(name: &str) -> Result<Self, EvalError> {
-        match name {
-            "cpm" => Ok(Self::Cpm),
-            "ffpp" | "flowfields" | "ff++" => Ok(Self::Ffpp),
-            other => Err(EvalError::UnknownMatcher(
-                other.to_string(),
-                Task::Flow,
-                Self::NAMES,
-            )),
-        }
-    }
-
-    pub fn name(self) -> &'static str {
-        match self {
-            Self::Cpm => "cpm",
-            Self::Ffpp => "ffpp",
-        }
-    }
-}
 
 /// Parameters of a flow evaluation; each part has its own documented defaults.
 #[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
@@ -95,9 +61,9 @@ pub struct StageReport {
     pub matches: Option<usize>,
     pub regions: RegionMetrics,
     /// The metrics per bin of texture, distance to a GT discontinuity and GT magnitude
-    /// ([`crate::breakdown`]; `sdc eval --breakdown`).
+    /// ([`crate::eval::breakdown`]; `sdc eval --breakdown`).
     #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub breakdown: Option<Vec<crate::breakdown::Breakdown>>,
+    pub breakdown: Option<Vec<crate::eval::breakdown::Breakdown>>,
 }
 
 /// The stages of the paper's Tables 3 / 4.
@@ -215,7 +181,7 @@ fn stage(
     threshold: f32,
     matches: Option<usize>,
 ) -> Result<StageReport, EvalError> {
-    let regions = crate::eval::gt_regions(scene, flow, threshold)?;
+    let regions = crate::eval::stereo::gt_regions(scene, flow, threshold)?;
     let all = regions.all;
     Ok(StageReport {
         epe: all.and_then(|m| m.epe),
