@@ -179,7 +179,7 @@ impl FeatureFileArgs {
 /// Options that build a descriptor.
 #[derive(Debug, Clone, clap::Args)]
 pub struct DescriptorArgs {
-    /// Descriptor: census, brief, sift, daisy, sobel (hand-made), sdc, tiny, dilnet, largenet (learned; dilnet and largenet, Table 1's baselines, ship no weights: give --weights or --untrained).
+    /// Descriptor: census, brief, sift, daisy, sobel (hand-made), sdc, tiny, dilnet, largenet, l2net, patchbatch (learned; Table 1's baselines dilnet and largenet ship no weights: give --weights or --untrained; l2net and patchbatch run --untrained only).
     /// Default: census.
     #[arg(long)]
     pub descriptor: Option<String>,

@@ -5,8 +5,12 @@
 
 use thiserror::Error;
 
-use crate::descriptor::{Brief, Census, Daisy, DenseSift, Descriptor, SdcDescriptor, SobelElas};
-use crate::nn::{self, DenseSdc, InferenceBackend, NnError, SdcNetConfig};
+use crate::descriptor::{
+    Brief, Census, Daisy, DenseSift, Descriptor, SdcDescriptor, SobelElas, StridedDescriptor,
+};
+use crate::nn::{
+    self, DenseSdc, InferenceBackend, NnError, SdcNetConfig, StridedDense, StridedNetConfig,
+};
 use crate::scene::Task;
 
 /// A name that is not in the registry, or a descriptor that cannot be built as asked.
@@ -158,6 +162,7 @@ pub fn make_descriptor(
         "sift" => Ok((Box::new(DenseSift::default()), None)),
         "daisy" => Ok((Box::new(Daisy::default()), None)),
         "sobel" => Ok((Box::new(SobelElas), None)),
+        _ if StridedNetConfig::preset(name).is_some() => strided_descriptor(name, options),
         _ if DescriptorKind::is_learned_name(name) => {
             let preset = SdcNetConfig::preset(name)
                 .ok_or_else(|| RegistryError::UnknownDescriptor(name.to_string()))?;
@@ -199,6 +204,45 @@ pub fn make_descriptor(
         }
         other => Err(RegistryError::UnknownDescriptor(other.to_string())),
     }
+}
+
+/// A strided baseline of Table 1 ([`StridedNetConfig`]): burn's forward (fp32) on the given
+/// device, seeded random weights with `untrained` (no trained weights ship, and no trainer
+/// writes them yet).
+fn strided_descriptor(
+    name: &str,
+    options: &DescriptorOptions,
+) -> Result<(Box<dyn Descriptor>, Option<String>), RegistryError> {
+    let config = StridedNetConfig::preset(name)
+        .ok_or_else(|| RegistryError::UnknownDescriptor(name.to_string()))?;
+    if options.weights.is_some() {
+        return Err(RegistryError::Unsupported(format!(
+            "{name}: weights for the strided baselines cannot be loaded yet (no trainer writes \
+             them): use --untrained"
+        )));
+    }
+    if !options.untrained {
+        return Err(RegistryError::Unsupported(format!(
+            "{name}: no trained weights ship with SDC Explorer and none can be loaded yet: pass \
+             --untrained for random ones"
+        )));
+    }
+    if options.precision == Some(nn::Precision::Bf16) {
+        return Err(RegistryError::Unsupported(format!(
+            "{name}: runs on burn in fp32 (the bf16 kernels are SDC-family only)"
+        )));
+    }
+    let device = nn::device_by_name(&options.device)?;
+    let net = config.init_seeded(&device, options.seed);
+    let dense = StridedDense {
+        config,
+        net,
+        device,
+    };
+    Ok((
+        Box::new(StridedDescriptor { dense }),
+        Some(format!("untrained (random, seed {})", options.seed)),
+    ))
 }
 
 /// A matcher of either task.
@@ -296,6 +340,10 @@ pub enum DescriptorKind {
     DilNet,
     /// Table 1's LargeNet ([`crate::nn::SdcNetConfig::largenet`]).
     LargeNet,
+    /// Table 1's L2Net ([`crate::nn::StridedNetConfig::l2net`]): strided, factor 4.
+    L2Net,
+    /// Table 1's PatchBatch ([`crate::nn::StridedNetConfig::patchbatch`]): pooled, factor 16.
+    PatchBatch,
     Census,
     Brief,
     Sift,
@@ -305,11 +353,13 @@ pub enum DescriptorKind {
 
 impl DescriptorKind {
     /// Every descriptor, the learned ones first, in the order menus show them.
-    pub const ALL: [DescriptorKind; 9] = [
+    pub const ALL: [DescriptorKind; 11] = [
         Self::Sdc,
         Self::Tiny,
         Self::DilNet,
         Self::LargeNet,
+        Self::L2Net,
+        Self::PatchBatch,
         Self::Census,
         Self::Brief,
         Self::Sift,
@@ -323,6 +373,8 @@ impl DescriptorKind {
             Self::Tiny => "tiny",
             Self::DilNet => "dilnet",
             Self::LargeNet => "largenet",
+            Self::L2Net => "l2net",
+            Self::PatchBatch => "patchbatch",
             Self::Census => "census",
             Self::Brief => "brief",
             Self::Sift => "sift",
@@ -337,13 +389,23 @@ impl DescriptorKind {
 
     /// Networks with weights (`--weights`, `--precision` apply to these only).
     pub fn is_learned(self) -> bool {
-        matches!(self, Self::Sdc | Self::Tiny | Self::DilNet | Self::LargeNet)
+        matches!(
+            self,
+            Self::Sdc | Self::Tiny | Self::DilNet | Self::LargeNet | Self::L2Net | Self::PatchBatch
+        )
     }
 
     /// Table 1's architecture columns of a learned descriptor: receptive field (px), parameter
     /// count and sub-sampling factor (1: a dense map, exact at every pixel). `None` for the
     /// hand-made ones.
     pub fn architecture(self) -> Option<Architecture> {
+        if let Some(s) = crate::nn::StridedNetConfig::preset(self.name()) {
+            return Some(Architecture {
+                receptive_field: s.patch,
+                parameters: s.num_params(),
+                factor: s.factor(),
+            });
+        }
         let config = crate::nn::SdcNetConfig::preset(self.name())?;
         Some(Architecture {
             receptive_field: config.receptive_field(),
@@ -413,5 +475,21 @@ mod tests {
             .err()
             .expect("unknown");
         assert!(err.to_string().contains(&DescriptorKind::names()), "{err}");
+        // Table 1's columns of the strided baselines; they need --untrained (nothing ships).
+        let l2 = DescriptorKind::L2Net.architecture().expect("learned");
+        assert_eq!(
+            (l2.receptive_field, l2.parameters, l2.factor),
+            (32, 1_335_712, 4)
+        );
+        let pb = DescriptorKind::PatchBatch.architecture().expect("learned");
+        assert_eq!(
+            (pb.receptive_field, pb.parameters, pb.factor),
+            (51, 915_200, 16)
+        );
+        let trained = crate::registry::DescriptorOptions::default();
+        let err = crate::registry::make_descriptor("l2net", &trained)
+            .err()
+            .expect("no weights");
+        assert!(err.to_string().contains("--untrained"), "{err}");
     }
 }

@@ -680,3 +680,59 @@ fn matcher_settings_reach_sgm_and_elas_and_bad_ones_are_refused() {
     let r = sdc(["eval", "--matcher", "elas", "--elas-preset", "kitti"]);
     assert!(!r.ok && r.stderr.contains("robotics"), "{}", r.stderr);
 }
+
+#[test]
+fn the_strided_baselines_run_untrained_in_triplets_and_matchers_with_table_1s_columns() {
+    let r = sdc([
+        "triplets",
+        "--descriptors",
+        "l2net,patchbatch",
+        "--untrained",
+        "--count",
+        "200",
+    ]);
+    assert!(r.ok, "{}", r.stderr);
+    // The last three columns: RF, size, factor.
+    let tail = |name: &str| -> Vec<String> {
+        let line = r.stdout.lines().find(|l| l.starts_with(name)).unwrap_or("");
+        let mut v: Vec<String> = line
+            .split_whitespace()
+            .rev()
+            .take(3)
+            .map(String::from)
+            .collect();
+        v.reverse();
+        v
+    };
+    assert_eq!(tail("l2net"), ["32", "1.34M", "4"], "{}", r.stdout);
+    assert_eq!(tail("patchbatch"), ["51", "0.92M", "16"], "{}", r.stdout);
+    assert!(r.stderr.contains("no trained ones exist"), "{}", r.stderr);
+    // Inside a matcher: a full-resolution map (upsampled from 1/4), metrics on the sample.
+    let r = sdc([
+        "eval",
+        "--descriptor",
+        "l2net",
+        "--untrained",
+        "--matcher",
+        "sgm",
+        "--json",
+    ]);
+    let v = json(&r);
+    let bad3 = num(&v, "bad3_all");
+    assert!(bad3 > 0.0 && bad3 < 100.0, "{v}");
+    // Without --untrained, or with weights: one clear line each.
+    let r = sdc(["eval", "--descriptor", "l2net"]);
+    assert!(!r.ok && r.stderr.contains("--untrained"), "{}", r.stderr);
+    let r = sdc([
+        "eval",
+        "--descriptor",
+        "patchbatch",
+        "--weights",
+        "assets/weights/sdc",
+    ]);
+    assert!(
+        !r.ok && r.stderr.contains("cannot be loaded yet"),
+        "{}",
+        r.stderr
+    );
+}

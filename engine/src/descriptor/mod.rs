@@ -11,6 +11,7 @@ pub mod sdc;
 pub mod sift;
 pub mod sobel;
 pub mod stored;
+pub mod strided;
 
 use thiserror::Error;
 
@@ -23,6 +24,7 @@ pub use sdc::SdcDescriptor;
 pub use sift::{DenseSift, DenseSiftConfig};
 pub use sobel::SobelElas;
 pub use stored::{read_feature_map, write_feature_map};
+pub use strided::StridedDescriptor;
 
 /// Errors computing descriptors.
 #[derive(Debug, Error)]

@@ -43,24 +43,31 @@ impl Descriptor for SdcDescriptor {
                 message: "empty image".into(),
             });
         }
-        let map = self.dense.describe(image);
-        // Finite weights can still overflow float32 inside the network (e.g. weights scaled
-        // by 1e18): a map with a non-finite value would give matchers silent garbage.
-        if let Some(i) = map.as_slice().iter().position(|v| !v.is_finite()) {
-            let c = map.channels().max(1);
-            let (x, y) = ((i / c) % map.width().max(1), (i / c) / map.width().max(1));
-            return Err(DescriptorError::Failed {
-                descriptor: self.name().to_string(),
-                message: format!(
-                    "the network's features are not finite ({} at pixel ({x}, {y})): the weights overflow float32",
-                    map.as_slice()[i]
-                ),
-            });
-        }
-        Ok(FeatureMap {
-            features: Features::Float(map),
-            distance: Distance::L2,
-            native_elas_costs: false,
-        })
+        checked_float_map(self.name(), self.dense.describe(image))
     }
+}
+
+/// A learned descriptor's map as a [`FeatureMap`] (L2), refused when a value is not finite:
+/// finite weights can still overflow float32 inside a network (e.g. weights scaled by 1e18),
+/// and a map with a non-finite value would give matchers silent garbage.
+pub(super) fn checked_float_map(
+    name: &str,
+    map: Image<f32>,
+) -> Result<FeatureMap, DescriptorError> {
+    if let Some(i) = map.as_slice().iter().position(|v| !v.is_finite()) {
+        let c = map.channels().max(1);
+        let (x, y) = ((i / c) % map.width().max(1), (i / c) / map.width().max(1));
+        return Err(DescriptorError::Failed {
+            descriptor: name.to_string(),
+            message: format!(
+                "the network's features are not finite ({} at pixel ({x}, {y})): the weights overflow float32",
+                map.as_slice()[i]
+            ),
+        });
+    }
+    Ok(FeatureMap {
+        features: Features::Float(map),
+        distance: Distance::L2,
+        native_elas_costs: false,
+    })
 }

@@ -7,12 +7,14 @@ pub mod fast;
 pub mod model;
 pub(crate) mod pool;
 pub mod shipped;
+pub mod strided;
 pub mod weights;
 
 pub use crate::kernels::matmul::{Precision, Tier};
 pub use dense::{DenseSdc, InferenceBackend};
 pub use model::{SdcBlock, SdcBlockConfig, SdcNet, SdcNetConfig};
 pub use shipped::shipped_weights;
+pub use strided::{StridedDense, StridedNet, StridedNetConfig};
 pub use weights::{
     average_weights, load_weights, random_weights, safetensors_bytes, save_safetensors,
     save_weights, NnError,

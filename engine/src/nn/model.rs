@@ -339,11 +339,7 @@ impl SdcNetConfig {
     /// concurrent initialisations (parallel tests, a UI and a worker) cannot interleave with
     /// them and the result depends on `seed` alone.
     pub fn init_seeded(&self, device: &Device, seed: u64) -> SdcNet {
-        let _guard = INIT_LOCK
-            .lock()
-            .unwrap_or_else(std::sync::PoisonError::into_inner);
-        device.seed(seed);
-        self.init_unlocked(device)
+        seeded(device, seed, || self.init_unlocked(device))
     }
 
     fn init_unlocked(&self, device: &Device) -> SdcNet {
@@ -355,6 +351,16 @@ impl SdcNetConfig {
 
 /// Serialises network initialisation, which draws from burn's global RNG.
 static INIT_LOCK: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
+/// Runs `init` with `device` seeded by `seed`, under the lock every seeded initialisation takes
+/// (burn's seed is per device, so two threads seeding at once would mix their draws).
+pub(crate) fn seeded<T>(device: &Device, seed: u64, init: impl FnOnce() -> T) -> T {
+    let _guard = INIT_LOCK
+        .lock()
+        .unwrap_or_else(std::sync::PoisonError::into_inner);
+    device.seed(seed);
+    init()
+}
 
 /// See [`SdcNetConfig`].
 #[derive(Module, Debug)]

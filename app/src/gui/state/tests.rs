@@ -18,15 +18,21 @@ fn settle(s: &mut State) {
     }
 }
 
-#[test]
-fn requests_flow_through_jobs_into_results_without_a_frame() {
+/// The state on the embedded sample with census and `matchers` ticked, once it has loaded.
+fn census_state(matchers: &[&str]) -> State {
     let config = AppConfig {
         descriptors: vec!["census".into()],
-        matchers: vec!["wta".into(), "cpm".into()],
+        matchers: matchers.iter().map(|m| m.to_string()).collect(),
         ..AppConfig::default()
     };
     let mut s = State::new(config, Arc::new(|| {}));
     settle(&mut s);
+    s
+}
+
+#[test]
+fn requests_flow_through_jobs_into_results_without_a_frame() {
+    let mut s = census_state(&["wta", "cpm"]);
     assert!(s.scene().is_some(), "the sample loads: {:?}", s.errors());
     assert!(s.described().is_empty(), "nothing before it is asked");
     s.apply(Command::Compute);
@@ -133,13 +139,7 @@ fn feature_files_are_a_descriptor_of_their_pair_only() {
 
 #[test]
 fn matcher_settings_drop_only_the_results_they_change_and_bad_ones_are_refused() {
-    let config = AppConfig {
-        descriptors: vec!["census".into()],
-        matchers: vec!["wta".into(), "sgm".into()],
-        ..AppConfig::default()
-    };
-    let mut s = State::new(config, Arc::new(|| {}));
-    settle(&mut s);
+    let mut s = census_state(&["wta", "sgm"]);
     s.apply(Command::Compute);
     settle(&mut s);
     assert!(s.errors().is_empty(), "{:?}", s.errors());
