@@ -179,7 +179,7 @@ impl FeatureFileArgs {
 /// Options that build a descriptor.
 #[derive(Debug, Clone, clap::Args)]
 pub struct DescriptorArgs {
-    /// Descriptor: census, brief, sift, daisy, sobel (hand-made), sdc, tiny, dilnet, largenet, l2net, patchbatch, 2stream, ffcnn (learned; Table 1's baselines dilnet and largenet ship no weights: give --weights or --untrained; l2net, patchbatch, 2stream and ffcnn run --untrained only).
+    /// Descriptor: census, brief, sift, daisy, sobel (hand-made), sdc, tiny, dilnet, largenet, l2net, patchbatch, 2stream, ffcnn (learned; Table 1's baselines dilnet, largenet, l2net, patchbatch, 2stream and ffcnn ship no weights: give --weights (a run of `sdc train --preset NAME`) or --untrained).
     /// Default: census.
     #[arg(long)]
     pub descriptor: Option<String>,

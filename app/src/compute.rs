@@ -630,10 +630,9 @@ pub fn colorize_ground_truth(scene: &Scene) -> Option<Image<u8>> {
 /// describes them), printed once per descriptor.
 pub fn warn_if_untrained(name: &str, weights: Option<&str>) {
     if let Some(w) = weights.filter(|w| w.starts_with("untrained")) {
-        if sdc_engine::nn::StridedNetConfig::preset(name).is_some() {
-            eprintln!("warning: {name} has {w} weights (no trained ones exist for it yet)");
-        } else {
-            eprintln!("warning: {name} has {w} weights; pass --weights for a trained network");
-        }
+        eprintln!(
+            "warning: {name} has {w} weights; pass --weights for a trained network (`sdc train \
+             --preset {name}` writes them)"
+        );
     }
 }

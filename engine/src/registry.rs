@@ -225,42 +225,42 @@ pub fn make_descriptor(
 }
 
 /// A strided baseline of Table 1 ([`StridedNetConfig`]): burn's forward (fp32) on the given
-/// device, seeded random weights with `untrained` (no trained weights ship, and no trainer
-/// writes them yet).
+/// device, with the weights of `--weights` (a run of `sdc train --preset NAME`), or seeded
+/// random ones with `untrained` (no trained weights ship).
 fn strided_descriptor(
     name: &str,
     options: &DescriptorOptions,
 ) -> Result<(Box<dyn Descriptor>, Option<String>), RegistryError> {
     let config = StridedNetConfig::preset(name)
         .ok_or_else(|| RegistryError::UnknownDescriptor(name.to_string()))?;
-    if options.weights.is_some() {
-        return Err(RegistryError::Unsupported(format!(
-            "{name}: weights for the strided baselines cannot be loaded yet (no trainer writes \
-             them): use --untrained"
-        )));
-    }
-    if !options.untrained {
-        return Err(RegistryError::Unsupported(format!(
-            "{name}: no trained weights ship with SDC Explorer and none can be loaded yet: pass \
-             --untrained for random ones"
-        )));
-    }
     if options.precision == Some(nn::Precision::Bf16) {
         return Err(RegistryError::Unsupported(format!(
             "{name}: runs on burn in fp32 (the bf16 kernels are SDC-family only)"
         )));
     }
     let device = nn::device_by_name(&options.device)?;
-    let net = config.init_seeded(&device, options.seed);
+    let (net, weights) = match &options.weights {
+        Some(path) => (
+            nn::load_strided_weights(path, &config, &device)?,
+            path.display().to_string(),
+        ),
+        None if options.untrained => (
+            config.init_seeded(&device, options.seed),
+            format!("untrained (random, seed {})", options.seed),
+        ),
+        None => {
+            return Err(RegistryError::Unsupported(format!(
+                "{name}: no trained weights ship with SDC Explorer: pass --weights {name}=DIR (a \
+                 run of `sdc train --preset {name}`), or --untrained for random ones"
+            )))
+        }
+    };
     let dense = StridedDense {
         config,
         net,
         device,
     };
-    Ok((
-        Box::new(StridedDescriptor::new(dense)),
-        Some(format!("untrained (random, seed {})", options.seed)),
-    ))
+    Ok((Box::new(StridedDescriptor::new(dense)), Some(weights)))
 }
 
 /// A matcher of either task.

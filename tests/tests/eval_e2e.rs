@@ -708,7 +708,11 @@ fn the_strided_baselines_run_untrained_in_triplets_and_matchers_with_table_1s_co
     assert_eq!(tail("patchbatch"), ["51", "0.92M", "16"], "{}", r.stdout);
     assert_eq!(tail("2stream"), ["64", "2.41M", "4"], "{}", r.stdout);
     assert_eq!(tail("ffcnn"), ["56", "4.89M", "4"], "{}", r.stdout);
-    assert!(r.stderr.contains("no trained ones exist"), "{}", r.stderr);
+    assert!(
+        r.stderr.contains("sdc train --preset l2net"),
+        "{}",
+        r.stderr
+    );
     // Inside a matcher: a full-resolution map (upsampled from 1/4), metrics on the sample.
     let r = sdc([
         "eval",
@@ -746,7 +750,7 @@ fn the_strided_baselines_run_untrained_in_triplets_and_matchers_with_table_1s_co
         "assets/weights/sdc",
     ]);
     assert!(
-        !r.ok && r.stderr.contains("cannot be loaded yet"),
+        !r.ok && r.stderr.contains("`sdc`") && r.stderr.contains("`patchbatch`"),
         "{}",
         r.stderr
     );

@@ -324,3 +324,121 @@ fn average_writes_the_mean_of_two_runs_and_refuses_mixed_architectures() {
     );
     assert!(!dir.path().join("x").exists());
 }
+
+#[test]
+fn a_strided_baseline_trains_resumes_and_its_weights_work_everywhere() {
+    let dir = tempfile::tempdir().expect("temp dir");
+    let (a, b) = (dir.path().join("a"), dir.path().join("b"));
+    let data = assets();
+    let run = |out: &std::path::Path, steps: &str, extra: &[&str]| {
+        let mut args = vec![
+            "train",
+            "--preset",
+            "l2net",
+            "--data",
+            data.to_str().unwrap_or_default(),
+            "--steps",
+            steps,
+            "--batch",
+            "8",
+            "--val-every",
+            "2",
+            "--out",
+            out.to_str().unwrap_or_default(),
+        ];
+        args.extend_from_slice(extra);
+        sdc(args)
+    };
+    let r = run(&a, "4", &[]);
+    assert!(r.ok, "{}", r.stderr);
+    let info: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(a.join("train_config.json")).expect("cfg"))
+            .expect("json");
+    assert_eq!(info["backend"], "burn-strided");
+    assert_eq!(info["run"]["train"]["strided"]["name"], "l2net");
+    // Two steps, resumed to four: the same weights as four straight steps.
+    assert!(run(&b, "2", &[]).ok);
+    let r = run(&b, "4", &["--resume"]);
+    assert!(r.ok, "{}", r.stderr);
+    let config = nn::StridedNetConfig::l2net();
+    let device = nn::default_device();
+    let img = Image::from_fn(40, 30, 3, |x, y, c| {
+        ((x * 7 + y * 3 + c) % 11) as f32 / 10.0
+    })
+    .expect("size");
+    let describe = |d: &std::path::Path| {
+        let net = nn::load_strided_weights(d, &config, &device).expect("strided weights");
+        nn::StridedDense {
+            config: config.clone(),
+            net,
+            device: device.clone(),
+        }
+        .describe(&img)
+        .expect("dense map")
+    };
+    let d = max_diff(&describe(&a), &describe(&b));
+    assert!(d < 1e-5, "resumed strided weights differ by {d}");
+    // The trained folder works as --weights, in a matcher and in the triplet table; another
+    // network's folder is refused with both named.
+    let weights = format!("l2net={}", a.display());
+    let v = json(&sdc([
+        "eval",
+        "--descriptor",
+        "l2net",
+        "--weights",
+        &a.display().to_string(),
+        "--matcher",
+        "wta",
+        "--json",
+    ]));
+    assert_eq!(v["weights"], a.display().to_string());
+    let r = sdc([
+        "triplets",
+        "--descriptors",
+        "l2net,census",
+        "--weights",
+        &weights,
+        "--count",
+        "100",
+    ]);
+    assert!(
+        r.ok && r.stdout.lines().any(|l| l.starts_with("l2net")),
+        "{}",
+        r.stderr
+    );
+    let r = sdc([
+        "eval",
+        "--descriptor",
+        "ffcnn",
+        "--weights",
+        &a.display().to_string(),
+    ]);
+    assert!(
+        !r.ok && r.stderr.contains("`l2net`") && r.stderr.contains("`ffcnn`"),
+        "{}",
+        r.stderr
+    );
+    let r = sdc([
+        "eval",
+        "--descriptor",
+        "sdc",
+        "--weights",
+        &a.display().to_string(),
+    ]);
+    assert!(
+        !r.ok && r.stderr.contains("`l2net`") && r.stderr.contains("`sdc`"),
+        "{}",
+        r.stderr
+    );
+    // Strided nets train on patches with burn: the dense sampler and the fast trainer are
+    // refused in one line each.
+    let c = dir.path().join("c");
+    let r = run(&c, "2", &["--sampler", "dense"]);
+    assert!(
+        !r.ok && r.stderr.contains("--sampler patch"),
+        "{}",
+        r.stderr
+    );
+    let r = run(&c, "2", &["--backend", "fast", "--overwrite"]);
+    assert!(!r.ok && r.stderr.contains("--backend burn"), "{}", r.stderr);
+}

@@ -58,7 +58,8 @@ pub struct BenchMatcherArgs {
 
 #[derive(Debug, clap::Args)]
 pub struct BenchTrainArgs {
-    /// Network: sdc or tiny.
+    /// Network: sdc, tiny, dilnet, largenet, or a strided baseline (l2net, patchbatch,
+    /// 2stream, ffcnn: patch triplets of its own side, burn only), as `sdc train --preset`.
     #[arg(long, default_value = "tiny")]
     pub preset: String,
     /// Triplets per step.
@@ -68,9 +69,10 @@ pub struct BenchTrainArgs {
     #[arg(long, default_value_t = 3)]
     pub repeat: usize,
     /// Training implementation: fast (the dedicated bf16/fp32 trainer on the CPU's matrix
-    /// units) or burn (burn's autodiff on flex, the reference).
-    #[arg(long, default_value = "fast")]
-    pub backend: String,
+    /// units; the default for the SDC family) or burn (burn's autodiff on flex, the reference;
+    /// the strided baselines' only one).
+    #[arg(long)]
+    pub backend: Option<String>,
     /// Arithmetic of the fast trainer (bf16 or fp32; default: bf16 where the CPU has a bf16
     /// unit).
     #[arg(long)]
@@ -364,20 +366,40 @@ pub fn descriptor(args: &BenchDescriptorArgs) -> Result<()> {
 }
 
 pub fn train_step(args: &BenchTrainArgs) -> Result<()> {
+    use sdc_engine::nn::{SdcNetConfig, StridedNetConfig};
     use sdc_engine::scene::triplets::{sample_triplets, TripletConfig};
-    use sdc_engine::train::{dense, scene_patches, DenseConfig, Sampler, TrainConfig, Trainer};
-    let Some(net) = sdc_engine::nn::SdcNetConfig::preset(&args.preset) else {
-        bail!(
-            "unknown preset `{}` ({})",
-            args.preset,
-            sdc_engine::nn::SdcNetConfig::PRESETS.join(", ")
-        );
+    use sdc_engine::train::{
+        dense, scene_patches_sized, DenseConfig, Sampler, StridedTrainer, TrainConfig, Trainer,
     };
+    let strided = StridedNetConfig::preset(&args.preset);
+    let (net, mut config) = match (SdcNetConfig::preset(&args.preset), &strided) {
+        (Some(net), _) => (net.clone(), TrainConfig::for_steps(net, 1000)),
+        (None, Some(s)) => {
+            let c = TrainConfig::strided_for_steps(s.clone(), 1000);
+            (c.net.clone(), c)
+        }
+        (None, None) => bail!(
+            "unknown preset `{}` ({}, {})",
+            args.preset,
+            SdcNetConfig::PRESETS.join(", "),
+            StridedNetConfig::PRESETS.join(", ")
+        ),
+    };
+    let backend = args
+        .backend
+        .clone()
+        .unwrap_or_else(|| if strided.is_some() { "burn" } else { "fast" }.to_string());
+    if let (Some(s), Sampler::Dense) = (&strided, args.sampler) {
+        bail!(
+            "{}: strided networks train on patch triplets (--sampler patch)",
+            s.name
+        );
+    }
+    let side = config.patch_side();
     if args.batch == 0 || args.repeat == 0 || args.pairs == 0 {
         bail!("--batch, --pairs and --repeat must be positive");
     }
     let scene = crate::sample::sample_scene()?;
-    let mut config = TrainConfig::for_steps(net.clone(), 1000);
     config.batch = args.batch;
     // The step's input: patch triplets, or dense crops of the sample pair.
     let (patches, groups) = match args.sampler {
@@ -389,7 +411,11 @@ pub fn train_step(args: &BenchTrainArgs) -> Result<()> {
                     ..TripletConfig::default()
                 },
             );
-            (scene_patches(&scene, &net, &triplets), Vec::new())
+            let (mean, std) = strided
+                .as_ref()
+                .map_or((net.mean, net.std), |s| (s.mean, s.std));
+            let patches = scene_patches_sized(&scene, mean, std, side, &triplets);
+            (patches, Vec::new())
         }
         Sampler::Dense => {
             let (w, h) = args.crop;
@@ -424,39 +450,56 @@ pub fn train_step(args: &BenchTrainArgs) -> Result<()> {
     };
     let sampler = args.sampler;
     type Step = Box<dyn FnMut() -> Result<f32>>;
-    let (backend, precision, kernel, mut step): (&str, &str, &str, Step) =
-        match args.backend.as_str() {
-            "burn" => {
-                if args.precision == Some(Precision::Bf16) {
-                    bail!("--precision bf16 needs --backend fast (burn trains in fp32)");
-                }
-                let mut trainer = Trainer::new(config, &sdc_engine::nn::default_device())?;
-                (
-                    "burn-flex-autodiff",
-                    "fp32",
-                    "fp32",
-                    Box::new(move || match sampler {
-                        Sampler::Patch => Ok(trainer.train_step(&patches)),
-                        Sampler::Dense => Ok(trainer.train_step_dense(&groups)?),
-                    }),
-                )
+    let (backend, precision, kernel, mut step): (&str, &str, &str, Step) = match backend.as_str() {
+        "burn" | "fast" if strided.is_some() => {
+            if backend == "fast" {
+                bail!(
+                    "{}: the fast trainer runs the SDC-family networks only (--backend burn)",
+                    args.preset
+                );
             }
-            "fast" => {
-                let precision = args.precision.unwrap_or_else(Precision::default_for_cpu);
-                let mut trainer = sdc_engine::train::fast::FastTrainer::new(config, precision)?;
-                let kernel = trainer.tier().name();
-                (
-                    "fast",
-                    precision.name(),
-                    kernel,
-                    Box::new(move || match sampler {
-                        Sampler::Patch => Ok(trainer.train_step(&patches)),
-                        Sampler::Dense => Ok(trainer.train_step_dense(&groups)?),
-                    }),
-                )
+            if args.precision == Some(Precision::Bf16) {
+                bail!("--precision bf16 needs --backend fast (burn trains in fp32)");
             }
-            other => bail!("unknown --backend `{other}` (fast, burn)"),
-        };
+            let mut trainer = StridedTrainer::new(config, &sdc_engine::nn::default_device())?;
+            (
+                "burn-flex-autodiff",
+                "fp32",
+                "fp32",
+                Box::new(move || Ok(trainer.train_step(&patches))),
+            )
+        }
+        "burn" => {
+            if args.precision == Some(Precision::Bf16) {
+                bail!("--precision bf16 needs --backend fast (burn trains in fp32)");
+            }
+            let mut trainer = Trainer::new(config, &sdc_engine::nn::default_device())?;
+            (
+                "burn-flex-autodiff",
+                "fp32",
+                "fp32",
+                Box::new(move || match sampler {
+                    Sampler::Patch => Ok(trainer.train_step(&patches)),
+                    Sampler::Dense => Ok(trainer.train_step_dense(&groups)?),
+                }),
+            )
+        }
+        "fast" => {
+            let precision = args.precision.unwrap_or_else(Precision::default_for_cpu);
+            let mut trainer = sdc_engine::train::fast::FastTrainer::new(config, precision)?;
+            let kernel = trainer.tier().name();
+            (
+                "fast",
+                precision.name(),
+                kernel,
+                Box::new(move || match sampler {
+                    Sampler::Patch => Ok(trainer.train_step(&patches)),
+                    Sampler::Dense => Ok(trainer.train_step_dense(&groups)?),
+                }),
+            )
+        }
+        other => bail!("unknown --backend `{other}` (fast, burn)"),
+    };
     step()?;
     let times = time_runs(args.repeat, || {
         std::hint::black_box(step()?);
@@ -472,19 +515,14 @@ pub fn train_step(args: &BenchTrainArgs) -> Result<()> {
         "pairs": args.pairs, "crop": crop, "triplets": triplets, "backend": backend,
         "precision": precision, "kernel": kernel,
         "threads": std::thread::available_parallelism().map_or(1, |n| n.get()),
-        "patch": net.receptive_field(), "seconds": median, "all_seconds": times,
+        "patch": side, "seconds": median, "all_seconds": times,
         "triplets_per_second": triplets as f64 / median, "peak_rss_mb": peak_rss_mb(),
     });
     if args.json {
         println!("{report}");
     } else {
         let what = match args.sampler {
-            Sampler::Patch => format!(
-                "batch {} ({}x{} patches)",
-                args.batch,
-                net.receptive_field(),
-                net.receptive_field()
-            ),
+            Sampler::Patch => format!("batch {} ({side}x{side} patches)", args.batch),
             Sampler::Dense => format!(
                 "{} crop pairs of {}x{} outputs, {triplets} triplets",
                 args.pairs, args.crop.0, args.crop.1

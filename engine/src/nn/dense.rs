@@ -63,6 +63,16 @@ pub fn reflect(i: isize, n: usize) -> usize {
 /// Normalises an image (gray replicated to RGB) with `mean` / `std` and pads it by `pad` pixels
 /// with reflection, returned pixel-major (`(h + 2 pad) x (w + 2 pad) x 3`).
 pub fn prepare_input(image: &Image<f32>, config: &SdcNetConfig, pad: usize) -> Activation {
+    prepare_input_norm(image, config.mean, config.std, pad)
+}
+
+/// [`prepare_input`] with a given per-channel mean and standard deviation.
+pub fn prepare_input_norm(
+    image: &Image<f32>,
+    mean: [f32; 3],
+    std: [f32; 3],
+    pad: usize,
+) -> Activation {
     let rgb = image.to_rgb();
     let (w, h) = rgb.size();
     let (pw, ph) = (w + 2 * pad, h + 2 * pad);
@@ -72,7 +82,7 @@ pub fn prepare_input(image: &Image<f32>, config: &SdcNetConfig, pad: usize) -> A
         for x in 0..pw {
             let sx = reflect(x as isize - pad as isize, w);
             let p = rgb.pixel(sx, sy);
-            for ((v, mean), std) in p.iter().zip(config.mean).zip(config.std) {
+            for ((v, mean), std) in p.iter().zip(mean).zip(std) {
                 data.push((v - mean) / std);
             }
         }

@@ -8,6 +8,7 @@ pub mod model;
 pub(crate) mod pool;
 pub mod shipped;
 pub mod strided;
+pub mod strided_weights;
 pub mod weights;
 
 pub use crate::kernels::matmul::{Precision, Tier};
@@ -15,6 +16,7 @@ pub use dense::{DenseSdc, InferenceBackend};
 pub use model::{SdcBlock, SdcBlockConfig, SdcNet, SdcNetConfig};
 pub use shipped::shipped_weights;
 pub use strided::{StridedDense, StridedNet, StridedNetConfig};
+pub use strided_weights::{load_strided_weights, save_strided_weights};
 pub use weights::{
     average_weights, load_weights, random_weights, safetensors_bytes, save_safetensors,
     save_weights, NnError,

@@ -179,6 +179,16 @@ pub fn read_config(path: &Path) -> Result<SdcNetConfig, NnError> {
 
 /// Parses and validates a `config.json`'s bytes (`path` names them in errors).
 pub fn parse_config(bytes: &[u8], path: &Path) -> Result<SdcNetConfig, NnError> {
+    if let Some(name) = strided_name(bytes) {
+        return Err(NnError::Config {
+            path: path.to_path_buf(),
+            message: format!(
+                "describes the strided network `{name}`, not an SDC-family one ({}): load it \
+                 with --descriptor {name}",
+                SdcNetConfig::PRESETS.join(", ")
+            ),
+        });
+    }
     let config: SdcNetConfig = serde_json::from_slice(bytes).map_err(|e| NnError::Config {
         path: path.to_path_buf(),
         message: e.to_string(),
@@ -188,6 +198,21 @@ pub fn parse_config(bytes: &[u8], path: &Path) -> Result<SdcNetConfig, NnError> 
         message,
     })?;
     Ok(config)
+}
+
+/// The name in a strided network's `config.json` (it has `layers` and a `patch` side, not
+/// `blocks`), if `bytes` is one.
+fn strided_name(bytes: &[u8]) -> Option<String> {
+    let v: serde_json::Value = serde_json::from_slice(bytes).ok()?;
+    if v.get("blocks").is_some() || v.get("layers").is_none() || v.get("patch").is_none() {
+        return None;
+    }
+    Some(
+        v.get("name")
+            .and_then(|n| n.as_str())
+            .unwrap_or("?")
+            .to_string(),
+    )
 }
 
 /// A network's shape in a few words: per block the output channels and dilations, `shared`
@@ -226,7 +251,19 @@ pub fn load_weights(
         return Err(weights_err(&file, "no such weights file"));
     }
     let config = if config_path.is_file() {
-        let c = read_config(&config_path)?;
+        let bytes = io::read_bytes(&config_path, &io::Limits::default())?;
+        if let (Some(p), Some(name)) = (preset, strided_name(&bytes)) {
+            return Err(NnError::Config {
+                path: config_path,
+                message: format!(
+                    "describes the strided network `{name}`, not the requested `{}` (an \
+                     SDC-family network: blocks {})",
+                    p.name,
+                    shape(p)
+                ),
+            });
+        }
+        let c = parse_config(&bytes, &config_path)?;
         if let Some(p) = preset {
             if p.blocks != c.blocks {
                 // The architecture decides, not the name: say what differs.

@@ -2,7 +2,7 @@
 //! sampling of triplets from scenes).
 
 use crate::imgproc::Rng;
-use crate::nn::dense::prepare_input;
+use crate::nn::dense::prepare_input_norm;
 use crate::nn::fast::Activation;
 use crate::nn::SdcNetConfig;
 use crate::scene::triplets::Triplet;
@@ -42,7 +42,7 @@ pub fn random_warp(rng: &mut Rng, task: Task, g: f32) -> Warp {
 }
 
 /// Cuts the `rf x rf` patch centred on `(x, y)` (sub-pixel: bilinear) out of a normalised
-/// image padded by at least `rf / 2` (from [`prepare_input`]; `pad` is its padding).
+/// image padded by at least `rf / 2` (from [`crate::nn::dense::prepare_input`]; `pad` is its padding).
 pub fn cut_patch(padded: &Activation, pad: usize, rf: usize, center: (f32, f32)) -> Vec<f32> {
     cut_patch_warped(padded, pad, rf, center, IDENTITY)
 }
@@ -86,10 +86,21 @@ pub fn cut_patch_warped(
 
 /// Patches for `triplets` of `scene` under `net`'s normalisation and receptive field.
 pub fn scene_patches(scene: &Scene, net: &SdcNetConfig, triplets: &[Triplet]) -> Vec<PatchTriplet> {
-    let rf = net.receptive_field();
+    scene_patches_sized(scene, net.mean, net.std, net.receptive_field(), triplets)
+}
+
+/// [`scene_patches`] of `rf x rf` pixels, normalised with `mean` and `std` (a strided
+/// network's patch side).
+pub fn scene_patches_sized(
+    scene: &Scene,
+    mean: [f32; 3],
+    std: [f32; 3],
+    rf: usize,
+    triplets: &[Triplet],
+) -> Vec<PatchTriplet> {
     let pad = rf / 2 + 1;
-    let a = prepare_input(&scene.first, net, pad);
-    let b = prepare_input(&scene.second, net, pad);
+    let a = prepare_input_norm(&scene.first, mean, std, pad);
+    let b = prepare_input_norm(&scene.second, mean, std, pad);
     triplets
         .iter()
         .map(|t| PatchTriplet {
@@ -103,6 +114,7 @@ pub fn scene_patches(scene: &Scene, net: &SdcNetConfig, triplets: &[Triplet]) ->
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::nn::dense::prepare_input;
     use crate::train::test_util::scene;
 
     #[test]

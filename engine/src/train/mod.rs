@@ -21,22 +21,24 @@ pub mod families;
 pub mod fast;
 mod run;
 mod step;
+mod strided;
 pub mod synthetic;
 #[cfg(test)]
 mod test_util;
 
 pub use data::{
-    cut_patch, cut_patch_warped, random_warp, scene_patches, PatchTriplet, Warp, IDENTITY,
-    MAX_WARP_GRADIENT,
+    cut_patch, cut_patch_warped, random_warp, scene_patches, scene_patches_sized, PatchTriplet,
+    Warp, IDENTITY, MAX_WARP_GRADIENT,
 };
 pub use dense::{DenseConfig, Sampler};
 pub use fast::{DenseBatch, DenseTriplet, FastTrainer, MapPoint};
 pub use run::{RunConfig, RunState, RunTrainer, TrainingRun, CROP_TRIES, FAST_OPTIMIZER};
 pub use step::Trainer;
+pub use strided::StridedTrainer;
 
 use burn::optim::AdamConfig;
 
-use crate::nn::SdcNetConfig;
+use crate::nn::{SdcNetConfig, StridedNetConfig};
 
 /// Parameters of a [`Trainer`] (and of the fast trainer): a burn `Config`, so every setting,
 /// the optimizer's included, is written to a run's `train_config.json`.
@@ -68,12 +70,48 @@ pub struct TrainConfig {
     /// rule with these β and ε, without weight decay, gradient clipping or AMSGrad.
     #[config(default = "AdamConfig::new()")]
     pub optimizer: AdamConfig,
+    /// A strided baseline of Table 1 to train instead of `net` (`sdc train --preset l2net`
+    /// and the others): patch triplets of its own patch side through burn's autodiff
+    /// ([`StridedTrainer`]). `net` is then unused (it keeps SDC's preset); the strided presets
+    /// share SDC's input normalisation. Default: none (train `net`).
+    #[config(default = "None")]
+    pub strided: Option<StridedNetConfig>,
 }
 
 impl TrainConfig {
     /// Defaults for `net`, with the decay period scaled to `steps` (the paper's 100 k of 1 M).
     pub fn for_steps(net: SdcNetConfig, steps: usize) -> Self {
         Self::new(net, (steps as f64 / 10.0).max(1.0))
+    }
+
+    /// A strided network's config for `preset` (`l2net`, `patchbatch`, `2stream`, `ffcnn`),
+    /// with the defaults of [`Self::for_steps`].
+    pub fn strided_for_steps(strided: StridedNetConfig, steps: usize) -> Self {
+        let mut c = Self::for_steps(SdcNetConfig::sdc(), steps);
+        c.strided = Some(strided);
+        c
+    }
+
+    /// The side of the patches a triplet is cut to: the strided network's patch, else the
+    /// receptive field of `net`.
+    pub fn patch_side(&self) -> usize {
+        self.strided
+            .as_ref()
+            .map_or_else(|| self.net.receptive_field(), |s| s.patch)
+    }
+
+    /// The trained network's name.
+    pub fn net_name(&self) -> &str {
+        self.strided.as_ref().map_or(&self.net.name, |s| &s.name)
+    }
+
+    /// Checks that the batch, learning rate and decay are positive.
+    pub fn validate_schedule(&self) -> Result<(), String> {
+        let positive = |v: f64| v.is_finite() && v > 0.0;
+        if self.batch == 0 || !positive(self.learning_rate) || !positive(self.decay) {
+            return Err("batch, learning rate and decay must be positive".into());
+        }
+        Ok(())
     }
 
     /// Learning rate at `step`.

@@ -6,12 +6,12 @@ use burn::tensor::Device;
 
 use super::dense::{draw_crop, group_crops, DenseConfig, Sampler};
 use super::{
-    cut_patch, cut_patch_warped, random_warp, scene_patches, PatchTriplet, TrainConfig, Trainer,
-    IDENTITY,
+    cut_patch, cut_patch_warped, random_warp, scene_patches_sized, PatchTriplet, StridedTrainer,
+    TrainConfig, Trainer, IDENTITY,
 };
-use crate::nn::dense::prepare_input;
+use crate::nn::dense::prepare_input_norm;
 use crate::nn::fast::Activation;
-use crate::nn::{NnError, SdcNet};
+use crate::nn::{NnError, SdcNet, StridedNet};
 use crate::scene::triplets::Triplet;
 use crate::scene::Scene;
 use crate::train::fast::{DenseBatch, FastTrainer};
@@ -140,6 +140,58 @@ pub enum RunTrainer {
     Burn(Trainer),
     /// The dedicated bf16 / fp32 trainer on the CPU's matrix units ([`FastTrainer`]).
     Fast(FastTrainer),
+    /// A strided baseline of Table 1 with burn's autodiff ([`StridedTrainer`]).
+    Strided(StridedTrainer),
+}
+
+/// Writes a burn trainer's training record (`train_state.bpk`, with the parameter ids the
+/// optimizer state refers to) and its optimizer state (`optimizer.bpk`) into `dir`.
+fn save_burn_state<M: Module>(
+    dir: &std::path::Path,
+    net: &M,
+    optim: &burn::optim::ModuleOptimizer,
+) -> Result<(), NnError> {
+    let rec = dir.join("train_state.bpk");
+    let tmp = dir.join(".train_state.bpk.tmp");
+    net.clone()
+        .into_record()
+        .save(&tmp)
+        .map_err(|e| NnError::Weights {
+            path: rec.clone(),
+            message: e.to_string(),
+        })?;
+    std::fs::rename(&tmp, &rec).map_err(|source| crate::io::IoError::Write {
+        path: rec.clone(),
+        source,
+    })?;
+    let path = dir.join("optimizer.bpk");
+    optim.save(&path).map_err(|e| NnError::Weights {
+        path: path.clone(),
+        message: e.to_string(),
+    })?;
+    Ok(())
+}
+
+/// A burn trainer's network and optimizer state from [`save_burn_state`]'s files in `dir`.
+fn load_burn_state<M: Module>(
+    dir: &std::path::Path,
+    net: &M,
+    optim: &mut burn::optim::ModuleOptimizer,
+    fresh: burn::optim::ModuleOptimizer,
+) -> Result<M, NnError> {
+    let rec_path = dir.join("train_state.bpk");
+    let record = burn::store::ModuleRecord::load(&rec_path).map_err(|e| NnError::Weights {
+        path: rec_path.clone(),
+        message: e.to_string(),
+    })?;
+    let net = net.clone().load_record(record);
+    let optim_path = dir.join("optimizer.bpk");
+    let old = std::mem::replace(optim, fresh);
+    *optim = old.load(&optim_path).map_err(|e| NnError::Weights {
+        path: optim_path.clone(),
+        message: e.to_string(),
+    })?;
+    Ok(net)
 }
 
 impl RunTrainer {
@@ -147,6 +199,7 @@ impl RunTrainer {
         match self {
             RunTrainer::Burn(t) => t.train_step(batch),
             RunTrainer::Fast(t) => t.train_step(batch),
+            RunTrainer::Strided(t) => t.train_step(batch),
         }
     }
 
@@ -155,6 +208,7 @@ impl RunTrainer {
         match self {
             RunTrainer::Burn(t) => t.train_step_dense(groups),
             RunTrainer::Fast(t) => t.train_step_dense(groups),
+            RunTrainer::Strided(t) => Err(strided_dense(&t.strided.name)),
         }
     }
 
@@ -162,24 +216,63 @@ impl RunTrainer {
         match self {
             RunTrainer::Burn(t) => t.evaluate(batch),
             RunTrainer::Fast(t) => t.evaluate(batch),
+            RunTrainer::Strided(t) => t.evaluate(batch),
         }
     }
 
-    /// The current network without autodiff (on the CPU device for the fast trainer).
-    pub fn inference_net(&self) -> SdcNet {
+    /// The current SDC-family network without autodiff (on the CPU device for the fast
+    /// trainer); a strided one is [`Self::strided_net`].
+    pub fn inference_net(&self) -> Result<SdcNet, NnError> {
         match self {
-            RunTrainer::Burn(t) => t.inference_net(),
-            RunTrainer::Fast(t) => t.to_net(&crate::nn::default_device()),
+            RunTrainer::Burn(t) => Ok(t.inference_net()),
+            RunTrainer::Fast(t) => Ok(t.to_net(&crate::nn::default_device())),
+            RunTrainer::Strided(t) => Err(NnError::InvalidConfig(format!(
+                "{} is a strided network, not an SDC-family one",
+                t.strided.name
+            ))),
         }
     }
 
-    /// `burn-<device>` or `fast-<kernel>`.
+    /// The current strided network without autodiff, if the run trains one.
+    pub fn strided_net(&self) -> Option<StridedNet> {
+        match self {
+            RunTrainer::Strided(t) => Some(t.inference_net()),
+            _ => None,
+        }
+    }
+
+    /// Writes the current weights (`model.bpk` + `config.json`, loadable with `--weights`)
+    /// into `dir`, whichever network the run trains.
+    pub fn save_weights(
+        &self,
+        dir: &std::path::Path,
+        config: &TrainConfig,
+        overwrite: bool,
+    ) -> Result<(), NnError> {
+        match self {
+            RunTrainer::Strided(t) => {
+                crate::nn::save_strided_weights(dir, &t.inference_net(), &t.strided, overwrite)
+            }
+            _ => crate::nn::save_weights(dir, &self.inference_net()?, &config.net, overwrite),
+        }
+    }
+
+    /// `burn-<device>`, `fast-<kernel>` or `burn-strided`.
     pub fn describe(&self) -> String {
         match self {
             RunTrainer::Burn(_) => "burn".into(),
             RunTrainer::Fast(t) => format!("fast-{}", t.tier()),
+            RunTrainer::Strided(_) => "burn-strided".into(),
         }
     }
+}
+
+/// The dense sampler's refusal of a strided network.
+fn strided_dense(name: &str) -> NnError {
+    NnError::InvalidConfig(format!(
+        "{name} is strided: its map is not one descriptor per pixel, so it trains on patch \
+         triplets of its own patch side (--sampler patch), not dense crops"
+    ))
 }
 
 /// A training run over scenes: chunked, shuffled triplet sampling and validation.
@@ -218,6 +311,9 @@ impl TrainingRun {
                 config.warp,
                 super::MAX_WARP_GRADIENT
             )));
+        }
+        if let (Some(s), Sampler::Dense) = (&config.train.strided, config.sampler) {
+            return Err(strided_dense(&s.name));
         }
         if config.sampler == Sampler::Dense {
             config.dense.validate().map_err(NnError::InvalidConfig)?;
@@ -271,13 +367,17 @@ impl TrainingRun {
                 }
             )));
         }
-        let net = config.train.net.clone();
-        let pad = net.receptive_field() / 2 + 1;
+        let side = config.train.patch_side();
+        let (mean, std) = match &config.train.strided {
+            Some(s) => (s.mean, s.std),
+            None => (config.train.net.mean, config.train.net.std),
+        };
+        let pad = side / 2 + 1;
         let train_scenes = train_scenes
             .into_iter()
             .map(|s| {
-                let a = prepare_input(&s.first, &net, pad);
-                let b = prepare_input(&s.second, &net, pad);
+                let a = prepare_input_norm(&s.first, mean, std, pad);
+                let b = prepare_input_norm(&s.second, mean, std, pad);
                 (s, a, b)
             })
             .collect();
@@ -292,9 +392,13 @@ impl TrainingRun {
                     ..Default::default()
                 },
             );
-            validation.extend(scene_patches(s, &net, &t));
+            validation.extend(scene_patches_sized(s, mean, std, side, &t));
         }
-        let trainer = RunTrainer::Burn(Trainer::new(config.train.clone(), device)?);
+        let trainer = if config.train.strided.is_some() {
+            RunTrainer::Strided(StridedTrainer::new(config.train.clone(), device)?)
+        } else {
+            RunTrainer::Burn(Trainer::new(config.train.clone(), device)?)
+        };
         let state = RunState {
             step: 0,
             rng: config.train.seed ^ 0x7121_9E7E,
@@ -316,7 +420,14 @@ impl TrainingRun {
     /// Trains with the dedicated trainer in `precision` from the current weights (call before
     /// the first step or [`Self::resume`]); errors name a missing bf16 unit.
     pub fn use_fast_trainer(&mut self, precision: crate::nn::Precision) -> Result<(), NnError> {
-        let net = self.trainer.inference_net();
+        if let Some(s) = &self.config.train.strided {
+            return Err(NnError::InvalidConfig(format!(
+                "{}: the fast trainer runs the SDC-family networks only; strided networks train \
+                 with burn's autodiff (--backend burn, or wgpu)",
+                s.name
+            )));
+        }
+        let net = self.trainer.inference_net()?;
         self.trainer = RunTrainer::Fast(FastTrainer::from_net(
             &net,
             self.config.train.clone(),
@@ -343,8 +454,29 @@ impl TrainingRun {
                 t.net = loaded.fork(&t.device);
                 t.optim = t.config.optimizer.init();
             }
+            RunTrainer::Strided(t) => {
+                return Err(NnError::InvalidConfig(format!(
+                    "{}: SDC-family weights cannot start a strided network",
+                    t.strided.name
+                )))
+            }
         }
         Ok(())
+    }
+
+    /// Starts a strided run from `net`'s weights with a fresh optimizer state (`sdc train
+    /// --preset l2net --init`); call before the first step.
+    pub fn init_strided_from(&mut self, net: &StridedNet) -> Result<(), NnError> {
+        match &mut self.trainer {
+            RunTrainer::Strided(t) => {
+                t.init_from(net);
+                Ok(())
+            }
+            _ => Err(NnError::InvalidConfig(format!(
+                "{}: strided weights cannot start an SDC-family network",
+                self.config.train.net.name
+            ))),
+        }
     }
 
     /// Starts the fast trainer from `net`'s weights (fresh Adam state).
@@ -530,7 +662,7 @@ impl TrainingRun {
         if self.state.chunk.len() < self.config.train.batch {
             self.refill();
         }
-        let rf = self.config.train.net.receptive_field();
+        let rf = self.config.train.patch_side();
         let pad = rf / 2 + 1;
         let (g, step) = (self.config.warp, self.state.step as u64);
         let seed = self.config.train.seed;
@@ -588,35 +720,10 @@ impl TrainingRun {
     /// record (`train_state.bpk`, with the parameter ids the optimizer state refers to), the
     /// optimizer and the run state into `dir`.
     pub fn checkpoint(&self, dir: &std::path::Path) -> Result<(), NnError> {
-        crate::nn::save_weights(
-            dir,
-            &self.trainer.inference_net(),
-            &self.config.train.net,
-            true,
-        )?;
+        self.trainer.save_weights(dir, &self.config.train, true)?;
         match &self.trainer {
-            RunTrainer::Burn(trainer) => {
-                let rec = dir.join("train_state.bpk");
-                let tmp = dir.join(".train_state.bpk.tmp");
-                trainer
-                    .net
-                    .clone()
-                    .into_record()
-                    .save(&tmp)
-                    .map_err(|e| NnError::Weights {
-                        path: rec.clone(),
-                        message: e.to_string(),
-                    })?;
-                std::fs::rename(&tmp, &rec).map_err(|source| crate::io::IoError::Write {
-                    path: rec.clone(),
-                    source,
-                })?;
-                let optim = dir.join("optimizer.bpk");
-                trainer.optim.save(&optim).map_err(|e| NnError::Weights {
-                    path: optim.clone(),
-                    message: e.to_string(),
-                })?;
-            }
+            RunTrainer::Burn(trainer) => save_burn_state(dir, &trainer.net, &trainer.optim)?,
+            RunTrainer::Strided(trainer) => save_burn_state(dir, &trainer.net, &trainer.optim)?,
             RunTrainer::Fast(trainer) => {
                 crate::io::write_atomic(
                     &dir.join(FAST_OPTIMIZER),
@@ -637,12 +744,16 @@ impl TrainingRun {
     /// Restores a checkpoint written by [`Self::checkpoint`].
     pub fn resume(&mut self, dir: &std::path::Path) -> Result<(), NnError> {
         // The config must be this run's architecture.
-        let config = crate::nn::weights::read_config(&dir.join("config.json"))?;
-        if config.blocks != self.config.train.net.blocks {
-            return Err(NnError::Config {
-                path: dir.join("config.json"),
-                message: "the checkpoint is for another architecture".into(),
-            });
+        if let Some(s) = &self.config.train.strided {
+            crate::nn::load_strided_weights(dir, s, &crate::nn::default_device())?;
+        } else {
+            let config = crate::nn::weights::read_config(&dir.join("config.json"))?;
+            if config.blocks != self.config.train.net.blocks {
+                return Err(NnError::Config {
+                    path: dir.join("config.json"),
+                    message: "the checkpoint is for another architecture".into(),
+                });
+            }
         }
         let state_path = dir.join("state.json");
         let bytes = crate::io::read_bytes(&state_path, &crate::io::Limits::default())?;
@@ -652,20 +763,13 @@ impl TrainingRun {
         })?;
         match &mut self.trainer {
             RunTrainer::Burn(trainer) => {
-                let rec_path = dir.join("train_state.bpk");
-                let record =
-                    burn::store::ModuleRecord::load(&rec_path).map_err(|e| NnError::Weights {
-                        path: rec_path.clone(),
-                        message: e.to_string(),
-                    })?;
-                let net = trainer.net.clone().load_record(record);
-                let optim_path = dir.join("optimizer.bpk");
-                let optim = std::mem::replace(&mut trainer.optim, trainer.config.optimizer.init());
-                trainer.optim = optim.load(&optim_path).map_err(|e| NnError::Weights {
-                    path: optim_path.clone(),
-                    message: e.to_string(),
-                })?;
-                trainer.net = net;
+                let fresh = trainer.config.optimizer.init();
+                trainer.net = load_burn_state(dir, &trainer.net, &mut trainer.optim, fresh)?;
+                trainer.step = state.step;
+            }
+            RunTrainer::Strided(trainer) => {
+                let fresh = trainer.config.optimizer.init();
+                trainer.net = load_burn_state(dir, &trainer.net, &mut trainer.optim, fresh)?;
                 trainer.step = state.step;
             }
             RunTrainer::Fast(trainer) => {
@@ -700,9 +804,11 @@ mod tests {
         let _serial = serial();
         let device = crate::nn::default_device();
         let img = scene().first;
-        let describe = |r: &TrainingRun| {
-            crate::nn::DenseSdc::new(small_net(), r.trainer.inference_net(), device.clone())
-                .describe(&img)
+        let describe = |r: &TrainingRun| -> Result<crate::image::Image<f32>, NnError> {
+            Ok(
+                crate::nn::DenseSdc::new(small_net(), r.trainer.inference_net()?, device.clone())
+                    .describe(&img),
+            )
         };
         // Straight through: 4 steps (two chunks).
         let mut a = TrainingRun::new(run_config(), vec![scene()], &[scene()], &device)?;
@@ -720,7 +826,7 @@ mod tests {
         c.resume(dir.path())?;
         assert_eq!(c.state.step, 3);
         c.step()?;
-        let (da, dc) = (describe(&a), describe(&c));
+        let (da, dc) = (describe(&a)?, describe(&c)?);
         let diff = da
             .as_slice()
             .iter()
@@ -738,9 +844,11 @@ mod tests {
     fn fast_trainer_run_resumes_exactly() -> Result<(), Box<dyn std::error::Error>> {
         let device = crate::nn::default_device();
         let img = scene().first;
-        let describe = |r: &TrainingRun| {
-            crate::nn::DenseSdc::new(small_net(), r.trainer.inference_net(), device.clone())
-                .describe(&img)
+        let describe = |r: &TrainingRun| -> Result<crate::image::Image<f32>, NnError> {
+            Ok(
+                crate::nn::DenseSdc::new(small_net(), r.trainer.inference_net()?, device.clone())
+                    .describe(&img),
+            )
         };
         let new_run = || -> Result<TrainingRun, NnError> {
             let mut r = TrainingRun::new(run_config(), vec![scene()], &[scene()], &device)?;
@@ -763,7 +871,7 @@ mod tests {
         c.resume(dir.path())?;
         assert_eq!(c.state.step, 3);
         c.step()?;
-        let (da, dc) = (describe(&a), describe(&c));
+        let (da, dc) = (describe(&a)?, describe(&c)?);
         assert_eq!(da.as_slice(), dc.as_slice(), "resumed fast run differs");
         assert!(first.is_finite());
         // A checkpoint without the fast optimizer state is refused with the file named.
@@ -772,6 +880,77 @@ mod tests {
             .resume(dir.path())
             .expect_err("no optimizer state");
         assert!(err.to_string().contains(FAST_OPTIMIZER), "{err}");
+        Ok(())
+    }
+
+    #[test]
+    fn strided_run_checkpoints_loadable_weights_and_resumes_exactly(
+    ) -> Result<(), Box<dyn std::error::Error>> {
+        let _serial = serial();
+        let device = crate::nn::default_device();
+        let img = scene().first;
+        let strided = crate::nn::StridedNetConfig::l2net();
+        let config = || {
+            let mut c = run_config();
+            let mut train = TrainConfig::strided_for_steps(strided.clone(), 8);
+            train.batch = 8;
+            c.train = train;
+            c
+        };
+        let describe = |net: StridedNet| {
+            crate::nn::StridedDense {
+                config: strided.clone(),
+                net,
+                device: device.clone(),
+            }
+            .describe(&img)
+        };
+        let net_of = |r: &TrainingRun| r.trainer.strided_net().ok_or("a strided run");
+        let mut a = TrainingRun::new(config(), vec![scene()], &[scene()], &device)?;
+        assert_eq!(a.validation[0].reference.len(), 3 * 32 * 32);
+        for _ in 0..4 {
+            a.step()?;
+        }
+        let dir = tempfile::tempdir()?;
+        let mut b = TrainingRun::new(config(), vec![scene()], &[scene()], &device)?;
+        for _ in 0..3 {
+            b.step()?;
+        }
+        b.checkpoint(dir.path())?;
+        // The checkpoint's weights are the run's, loadable as `--weights`.
+        let loaded = crate::nn::load_strided_weights(dir.path(), &strided, &device)?;
+        assert_eq!(
+            describe(loaded)?.as_slice(),
+            describe(net_of(&b)?)?.as_slice()
+        );
+        let mut c = TrainingRun::new(config(), vec![scene()], &[scene()], &device)?;
+        c.resume(dir.path())?;
+        assert_eq!(c.state.step, 3);
+        c.step()?;
+        let (da, dc) = (describe(net_of(&a)?)?, describe(net_of(&c)?)?);
+        let diff = da
+            .as_slice()
+            .iter()
+            .zip(dc.as_slice())
+            .map(|(x, y)| (x - y).abs())
+            .fold(0.0f32, f32::max);
+        assert!(diff < 1e-5, "resumed strided run differs by {diff}");
+        assert!(a.validate()?.is_some_and(|(l, _)| l.is_finite()));
+        // Neither the fast trainer, SDC-family weights nor the dense sampler for it.
+        assert!(a.use_fast_trainer(crate::nn::Precision::Fp32).is_err());
+        assert!(a.init_from(&small_net().init_seeded(&device, 0)).is_err());
+        let mut dense = config();
+        dense.sampler = Sampler::Dense;
+        let e = TrainingRun::new(dense, vec![scene()], &[], &device).expect_err("dense");
+        assert!(e.to_string().contains("l2net is strided"), "{e}");
+        // A checkpoint of another architecture is refused.
+        let mut other = config();
+        other.train.strided = Some(crate::nn::StridedNetConfig::ffcnn());
+        let mut d = TrainingRun::new(other, vec![scene()], &[], &device)?;
+        let e = d
+            .resume(dir.path())
+            .expect_err("l2net checkpoint for ffcnn");
+        assert!(e.to_string().contains("`l2net`"), "{e}");
         Ok(())
     }
 

@@ -32,12 +32,7 @@ impl Trainer {
     /// A seeded random network on `device` (made an autodiff device).
     pub fn new(config: TrainConfig, device: &Device) -> Result<Self, NnError> {
         config.net.validate().map_err(NnError::InvalidConfig)?;
-        let positive = |v: f64| v.is_finite() && v > 0.0;
-        if config.batch == 0 || !positive(config.learning_rate) || !positive(config.decay) {
-            return Err(NnError::InvalidConfig(
-                "batch, learning rate and decay must be positive".into(),
-            ));
-        }
+        config.validate_schedule().map_err(NnError::InvalidConfig)?;
         let device = device.clone().autodiff();
         let net = config.net.init_seeded(&device, config.seed);
         Ok(Self {
@@ -51,30 +46,9 @@ impl Trainer {
 
     /// The loss of a batch (no update), and its per-triplet `(d_pos², d_neg²)`.
     fn loss(&self, batch: &[PatchTriplet]) -> (Tensor<1>, Tensor<1>, Tensor<1>) {
-        let rf = self.config.net.receptive_field();
-        let n = batch.len();
-        let mut data = Vec::with_capacity(3 * n * 3 * rf * rf);
-        for t in batch {
-            data.extend_from_slice(&t.reference);
-        }
-        for t in batch {
-            data.extend_from_slice(&t.positive);
-        }
-        for t in batch {
-            data.extend_from_slice(&t.negative);
-        }
-        let x = Tensor::<4>::from_data(TensorData::new(data, [3 * n, 3, rf, rf]), &self.device);
+        let x = patch_input(batch, self.config.net.receptive_field(), &self.device);
         let f = self.net.forward(x).flatten::<2>(1, 3); // [3n, dim]
-        let dims = f.dims();
-        let r = f.clone().slice([0..n, 0..dims[1]]);
-        let p = f.clone().slice([n..2 * n, 0..dims[1]]);
-        let q = f.slice([2 * n..3 * n, 0..dims[1]]);
-        let dp = (r.clone() - p).powi_scalar(2).sum_dim(1).flatten::<1>(0, 1);
-        let dn = (r - q).powi_scalar(2).sum_dim(1).flatten::<1>(0, 1);
-        let tau = self.config.tau;
-        let loss = burn::tensor::activation::relu(dp.clone().sub_scalar(tau))
-            + burn::tensor::activation::relu(dn.clone().neg().add_scalar(self.config.margin + tau));
-        (loss.mean(), dp, dn)
+        triplet_loss(f, batch.len(), &self.config)
     }
 
     /// The loss over the triplets of dense crops (the fast trainer's dense step, with burn's
@@ -139,12 +113,7 @@ impl Trainer {
             ));
         }
         let [r, p, q] = parts.map(|v| Tensor::cat(v, 0));
-        let dp = (r.clone() - p).powi_scalar(2).sum_dim(1).flatten::<1>(0, 1);
-        let dn = (r - q).powi_scalar(2).sum_dim(1).flatten::<1>(0, 1);
-        let tau = self.config.tau;
-        let loss = burn::tensor::activation::relu(dp.clone().sub_scalar(tau))
-            + burn::tensor::activation::relu(dn.clone().neg().add_scalar(self.config.margin + tau));
-        Ok((loss.mean(), dp, dn))
+        Ok(hinge(r, p, q, &self.config))
     }
 
     /// One optimisation step on the triplets of dense crops; returns their mean loss before
@@ -171,9 +140,7 @@ impl Trainer {
     /// Mean loss and triplet accuracy (%) over the triplets of dense crops, no update.
     pub fn evaluate_dense(&self, groups: &[DenseBatch]) -> Result<(f32, f64), NnError> {
         let (loss, dp, dn) = self.dense_loss(groups)?;
-        let (dp, dn) = (values(dp), values(dn));
-        let ok = dp.iter().zip(&dn).filter(|(a, b)| a < b).count();
-        Ok((scalar(&loss), 100.0 * ok as f64 / dp.len().max(1) as f64))
+        Ok(loss_and_accuracy(&loss, dp, dn))
     }
 
     /// One optimisation step on `batch`; returns the batch's mean loss before the update.
@@ -185,15 +152,67 @@ impl Trainer {
     /// Mean loss and triplet accuracy (% with `d_pos < d_neg`) of `batch`, no update.
     pub fn evaluate(&self, batch: &[PatchTriplet]) -> (f32, f64) {
         let (loss, dp, dn) = self.loss(batch);
-        let (dp, dn) = (values(dp), values(dn));
-        let ok = dp.iter().zip(&dn).filter(|(a, b)| a < b).count();
-        (scalar(&loss), 100.0 * ok as f64 / batch.len().max(1) as f64)
+        loss_and_accuracy(&loss, dp, dn)
     }
 
     /// The network without autodiff, for inference or saving.
     pub fn inference_net(&self) -> SdcNet {
         self.net.valid()
     }
+}
+
+/// The patches of `batch` (`side x side` each) as one `[3n, 3, side, side]` input: all
+/// references, then all positives, then all negatives.
+pub(crate) fn patch_input(batch: &[PatchTriplet], side: usize, device: &Device) -> Tensor<4> {
+    let n = batch.len();
+    let mut data = Vec::with_capacity(3 * n * 3 * side * side);
+    for t in batch {
+        data.extend_from_slice(&t.reference);
+    }
+    for t in batch {
+        data.extend_from_slice(&t.positive);
+    }
+    for t in batch {
+        data.extend_from_slice(&t.negative);
+    }
+    Tensor::<4>::from_data(TensorData::new(data, [3 * n, 3, side, side]), device)
+}
+
+/// The thresholded hinge loss of the `[3n, dim]` descriptors of [`patch_input`]'s order
+/// (mean, and per triplet `d_pos²`, `d_neg²`).
+pub(crate) fn triplet_loss(
+    f: Tensor<2>,
+    n: usize,
+    config: &TrainConfig,
+) -> (Tensor<1>, Tensor<1>, Tensor<1>) {
+    let dim = f.dims()[1];
+    let r = f.clone().slice([0..n, 0..dim]);
+    let p = f.clone().slice([n..2 * n, 0..dim]);
+    let q = f.slice([2 * n..3 * n, 0..dim]);
+    hinge(r, p, q, config)
+}
+
+/// The thresholded hinge loss of reference, positive and negative descriptors (module docs of
+/// [`crate::train`]): its mean, and per triplet `d_pos²` and `d_neg²`.
+fn hinge(
+    r: Tensor<2>,
+    p: Tensor<2>,
+    q: Tensor<2>,
+    config: &TrainConfig,
+) -> (Tensor<1>, Tensor<1>, Tensor<1>) {
+    let dp = (r.clone() - p).powi_scalar(2).sum_dim(1).flatten::<1>(0, 1);
+    let dn = (r - q).powi_scalar(2).sum_dim(1).flatten::<1>(0, 1);
+    let tau = config.tau;
+    let loss = burn::tensor::activation::relu(dp.clone().sub_scalar(tau))
+        + burn::tensor::activation::relu(dn.clone().neg().add_scalar(config.margin + tau));
+    (loss.mean(), dp, dn)
+}
+
+/// Loss and accuracy (% of triplets with `d_pos < d_neg`) as numbers.
+pub(crate) fn loss_and_accuracy(loss: &Tensor<1>, dp: Tensor<1>, dn: Tensor<1>) -> (f32, f64) {
+    let (dp, dn) = (values(dp), values(dn));
+    let ok = dp.iter().zip(&dn).filter(|(a, b)| a < b).count();
+    (scalar(loss), 100.0 * ok as f64 / dp.len().max(1) as f64)
 }
 
 fn values(t: Tensor<1>) -> Vec<f32> {
@@ -203,7 +222,7 @@ fn values(t: Tensor<1>) -> Vec<f32> {
         .unwrap_or_default()
 }
 
-fn scalar(t: &Tensor<1>) -> f32 {
+pub(crate) fn scalar(t: &Tensor<1>) -> f32 {
     t.clone()
         .into_data()
         .convert::<f32>()

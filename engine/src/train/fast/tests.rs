@@ -43,6 +43,8 @@ fn batch(config: &SdcNetConfig, n: usize) -> Vec<PatchTriplet> {
 
 /// burn autodiff's gradients of the same loss, per block and conv.
 fn burn_grads(net: &SdcNet, config: &TrainConfig, batch: &[PatchTriplet]) -> (f32, Grads) {
+    // One autodiff graph at a time in the process (see `test_util::serial`).
+    let _serial = crate::train::test_util::serial();
     let device = crate::nn::default_device().autodiff();
     let rf = config.net.receptive_field();
     let n = batch.len();
@@ -340,6 +342,7 @@ fn gradients_match_burn_autodiff() -> Result<(), NnError> {
 
 #[test]
 fn tiny_trains_like_burn_over_200_steps() -> Result<(), NnError> {
+    let _serial = crate::train::test_util::serial();
     // Same seed, same data: both lower the loss and end close to each other.
     let config = SdcNetConfig::tiny();
     let mut tc = TrainConfig::for_steps(config.clone(), 200);
