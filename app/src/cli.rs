@@ -41,7 +41,8 @@ pub enum Command {
     /// Evaluate descriptors on triplets sampled from the ground truth: accuracy, ROC (AUC,
     /// FPR at 95 % TPR) and robustness curves (the paper's Table 1 and Figure 5).
     Triplets(TripletsArgs),
-    /// Train SDC or Tiny on triplets from scenes with ground truth.
+    /// Train SDC, Tiny or one of Table 1's learned baselines on triplets from scenes with ground
+    /// truth.
     Train(TrainArgs),
     /// Average several weights of one architecture (e.g. checkpoints of one run) into one.
     Average(AverageArgs),
