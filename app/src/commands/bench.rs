@@ -87,6 +87,10 @@ pub struct BenchTrainArgs {
     /// Dense: output size of each crop, WxH (the default is `sdc train`'s stereo crop).
     #[arg(long, default_value = "256x32", value_parser = crate::args::parse_size_wxh)]
     pub crop: (usize, usize),
+    /// Dense: candidate negatives per reference, the hardest used (`sdc train
+    /// --hard-negatives`; fast trainer only).
+    #[arg(long, default_value_t = 1, value_name = "K")]
+    pub hard_negatives: usize,
     /// Print one JSON object.
     #[arg(long)]
     pub json: bool,
@@ -424,7 +428,9 @@ pub fn train_step(args: &BenchTrainArgs) -> Result<()> {
                 stereo_crop: args.crop,
                 flow_crop: args.crop,
                 triplets_per_crop: 0,
+                hard_negatives: args.hard_negatives,
             };
+            dc.validate().map_err(anyhow::Error::msg)?;
             dc.check_memory(&net)?;
             let rf = net.receptive_field();
             let pad = rf / 2 + 1;
@@ -512,7 +518,7 @@ pub fn train_step(args: &BenchTrainArgs) -> Result<()> {
     };
     let report = serde_json::json!({
         "preset": args.preset, "sampler": args.sampler.to_string(), "batch": args.batch,
-        "pairs": args.pairs, "crop": crop, "triplets": triplets, "backend": backend,
+        "pairs": args.pairs, "crop": crop, "hard_negatives": args.hard_negatives, "triplets": triplets, "backend": backend,
         "precision": precision, "kernel": kernel,
         "threads": std::thread::available_parallelism().map_or(1, |n| n.get()),
         "patch": side, "seconds": median, "all_seconds": times,

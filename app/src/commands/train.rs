@@ -122,6 +122,11 @@ pub struct TrainArgs {
     /// reference pixel).
     #[arg(long, default_value_t = 0, value_name = "N")]
     pub triplets_per_crop: usize,
+    /// Dense sampler: hard negatives, K candidate negatives per reference at the paper's
+    /// offsets (each its own magnitude), the one nearest the reference with the current
+    /// weights used (fast trainer only). 1: the paper's single negative.
+    #[arg(long, default_value_t = 1, value_name = "K")]
+    pub hard_negatives: usize,
     /// Stream the loss and validation accuracy to Rerun.
     #[command(flatten)]
     pub rerun: crate::rerun_out::RerunArgs,
@@ -337,6 +342,7 @@ pub fn run(args: &TrainArgs) -> Result<()> {
             stereo_crop: args.stereo_crop,
             flow_crop: args.flow_crop,
             triplets_per_crop: args.triplets_per_crop,
+            hard_negatives: args.hard_negatives,
         },
     };
     let names = |v: &[Scene]| v.iter().map(|s| s.name.clone()).collect::<Vec<_>>();
@@ -345,6 +351,12 @@ pub fn run(args: &TrainArgs) -> Result<()> {
         bail!("--backend ndarray is not built: its backward pass is about 70x slower than flex; use flex (CPU) or wgpu (GPU)");
     }
     let fast = backend == "fast";
+    if args.hard_negatives != 1 && args.sampler != sdc_engine::train::Sampler::Dense {
+        bail!("--hard-negatives needs --sampler dense");
+    }
+    if args.hard_negatives > 1 && !fast {
+        bail!("--hard-negatives runs on the fast trainer only (--backend fast)");
+    }
     if !fast && args.precision == Some(nn::Precision::Bf16) {
         bail!("--precision bf16 needs --backend fast (burn trains in fp32)");
     }

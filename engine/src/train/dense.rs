@@ -23,6 +23,11 @@
 //!   magnitude passes to the next reference, so the near / far shares stay the paper's (as
 //!   in [`crate::scene::triplets::sample_triplets`]).
 //!
+//! - hard negatives (optional, `hard_negatives > 1`): `hard_negatives - 1` more candidates
+//!   per reference, each with a magnitude of its own at the paper's offsets and a direction
+//!   drawn as above; the step takes whichever candidate lies nearest the reference in
+//!   descriptor space with the current weights (see [`DenseBatch::candidates`]).
+//!
 //! Occluded references and matches outside the image are excluded, as for patch triplets.
 
 use crate::imgproc::Rng;
@@ -76,7 +81,18 @@ pub struct DenseConfig {
     /// At most this many triplets per crop, a random subset (0, the default: every usable
     /// reference pixel).
     pub triplets_per_crop: usize,
+    /// Candidate negatives per reference, the hardest used (module docs); 1, the default:
+    /// the paper's one negative. At most [`MAX_HARD_NEGATIVES`].
+    #[serde(default = "one")]
+    pub hard_negatives: usize,
 }
+
+fn one() -> usize {
+    1
+}
+
+/// The most candidate negatives per reference `hard_negatives` allows.
+pub const MAX_HARD_NEGATIVES: usize = 64;
 
 impl Default for DenseConfig {
     fn default() -> Self {
@@ -85,6 +101,7 @@ impl Default for DenseConfig {
             stereo_crop: (256, 32),
             flow_crop: (128, 128),
             triplets_per_crop: 0,
+            hard_negatives: 1,
         }
     }
 }
@@ -94,6 +111,12 @@ impl DenseConfig {
     pub fn validate(&self) -> Result<(), String> {
         if self.pairs_per_step == 0 {
             return Err("the dense sampler needs at least one pair per step".into());
+        }
+        if !(1..=MAX_HARD_NEGATIVES).contains(&self.hard_negatives) {
+            return Err(format!(
+                "{} hard-negative candidates per reference (1 to {MAX_HARD_NEGATIVES})",
+                self.hard_negatives
+            ));
         }
         for (name, (w, h)) in [("stereo", self.stereo_crop), ("flow", self.flow_crop)] {
             if w == 0 || h == 0 || w > 4096 || h > 4096 {
@@ -151,6 +174,8 @@ pub struct CropTriplets {
     pub first: (usize, usize),
     pub second: (usize, usize),
     pub triplets: Vec<DenseTriplet>,
+    /// Further candidate negatives per triplet (empty without hard negatives).
+    pub candidates: Vec<Vec<MapPoint>>,
 }
 
 /// Where the reference pixel `(x, y)` lands in the second image (None without GT).
@@ -181,6 +206,7 @@ pub fn sample_crop(
         first,
         second,
         triplets: Vec::new(),
+        candidates: Vec::new(),
     };
     let Some(gt) = &scene.gt else {
         return empty(first);
@@ -239,6 +265,23 @@ pub fn sample_crop(
         y: p.1 - o.1 as f32,
     };
     let mut triplets = Vec::with_capacity(refs.len());
+    let mut candidates = Vec::new();
+    // A negative `r` px from `pos` inside the window: the line's two signs in random order
+    // (stereo), or up to 16 random directions (flow).
+    let place = |rng: &mut Rng, pos: (f32, f32), r: f32| match scene.task {
+        Task::Stereo => {
+            let s = if rng.uniform() < 0.5 { -1.0 } else { 1.0 };
+            [s, -s]
+                .into_iter()
+                .map(|s| (pos.0 + s * r, pos.1))
+                .find(|&n| in_window(n))
+        }
+        Task::Flow => (0..16).find_map(|_| {
+            let a = rng.uniform() as f32 * std::f32::consts::TAU;
+            let n = (pos.0 + r * a.cos(), pos.1 + r * a.sin());
+            in_window(n).then_some(n)
+        }),
+    };
     // The longest offset the window holds at all: a magnitude past it is drawn again at once
     // (a crop narrower than the paper's 100 px cuts the far range, not the near / far shares).
     let reach = match scene.task {
@@ -259,21 +302,7 @@ pub fn sample_crop(
             }
             *magnitude = None;
         };
-        let neg = match scene.task {
-            Task::Stereo => {
-                let s = if rng.uniform() < 0.5 { -1.0 } else { 1.0 };
-                [s, -s]
-                    .into_iter()
-                    .map(|s| (pos.0 + s * r, pos.1))
-                    .find(|&n| in_window(n))
-            }
-            Task::Flow => (0..16).find_map(|_| {
-                let a = rng.uniform() as f32 * std::f32::consts::TAU;
-                let n = (pos.0 + r * a.cos(), pos.1 + r * a.sin());
-                in_window(n).then_some(n)
-            }),
-        };
-        let Some(neg) = neg else {
+        let Some(neg) = place(rng, pos, r) else {
             fails += 1;
             if fails == 64 {
                 fails = 0;
@@ -288,12 +317,26 @@ pub fn sample_crop(
             positive: to_map(pos, second, 1),
             negative: to_map(neg, second, 1),
         });
+        if config.hard_negatives > 1 {
+            // Each further candidate: its own magnitude (up to 8 draws until one fits).
+            let extra = (1..config.hard_negatives)
+                .filter_map(|_| {
+                    (0..8).find_map(|_| {
+                        let r = negative_magnitude(rng, &offsets);
+                        (r <= reach).then(|| place(rng, pos, r)).flatten()
+                    })
+                })
+                .map(|n| to_map(n, second, 1))
+                .collect();
+            candidates.push(extra);
+        }
     }
     CropTriplets {
         size: (cw, ch),
         first,
         second,
         triplets,
+        candidates,
     }
 }
 
@@ -355,6 +398,7 @@ pub fn group_crops(crops: Vec<(CropTriplets, Vec<f32>, Vec<f32>)>) -> Vec<DenseB
                     height: h,
                     images: Vec::new(),
                     triplets: Vec::new(),
+                    candidates: Vec::new(),
                 });
                 groups.last_mut().expect("just pushed")
             }
@@ -362,6 +406,22 @@ pub fn group_crops(crops: Vec<(CropTriplets, Vec<f32>, Vec<f32>)>) -> Vec<DenseB
         let base = g.images.len();
         g.images.push(a);
         g.images.push(b);
+        // Candidate lists stay parallel to the triplets: a crop without them adds empty
+        // lists once any crop of the group has some.
+        let had = g.triplets.len();
+        if !c.candidates.is_empty() || !g.candidates.is_empty() {
+            g.candidates.resize(had, Vec::new());
+            let mut lists = c.candidates;
+            lists.resize(c.triplets.len(), Vec::new());
+            g.candidates.extend(lists.into_iter().map(|l| {
+                l.into_iter()
+                    .map(|mut p| {
+                        p.image += base;
+                        p
+                    })
+                    .collect()
+            }));
+        }
         g.triplets.extend(c.triplets.into_iter().map(|mut t| {
             t.reference.image += base;
             t.positive.image += base;
@@ -455,6 +515,71 @@ mod tests {
         // side or the other).
         let share = far as f64 / total as f64;
         assert!((share - 0.25).abs() < 0.02, "far share {share}");
+    }
+
+    #[test]
+    fn hard_negative_candidates_lie_at_the_papers_offsets_and_follow_their_triplets() {
+        let s = wide_scene(300, 40);
+        let config = DenseConfig {
+            stereo_crop: (256, 8),
+            hard_negatives: 4,
+            ..DenseConfig::default()
+        };
+        let mut rng = Rng::new(11);
+        let mut magnitude = None;
+        let c = sample_crop(&s, &config, &mut rng, &mut magnitude);
+        assert_eq!(c.candidates.len(), c.triplets.len());
+        let (mut n, mut far) = (0usize, 0usize);
+        for (t, extra) in c.triplets.iter().zip(&c.candidates) {
+            assert!(extra.len() <= 3);
+            for q in extra {
+                assert_eq!((q.image, q.y), (1, t.positive.y), "along the line");
+                assert!(q.x >= 0.0 && q.x <= 255.0);
+                let off = (q.x - t.positive.x).abs();
+                assert!((2.0..=100.01).contains(&off), "offset {off}");
+                far += usize::from(off > 10.0);
+                n += 1;
+            }
+        }
+        // A 256 px window holds almost every candidate, with the paper's near / far shares.
+        assert!(n > c.triplets.len() * 3 * 9 / 10, "{n} candidates");
+        let share = far as f64 / n as f64;
+        assert!((share - 0.25).abs() < 0.03, "far share {share}");
+        // Grouped with a crop without candidates, the lists stay parallel to the triplets
+        // and point at their crop's second map.
+        let plain = sample_crop(
+            &s,
+            &DenseConfig {
+                hard_negatives: 1,
+                ..config.clone()
+            },
+            &mut rng,
+            &mut magnitude,
+        );
+        assert!(plain.candidates.is_empty());
+        let (np, nh) = (plain.triplets.len(), c.triplets.len());
+        let groups = group_crops(vec![
+            (plain, Vec::new(), Vec::new()),
+            (c, Vec::new(), Vec::new()),
+        ]);
+        assert_eq!(groups.len(), 1);
+        let g = &groups[0];
+        assert_eq!(g.candidates.len(), np + nh);
+        assert!(g.candidates[..np].iter().all(Vec::is_empty));
+        assert!(g.candidates[np..].iter().flatten().all(|q| q.image == 3));
+        // Out of range is refused.
+        assert!(DenseConfig {
+            hard_negatives: 0,
+            ..config.clone()
+        }
+        .validate()
+        .is_err());
+        assert!(DenseConfig {
+            hard_negatives: MAX_HARD_NEGATIVES + 1,
+            ..config
+        }
+        .validate()
+        .is_err());
     }
 
     #[test]

@@ -62,6 +62,11 @@ impl Trainer {
         let mut parts: [Vec<Tensor<2>>; 3] = Default::default();
         for b in groups.iter().filter(|b| !b.triplets.is_empty()) {
             b.check(&self.config.net)?;
+            if !b.candidates.is_empty() {
+                return Err(NnError::InvalidConfig(
+                    "hard negatives run on the fast trainer only (--backend fast)".into(),
+                ));
+            }
             let (w, h, n) = (b.width, b.height, b.images.len());
             let data: Vec<f32> = b.images.iter().flatten().copied().collect();
             let shape = [n, 3, h + rf - 1, w + rf - 1];

@@ -70,6 +70,11 @@ pub struct DenseBatch {
     /// patch (see [`crate::nn::dense::prepare_input`]).
     pub images: Vec<Vec<f32>>,
     pub triplets: Vec<DenseTriplet>,
+    /// Hard negatives (`sdc train --hard-negatives K`): per triplet, further candidate
+    /// negatives; the step uses whichever of the triplet's negative and these lies nearest
+    /// the reference in descriptor space (the hardest, with the current weights), and its
+    /// gradient flows through that one alone. Empty (the default): the triplets' negatives.
+    pub candidates: Vec<Vec<MapPoint>>,
 }
 
 impl DenseBatch {
@@ -99,6 +104,21 @@ impl DenseBatch {
                 && p.x <= (b.width - 1) as f32
                 && p.y <= (b.height - 1) as f32
         };
+        if !b.candidates.is_empty() && b.candidates.len() != b.triplets.len() {
+            return bad(format!(
+                "{} candidate lists for {} dense triplets",
+                b.candidates.len(),
+                b.triplets.len()
+            ));
+        }
+        if let Some(p) = b.candidates.iter().flatten().find(|p| !ok(p)) {
+            return bad(format!(
+                "candidate negative {p:?} lies outside the {} maps of {} x {}",
+                b.images.len(),
+                b.width,
+                b.height
+            ));
+        }
         if let Some(t) = b
             .triplets
             .iter()
@@ -448,7 +468,7 @@ impl FastTrainer {
             })
             .collect();
         let mut grads = backward.then(|| zeros_like(&self.params));
-        let (loss, correct) = self.run_maps(1, 1, &images, &triplets, n, grads.as_mut());
+        let (loss, correct) = self.run_maps(1, 1, &images, &triplets, &[], n, grads.as_mut());
         let loss = (loss / n as f64) as f32;
         let acc = 100.0 * correct as f64 / n.max(1) as f64;
         (loss, acc, grads)
@@ -474,7 +494,15 @@ impl FastTrainer {
         let (mut loss, mut correct) = (0f64, 0usize);
         for b in groups.iter().filter(|b| !b.triplets.is_empty()) {
             let images: Vec<&[f32]> = b.images.iter().map(Vec::as_slice).collect();
-            let (l, c) = self.run_maps(b.width, b.height, &images, &b.triplets, n, grads.as_mut());
+            let (l, c) = self.run_maps(
+                b.width,
+                b.height,
+                &images,
+                &b.triplets,
+                &b.candidates,
+                n,
+                grads.as_mut(),
+            );
             loss += l;
             correct += c;
         }
@@ -511,13 +539,16 @@ impl FastTrainer {
     /// dense maps of `w x h` outputs, the hinge loss of `triplets` gathered from them
     /// (bilinearly at sub-pixel points, before the L2 normalisation), and with `grads` the
     /// gradients of `sum loss / n_total` added to it. Returns the summed loss and the number
-    /// of triplets with `d_pos < d_neg`.
+    /// of triplets with `d_pos < d_neg`. With `candidates` (one list per triplet), each
+    /// triplet's negative is the hardest of its own and its candidates ([`DenseBatch`]).
+    #[allow(clippy::too_many_arguments)]
     fn run_maps(
         &self,
         w: usize,
         h: usize,
         images: &[&[f32]],
         triplets: &[DenseTriplet],
+        candidates: &[Vec<MapPoint>],
         n_total: usize,
         grads: Option<&mut Grads>,
     ) -> (f64, usize) {
@@ -587,10 +618,32 @@ impl FastTrainer {
         // Per triplet: loss, correct, and (with backward) each point's taps and the gradient
         // of its raw (unnormalised) gathered feature.
         type PointGrad = (Vec<(usize, f32)>, Vec<f32>);
+        let unit_of = |f: &[f32]| -> Vec<f32> {
+            let nm = (f.iter().map(|v| v * v).sum::<f32>() + NORM_EPS).sqrt();
+            f.iter().map(|v| v / nm).collect()
+        };
+        // The candidate nearest the reference (the first on ties; a NaN distance never wins).
+        let hardest = |t: &DenseTriplet, extra: &[MapPoint]| -> MapPoint {
+            let r = unit_of(&gather(&t.reference).1);
+            let mut best = (t.negative, f32::INFINITY);
+            for q in std::iter::once(&t.negative).chain(extra) {
+                let u = unit_of(&gather(q).1);
+                let d: f32 = r.iter().zip(&u).map(|(a, b)| (a - b) * (a - b)).sum();
+                if d < best.1 {
+                    best = (*q, d);
+                }
+            }
+            best.0
+        };
         let per: Vec<(f32, bool, Vec<PointGrad>)> = triplets
             .par_iter()
-            .map(|t| {
-                let pts = [&t.reference, &t.positive, &t.negative].map(&gather);
+            .enumerate()
+            .map(|(i, t)| {
+                let negative = match candidates.get(i).filter(|c| !c.is_empty()) {
+                    Some(extra) => hardest(t, extra),
+                    None => t.negative,
+                };
+                let pts = [&t.reference, &t.positive, &negative].map(&gather);
                 let norms = pts
                     .each_ref()
                     .map(|(_, f)| (f.iter().map(|v| v * v).sum::<f32>() + NORM_EPS).sqrt());

@@ -167,6 +167,7 @@ pub(crate) fn dense_and_patches(
         height: h,
         images,
         triplets,
+        candidates: Vec::new(),
     };
     (batch, patches)
 }
@@ -212,6 +213,85 @@ fn dense_crops_give_the_patch_paths_loss_and_gradients() -> Result<(), NnError> 
         let (_, want_acc) = t.evaluate(&pa);
         assert_eq!(acc, want_acc, "{}", config.name);
     }
+    Ok(())
+}
+
+#[test]
+fn hard_negatives_take_the_hardest_candidates_loss_and_gradient() -> Result<(), NnError> {
+    // Per triplet alone: the hard batch's loss is the largest of the plain batches' losses
+    // with each candidate as the negative, and its gradients are that batch's.
+    let config = net();
+    let (w, h) = (9, 6);
+    let (b, _) = dense_and_patches(&config, (w, h), 6, 4);
+    let t = FastTrainer::from_net(
+        &config.init_seeded(&crate::nn::default_device(), 5),
+        TrainConfig::for_steps(config.clone(), 10),
+        Precision::Fp32,
+    )?;
+    let mut harder = 0;
+    for (i, tr) in b.triplets.iter().enumerate() {
+        let extra: Vec<MapPoint> = (0..3)
+            .map(|k| MapPoint {
+                image: 1,
+                x: ((i * 5 + k * 3) % w) as f32 * 0.9,
+                y: ((i + 2 * k) % h) as f32 * 0.95,
+            })
+            .collect();
+        let plain = |negative: MapPoint| DenseBatch {
+            triplets: vec![DenseTriplet { negative, ..*tr }],
+            candidates: Vec::new(),
+            ..b.clone()
+        };
+        let mut options = Vec::new();
+        for q in std::iter::once(tr.negative).chain(extra.iter().copied()) {
+            options.push(t.dense_gradients(&[plain(q)])?);
+        }
+        let hard = DenseBatch {
+            triplets: vec![*tr],
+            candidates: vec![extra],
+            ..b.clone()
+        };
+        let (loss, got) = t.dense_gradients(&[hard])?;
+        let (best, (want_loss, want)) = options
+            .iter()
+            .enumerate()
+            .fold(
+                None,
+                |acc: Option<(usize, &(f32, Grads))>, (k, o)| match acc {
+                    Some((_, a)) if a.0 >= o.0 => acc,
+                    _ => Some((k, o)),
+                },
+            )
+            .ok_or_else(|| NnError::Training("no option".into()))?;
+        harder += usize::from(best > 0 && *want_loss > options[0].0);
+        assert!(
+            (loss - want_loss).abs() <= 1e-6 * want_loss.abs().max(1e-3),
+            "triplet {i}: loss {loss} vs hardest {want_loss}"
+        );
+        compare(&got, want, |name, g, w| {
+            let err = max_relative_error(g, w);
+            assert!(err <= 1e-5, "triplet {i} {name}: relative error {err}");
+        });
+    }
+    // The candidates mattered somewhere (the test is not of the plain path alone).
+    assert!(
+        harder > 0,
+        "no candidate was harder than a triplet's own negative"
+    );
+    // Candidates outside the maps, or a list per triplet missing, are refused.
+    let mut bad = b.clone();
+    bad.candidates = vec![Vec::new(); b.triplets.len() - 1];
+    assert!(t.dense_gradients(&[bad.clone()]).is_err());
+    bad.candidates = vec![
+        vec![MapPoint {
+            image: 1,
+            x: w as f32,
+            y: 0.0
+        }];
+        b.triplets.len()
+    ];
+    let e = t.dense_gradients(&[bad]).expect_err("outside");
+    assert!(e.to_string().contains("candidate negative"), "{e}");
     Ok(())
 }
 
