@@ -69,30 +69,7 @@ pub fn save_strided_weights(
     config: &StridedNetConfig,
     overwrite: bool,
 ) -> Result<(), NnError> {
-    std::fs::create_dir_all(dir).map_err(|source| io::IoError::Write {
-        path: dir.to_path_buf(),
-        source,
-    })?;
-    let model = dir.join("model.bpk");
-    let cfg = dir.join("config.json");
-    if !overwrite {
-        for p in [&model, &cfg] {
-            if p.exists() {
-                return Err(io::IoError::Exists { path: p.clone() }.into());
-            }
-        }
-    }
-    let mut store = BurnpackStore::from_bytes(None);
-    net.save_into(&mut store)
-        .map_err(|e| weights_err(&model, format!("cannot serialise: {e}")))?;
-    let bytes = store
-        .get_bytes()
-        .map_err(|e| weights_err(&model, format!("cannot serialise: {e}")))?;
-    io::write_atomic(&model, &bytes, overwrite)?;
-    let json = serde_json::to_vec_pretty(config)
-        .map_err(|e| weights_err(&cfg, format!("cannot serialise: {e}")))?;
-    io::write_atomic(&cfg, &json, overwrite)?;
-    Ok(())
+    super::weights::save_module(dir, net, config, overwrite)
 }
 
 /// The `config.json` at `path` as a strided architecture; one of an SDC-family network (it has
@@ -199,19 +176,8 @@ pub fn load_strided_weights(
     let result = net
         .load_from(&mut store)
         .map_err(|e| not_its(e.to_string()))?;
-    if !result.errors.is_empty() || !result.missing.is_empty() || !result.unused.is_empty() {
-        let mut parts = Vec::new();
-        if !result.missing.is_empty() {
-            let names: Vec<&str> = result.missing.iter().map(|(p, _)| p.as_str()).collect();
-            parts.push(format!("missing tensors {names:?}"));
-        }
-        if !result.unused.is_empty() {
-            parts.push(format!("unexpected tensors {:?}", result.unused));
-        }
-        for e in &result.errors {
-            parts.push(e.to_string());
-        }
-        return Err(not_its(parts.join("; ")));
+    if let Some(problems) = super::weights::applied_problems(&result) {
+        return Err(not_its(problems));
     }
     check_finite_params(&net, &file)?;
     Ok(net)

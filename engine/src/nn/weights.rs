@@ -112,6 +112,18 @@ pub fn save_weights(
     config: &SdcNetConfig,
     overwrite: bool,
 ) -> Result<(), NnError> {
+    save_module(dir, net, config, overwrite)
+}
+
+/// Writes any network's `model.bpk` (burnpack) and `config.json` (`config` as JSON) into
+/// `dir` (created if needed), atomically per file; existing files are refused unless
+/// `overwrite`.
+pub(crate) fn save_module<M: burn::module::Module, C: serde::Serialize>(
+    dir: &Path,
+    net: &M,
+    config: &C,
+    overwrite: bool,
+) -> Result<(), NnError> {
     std::fs::create_dir_all(dir).map_err(|source| io::IoError::Write {
         path: dir.to_path_buf(),
         source,
@@ -356,21 +368,26 @@ pub fn load_weights(
 }
 
 fn check_applied(result: &burn::store::ApplyResult, file: &Path) -> Result<(), NnError> {
-    if !result.errors.is_empty() || !result.missing.is_empty() || !result.unused.is_empty() {
-        let mut parts = Vec::new();
-        if !result.missing.is_empty() {
-            let names: Vec<&str> = result.missing.iter().map(|(p, _)| p.as_str()).collect();
-            parts.push(format!("missing tensors {names:?}"));
-        }
-        if !result.unused.is_empty() {
-            parts.push(format!("unexpected tensors {:?}", result.unused));
-        }
-        for e in &result.errors {
-            parts.push(e.to_string());
-        }
-        return Err(weights_err(file, parts.join("; ").replace('\n', " ")));
+    applied_problems(result).map_or(Ok(()), |p| Err(weights_err(file, p)))
+}
+
+/// What a load left missing, unexpected or malformed, in one line (`None`: nothing).
+pub(crate) fn applied_problems(result: &burn::store::ApplyResult) -> Option<String> {
+    if result.errors.is_empty() && result.missing.is_empty() && result.unused.is_empty() {
+        return None;
     }
-    Ok(())
+    let mut parts = Vec::new();
+    if !result.missing.is_empty() {
+        let names: Vec<&str> = result.missing.iter().map(|(p, _)| p.as_str()).collect();
+        parts.push(format!("missing tensors {names:?}"));
+    }
+    if !result.unused.is_empty() {
+        parts.push(format!("unexpected tensors {:?}", result.unused));
+    }
+    for e in &result.errors {
+        parts.push(e.to_string());
+    }
+    Some(parts.join("; ").replace('\n', " "))
 }
 
 /// A network of architecture `config` with weights from burnpack `bytes` (`label` names their

@@ -135,9 +135,8 @@ impl Trainer {
         if !value.is_finite() {
             return value;
         }
-        let grads = GradientsParams::from_grads(loss.backward(), &self.net);
         let lr = self.config.learning_rate_at(self.step);
-        self.net = self.optim.step(lr, self.net.clone(), grads);
+        self.net = adam_step(&mut self.optim, &self.net, loss, lr);
         self.step += 1;
         value
     }
@@ -164,6 +163,17 @@ impl Trainer {
     pub fn inference_net(&self) -> SdcNet {
         self.net.valid()
     }
+}
+
+/// `net` after one optimizer step down `loss` at learning rate `lr`.
+pub(crate) fn adam_step<M: burn::module::Module>(
+    optim: &mut ModuleOptimizer,
+    net: &M,
+    loss: Tensor<1>,
+    lr: f64,
+) -> M {
+    let grads = GradientsParams::from_grads(loss.backward(), net);
+    optim.step(lr, net.clone(), grads)
 }
 
 /// The patches of `batch` (`side x side` each) as one `[3n, 3, side, side]` input: all

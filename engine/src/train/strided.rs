@@ -6,10 +6,10 @@
 //! [`StridedTrainer::evaluate`] and in the weights it hands out.
 
 use burn::module::Module;
-use burn::optim::{GradientsParams, ModuleOptimizer};
+use burn::optim::ModuleOptimizer;
 use burn::tensor::Device;
 
-use super::step::{loss_and_accuracy, patch_input, scalar, triplet_loss};
+use super::step::{adam_step, loss_and_accuracy, patch_input, scalar, triplet_loss};
 use super::{PatchTriplet, TrainConfig};
 use crate::nn::{NnError, StridedNet, StridedNetConfig};
 
@@ -79,9 +79,8 @@ impl StridedTrainer {
         if !value.is_finite() {
             return value;
         }
-        let grads = GradientsParams::from_grads(loss.backward(), &self.net);
         let lr = self.config.learning_rate_at(self.step);
-        self.net = self.optim.step(lr, self.net.clone(), grads);
+        self.net = adam_step(&mut self.optim, &self.net, loss, lr);
         self.step += 1;
         value
     }
