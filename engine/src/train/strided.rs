@@ -141,6 +141,33 @@ mod tests {
             let (loss, acc) = t.evaluate(&patches);
             assert!(loss.is_finite() && (0.0..=100.0).contains(&acc), "{name}");
             assert_eq!(t.step, 6);
+            // The weights written are the trained ones, batch-norm running statistics
+            // included (they moved off their initial zeros).
+            let net = t.inference_net();
+            if let Some(norm) = net.streams[0].norms.first() {
+                let mean = crate::nn::model::to_vec(norm.running_mean.value());
+                assert!(
+                    mean.iter().any(|v| *v != 0.0),
+                    "{name}: running mean unchanged"
+                );
+            }
+            let dir = tempfile::tempdir().map_err(|e| NnError::Training(e.to_string()))?;
+            crate::nn::save_strided_weights(dir.path(), &net, &t.strided, false)?;
+            let device = crate::nn::default_device();
+            let loaded = crate::nn::load_strided_weights(dir.path(), &t.strided, &device)?;
+            let describe = |net| {
+                crate::nn::StridedDense {
+                    config: t.strided.clone(),
+                    net,
+                    device: device.clone(),
+                }
+                .describe(&s.first)
+            };
+            assert_eq!(
+                describe(loaded)?.as_slice(),
+                describe(net)?.as_slice(),
+                "{name}: reloaded weights differ"
+            );
         }
         Ok(())
     }
