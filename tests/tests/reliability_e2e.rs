@@ -518,7 +518,7 @@ fn dense_sampler_trains_and_resumes_only_with_its_own_crops() {
     let dir = tempfile::tempdir().expect("temp dir");
     let data = train_data(dir.path());
     let out = dir.path().join("out");
-    let run = |steps: &str, crop: &str, resume: bool| {
+    let run_with = |steps: &str, crop: &str, resume: bool, extra: &[&str]| {
         let mut a: Vec<String> = [
             "train",
             "--preset",
@@ -543,8 +543,10 @@ fn dense_sampler_trains_and_resumes_only_with_its_own_crops() {
         if resume {
             a.push("--resume".into());
         }
+        a.extend(extra.iter().map(|e| e.to_string()));
         sdc_within(&a, 300)
     };
+    let run = |steps: &str, crop: &str, resume: bool| run_with(steps, crop, resume, &[]);
     let (ok, _, stderr) = run("2", "48x16", false);
     assert!(ok, "{stderr}");
     assert!(out.join("model.bpk").is_file());
@@ -564,6 +566,19 @@ fn dense_sampler_trains_and_resumes_only_with_its_own_crops() {
     let (ok, _, stderr) = run("4", "48x16", true);
     assert!(ok, "{stderr}");
     assert!(stderr.contains("resumed at step 2"), "{stderr}");
+    // Hard negatives are a setting of the run like the crops: another K on resume is
+    // refused by name, and they need the fast trainer.
+    let (ok, _, stderr) = run_with("6", "48x16", true, &["--hard-negatives", "4"]);
+    assert!(!ok && stderr.contains("hard_negatives"), "{stderr}");
+    let (ok, _, stderr) = run_with(
+        "6",
+        "48x16",
+        true,
+        &["--backend", "burn", "--hard-negatives", "4"],
+    );
+    assert!(!ok && stderr.contains("fast trainer only"), "{stderr}");
+    let (ok, _, stderr) = run_with("6", "48x16", true, &[]);
+    assert!(ok, "{stderr}");
 }
 
 #[test]
