@@ -109,14 +109,7 @@ pub fn load_strided_weights(
     expected: &StridedNetConfig,
     device: &Device,
 ) -> Result<StridedNet, NnError> {
-    let (file, config_path) = if path.is_dir() {
-        (path.join("model.bpk"), path.join("config.json"))
-    } else {
-        (path.to_path_buf(), path.with_file_name("config.json"))
-    };
-    if !file.is_file() {
-        return Err(weights_err(&file, "no such weights file"));
-    }
+    let (file, config_path) = super::weights::weights_files(path)?;
     if io::extension(&file) != "bpk" {
         return Err(weights_err(
             &file,

@@ -247,14 +247,10 @@ fn shape(c: &SdcNetConfig) -> String {
     format!("[{}]", blocks.join(", "))
 }
 
-/// Loads weights (see the module docs for the accepted forms). `preset` gives the architecture
-/// for files without a `config.json` beside them; when both exist they must agree.
-pub fn load_weights(
-    path: &Path,
-    preset: Option<&SdcNetConfig>,
-    device: &Device,
-) -> Result<(SdcNet, SdcNetConfig), NnError> {
-    let (file, config_path) = if path.is_dir() {
+/// The weights file and the `config.json` beside it for `path` (a weights folder, or a
+/// file); errs when the weights file is missing.
+pub(crate) fn weights_files(path: &Path) -> Result<(PathBuf, PathBuf), NnError> {
+    let (file, config) = if path.is_dir() {
         (path.join("model.bpk"), path.join("config.json"))
     } else {
         (path.to_path_buf(), path.with_file_name("config.json"))
@@ -262,6 +258,17 @@ pub fn load_weights(
     if !file.is_file() {
         return Err(weights_err(&file, "no such weights file"));
     }
+    Ok((file, config))
+}
+
+/// Loads weights (see the module docs for the accepted forms). `preset` gives the architecture
+/// for files without a `config.json` beside them; when both exist they must agree.
+pub fn load_weights(
+    path: &Path,
+    preset: Option<&SdcNetConfig>,
+    device: &Device,
+) -> Result<(SdcNet, SdcNetConfig), NnError> {
+    let (file, config_path) = weights_files(path)?;
     let config = if config_path.is_file() {
         let bytes = io::read_bytes(&config_path, &io::Limits::default())?;
         if let (Some(p), Some(name)) = (preset, strided_name(&bytes)) {

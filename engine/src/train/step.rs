@@ -131,14 +131,13 @@ impl Trainer {
     /// One optimisation step down `loss`; returns its value before the update (a non-finite
     /// one is returned without an update).
     fn descend(&mut self, loss: Tensor<1>) -> f32 {
-        let value = scalar(&loss);
-        if !value.is_finite() {
-            return value;
-        }
-        let lr = self.config.learning_rate_at(self.step);
-        self.net = adam_step(&mut self.optim, &self.net, loss, lr);
-        self.step += 1;
-        value
+        descend(
+            &mut self.optim,
+            &mut self.net,
+            &mut self.step,
+            &self.config,
+            loss,
+        )
     }
 
     /// Mean loss and triplet accuracy (%) over the triplets of dense crops, no update.
@@ -165,15 +164,25 @@ impl Trainer {
     }
 }
 
-/// `net` after one optimizer step down `loss` at learning rate `lr`.
-pub(crate) fn adam_step<M: burn::module::Module>(
+/// One optimizer step of `net` down `loss` at the schedule's learning rate for `step`, which
+/// then counts on; returns the loss before the update (a non-finite one is returned without
+/// an update).
+pub(crate) fn descend<M: burn::module::Module>(
     optim: &mut ModuleOptimizer,
-    net: &M,
+    net: &mut M,
+    step: &mut usize,
+    config: &TrainConfig,
     loss: Tensor<1>,
-    lr: f64,
-) -> M {
-    let grads = GradientsParams::from_grads(loss.backward(), net);
-    optim.step(lr, net.clone(), grads)
+) -> f32 {
+    let value = scalar(&loss);
+    if !value.is_finite() {
+        return value;
+    }
+    let grads = GradientsParams::from_grads(loss.backward(), &*net);
+    let lr = config.learning_rate_at(*step);
+    *net = optim.step(lr, net.clone(), grads);
+    *step += 1;
+    value
 }
 
 /// The patches of `batch` (`side x side` each) as one `[3n, 3, side, side]` input: all

@@ -9,7 +9,7 @@ use burn::module::Module;
 use burn::optim::ModuleOptimizer;
 use burn::tensor::Device;
 
-use super::step::{adam_step, loss_and_accuracy, patch_input, scalar, triplet_loss};
+use super::step::{descend, loss_and_accuracy, patch_input, triplet_loss};
 use super::{PatchTriplet, TrainConfig};
 use crate::nn::{NnError, StridedNet, StridedNetConfig};
 
@@ -75,14 +75,13 @@ impl StridedTrainer {
     pub fn train_step(&mut self, batch: &[PatchTriplet]) -> f32 {
         let x = patch_input(batch, self.strided.patch, &self.device);
         let (loss, _, _) = triplet_loss(self.net.forward_patches(x), batch.len(), &self.config);
-        let value = scalar(&loss);
-        if !value.is_finite() {
-            return value;
-        }
-        let lr = self.config.learning_rate_at(self.step);
-        self.net = adam_step(&mut self.optim, &self.net, loss, lr);
-        self.step += 1;
-        value
+        descend(
+            &mut self.optim,
+            &mut self.net,
+            &mut self.step,
+            &self.config,
+            loss,
+        )
     }
 
     /// Mean loss and triplet accuracy (%) of `batch` with the inference network (running
