@@ -354,12 +354,27 @@ static INIT_LOCK: std::sync::Mutex<()> = std::sync::Mutex::new(());
 
 /// Runs `init` with `device` seeded by `seed`, under the lock every seeded initialisation takes
 /// (burn's seed is per device, so two threads seeding at once would mix their draws).
-pub(crate) fn seeded<T>(device: &Device, seed: u64, init: impl FnOnce() -> T) -> T {
+pub(crate) fn seeded<T: burn::module::Module>(
+    device: &Device,
+    seed: u64,
+    init: impl FnOnce() -> T,
+) -> T {
+    /// Touches every float parameter: burn initialises parameters lazily, at their first
+    /// use, so without this the draws would happen after the lock is released, from whatever
+    /// state other threads left the device's generator in.
+    struct Materialise;
+    impl burn::module::ModuleVisitor for Materialise {
+        fn visit_float<const D: usize>(&mut self, param: &burn::module::Param<Tensor<D>>) {
+            let _ = param.val();
+        }
+    }
     let _guard = INIT_LOCK
         .lock()
         .unwrap_or_else(std::sync::PoisonError::into_inner);
     device.seed(seed);
-    init()
+    let net = init();
+    net.visit(&mut Materialise);
+    net
 }
 
 /// See [`SdcNetConfig`].

@@ -101,6 +101,25 @@ fn read_strided_config(
     Ok(config)
 }
 
+/// Refuses the `config.json` at `path` unless it describes `expected`'s architecture (both
+/// networks named).
+pub fn check_strided_config(path: &Path, expected: &StridedNetConfig) -> Result<(), NnError> {
+    let c = read_strided_config(path, expected)?;
+    if !same_architecture(&c, expected) {
+        return Err(NnError::Config {
+            path: path.to_path_buf(),
+            message: format!(
+                "describes network `{}` ({}), not the requested `{}` ({})",
+                c.name,
+                strided_shape(&c),
+                expected.name,
+                strided_shape(expected)
+            ),
+        });
+    }
+    Ok(())
+}
+
 /// Loads the weights of the strided network `expected` from a folder (`model.bpk` +
 /// `config.json`) or a `.bpk` file (module docs). Without a `config.json`, the file must hold
 /// `expected`'s tensors.
@@ -120,34 +139,9 @@ pub fn load_strided_weights(
         ));
     }
     if config_path.is_file() {
-        let c = read_strided_config(&config_path, expected)?;
-        if !same_architecture(&c, expected) {
-            return Err(NnError::Config {
-                path: config_path,
-                message: format!(
-                    "describes network `{}` ({}), not the requested `{}` ({})",
-                    c.name,
-                    strided_shape(&c),
-                    expected.name,
-                    strided_shape(expected)
-                ),
-            });
-        }
+        check_strided_config(&config_path, expected)?;
     }
-    // Refuse before reading an absurd file into memory.
-    let size = std::fs::metadata(&file)
-        .map_err(|source| io::IoError::Read {
-            path: file.clone(),
-            source,
-        })?
-        .len();
-    let params = expected.num_params() as u64;
-    if size > params * 8 + (64 << 20) {
-        return Err(weights_err(
-            &file,
-            format!("{size} bytes is far more than a {params}-parameter network needs"),
-        ));
-    }
+    super::weights::check_file_size(&file, expected.num_params())?;
     let bytes = io::read_bytes(&file, &io::Limits::default())?;
     let mut store = BurnpackStore::from_bytes(Some(burn::tensor::Bytes::from_bytes_vec(bytes)));
     let mut net = expected.init_seeded(device, 0);

@@ -261,6 +261,24 @@ pub(crate) fn weights_files(path: &Path) -> Result<(PathBuf, PathBuf), NnError> 
     Ok((file, config))
 }
 
+/// Refuses a weights file far larger than a network of `params` parameters needs, before it
+/// is read into memory.
+pub(crate) fn check_file_size(file: &Path, params: usize) -> Result<(), NnError> {
+    let size = std::fs::metadata(file)
+        .map_err(|source| io::IoError::Read {
+            path: file.to_path_buf(),
+            source,
+        })?
+        .len();
+    if size > params as u64 * 8 + (64 << 20) {
+        return Err(weights_err(
+            file,
+            format!("{size} bytes is far more than a {params}-parameter network needs"),
+        ));
+    }
+    Ok(())
+}
+
 /// Loads weights (see the module docs for the accepted forms). `preset` gives the architecture
 /// for files without a `config.json` beside them; when both exist they must agree.
 pub fn load_weights(
@@ -331,23 +349,7 @@ pub fn load_weights(
     };
     config.validate().map_err(NnError::InvalidConfig)?;
     let mut net = config.init(device);
-    // Refuse before reading an absurd file into memory.
-    let size = std::fs::metadata(&file)
-        .map_err(|source| io::IoError::Read {
-            path: file.clone(),
-            source,
-        })?
-        .len();
-    let limit = (config.num_params() as u64) * 8 + (64 << 20);
-    if size > limit {
-        return Err(weights_err(
-            &file,
-            format!(
-                "{size} bytes is far more than a {}-parameter network needs",
-                config.num_params()
-            ),
-        ));
-    }
+    check_file_size(&file, config.num_params())?;
     let result = match io::extension(&file).as_str() {
         "bpk" => {
             let bytes = io::read_bytes(&file, &io::Limits::default())?;

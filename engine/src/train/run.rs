@@ -745,7 +745,7 @@ impl TrainingRun {
     pub fn resume(&mut self, dir: &std::path::Path) -> Result<(), NnError> {
         // The config must be this run's architecture.
         if let Some(s) = &self.config.train.strided {
-            crate::nn::load_strided_weights(dir, s, &crate::nn::default_device())?;
+            crate::nn::strided_weights::check_strided_config(&dir.join("config.json"), s)?;
         } else {
             let config = crate::nn::weights::read_config(&dir.join("config.json"))?;
             if config.blocks != self.config.train.net.blocks {
@@ -797,7 +797,7 @@ impl TrainingRun {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::train::test_util::{run_config, scene, serial, small_net};
+    use crate::train::test_util::{max_abs_diff, run_config, scene, serial, small_net};
 
     #[test]
     fn resumed_run_continues_exactly() -> Result<(), Box<dyn std::error::Error>> {
@@ -826,13 +826,7 @@ mod tests {
         c.resume(dir.path())?;
         assert_eq!(c.state.step, 3);
         c.step()?;
-        let (da, dc) = (describe(&a)?, describe(&c)?);
-        let diff = da
-            .as_slice()
-            .iter()
-            .zip(dc.as_slice())
-            .map(|(x, y)| (x - y).abs())
-            .fold(0.0f32, f32::max);
+        let diff = max_abs_diff(&describe(&a)?, &describe(&c)?);
         assert!(diff < 1e-5, "resumed run differs by {diff}");
         assert!(a
             .validate()?
@@ -927,13 +921,7 @@ mod tests {
         c.resume(dir.path())?;
         assert_eq!(c.state.step, 3);
         c.step()?;
-        let (da, dc) = (describe(net_of(&a)?)?, describe(net_of(&c)?)?);
-        let diff = da
-            .as_slice()
-            .iter()
-            .zip(dc.as_slice())
-            .map(|(x, y)| (x - y).abs())
-            .fold(0.0f32, f32::max);
+        let diff = max_abs_diff(&describe(net_of(&a)?)?, &describe(net_of(&c)?)?);
         assert!(diff < 1e-5, "resumed strided run differs by {diff}");
         assert!(a.validate()?.is_some_and(|(l, _)| l.is_finite()));
         // Neither the fast trainer, SDC-family weights nor the dense sampler for it.

@@ -62,3 +62,12 @@ pub fn run_config() -> RunConfig {
         dense: Default::default(),
     }
 }
+
+/// The largest element-wise difference of two feature maps.
+pub fn max_abs_diff(a: &Image<f32>, b: &Image<f32>) -> f32 {
+    a.as_slice()
+        .iter()
+        .zip(b.as_slice())
+        .map(|(x, y)| (x - y).abs())
+        .fold(0.0f32, f32::max)
+}
