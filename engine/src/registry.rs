@@ -224,8 +224,8 @@ pub fn make_descriptor(
     }
 }
 
-/// A strided baseline of Table 1 ([`StridedNetConfig`]): burn's forward (fp32) on the given
-/// device, with the weights of `--weights` (a run of `sdc train --preset NAME`), or seeded
+/// A strided baseline of Table 1 ([`StridedNetConfig`]): fp32, the dedicated CPU forward with
+/// the fast backend on the CPU, burn's forward with `--backend burn` or on another device, with the weights of `--weights` (a run of `sdc train --preset NAME`), or seeded
 /// random ones with `untrained` (no trained weights ship).
 fn strided_descriptor(
     name: &str,
@@ -235,7 +235,7 @@ fn strided_descriptor(
         .ok_or_else(|| RegistryError::UnknownDescriptor(name.to_string()))?;
     if options.precision == Some(nn::Precision::Bf16) {
         return Err(RegistryError::Unsupported(format!(
-            "{name}: runs on burn in fp32 (the bf16 kernels are SDC-family only)"
+            "{name}: runs in fp32 (the bf16 kernels are SDC-family only)"
         )));
     }
     let device = nn::device_by_name(&options.device)?;
@@ -255,11 +255,7 @@ fn strided_descriptor(
             )))
         }
     };
-    let dense = StridedDense {
-        config,
-        net,
-        device,
-    };
+    let dense = StridedDense::new(config, net, device).with_backend(options.backend);
     Ok((Box::new(StridedDescriptor::new(dense)), Some(weights)))
 }
 

@@ -368,13 +368,9 @@ fn a_strided_baseline_trains_resumes_and_its_weights_work_everywhere() {
     .expect("size");
     let describe = |d: &std::path::Path| {
         let net = nn::load_strided_weights(d, &config, &device).expect("strided weights");
-        nn::StridedDense {
-            config: config.clone(),
-            net,
-            device: device.clone(),
-        }
-        .describe(&img)
-        .expect("dense map")
+        nn::StridedDense::new(config.clone(), net, device.clone())
+            .describe(&img)
+            .expect("dense map")
     };
     let d = max_diff(&describe(&a), &describe(&b));
     assert!(d < 1e-5, "resumed strided weights differ by {d}");

@@ -4,6 +4,7 @@
 pub mod bf16;
 pub mod dense;
 pub mod fast;
+pub mod fast_strided;
 pub mod model;
 pub(crate) mod pool;
 pub mod shipped;

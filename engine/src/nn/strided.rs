@@ -30,7 +30,8 @@ use burn::tensor::module::{avg_pool2d, max_pool2d};
 use burn::tensor::ops::{AvgPoolOptions, MaxPoolOptions};
 use burn::tensor::{Device, Tensor, TensorData};
 
-use super::dense::reflect;
+use super::dense::{reflect, InferenceBackend};
+use super::fast_strided::{FastStream, Map};
 use super::NnError;
 use crate::image::Image;
 
@@ -460,9 +461,29 @@ pub struct StridedDense {
     pub config: StridedNetConfig,
     pub net: StridedNet,
     pub device: Device,
+    /// [`InferenceBackend::Fast`] (the default): the dedicated CPU forward
+    /// ([`super::fast_strided`]) on the CPU device; [`InferenceBackend::Burn`]: burn's forward
+    /// (always on a non-CPU device).
+    pub backend: InferenceBackend,
 }
 
 impl StridedDense {
+    /// `net` (built from `config`) on `device`, with the fast backend.
+    pub fn new(config: StridedNetConfig, net: StridedNet, device: Device) -> Self {
+        Self {
+            config,
+            net,
+            device,
+            backend: InferenceBackend::Fast,
+        }
+    }
+
+    /// The same with another backend.
+    pub fn with_backend(mut self, backend: InferenceBackend) -> Self {
+        self.backend = backend;
+        self
+    }
+
     /// Bytes per image pixel of a dense pass: the widest activation (first layers, at full
     /// resolution before the first sub-sampling) counted twice (a layer's input and output),
     /// plus the output map.
@@ -475,8 +496,9 @@ impl StridedDense {
         2 * widest + 4 * self.config.dim() + 64
     }
 
-    /// The padding of the image (half the widest receptive field), and the padded network input.
-    fn padded_input(&self, image: &Image<f32>) -> (usize, Tensor<4>) {
+    /// The padding of the image (half the widest receptive field), and the padded network
+    /// input, normalised, pixel-major (`ph x pw x 3`).
+    fn padded_input(&self, image: &Image<f32>) -> (usize, Map) {
         let rgb = image.to_rgb();
         let (w, h) = rgb.size();
         let pad = self
@@ -492,40 +514,75 @@ impl StridedDense {
         let f = self.config.factor() * if self.config.surround { 2 } else { 1 };
         let (pw, ph) = (w + 2 * pad + f, h + 2 * pad + f);
         let mut data = vec![0.0f32; 3 * pw * ph];
-        for c in 0..3 {
-            for y in 0..ph {
-                let sy = reflect(y as isize - pad as isize, h);
-                for x in 0..pw {
-                    let sx = reflect(x as isize - pad as isize, w);
-                    let v = rgb.pixel(sx, sy)[c];
-                    data[(c * ph + y) * pw + x] = (v - self.config.mean[c]) / self.config.std[c];
+        for y in 0..ph {
+            let sy = reflect(y as isize - pad as isize, h);
+            for x in 0..pw {
+                let sx = reflect(x as isize - pad as isize, w);
+                let v = rgb.pixel(sx, sy);
+                for c in 0..3 {
+                    data[(y * pw + x) * 3 + c] = (v[c] - self.config.mean[c]) / self.config.std[c];
                 }
             }
         }
-        let input = Tensor::<4>::from_data(TensorData::new(data, [1, 3, ph, pw]), &self.device);
-        (pad, input)
+        (pad, Map::new(pw, ph, 3, data))
+    }
+
+    /// Whether [`Self::coarse`] runs the dedicated CPU forward ([`super::fast_strided`]): with
+    /// the fast backend on the CPU device; otherwise burn's forward.
+    pub fn uses_fast_forward(&self) -> bool {
+        self.backend == InferenceBackend::Fast && self.device == super::default_device()
+    }
+
+    /// `stream`'s map of the padded input with burn's forward (the reference, and the GPU path).
+    fn burn_stream_map(&self, stream: &StridedStream, input: &Map) -> Result<Map, NnError> {
+        let mut planar = vec![0.0f32; input.data.len()];
+        let n = input.width * input.height;
+        for (i, px) in input.data.chunks_exact(3).enumerate() {
+            for c in 0..3 {
+                planar[c * n + i] = px[c];
+            }
+        }
+        let x = Tensor::<4>::from_data(
+            TensorData::new(planar, [1, 3, input.height, input.width]),
+            &self.device,
+        );
+        let out = stream.forward(x).permute([0, 2, 3, 1]);
+        let [_, mh, mw, dim] = out.dims();
+        let values = out
+            .into_data()
+            .convert::<f32>()
+            .try_to_vec::<f32>()
+            .map_err(|e| NnError::InvalidConfig(format!("{}: {e:?}", self.config.name)))?;
+        Ok(Map::new(mw, mh, dim, values))
     }
 
     /// Each stream's `1 / factor` map of `image` (pixel-major), and the image's padding.
     pub fn coarse(&self, image: &Image<f32>) -> Result<(Vec<CoarseMap>, usize), NnError> {
+        self.coarse_with(image, self.uses_fast_forward())
+    }
+
+    /// [`Self::coarse`] with the dedicated CPU forward (`fast`) or burn's.
+    pub fn coarse_with(
+        &self,
+        image: &Image<f32>,
+        fast: bool,
+    ) -> Result<(Vec<CoarseMap>, usize), NnError> {
         let (w, h) = image.size();
         let (pad, input) = self.padded_input(image);
         let name = &self.config.name;
         let mut maps = Vec::new();
         for stream in &self.net.streams {
-            let out = stream.forward(input.clone()).permute([0, 2, 3, 1]);
-            let [_, mh, mw, dim] = out.dims();
-            if mh == 0 || mw == 0 {
+            let out = if fast {
+                FastStream::from_stream(stream).forward(&input)
+            } else {
+                self.burn_stream_map(stream, &input)?
+            };
+            if out.width == 0 || out.height == 0 {
                 return Err(NnError::InvalidConfig(format!(
                     "{name}: the image ({w}x{h}) is smaller than the network's window"
                 )));
             }
-            let values = out
-                .into_data()
-                .convert::<f32>()
-                .try_to_vec::<f32>()
-                .map_err(|e| NnError::InvalidConfig(format!("{name}: {e:?}")))?;
-            let map = Image::from_vec(mw, mh, dim, values)
+            let map = Image::from_vec(out.width, out.height, out.channels, out.data)
                 .map_err(|e| NnError::InvalidConfig(format!("{name}: {e}")))?;
             let (_, c0) = self.config.stream_geometry(stream.half);
             let factor = self.config.factor() * if stream.half { 2 } else { 1 };
@@ -663,11 +720,7 @@ mod tests {
         for name in StridedNetConfig::PRESETS {
             let config = StridedNetConfig::preset(name).expect(name);
             let net = config.init_seeded(&device, 5);
-            let dense = StridedDense {
-                config,
-                net,
-                device: device.clone(),
-            };
+            let dense = StridedDense::new(config, net, device.clone());
             let dim = dense.config.dim();
             let map = dense.describe(&image).expect("dense");
             assert_eq!((map.width(), map.height(), map.channels()), (w, h, dim));
@@ -677,6 +730,18 @@ mod tests {
             }
             // Deterministic.
             assert_eq!(map, dense.describe(&image).expect("again"), "{name}");
+            // The dedicated CPU forward and burn's give the same descriptors.
+            assert!(dense.uses_fast_forward(), "{name}");
+            let burn = dense.clone().with_backend(InferenceBackend::Burn);
+            assert!(!burn.uses_fast_forward(), "{name}");
+            let reference = burn.describe(&image).expect("burn");
+            let d = map
+                .as_slice()
+                .iter()
+                .zip(reference.as_slice())
+                .map(|(a, b)| (a - b).abs())
+                .fold(0.0f32, f32::max);
+            assert!(d < 1e-4, "{name}: fast and burn differ by {d}");
             let (coarse, pad) = dense.coarse(&image).expect("coarse");
             assert_eq!(coarse.len(), if dense.config.surround { 2 } else { 1 });
             if name != "l2net" {
@@ -702,11 +767,7 @@ mod tests {
         let device = crate::nn::default_device();
         let config = StridedNetConfig::two_stream();
         let net = config.init_seeded(&device, 9);
-        let dense = StridedDense {
-            config,
-            net,
-            device,
-        };
+        let dense = StridedDense::new(config, net, device);
         let (w, h) = (96, 96);
         let base: Vec<f32> = (0..w * h * 3)
             .map(|i| ((i * 53 % 89) as f32) / 88.0)

@@ -230,12 +230,7 @@ mod tests {
             .collect();
         let img =
             Image::from_vec(w, h, 3, data).map_err(|e| NnError::InvalidConfig(e.to_string()))?;
-        StridedDense {
-            config: config.clone(),
-            net,
-            device: crate::nn::default_device(),
-        }
-        .describe(&img)
+        StridedDense::new(config.clone(), net, crate::nn::default_device()).describe(&img)
     }
 
     #[test]

@@ -892,12 +892,7 @@ mod tests {
             c
         };
         let describe = |net: StridedNet| {
-            crate::nn::StridedDense {
-                config: strided.clone(),
-                net,
-                device: device.clone(),
-            }
-            .describe(&img)
+            crate::nn::StridedDense::new(strided.clone(), net, device.clone()).describe(&img)
         };
         let net_of = |r: &TrainingRun| r.trainer.strided_net().ok_or("a strided run");
         let mut a = TrainingRun::new(config(), vec![scene()], &[scene()], &device)?;

@@ -155,12 +155,8 @@ mod tests {
             let device = crate::nn::default_device();
             let loaded = crate::nn::load_strided_weights(dir.path(), &t.strided, &device)?;
             let describe = |net| {
-                crate::nn::StridedDense {
-                    config: t.strided.clone(),
-                    net,
-                    device: device.clone(),
-                }
-                .describe(&s.first)
+                crate::nn::StridedDense::new(t.strided.clone(), net, device.clone())
+                    .describe(&s.first)
             };
             assert_eq!(
                 describe(loaded)?.as_slice(),
