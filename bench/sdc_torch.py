@@ -1,4 +1,4 @@
-"""The SDC / Tiny networks in PyTorch, written to match engine/src/nn/model.rs exactly:
+"""The SDC / Tiny networks (and Table 1's stride-1 baselines DilNet and LargeNet) in PyTorch, written to match engine/src/nn/model.rs exactly:
 valid convolutions, every branch centre-cropped to the block's common size, ELU, per-pixel L2
 normalisation. Module paths (blocks.{i}.convs.{j}.weight|bias) equal the burn module's, so a
 state_dict of this module loads with `sdc eval --weights FILE.pt`.
@@ -44,7 +44,18 @@ def preset(name):
             blocks.append(SDCBlock(cin, b, 3, [1, 2, 3], share=True))
             cin = 3 * b
         return blocks
-    raise ValueError(name)
+    # Table 1's stride-1 baselines (engine/src/nn/model.rs: one-branch blocks).
+    if name == "dilnet":
+        k, layers = 7, [(64, 1), (64, 2), (128, 3), (128, 4), (128, 3), (256, 2), (128, 1)]
+    elif name == "largenet":
+        k, layers = 17, [(64, 1), (64, 1), (128, 1), (256, 1), (128, 1)]
+    else:
+        raise ValueError(name)
+    cin, blocks = 3, []
+    for c, d in layers:
+        blocks.append(SDCBlock(cin, c, k, [d]))
+        cin = c
+    return blocks
 
 
 class SDCNet(nn.Module):

@@ -1,5 +1,5 @@
 #!/usr/bin/env python3
-"""Times the SDC / Tiny forward in PyTorch on the CPU, the way `sdc bench descriptor` times ours:
+"""Times the SDC / Tiny (or DilNet / LargeNet) forward in PyTorch on the CPU, the way `sdc bench descriptor` times ours:
 same network, same input size, same thread count, median of --repeat runs after one warm-up.
 
   python bench/torch_sdc.py --descriptor sdc --width 620 --height 375 --threads 2 --json
@@ -35,7 +35,7 @@ def same_forward(net, x):
 
 def main():
     p = argparse.ArgumentParser()
-    p.add_argument("--descriptor", default="sdc", choices=["sdc", "tiny"])
+    p.add_argument("--descriptor", default="sdc", choices=["sdc", "tiny", "dilnet", "largenet"])
     p.add_argument("--width", type=int, default=620)
     p.add_argument("--height", type=int, default=375)
     p.add_argument("--threads", type=int, default=2)
