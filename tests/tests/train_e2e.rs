@@ -132,6 +132,67 @@ fn train_writes_weights_log_and_resumes_exactly() {
     let _ = root();
 }
 
+/// `(step, val_loss)` of every validation row of a run's `log.csv`.
+fn val_losses(dir: &std::path::Path) -> Vec<(usize, f32)> {
+    std::fs::read_to_string(dir.join("log.csv"))
+        .expect("log")
+        .lines()
+        .skip(1)
+        .map(|l| {
+            let f: Vec<&str> = l.split(',').collect();
+            (f[0].parse().expect("step"), f[3].parse().expect("val_loss"))
+        })
+        .collect()
+}
+
+#[test]
+fn best_holds_the_weights_of_the_lowest_validation_loss_and_survives_resume() {
+    let dir = tempfile::tempdir().expect("temp dir");
+    let (a, b) = (dir.path().join("a"), dir.path().join("b"));
+    assert!(train(&a, "8", &["--lr", "0.01"]).ok);
+    let losses = val_losses(&a);
+    let (step, loss) = losses
+        .iter()
+        .copied()
+        .min_by(|x, y| x.1.total_cmp(&y.1))
+        .expect("validation rows");
+    let best: serde_json::Value = serde_json::from_str(
+        &std::fs::read_to_string(a.join("best/best.json")).expect("best.json"),
+    )
+    .expect("json");
+    assert_eq!(best["step"], step, "{losses:?}");
+    assert_eq!(best["val_loss"].as_f64().map(|v| v as f32), Some(loss));
+    // best/ is a weights folder: the final weights where the last validation was the best,
+    // another step's otherwise.
+    let d = max_diff(&describe(&a), &describe(&a.join("best")));
+    if step == 8 {
+        assert!(d < 1e-6, "{d}");
+    } else {
+        assert!(d > 0.0, "best/ (step {step}) equals the step-8 weights");
+    }
+    // A resumed run improves on its own best rather than starting a new one: 4 steps then 8
+    // keeps the straight run's record.
+    assert!(train(&b, "4", &["--lr", "0.01"]).ok);
+    let r = train(&b, "8", &["--lr", "0.01", "--resume"]);
+    assert!(r.ok, "{}", r.stderr);
+    assert_eq!(
+        std::fs::read_to_string(b.join("best/best.json")).expect("best.json"),
+        std::fs::read_to_string(a.join("best/best.json")).expect("best.json")
+    );
+    // A damaged record is refused by name before the run goes on.
+    std::fs::write(b.join("best/best.json"), "{ not json").expect("write");
+    let r = train(&b, "10", &["--lr", "0.01", "--resume"]);
+    assert!(
+        !r.ok && r.stderr.contains("best.json: not a best-weights record"),
+        "{}",
+        r.stderr
+    );
+    // A fresh run with --overwrite drops the older run's best/ and writes its own.
+    std::fs::write(b.join("best/stale"), "x").expect("write");
+    assert!(train(&b, "2", &["--overwrite"]).ok);
+    assert!(!b.join("best/stale").exists() && b.join("best/best.json").is_file());
+}
+
 #[test]
 fn warp_augmentation_changes_training_resumes_exactly_and_refuses_bad_gradients() {
     let dir = tempfile::tempdir().expect("temp dir");

@@ -407,6 +407,12 @@ pub fn run(args: &TrainArgs) -> Result<()> {
             .with_context(|| format!("resuming from {}", ckpt.display()))?;
         eprintln!("resumed at step {}", run.state.step);
     } else {
+        // A fresh run (into an empty folder, or with --overwrite) keeps no older run's best.
+        let best = args.out.join(BEST);
+        if best.exists() {
+            std::fs::remove_dir_all(&best)
+                .with_context(|| format!("{}: cannot remove", best.display()))?;
+        }
         let mut info = settings(&config);
         info["backend"] = run.trainer.describe().into();
         info["command"] = std::env::args().collect::<Vec<_>>().into();
@@ -432,6 +438,14 @@ pub fn run(args: &TrainArgs) -> Result<()> {
         .as_ref()
         .map(|t| crate::rerun_out::RerunLog::open("sdc_train", t))
         .transpose()?;
+    let best_dir = args.out.join(BEST);
+    // The lowest validation loss so far: a fresh run starts with none (an older run's best/
+    // in this folder is replaced at the first validation), a resumed one with its own.
+    let mut best = if args.resume {
+        read_best(&best_dir)?
+    } else {
+        None
+    };
     let t0 = std::time::Instant::now();
     let mut recent = Vec::new();
     // A progress bar on a terminal (hidden when stderr is not one: logs get the lines below).
@@ -512,6 +526,15 @@ pub fn run(args: &TrainArgs) -> Result<()> {
             skipped_seen = skipped;
             triplets = 0;
             run.checkpoint(&ckpt)?;
+            if validation.is_some() && vl.is_finite() && best.is_none_or(|b| vl < b.val_loss) {
+                let record = Best {
+                    step,
+                    val_loss: vl,
+                    val_accuracy: va,
+                };
+                write_best(&run, &config.train, &best_dir, &record)?;
+                best = Some(record);
+            }
         }
         if out_of_time {
             bar.suspend(|| {
@@ -656,6 +679,43 @@ fn short(key: &str) -> &str {
     key.strip_prefix("run.train.")
         .or_else(|| key.strip_prefix("run."))
         .unwrap_or(key)
+}
+
+/// The sub-folder of `--out` that holds the weights of the lowest validation loss so far.
+pub const BEST: &str = "best";
+
+/// What `best/best.json` records next to those weights.
+#[derive(Debug, Clone, Copy, serde::Serialize, serde::Deserialize)]
+struct Best {
+    step: usize,
+    val_loss: f32,
+    val_accuracy: f64,
+}
+
+/// The record of a run's `best/`, if it has one (a resumed run keeps improving on it).
+fn read_best(dir: &Path) -> Result<Option<Best>> {
+    let path = dir.join("best.json");
+    match std::fs::read(&path) {
+        Ok(bytes) => serde_json::from_slice(&bytes)
+            .map(Some)
+            .with_context(|| format!("{}: not a best-weights record", path.display())),
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => Ok(None),
+        Err(e) => Err(e).with_context(|| format!("{}: cannot read", path.display())),
+    }
+}
+
+/// Writes the run's current weights to `dir` (a weights folder: `--weights DIR` loads it) and
+/// then `best.json`, each file atomically. The record goes last: a crash between the two
+/// leaves weights better than the record says, never a record better than the weights.
+fn write_best(run: &TrainingRun, train: &TrainConfig, dir: &Path, record: &Best) -> Result<()> {
+    std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+    run.trainer.save_weights(dir, train, true)?;
+    sdc_engine::io::write_atomic(
+        &dir.join("best.json"),
+        &serde_json::to_vec_pretty(record)?,
+        true,
+    )?;
+    Ok(())
 }
 
 fn write_done(out: &Path, val: &[String]) -> Result<()> {
