@@ -402,16 +402,16 @@ pub fn run(args: &TrainArgs) -> Result<()> {
     std::fs::create_dir_all(&args.out)
         .with_context(|| format!("creating {}", args.out.display()))?;
     let ckpt = args.out.join("checkpoint");
+    let best_dir = args.out.join(BEST);
     if args.resume {
         run.resume(&ckpt)
             .with_context(|| format!("resuming from {}", ckpt.display()))?;
         eprintln!("resumed at step {}", run.state.step);
     } else {
         // A fresh run (into an empty folder, or with --overwrite) keeps no older run's best.
-        let best = args.out.join(BEST);
-        if best.exists() {
-            std::fs::remove_dir_all(&best)
-                .with_context(|| format!("{}: cannot remove", best.display()))?;
+        if best_dir.exists() {
+            std::fs::remove_dir_all(&best_dir)
+                .with_context(|| format!("{}: cannot remove", best_dir.display()))?;
         }
         let mut info = settings(&config);
         info["backend"] = run.trainer.describe().into();
@@ -438,9 +438,7 @@ pub fn run(args: &TrainArgs) -> Result<()> {
         .as_ref()
         .map(|t| crate::rerun_out::RerunLog::open("sdc_train", t))
         .transpose()?;
-    let best_dir = args.out.join(BEST);
-    // The lowest validation loss so far: a fresh run starts with none (an older run's best/
-    // in this folder is replaced at the first validation), a resumed one with its own.
+    // The lowest validation loss so far: none for a fresh run, its own for a resumed one.
     let mut best = if args.resume {
         read_best(&best_dir)?
     } else {
@@ -526,11 +524,13 @@ pub fn run(args: &TrainArgs) -> Result<()> {
             skipped_seen = skipped;
             triplets = 0;
             run.checkpoint(&ckpt)?;
-            if validation.is_some() && vl.is_finite() && best.is_none_or(|b| vl < b.val_loss) {
+            if let Some((val_loss, val_accuracy)) =
+                validation.filter(|&(l, _)| best.is_none_or(|b| l < b.val_loss))
+            {
                 let record = Best {
                     step,
-                    val_loss: vl,
-                    val_accuracy: va,
+                    val_loss,
+                    val_accuracy,
                 };
                 write_best(&run, &config.train, &best_dir, &record)?;
                 best = Some(record);
@@ -682,7 +682,7 @@ fn short(key: &str) -> &str {
 }
 
 /// The sub-folder of `--out` that holds the weights of the lowest validation loss so far.
-pub const BEST: &str = "best";
+const BEST: &str = "best";
 
 /// What `best/best.json` records next to those weights.
 #[derive(Debug, Clone, Copy, serde::Serialize, serde::Deserialize)]
