@@ -550,6 +550,11 @@ fn dense_sampler_trains_and_resumes_only_with_its_own_crops() {
     let (ok, _, stderr) = run("2", "48x16", false);
     assert!(ok, "{stderr}");
     assert!(out.join("model.bpk").is_file());
+    // A crop narrower than the paper's far offsets says what it cuts them to.
+    assert!(
+        stderr.contains("note: stereo crops of 48x16 hold negatives up to 47 px"),
+        "{stderr}"
+    );
     // Each step's triplets are counted: one per usable reference pixel, far above a batch.
     let triplets: usize = stderr
         .lines()

@@ -7,7 +7,7 @@ use std::path::{Path, PathBuf};
 use anyhow::{bail, Context, Result};
 use sdc_engine::io::Limits;
 use sdc_engine::nn::{self, SdcNetConfig};
-use sdc_engine::scene::{self, Scene};
+use sdc_engine::scene::{self, Scene, Task};
 use sdc_engine::train::families::{
     family_of, photometric, DEFAULT_VALIDATION, FAMILY_WEIGHTS, OTHER_FAMILY_WEIGHT,
 };
@@ -345,6 +345,21 @@ pub fn run(args: &TrainArgs) -> Result<()> {
             hard_negatives: args.hard_negatives,
         },
     };
+    if args.sampler == sdc_engine::train::Sampler::Dense {
+        // A window narrower than the paper's far offsets cuts them (engine/src/train/dense.rs).
+        let far = sdc_engine::scene::triplets::TripletConfig::default().far_max;
+        for (task, flag, (w, h)) in [
+            (Task::Stereo, "stereo", args.stereo_crop),
+            (Task::Flow, "flow", args.flow_crop),
+        ] {
+            let reach = sdc_engine::train::dense::window_reach(task, (w, h));
+            if reach < far && train.iter().any(|s| s.task == task) {
+                eprintln!(
+                    "note: {flag} crops of {w}x{h} hold negatives up to {reach:.0} px from the positive, not the paper's {far:.0} (a larger --{flag}-crop holds them)"
+                );
+            }
+        }
+    }
     let names = |v: &[Scene]| v.iter().map(|s| s.name.clone()).collect::<Vec<_>>();
     let (train_names, val_names) = (names(&train), names(&val));
     if backend == "ndarray" {

@@ -166,6 +166,17 @@ impl DenseConfig {
     }
 }
 
+/// The longest negative offset (px from the positive) that a second-view window of `(w, h)`
+/// outputs holds at all: its width along the line for stereo, its diagonal for flow. Below
+/// the paper's 100 px ([`TripletConfig::far_max`]) the far negatives are cut to it.
+pub fn window_reach(task: Task, (w, h): (usize, usize)) -> f32 {
+    let (w, h) = (w.saturating_sub(1), h.saturating_sub(1));
+    match task {
+        Task::Stereo => w as f32,
+        Task::Flow => ((w * w + h * h) as f32).sqrt(),
+    }
+}
+
 /// The crop of the first view and window of the second, in image pixels (top-left corners),
 /// and the triplets on them (points in map coordinates).
 #[derive(Debug, Clone, PartialEq)]
@@ -284,10 +295,7 @@ pub fn sample_crop(
     };
     // The longest offset the window holds at all: a magnitude past it is drawn again at once
     // (a crop narrower than the paper's 100 px cuts the far range, not the near / far shares).
-    let reach = match scene.task {
-        Task::Stereo => (cw - 1) as f32,
-        Task::Flow => (((cw - 1).pow(2) + (ch - 1).pow(2)) as f32).sqrt(),
-    };
+    let reach = window_reach(scene.task, (cw, ch));
     if reach < offsets.near_min {
         return empty(second);
     }
@@ -446,6 +454,19 @@ mod tests {
             .expect("size");
         let gt = Image::filled(w, h, 1, 3.0f32).expect("size");
         Scene::from_images("wide", Task::Stereo, left, right, Some(gt))
+    }
+
+    #[test]
+    fn the_window_reach_is_the_width_for_stereo_and_the_diagonal_for_flow() {
+        assert_eq!(window_reach(Task::Stereo, (32, 16)), 31.0);
+        assert_eq!(window_reach(Task::Stereo, (256, 32)), 255.0);
+        assert!((window_reach(Task::Flow, (32, 32)) - 31.0 * 2f32.sqrt()).abs() < 1e-4);
+        assert_eq!(window_reach(Task::Flow, (1, 1)), 0.0);
+        // The defaults hold the paper's far offsets; small crops do not.
+        let d = DenseConfig::default();
+        let far = TripletConfig::default().far_max;
+        assert!(window_reach(Task::Stereo, d.stereo_crop) >= far);
+        assert!(window_reach(Task::Flow, d.flow_crop) >= far);
     }
 
     #[test]
