@@ -348,10 +348,8 @@ pub fn run(args: &TrainArgs) -> Result<()> {
     if args.sampler == sdc_engine::train::Sampler::Dense {
         // A window narrower than the paper's far offsets cuts them (engine/src/train/dense.rs).
         let far = sdc_engine::scene::triplets::TripletConfig::default().far_max;
-        for (task, flag, (w, h)) in [
-            (Task::Stereo, "stereo", args.stereo_crop),
-            (Task::Flow, "flow", args.flow_crop),
-        ] {
+        for (task, flag) in [(Task::Stereo, "stereo"), (Task::Flow, "flow")] {
+            let (w, h) = config.dense.crop(task);
             let reach = sdc_engine::train::dense::window_reach(task, (w, h));
             if reach < far && train.iter().any(|s| s.task == task) {
                 eprintln!(

@@ -156,12 +156,17 @@ impl DenseConfig {
         )
     }
 
-    /// The crop size for `task`, at most the image's.
-    pub fn crop_for(&self, task: Task, image: (usize, usize)) -> (usize, usize) {
-        let (w, h) = match task {
+    /// The configured crop size for `task`.
+    pub fn crop(&self, task: Task) -> (usize, usize) {
+        match task {
             Task::Stereo => self.stereo_crop,
             Task::Flow => self.flow_crop,
-        };
+        }
+    }
+
+    /// The crop size for `task`, at most the image's.
+    pub fn crop_for(&self, task: Task, image: (usize, usize)) -> (usize, usize) {
+        let (w, h) = self.crop(task);
         (w.min(image.0), h.min(image.1))
     }
 }
